@@ -1,0 +1,25 @@
+# Estimator configuration: the documented defaults, spelled out. Every key is optional.
+# Units are the datasheet's; mqnav converts to SI once (src/config.rs).
+imu:
+  # Movella DOT datasheet values (the sensor of both bundled datasets).
+  gyro_arw_deg_per_sqrt_h: 0.42        # 0.007 deg/s/sqrt(Hz)
+  accel_vrw_m_s_per_sqrt_h: 0.071      # 120 ug/sqrt(Hz)
+  gyro_bias_instability_deg_per_h: 10.0
+  accel_bias_instability_mg: 0.03
+  bias_correlation_time_s: 100.0
+  # White noise seen on the airframe relative to the datasheet (propellers, motors).
+  vibration_factor: 10.0
+  # Turn-on biases: the initial bias uncertainty (1 sigma).
+  gyro_turn_on_bias_deg_s: 1.0
+  accel_turn_on_bias_m_s2: 0.5
+initial:
+  position_m: 0.5
+  velocity_m_s: 0.3
+  tilt_deg: 3.0        # covers the IMU's mounting misalignment
+  heading_deg: 5.0
+gnss:
+  gate_chi2: 16.27     # 3-dof chi-square, 99.9 %; 0 disables the gate
+  simulation:          # PROTOCOL.md's receiver model, used by `mqnav eval`
+    rate_hz: 1.0
+    sigma_h_m: 3.0
+    sigma_v_m: 5.0

@@ -1,0 +1,323 @@
+//! Dataset loaders: recorded flights in the published layouts of `ansfl-quadrotor` (CSV) and
+//! `morpinet-rccar` (.npy), converted to the conventions of [`crate::frames`] and time-aligned.
+//!
+//! Every quirk listed in `shared/data/DATA.md` is handled here and counted in [`LoadReport`];
+//! nothing is dropped silently. Errors name the file, row and column.
+//!
+//! Time alignment: the IMU content is late against the reference by a lag L (reference time =
+//! IMU time − L). Loaders estimate L per path and return IMU samples already on the reference
+//! clock, resampled onto a uniform 120-Hz grid.
+
+use crate::frames::{ImuSample, RefSample};
+use std::path::{Path, PathBuf};
+
+mod align;
+mod quadrotor;
+mod rccar;
+mod resample;
+
+pub use align::{lag_from_attitude, lag_from_course_rate, LAG_MAX_S, LAG_STEP_S};
+pub use resample::{MAX_GAP_S, TIME_WRAP_S};
+
+/// IMU sample rate of both datasets, Hz.
+pub const IMU_RATE_HZ: f64 = 120.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Platform {
+    Quadrotor,
+    RcCar,
+}
+
+/// Kind of trajectory, for the paper's straight-line vs periodic (PTS) comparison.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Trajectory {
+    /// Horizontal periodic trajectory (quadrotor Horizontal/, RC-car snake drives).
+    Pts,
+    /// Vertical periodic trajectory (quadrotor Vertical/).
+    VerticalPts,
+    /// Straight line (quadrotor StraightLine/, RC-car missions b and c).
+    StraightLine,
+}
+
+/// What a loader found and did to one file, so that no repair goes unreported.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LoadReport {
+    /// Data rows read.
+    pub rows: usize,
+    /// Rows whose time equals the previous row's (DATA.md pitfall 5: hand-filled rows), dropped.
+    pub repeated_time_rows: usize,
+    /// Rows whose time goes backwards (other than a 32-bit wrap), dropped.
+    pub backward_time_rows: usize,
+    /// 32-bit microsecond time wraps repaired (DATA.md pitfall 7).
+    pub time_wraps: usize,
+    /// Rows with NaN/inf or physically absurd values, dropped.
+    pub bad_value_rows: usize,
+    /// Grid samples filled by interpolation across gaps (dropped rows or missing samples).
+    pub interpolated_samples: usize,
+    /// Longest gap between consecutive kept rows, seconds.
+    pub max_gap_s: f64,
+}
+
+/// One IMU of one path.
+#[derive(Debug, Clone)]
+pub struct ImuStream {
+    /// IMU number as in the file name (IMU_k).
+    pub id: u32,
+    /// File it came from.
+    pub file: PathBuf,
+    /// Samples on a uniform 120-Hz grid, FRD/SI, time on the **reference** clock (lag applied).
+    pub samples: Vec<ImuSample>,
+    /// The IMU's own yaw output per sample (radians, clockwise from north in NED convention, i.e.
+    /// −Euler_Z for the DOT), *uncalibrated*: a constant offset to true heading remains
+    /// (DATA.md pitfall 10). None where the dataset has no orientation output.
+    pub ahrs_yaw: Option<Vec<f64>>,
+    /// Lag estimated from this IMU alone, seconds (reference time = IMU time − lag).
+    pub lag_s: f64,
+    /// Quality of the lag fit (R² of the attitude regression, or the correlation coefficient).
+    pub lag_score: f64,
+    pub report: LoadReport,
+}
+
+/// One recorded path: reference trajectory and all its IMUs.
+#[derive(Debug, Clone)]
+pub struct FlightPath {
+    /// Dataset name, e.g. "ansfl-quadrotor", "morpinet-rccar" (used in GNSS seeds).
+    pub dataset: String,
+    pub platform: Platform,
+    /// Path name relative to the dataset root with invisible marks stripped, e.g.
+    /// "Horizontal/path_1", "Vertical/path_21", "StraightLine/path_2", "h" (RC-car mission).
+    pub name: String,
+    /// Recording session (for splits by session), e.g. "12.49", where known.
+    pub session: Option<String>,
+    pub trajectory: Trajectory,
+    /// Reference samples, 10 Hz, NED metres about the first sample, reference clock.
+    pub reference: Vec<RefSample>,
+    pub imus: Vec<ImuStream>,
+    /// Lag applied to every IMU of this path, seconds (common to all IMUs, DATA.md pitfall 9).
+    pub lag_s: f64,
+}
+
+/// Which paths and IMUs to load. Empty lists mean "all".
+#[derive(Debug, Clone, Default)]
+pub struct Selection {
+    /// Path names ("Horizontal/path_1"), bare names matched within any set ("path_1"), or whole
+    /// sets ("Horizontal", "StraightLine", "Vertical"); RC-car missions by letter ("h").
+    pub paths: Vec<String>,
+    pub imus: Vec<u32>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{file}: {source}")]
+    Io {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    /// `row` is the 1-based data row: the header, where there is one, is not counted.
+    #[error("{file}, data row {row} (1-based, header not counted), column {column}: {msg}")]
+    Parse {
+        file: PathBuf,
+        row: usize,
+        column: String,
+        msg: String,
+    },
+    #[error("{file}: {msg}")]
+    Format { file: PathBuf, msg: String },
+    #[error("{dir}: not a dataset folder in a known layout ({msg})")]
+    UnknownLayout { dir: PathBuf, msg: String },
+    #[error("no path matched {0:?}")]
+    NothingSelected(Vec<String>),
+}
+
+/// Detect the layout of `dir` (a dataset root such as `shared/data/ansfl-quadrotor`) and load the
+/// selected paths, sorted by name.
+///
+/// * A quadrotor root (dataset "ansfl-quadrotor") has subfolders `Horizontal/`, `StraightLine/`
+///   and/or `Vertical/` (invisible marks in folder names are ignored) holding `path_N/` folders with
+///   `GT.csv` and `IMU_k.csv`.
+/// * An RC-car root (dataset "morpinet-rccar") has `syncdata/rtk/ned_<m>.npy` and
+///   `syncdata/imu/IMU_<m>_<k>.npy`.
+///
+/// Paths are sorted by set, then path number (natural order: path_2 before path_10), then name.
+/// A non-empty `sel.paths` entry that matches no path, or an IMU selection that leaves no path with
+/// an IMU, is [`DatasetError::NothingSelected`]; paths without any selected IMU are left out.
+pub fn load_dir(dir: &Path, sel: &Selection) -> Result<Vec<FlightPath>, DatasetError> {
+    let meta = std::fs::metadata(dir).map_err(|e| DatasetError::Io {
+        file: dir.to_path_buf(),
+        source: e,
+    })?;
+    if !meta.is_dir() {
+        return Err(DatasetError::UnknownLayout {
+            dir: dir.to_path_buf(),
+            msg: "not a folder".into(),
+        });
+    }
+    let out = if quadrotor::is_layout(dir)? {
+        quadrotor::load(dir, sel)?
+    } else if rccar::is_layout(dir) {
+        rccar::load(dir, sel)?
+    } else {
+        return Err(DatasetError::UnknownLayout {
+            dir: dir.to_path_buf(),
+            msg: "expected Horizontal/, StraightLine/ or Vertical/ with path_N/ folders \
+                  (ansfl-quadrotor), or syncdata/rtk/ and syncdata/imu/ (morpinet-rccar)"
+                .into(),
+        });
+    };
+    if out.is_empty() {
+        let mut what = sel.paths.clone();
+        what.extend(sel.imus.iter().map(|k| format!("IMU_{k}")));
+        if what.is_empty() {
+            what.push(format!("any path under {}", dir.display()));
+        }
+        return Err(DatasetError::NothingSelected(what));
+    }
+    Ok(out)
+}
+
+/// Remove the invisible marks that some folder names carry (U+200F RIGHT-TO-LEFT MARK, DATA.md
+/// pitfall 1; also U+200E, U+200B and a BOM) and surrounding white space.
+pub(crate) fn strip_invisible(s: &str) -> String {
+    s.chars()
+        .filter(|c| !matches!(c, '\u{200f}' | '\u{200e}' | '\u{200b}' | '\u{feff}'))
+        .collect::<String>()
+        .trim()
+        .to_string()
+}
+
+/// One loadable path as seen by the selection.
+#[derive(Debug, Clone)]
+pub(crate) struct Candidate {
+    /// Set folder ("Horizontal"), if the layout has sets.
+    pub set: Option<String>,
+    /// Name within the set ("path_1") or mission letter ("h").
+    pub bare: String,
+}
+
+impl Candidate {
+    pub fn full(&self) -> String {
+        match &self.set {
+            Some(s) => format!("{s}/{}", self.bare),
+            None => self.bare.clone(),
+        }
+    }
+}
+
+/// Natural-order key: the name with its trailing number parsed ("path_10" → ("path_", 10)).
+pub(crate) fn natural_key(s: &str) -> (String, u64, String) {
+    let digits: String = s.chars().rev().take_while(|c| c.is_ascii_digit()).collect();
+    let num: String = digits.chars().rev().collect();
+    let stem = s[..s.len() - num.len()].to_string();
+    (stem, num.parse().unwrap_or(0), s.to_string())
+}
+
+/// Indices of the candidates that `sel.paths` selects (all when empty). Matching ignores case and
+/// invisible marks; an entry matching nothing is an error listing every such entry.
+pub(crate) fn select(cands: &[Candidate], sel: &Selection) -> Result<Vec<usize>, DatasetError> {
+    if sel.paths.is_empty() {
+        return Ok((0..cands.len()).collect());
+    }
+    let mut chosen = vec![false; cands.len()];
+    let mut unmatched = vec![];
+    for want in &sel.paths {
+        let w = strip_invisible(want).trim_matches('/').to_lowercase();
+        let mut hit = false;
+        for (i, c) in cands.iter().enumerate() {
+            let m = w == c.full().to_lowercase()
+                || w == c.bare.to_lowercase()
+                || c.set.as_ref().is_some_and(|s| w == s.to_lowercase());
+            if m {
+                chosen[i] = true;
+                hit = true;
+            }
+        }
+        if !hit {
+            unmatched.push(want.clone());
+        }
+    }
+    if !unmatched.is_empty() {
+        return Err(DatasetError::NothingSelected(unmatched));
+    }
+    Ok((0..cands.len()).filter(|&i| chosen[i]).collect())
+}
+
+/// Median of the finite values (mean of the middle two for an even count).
+pub(crate) fn median(xs: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = xs.into_iter().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// Largest plausible specific force per axis, m/s² (16 g, the DOT's range).
+pub(crate) const MAX_ACC_MPS2: f64 = 16.0 * 9.80665;
+/// Largest plausible angular rate per axis, deg/s (the DOT's range).
+pub(crate) const MAX_GYR_DPS: f64 = 2000.0;
+
+pub(crate) fn io_err(file: &Path, e: std::io::Error) -> DatasetError {
+    DatasetError::Io {
+        file: file.to_path_buf(),
+        source: e,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn c(set: Option<&str>, bare: &str) -> Candidate {
+        Candidate {
+            set: set.map(Into::into),
+            bare: bare.into(),
+        }
+    }
+
+    #[test]
+    fn selection_semantics() {
+        let cands = vec![
+            c(Some("Horizontal"), "path_1"),
+            c(Some("Horizontal"), "path_2"),
+            c(Some("Vertical"), "path_1"),
+            c(Some("StraightLine"), "path_3"),
+        ];
+        let s = |p: &[&str]| Selection {
+            paths: p.iter().map(|x| x.to_string()).collect(),
+            imus: vec![],
+        };
+        assert_eq!(select(&cands, &s(&[])).unwrap(), vec![0, 1, 2, 3]);
+        assert_eq!(select(&cands, &s(&["path_1"])).unwrap(), vec![0, 2]);
+        assert_eq!(select(&cands, &s(&["Vertical/path_1"])).unwrap(), vec![2]);
+        assert_eq!(
+            select(&cands, &s(&["\u{200f}\u{200f}Vertical/path_1"])).unwrap(),
+            vec![2]
+        );
+        assert_eq!(
+            select(&cands, &s(&["Horizontal", "path_3"])).unwrap(),
+            vec![0, 1, 3]
+        );
+        match select(&cands, &s(&["path_1", "path_9", "Diagonal"])) {
+            Err(DatasetError::NothingSelected(v)) => assert_eq!(v, vec!["path_9", "Diagonal"]),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn natural_order_and_median() {
+        let mut v = vec!["path_10", "path_2", "path_1"];
+        v.sort_by_key(|s| natural_key(s));
+        assert_eq!(v, vec!["path_1", "path_2", "path_10"]);
+        assert_eq!(median([3.0, f64::NAN, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median([4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median([]), None);
+        assert_eq!(strip_invisible("\u{200f}\u{200f}path_21"), "path_21");
+    }
+}

@@ -1,0 +1,732 @@
+//! 15-state error-state extended Kalman filter around the strapdown INS (closed loop), as in the
+//! paper's "Navigation Filter" section and Farrell (2008) / Groves (2013) ch. 14.
+//!
+//! Error state δx = [δp, δv, ε, δb_a, δb_g] ∈ R¹⁵ with the convention **truth = estimate + δ**:
+//! * δp: position error, NED metres in the local-level frame at the estimate;
+//! * δv: velocity error, NED m/s;
+//! * ε: attitude error in the navigation frame, C_b^n(true) = (I + [ε×]) C_b^n(estimate);
+//! * δb_a, δb_g: accelerometer and gyroscope bias errors (sensors read truth + bias), FRD.
+//!
+//! Continuous model δẋ = F δx + G δw (the paper's eq. for F and G). With this sign convention the
+//! blocks are (derived in the comments of [`Ekf::system_matrix`]):
+//! F_vε = −[f^n×], F_v,ba = −C_b^n, F_ε,bg = −C_b^n: the paper's T_b^n up to the sign that its bias
+//! convention fixes. Discretised as Φ = I + F·t_s and P⁻ = Φ P Φᵀ + Q with Q = G Q_c Gᵀ t_s.
+//!
+//! Beyond the paper: Joseph-form updates, a χ² innovation gate, process noise from an IMU
+//! specification, and one optional **position clone** (stochastic cloning, Roumeliotis & Burdick
+//! 2002) so that a displacement measured between two epochs can be fused without double-counting
+//! the process noise between them.
+
+use crate::earth::{self, Geodetic};
+use crate::frames::{ImuSample, Quat, Vec3};
+use crate::ins::{NavState, StepInfo, Strapdown};
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// Error-state dimension.
+pub const N: usize = 15;
+/// Offsets of the error-state blocks.
+pub const IP: usize = 0;
+pub const IV: usize = 3;
+pub const IE: usize = 6;
+pub const IBA: usize = 9;
+pub const IBG: usize = 12;
+/// Dimension of the state augmented with a position clone, used inside updates only.
+const NA: usize = N + 3;
+
+pub type Cov = SMatrix<f64, N, N>;
+type CovAug = SMatrix<f64, NA, NA>;
+
+/// Continuous-time noise densities of the IMU error model (the paper's δw), SI, per FRD axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcessNoise {
+    /// Accelerometer white noise (velocity random walk), m/s²/√Hz.
+    pub accel: Vec3,
+    /// Gyroscope white noise (angle random walk), rad/s/√Hz.
+    pub gyro: Vec3,
+    /// Accelerometer bias random-walk density, m/s³/√Hz.
+    pub accel_bias: Vec3,
+    /// Gyroscope bias random-walk density, rad/s²/√Hz.
+    pub gyro_bias: Vec3,
+}
+
+/// Initial 1-σ uncertainty of the error state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InitialSigma {
+    pub pos: Vec3,
+    pub vel: Vec3,
+    /// Roll/pitch/yaw-axis (N, E, D) attitude error, rad.
+    pub att: Vec3,
+    pub accel_bias: Vec3,
+    pub gyro_bias: Vec3,
+}
+
+/// Bad input the filter refuses (it keeps its state and counts the event).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum InputError {
+    #[error("IMU sample at t={t} s has a non-finite or absurd value")]
+    BadValue { t: f64 },
+    #[error("IMU time does not increase: {t} s after {last} s")]
+    TimeNotIncreasing { t: f64, last: f64 },
+}
+
+/// Counters a navigator or an operator wants to see.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct FilterStats {
+    pub imu_samples: u64,
+    pub rejected_samples: u64,
+    /// IMU intervals longer than `max_imu_dt` (integrated, but counted).
+    pub imu_gaps: u64,
+    pub longest_imu_dt: f64,
+    pub updates: u64,
+    pub rejected_updates: u64,
+}
+
+/// A linearised measurement: residual y = z − h(x̂) ≈ H δx + noise, noise ~ N(0, R).
+/// `h_clone` is the Jacobian with respect to the cloned position error (for displacement
+/// measurements); None for measurements of the current state only.
+#[derive(Debug, Clone)]
+pub struct Measurement<const M: usize> {
+    pub residual: SVector<f64, M>,
+    pub h: SMatrix<f64, M, N>,
+    pub h_clone: Option<SMatrix<f64, M, 3>>,
+    pub r: SMatrix<f64, M, M>,
+    /// Reject when the normalised innovation squared yᵀS⁻¹y exceeds this (χ² with M dof).
+    pub gate: Option<f64>,
+}
+
+/// What an update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UpdateOutcome {
+    /// Fused; the normalised innovation squared.
+    Accepted { nis: f64 },
+    /// Refused by the innovation gate.
+    Rejected { nis: f64 },
+    /// Refused because the measurement or its covariance was unusable (non-finite, S singular,
+    /// or a clone measurement without a clone).
+    Invalid,
+}
+
+#[derive(Debug, Clone)]
+struct PositionClone {
+    t: f64,
+    pos: Geodetic,
+    /// Covariance of the clone's position error.
+    p_cc: Matrix3<f64>,
+    /// Cross-covariance clone × current error state.
+    p_cx: SMatrix<f64, 3, N>,
+}
+
+/// The error-state EKF with its INS. A plain synchronous value: feed it IMU samples and
+/// measurements in time order.
+#[derive(Debug, Clone)]
+pub struct Ekf {
+    ins: Strapdown,
+    p: Cov,
+    noise: ProcessNoise,
+    clone: Option<PositionClone>,
+    /// Longest IMU interval treated as normal, s; longer ones are counted as gaps.
+    pub max_imu_dt: f64,
+    stats: FilterStats,
+}
+
+/// Physical plausibility limits for one IMU sample (far beyond any MEMS range).
+const MAX_SPECIFIC_FORCE: f64 = 50.0 * 9.81;
+const MAX_RATE: f64 = 50.0;
+
+impl Ekf {
+    pub fn new(state: NavState, sigma: &InitialSigma, noise: ProcessNoise) -> Self {
+        let mut p = Cov::zeros();
+        let blocks = [
+            sigma.pos,
+            sigma.vel,
+            sigma.att,
+            sigma.accel_bias,
+            sigma.gyro_bias,
+        ];
+        for (b, s) in blocks.iter().enumerate() {
+            for i in 0..3 {
+                p[(3 * b + i, 3 * b + i)] = s[i] * s[i];
+            }
+        }
+        Self {
+            ins: Strapdown::new(state),
+            p,
+            noise,
+            clone: None,
+            max_imu_dt: 0.05,
+            stats: FilterStats::default(),
+        }
+    }
+
+    pub fn state(&self) -> &NavState {
+        &self.ins.state
+    }
+    pub fn covariance(&self) -> &Cov {
+        &self.p
+    }
+    pub fn stats(&self) -> &FilterStats {
+        &self.stats
+    }
+
+    /// Mechanise one IMU sample and propagate the covariance (the paper's prediction phase).
+    pub fn propagate(&mut self, s: &ImuSample) -> Result<(), InputError> {
+        let ok = s.t.is_finite()
+            && s.f_b
+                .iter()
+                .all(|x| x.is_finite() && x.abs() < MAX_SPECIFIC_FORCE)
+            && s.w_b.iter().all(|x| x.is_finite() && x.abs() < MAX_RATE);
+        if !ok {
+            self.stats.rejected_samples += 1;
+            return Err(InputError::BadValue { t: s.t });
+        }
+        if let Some(last) = self.ins.last_sample() {
+            if s.t <= last.t {
+                self.stats.rejected_samples += 1;
+                return Err(InputError::TimeNotIncreasing {
+                    t: s.t,
+                    last: last.t,
+                });
+            }
+        }
+        self.stats.imu_samples += 1;
+        if let Some(info) = self.ins.step(s) {
+            if info.dt > self.max_imu_dt {
+                self.stats.imu_gaps += 1;
+            }
+            self.stats.longest_imu_dt = self.stats.longest_imu_dt.max(info.dt);
+            self.predict_covariance(&info);
+        }
+        Ok(())
+    }
+
+    /// The system matrix F at the current state (continuous time).
+    ///
+    /// Derivation (truth = estimate + δ, ω_in = ω_ie + ω_en):
+    /// * δṗ = F_pp δp + δv, F_pp from differentiating the curvilinear position rates
+    ///   (Groves eq. 14.70 in NED metres);
+    /// * δv̇ = F_vp δp + F_vv δv − [f^n×] ε − C δb_a with
+    ///   F_vv = −[(2ω_ie + ω_en)×] + [v×] ∂ω_en/∂v and F_vp = [v×](2 ∂ω_ie/∂p + ∂ω_en/∂p) + ∂g/∂p;
+    /// * ε̇ = −[ω_in×] ε − ∂ω_in/∂p δp − ∂ω_en/∂v δv − C δb_g (Groves eq. 14.64 in this sign);
+    /// * bias errors are random walks (zero rows).
+    pub fn system_matrix(state: &NavState, f_n: &Vec3) -> Cov {
+        let mut f = Cov::zeros();
+        let lat = state.pos.lat;
+        let h = state.pos.h;
+        let v = state.v_n;
+        let (r_n, r_e) = earth::radii(lat);
+        let (rnh, reh) = (r_n + h, r_e + h);
+        let tl = lat.tan();
+        let (sl, cl) = lat.sin_cos();
+        let w_ie = earth::earth_rate_n(lat);
+        let w_en = earth::transport_rate_n(lat, h, &v);
+        let c = state.q.to_rotation_matrix().into_inner();
+
+        // ∂ω/∂p with δL = δp_N/(R_N+h), δh = −δp_D (radius derivatives neglected).
+        let mut j_ie_p = Matrix3::zeros();
+        j_ie_p[(0, 0)] = -earth::OMEGA_IE * sl / rnh;
+        j_ie_p[(2, 0)] = -earth::OMEGA_IE * cl / rnh;
+        let mut j_en_p = Matrix3::zeros();
+        j_en_p[(0, 2)] = v.y / (reh * reh);
+        j_en_p[(1, 2)] = -v.x / (rnh * rnh);
+        j_en_p[(2, 0)] = -v.y / (reh * cl * cl * rnh);
+        j_en_p[(2, 2)] = -v.y * tl / (reh * reh);
+        let mut j_en_v = Matrix3::zeros();
+        j_en_v[(0, 1)] = 1.0 / reh;
+        j_en_v[(1, 0)] = -1.0 / rnh;
+        j_en_v[(2, 1)] = -tl / reh;
+
+        let mut f_pp = Matrix3::zeros();
+        f_pp[(0, 0)] = -v.z / rnh;
+        f_pp[(0, 2)] = v.x / rnh;
+        f_pp[(1, 0)] = v.y * tl / reh;
+        f_pp[(1, 1)] = -(v.z + v.x * tl) / reh;
+        f_pp[(1, 2)] = v.y / reh;
+
+        let vx = v.cross_matrix();
+        let mut f_vp = vx * (2.0 * j_ie_p + j_en_p);
+        // Gravity falls off with height: g(h + δh) ≈ g − 2g/R δh, and δh = −δp_D.
+        f_vp[(2, 2)] += 2.0 * earth::gravity(lat, h) / ((r_n * r_e).sqrt() + h);
+        let f_vv = -(2.0 * w_ie + w_en).cross_matrix() + vx * j_en_v;
+
+        f.fixed_view_mut::<3, 3>(IP, IP).copy_from(&f_pp);
+        f.fixed_view_mut::<3, 3>(IP, IV)
+            .copy_from(&Matrix3::identity());
+        f.fixed_view_mut::<3, 3>(IV, IP).copy_from(&f_vp);
+        f.fixed_view_mut::<3, 3>(IV, IV).copy_from(&f_vv);
+        f.fixed_view_mut::<3, 3>(IV, IE)
+            .copy_from(&(-f_n.cross_matrix()));
+        f.fixed_view_mut::<3, 3>(IV, IBA).copy_from(&(-c));
+        f.fixed_view_mut::<3, 3>(IE, IP)
+            .copy_from(&(-(j_ie_p + j_en_p)));
+        f.fixed_view_mut::<3, 3>(IE, IV).copy_from(&(-j_en_v));
+        f.fixed_view_mut::<3, 3>(IE, IE)
+            .copy_from(&(-(w_ie + w_en).cross_matrix()));
+        f.fixed_view_mut::<3, 3>(IE, IBG).copy_from(&(-c));
+        f
+    }
+
+    /// Discrete process noise Q = G Q_c Gᵀ t_s with the paper's shaping matrix G
+    /// (accelerometer and gyro noise enter through C_b^n, bias noise directly).
+    pub fn process_noise(q: &Quat, noise: &ProcessNoise, dt: f64) -> [Matrix3<f64>; 4] {
+        let c = q.to_rotation_matrix().into_inner();
+        let rot = |d: &Vec3| c * Matrix3::from_diagonal(&d.component_mul(d)) * c.transpose() * dt;
+        let diag = |d: &Vec3| Matrix3::from_diagonal(&d.component_mul(d)) * dt;
+        [
+            rot(&noise.accel),
+            rot(&noise.gyro),
+            diag(&noise.accel_bias),
+            diag(&noise.gyro_bias),
+        ]
+    }
+
+    /// P⁻ = Φ P Φᵀ + Q with Φ = I + F t_s, using the block sparsity of F: only the position,
+    /// velocity and attitude rows of F are non-zero, and within them 10 of 15 blocks.
+    fn predict_covariance(&mut self, info: &StepInfo) {
+        let dt = info.dt;
+        let a = Self::system_matrix(&self.ins.state, &info.f_n) * dt;
+        let blk = |r: usize, c: usize| a.fixed_view::<3, 3>(r, c).into_owned();
+        // Non-zero blocks of A = F·t_s per block row (p, v, ε), as (column offset, block).
+        let rows: [(usize, [(usize, Matrix3<f64>); 4]); 3] = [
+            (
+                IP,
+                [
+                    (IP, blk(IP, IP)),
+                    (IV, blk(IP, IV)),
+                    (IE, Matrix3::zeros()),
+                    (IBA, Matrix3::zeros()),
+                ],
+            ),
+            (
+                IV,
+                [
+                    (IP, blk(IV, IP)),
+                    (IV, blk(IV, IV)),
+                    (IE, blk(IV, IE)),
+                    (IBA, blk(IV, IBA)),
+                ],
+            ),
+            (
+                IE,
+                [
+                    (IP, blk(IE, IP)),
+                    (IV, blk(IE, IV)),
+                    (IE, blk(IE, IE)),
+                    (IBG, blk(IE, IBG)),
+                ],
+            ),
+        ];
+        // M = Φ P = P + A P (A P is non-zero in its first 9 rows only).
+        let mut m = self.p;
+        for (r, blocks) in &rows {
+            let mut acc = SMatrix::<f64, 3, N>::zeros();
+            for (c, b) in blocks {
+                acc += b * self.p.fixed_rows::<3>(*c);
+            }
+            let mut dst = m.fixed_rows_mut::<3>(*r);
+            dst += acc;
+        }
+        // P⁻ = M Φᵀ = M + M Aᵀ (M Aᵀ is non-zero in its first 9 columns only).
+        let mut p = m;
+        for (r, blocks) in &rows {
+            let mut acc = SMatrix::<f64, N, 3>::zeros();
+            for (c, b) in blocks {
+                acc += m.fixed_columns::<3>(*c) * b.transpose();
+            }
+            let mut dst = p.fixed_columns_mut::<3>(*r);
+            dst += acc;
+        }
+        let [qa, qg, qba, qbg] = Self::process_noise(&self.ins.state.q, &self.noise, dt);
+        for (i, q) in [(IV, qa), (IE, qg), (IBA, qba), (IBG, qbg)] {
+            let mut d = p.fixed_view_mut::<3, 3>(i, i);
+            d += q;
+        }
+        self.p = p;
+        // The clone is static: its cross-covariance follows the current state, P_cx ← P_cx Φᵀ.
+        if let Some(cl) = &mut self.clone {
+            let old = cl.p_cx;
+            for (r, blocks) in &rows {
+                let mut acc = SMatrix::<f64, 3, 3>::zeros();
+                for (c, b) in blocks {
+                    acc += old.fixed_columns::<3>(*c) * b.transpose();
+                }
+                let mut dst = cl.p_cx.fixed_columns_mut::<3>(*r);
+                dst += acc;
+            }
+        }
+    }
+
+    /// Clone the current position (and its covariance) for a later displacement update.
+    /// Replaces any earlier clone.
+    pub fn clone_position(&mut self) {
+        self.clone = Some(PositionClone {
+            t: self.ins.state.t,
+            pos: self.ins.state.pos,
+            p_cc: self.p.fixed_view::<3, 3>(IP, IP).into_owned(),
+            p_cx: self.p.fixed_rows::<3>(IP).into_owned(),
+        });
+    }
+
+    /// Time and position of the current clone.
+    pub fn clone_epoch(&self) -> Option<(f64, Geodetic)> {
+        self.clone.as_ref().map(|c| (c.t, c.pos))
+    }
+
+    pub fn drop_clone(&mut self) {
+        self.clone = None;
+    }
+
+    /// Residual of a position measurement z (geodetic) against the current estimate, as NED metres.
+    pub fn position_residual(&self, z: &Geodetic) -> Vec3 {
+        earth::local_delta_ned(z, &self.ins.state.pos)
+    }
+
+    /// Displacement current − clone predicted by the filter, NED metres (None without a clone).
+    pub fn predicted_displacement(&self) -> Option<Vec3> {
+        self.clone
+            .as_ref()
+            .map(|c| earth::local_delta_ned(&self.ins.state.pos, &c.pos))
+    }
+
+    /// The paper's position update: H = [I 0 0 0 0].
+    pub fn update_position(
+        &mut self,
+        z: &Geodetic,
+        r: &Matrix3<f64>,
+        gate: Option<f64>,
+    ) -> UpdateOutcome {
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(0, IP)
+            .copy_from(&Matrix3::identity());
+        self.update(&Measurement {
+            residual: self.position_residual(z),
+            h,
+            h_clone: None,
+            r: *r,
+            gate,
+        })
+    }
+
+    /// Displacement update: z = p(now) − p(clone) in NED metres, H = [I 0 0 0 0 | −I].
+    pub fn update_displacement(
+        &mut self,
+        z: &Vec3,
+        r: &Matrix3<f64>,
+        gate: Option<f64>,
+    ) -> UpdateOutcome {
+        let Some(pred) = self.predicted_displacement() else {
+            return UpdateOutcome::Invalid;
+        };
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(0, IP)
+            .copy_from(&Matrix3::identity());
+        let m = Measurement {
+            residual: z - pred,
+            h,
+            h_clone: Some(-Matrix3::identity()),
+            r: *r,
+            gate,
+        };
+        self.update(&m)
+    }
+
+    /// Generic update (the paper's eqs. for K, δx⁺ and P⁺, in Joseph form), closed-loop correction
+    /// of the INS and reset of the error state.
+    pub fn update<const M: usize>(&mut self, m: &Measurement<M>) -> UpdateOutcome {
+        if m.h_clone.is_some() && self.clone.is_none() {
+            return UpdateOutcome::Invalid;
+        }
+        if !(m.residual.iter().all(|x| x.is_finite()) && m.r.iter().all(|x| x.is_finite())) {
+            self.stats.rejected_updates += 1;
+            return UpdateOutcome::Invalid;
+        }
+        // Augmented covariance [P  P_xcᵀ; P_cx P_cc] (zero clone block when there is no clone).
+        let mut pa = CovAug::zeros();
+        pa.fixed_view_mut::<N, N>(0, 0).copy_from(&self.p);
+        if let Some(cl) = &self.clone {
+            pa.fixed_view_mut::<3, 3>(N, N).copy_from(&cl.p_cc);
+            pa.fixed_view_mut::<3, N>(N, 0).copy_from(&cl.p_cx);
+            pa.fixed_view_mut::<N, 3>(0, N)
+                .copy_from(&cl.p_cx.transpose());
+        }
+        let mut ha = SMatrix::<f64, M, NA>::zeros();
+        ha.fixed_view_mut::<M, N>(0, 0).copy_from(&m.h);
+        if let Some(hc) = &m.h_clone {
+            ha.fixed_view_mut::<M, 3>(0, N).copy_from(hc);
+        }
+        let pht = pa * ha.transpose();
+        let s = ha * pht + m.r;
+        let Some(s_inv) = s.try_inverse() else {
+            self.stats.rejected_updates += 1;
+            return UpdateOutcome::Invalid;
+        };
+        let nis = (m.residual.transpose() * s_inv * m.residual)[(0, 0)];
+        if !nis.is_finite() {
+            self.stats.rejected_updates += 1;
+            return UpdateOutcome::Invalid;
+        }
+        if m.gate.is_some_and(|g| nis > g) {
+            self.stats.rejected_updates += 1;
+            return UpdateOutcome::Rejected { nis };
+        }
+        let k = pht * s_inv;
+        let dx = k * m.residual;
+        let ikh = CovAug::identity() - k * ha;
+        let mut pa = ikh * pa * ikh.transpose() + k * m.r * k.transpose();
+        pa = (pa + pa.transpose()) * 0.5;
+
+        self.p = pa.fixed_view::<N, N>(0, 0).into_owned();
+        if let Some(cl) = &mut self.clone {
+            cl.p_cc = pa.fixed_view::<3, 3>(N, N).into_owned();
+            cl.p_cx = pa.fixed_view::<3, N>(N, 0).into_owned();
+            let dpc = Vec3::new(dx[N], dx[N + 1], dx[N + 2]);
+            cl.pos = earth::displace(&cl.pos, &dpc);
+        }
+        self.correct(&SVector::<f64, N>::from_fn(|i, _| dx[i]));
+        self.stats.updates += 1;
+        UpdateOutcome::Accepted { nis }
+    }
+
+    /// Closed-loop correction: fold δx into the INS, after which δx is zero again.
+    fn correct(&mut self, dx: &SVector<f64, N>) {
+        let st = &mut self.ins.state;
+        let dp = dx.fixed_rows::<3>(IP).into_owned();
+        st.pos = earth::displace(&st.pos, &dp);
+        st.v_n += dx.fixed_rows::<3>(IV);
+        // C(true) = (I + [ε×]) C(est) ≈ Exp(ε) C(est).
+        st.q = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned()) * st.q;
+        st.b_a += dx.fixed_rows::<3>(IBA);
+        st.b_g += dx.fixed_rows::<3>(IBG);
+    }
+
+    /// Reset the horizontal position and its uncertainty (a deliberate re-anchoring).
+    pub fn reset_position(&mut self, pos: Geodetic, sigma: &Vec3) {
+        self.ins.state.pos = pos;
+        for i in 0..N {
+            for j in 0..3 {
+                self.p[(IP + j, i)] = 0.0;
+                self.p[(i, IP + j)] = 0.0;
+            }
+        }
+        for j in 0..3 {
+            self.p[(IP + j, IP + j)] = sigma[j] * sigma[j];
+        }
+        self.clone = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::Euler;
+
+    fn noise() -> ProcessNoise {
+        ProcessNoise {
+            accel: Vec3::repeat(0.01),
+            gyro: Vec3::repeat(1e-3),
+            accel_bias: Vec3::repeat(1e-4),
+            gyro_bias: Vec3::repeat(1e-5),
+        }
+    }
+
+    fn sigma() -> InitialSigma {
+        InitialSigma {
+            pos: Vec3::repeat(1.0),
+            vel: Vec3::repeat(0.1),
+            att: Vec3::repeat(0.01),
+            accel_bias: Vec3::repeat(0.1),
+            gyro_bias: Vec3::repeat(0.01),
+        }
+    }
+
+    fn moving_state() -> NavState {
+        NavState {
+            t: 0.0,
+            pos: Geodetic::from_degrees(32.77, 35.02, 100.0),
+            v_n: Vec3::new(5.0, -3.0, 0.5),
+            q: Euler {
+                roll: 0.1,
+                pitch: -0.2,
+                yaw: 1.0,
+            }
+            .to_quat(),
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        }
+    }
+
+    #[test]
+    fn sparse_propagation_equals_dense_phi_p_phit() {
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        // A full, correlated P so that every block matters.
+        let l = SMatrix::<f64, N, N>::from_fn(|i, j| {
+            ((i * 7 + j * 3) % 11) as f64 * 0.01 + if i == j { 1.0 } else { 0.0 }
+        });
+        ekf.p = l * l.transpose();
+        let p0 = ekf.p;
+        let info = StepInfo {
+            dt: 1.0 / 120.0,
+            f_n: Vec3::new(0.3, -0.2, -9.7),
+        };
+        ekf.predict_covariance(&info);
+        let phi = Cov::identity() + Ekf::system_matrix(&ekf.ins.state, &info.f_n) * info.dt;
+        let [qa, qg, qba, qbg] = Ekf::process_noise(&ekf.ins.state.q, &ekf.noise, info.dt);
+        let mut q = Cov::zeros();
+        for (i, b) in [(IV, qa), (IE, qg), (IBA, qba), (IBG, qbg)] {
+            q.fixed_view_mut::<3, 3>(i, i).copy_from(&b);
+        }
+        let dense = phi * p0 * phi.transpose() + q;
+        assert!(
+            (dense - ekf.p).abs().max() < 1e-12,
+            "{}",
+            (dense - ekf.p).abs().max()
+        );
+    }
+
+    #[test]
+    fn system_matrix_matches_numerical_linearisation_of_the_ins() {
+        // Perturb the true state by δx, mechanise one short step from both, and compare the
+        // difference of the results with Φ δx (first order). This checks every F block's sign.
+        let dt = 1e-3;
+        let st = moving_state();
+        let f_b = Vec3::new(0.5, 0.2, -9.5);
+        let w_b = Vec3::new(0.1, -0.3, 0.2);
+        let step = |s: NavState, f: Vec3, w: Vec3| {
+            let mut ins = Strapdown::new(s);
+            ins.step(&ImuSample {
+                t: 0.0,
+                f_b: f,
+                w_b: w,
+            });
+            let info = ins
+                .step(&ImuSample {
+                    t: dt,
+                    f_b: f,
+                    w_b: w,
+                })
+                .unwrap();
+            (ins.state, info)
+        };
+        let (est1, info) = step(st, f_b, w_b);
+        let phi = Cov::identity() + Ekf::system_matrix(&st, &info.f_n) * dt;
+        for k in 0..N {
+            let mut dx = SVector::<f64, N>::zeros();
+            dx[k] = match k / 3 {
+                0 => 1.0,
+                1 => 0.1,
+                2 => 1e-3,
+                3 => 1e-2,
+                _ => 1e-3,
+            };
+            // "Truth" = estimate + δ; the sensors read truth + bias, so a bias error δb means the
+            // truth has bias b + δb, i.e. a truth IMU with bias b̂+δb produces the same readings.
+            let mut tr = st;
+            tr.pos = earth::displace(&st.pos, &dx.fixed_rows::<3>(IP).into_owned());
+            tr.v_n += dx.fixed_rows::<3>(IV);
+            tr.q = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned()) * st.q;
+            let f_true = f_b - dx.fixed_rows::<3>(IBA);
+            let w_true = w_b - dx.fixed_rows::<3>(IBG);
+            let (tr1, _) = step(tr, f_true, w_true);
+            let mut got = SVector::<f64, N>::zeros();
+            got.fixed_rows_mut::<3>(IP)
+                .copy_from(&earth::local_delta_ned(&tr1.pos, &est1.pos));
+            got.fixed_rows_mut::<3>(IV).copy_from(&(tr1.v_n - est1.v_n));
+            got.fixed_rows_mut::<3>(IE)
+                .copy_from(&(tr1.q * est1.q.inverse()).scaled_axis());
+            got.fixed_rows_mut::<3>(IBA)
+                .copy_from(&dx.fixed_rows::<3>(IBA));
+            got.fixed_rows_mut::<3>(IBG)
+                .copy_from(&dx.fixed_rows::<3>(IBG));
+            let want = phi * dx;
+            let scale = dx.norm();
+            let err = (got - want).norm() / scale;
+            // First-order Φ over 1 ms: the mismatch must be O(dt²) relative to the perturbation.
+            assert!(err < 2e-5, "state {k}: got {got:.3e} want {want:.3e}");
+        }
+    }
+
+    #[test]
+    fn position_update_pulls_towards_fix_and_shrinks_covariance() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let z = earth::displace(&st.pos, &Vec3::new(2.0, 0.0, 0.0));
+        let before = ekf.p[(0, 0)];
+        let r = Matrix3::identity();
+        let out = ekf.update_position(&z, &r, None);
+        assert!(matches!(out, UpdateOutcome::Accepted { .. }));
+        // σ² = 1 prior, 1 measurement: posterior moves half-way with half the variance.
+        let moved = earth::local_delta_ned(&ekf.state().pos, &st.pos);
+        assert!((moved.x - 1.0).abs() < 1e-6, "{moved}");
+        assert!((ekf.p[(0, 0)] - before / 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn gate_rejects_a_jump_and_counts_it() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let z = earth::displace(&st.pos, &Vec3::new(50.0, 0.0, 0.0));
+        let out = ekf.update_position(&z, &Matrix3::identity(), Some(16.27));
+        assert!(matches!(out, UpdateOutcome::Rejected { nis } if nis > 1000.0));
+        assert_eq!(ekf.stats().rejected_updates, 1);
+        assert_eq!(ekf.state().pos, st.pos);
+    }
+
+    #[test]
+    fn nan_measurement_is_invalid_not_fused() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let mut z = st.pos;
+        z.lat = f64::NAN;
+        assert_eq!(
+            ekf.update_position(&z, &Matrix3::identity(), None),
+            UpdateOutcome::Invalid
+        );
+        assert!(ekf.p.iter().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn displacement_update_needs_a_clone_and_uses_it() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        assert_eq!(
+            ekf.update_displacement(&Vec3::zeros(), &Matrix3::identity(), None),
+            UpdateOutcome::Invalid
+        );
+        ekf.clone_position();
+        // Right after cloning the displacement is known exactly (clone and state fully
+        // correlated): a zero-displacement measurement changes nothing and keeps P.
+        let p0 = ekf.p;
+        let out = ekf.update_displacement(&Vec3::zeros(), &(Matrix3::identity() * 0.01), None);
+        assert!(matches!(out, UpdateOutcome::Accepted { nis } if nis.abs() < 1e-12));
+        assert!((ekf.p - p0).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn bad_imu_samples_are_refused_and_counted() {
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        let good = ImuSample {
+            t: 0.0,
+            f_b: Vec3::new(0.0, 0.0, -9.8),
+            w_b: Vec3::zeros(),
+        };
+        ekf.propagate(&good).unwrap();
+        assert!(ekf
+            .propagate(&ImuSample {
+                t: 0.01,
+                f_b: Vec3::new(f64::NAN, 0.0, 0.0),
+                ..good
+            })
+            .is_err());
+        assert!(ekf.propagate(&ImuSample { t: 0.0, ..good }).is_err());
+        assert!(ekf
+            .propagate(&ImuSample {
+                t: 0.02,
+                w_b: Vec3::new(1e6, 0.0, 0.0),
+                ..good
+            })
+            .is_err());
+        assert_eq!(ekf.stats().rejected_samples, 3);
+        ekf.propagate(&ImuSample { t: 0.5, ..good }).unwrap();
+        assert_eq!(ekf.stats().imu_gaps, 1);
+        assert!(ekf.state().v_n.iter().all(|x| x.is_finite()));
+    }
+}
