@@ -19,6 +19,7 @@ initial:
   heading_deg: 5.0
 gnss:
   gate_chi2: 16.27     # 3-dof chi-square, 99.9 %; 0 disables the gate
+  reset_after_s: 3.0   # re-anchor on the fixes after they were rejected this long
   simulation:          # PROTOCOL.md's receiver model, used by `mqnav eval`
     rate_hz: 1.0
     sigma_h_m: 3.0

@@ -134,6 +134,8 @@ pub struct EstimatorConfig {
 pub struct GnssFusion {
     /// χ² gate on the 3-D position innovation (3 dof; 16.27 = 99.9 %). 0 disables the gate.
     pub gate_chi2: f64,
+    /// Re-anchor the position on the fixes after they have been rejected for this long, s.
+    pub reset_after_s: f64,
     /// The simulated receiver used by `eval` (PROTOCOL.md's model by default).
     pub simulation: GnssModel,
 }
@@ -142,6 +144,7 @@ impl Default for GnssFusion {
     fn default() -> Self {
         Self {
             gate_chi2: 16.27,
+            reset_after_s: 3.0,
             simulation: GnssModel::default(),
         }
     }
@@ -163,6 +166,10 @@ impl EstimatorConfig {
         (self.gnss.gate_chi2 > 0.0).then_some(self.gnss.gate_chi2)
     }
 
+    pub fn gnss_aiding(&self) -> crate::gnss::GnssAiding {
+        crate::gnss::GnssAiding::new(self.gate(), self.gnss.reset_after_s)
+    }
+
     /// Check values serde cannot (ranges); every problem is listed with its key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let mut errs = Vec::new();
@@ -179,6 +186,12 @@ impl EstimatorConfig {
             }
         }
         let g = &self.gnss;
+        if !(g.reset_after_s.is_finite() && g.reset_after_s > 0.0) {
+            errs.push(format!(
+                "gnss.reset_after_s must be a positive number (got {})",
+                g.reset_after_s
+            ));
+        }
         if !(g.gate_chi2.is_finite() && g.gate_chi2 >= 0.0) {
             errs.push(format!("gnss.gate_chi2 must be ≥ 0 (got {})", g.gate_chi2));
         }

@@ -79,6 +79,11 @@ pub struct FilterStats {
     pub longest_imu_dt: f64,
     pub updates: u64,
     pub rejected_updates: u64,
+    /// Sum of the normalised innovation squared of the accepted updates (mean NIS ≈ the
+    /// measurement dimension when the filter is consistent).
+    pub nis_sum: f64,
+    /// Deliberate resets of the position (re-anchoring).
+    pub position_resets: u64,
 }
 
 /// A linearised measurement: residual y = z − h(x̂) ≈ H δx + noise, noise ~ N(0, R).
@@ -483,6 +488,7 @@ impl Ekf {
         }
         self.correct(&SVector::<f64, N>::from_fn(|i, _| dx[i]));
         self.stats.updates += 1;
+        self.stats.nis_sum += nis;
         UpdateOutcome::Accepted { nis }
     }
 
@@ -498,19 +504,27 @@ impl Ekf {
         st.b_g += dx.fixed_rows::<3>(IBG);
     }
 
-    /// Reset the horizontal position and its uncertainty (a deliberate re-anchoring).
-    pub fn reset_position(&mut self, pos: Geodetic, sigma: &Vec3) {
+    /// Reset the position to `pos` with uncertainty `sigma` (a deliberate re-anchoring), and widen
+    /// the velocity uncertainty to at least `vel_sigma`: after a reset the velocity that led the
+    /// filter astray cannot be trusted either. Correlations of both blocks are dropped, and so is
+    /// the clone.
+    pub fn reset_position(&mut self, pos: Geodetic, sigma: &Vec3, vel_sigma: f64) {
         self.ins.state.pos = pos;
         for i in 0..N {
-            for j in 0..3 {
-                self.p[(IP + j, i)] = 0.0;
-                self.p[(i, IP + j)] = 0.0;
+            for j in 0..6 {
+                if i != IP + j {
+                    self.p[(IP + j, i)] = 0.0;
+                    self.p[(i, IP + j)] = 0.0;
+                }
             }
         }
         for j in 0..3 {
             self.p[(IP + j, IP + j)] = sigma[j] * sigma[j];
+            let v = &mut self.p[(IV + j, IV + j)];
+            *v = v.max(vel_sigma * vel_sigma);
         }
         self.clone = None;
+        self.stats.position_resets += 1;
     }
 }
 

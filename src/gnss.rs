@@ -14,6 +14,8 @@
 //! * per epoch, in order of time, the N, E, D noise are the next three normals of the stream.
 
 use crate::dataset::FlightPath;
+use crate::earth::Origin;
+use crate::ekf::{Ekf, UpdateOutcome};
 use crate::frames::{RefSample, Vec3};
 use nalgebra::Matrix3;
 
@@ -36,6 +38,68 @@ impl GnssFix {
             self.h_acc.powi(2),
             self.v_acc.powi(2),
         ))
+    }
+}
+
+/// What the GNSS aiding did with one fix.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GnssOutcome {
+    Fused {
+        nis: f64,
+    },
+    Rejected {
+        nis: f64,
+    },
+    /// Fixes were rejected for longer than the reset time: the filter, not the receiver, is taken
+    /// to be wrong, and its position is re-anchored on the fix.
+    Reset,
+    Invalid,
+}
+
+/// GNSS position aiding of the filter (one control per aiding source, as in PX4's EKF2):
+/// gated fusion, and a reset when consistent fixes are rejected for too long.
+#[derive(Debug, Clone)]
+pub struct GnssAiding {
+    gate: Option<f64>,
+    reset_after_s: f64,
+    /// Time of the first fix of the current run of rejections.
+    rejecting_since: Option<f64>,
+}
+
+impl GnssAiding {
+    /// `gate`: χ² threshold (None: no gate). `reset_after_s`: how long rejections may last before
+    /// the filter is re-anchored on the fixes.
+    pub fn new(gate: Option<f64>, reset_after_s: f64) -> Self {
+        Self {
+            gate,
+            reset_after_s,
+            rejecting_since: None,
+        }
+    }
+
+    /// Fuse one fix (the filter must have been propagated to the fix time).
+    pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, fix: &GnssFix) -> GnssOutcome {
+        let z = origin.to_geodetic(&fix.p_n);
+        match ekf.update_position(&z, &fix.covariance(), self.gate) {
+            UpdateOutcome::Accepted { nis } => {
+                self.rejecting_since = None;
+                GnssOutcome::Fused { nis }
+            }
+            UpdateOutcome::Rejected { nis } => {
+                let since = *self.rejecting_since.get_or_insert(fix.t);
+                if fix.t - since >= self.reset_after_s {
+                    // Re-anchor on the fix with its own accuracy; the velocity is widened to what
+                    // a position error growing over the rejection time implies.
+                    let dv = ekf.position_residual(&z).norm() / self.reset_after_s.max(1.0);
+                    ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
+                    self.rejecting_since = None;
+                    GnssOutcome::Reset
+                } else {
+                    GnssOutcome::Rejected { nis }
+                }
+            }
+            UpdateOutcome::Invalid => GnssOutcome::Invalid,
+        }
     }
 }
 

@@ -360,7 +360,8 @@ mod tests {
 
     #[test]
     fn attitude_lag_is_recovered() {
-        for &lag in &[0.37, -0.61, 0.0, 1.234] {
+        // Off-grid lags: the parabola must refine below the 0.01-s search step.
+        for &lag in &[0.37, 0.3737, -0.6149, 0.0, 1.2345] {
             // Reference at 10 Hz, 30 s; IMU at 120 Hz (step 0.008333 s as the DOT's), late by lag,
             // with a scale, an offset and a little noise-like ripple.
             let ref_t: Vec<f64> = (0..300).map(|i| i as f64 * 0.1).collect();
@@ -376,7 +377,7 @@ mod tests {
                 .map(|&t| 0.97 * sig(t - lag, 1.0) - 1.0)
                 .collect();
             let (l, r2) = lag_from_attitude(&ref_t, &rr, &rp, &imu_t, &ir, &ip).unwrap();
-            assert!((l - lag).abs() < 0.01, "lag {lag}: found {l}");
+            assert!((l - lag).abs() < 0.003, "lag {lag}: found {l}");
             assert!(r2 > 0.99, "{r2}");
         }
     }

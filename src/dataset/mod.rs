@@ -8,6 +8,9 @@
 //! IMU time − L). Loaders estimate L per path and return IMU samples already on the reference
 //! clock, resampled onto a uniform 120-Hz grid.
 
+// `!(x > 0.0)` is used on purpose throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::frames::{ImuSample, RefSample};
 use std::path::{Path, PathBuf};
 
@@ -15,6 +18,9 @@ mod align;
 mod quadrotor;
 mod rccar;
 mod resample;
+
+#[cfg(test)]
+mod fixtures;
 
 pub use align::{lag_from_attitude, lag_from_course_rate, LAG_MAX_S, LAG_STEP_S};
 pub use resample::{MAX_GAP_S, TIME_WRAP_S};
@@ -262,6 +268,15 @@ pub(crate) fn median(xs: impl IntoIterator<Item = f64>) -> Option<f64> {
 pub(crate) const MAX_ACC_MPS2: f64 = 16.0 * 9.80665;
 /// Largest plausible angular rate per axis, deg/s (the DOT's range).
 pub(crate) const MAX_GYR_DPS: f64 = 2000.0;
+
+/// One IMU after reading, cleaning and its own lag estimate: (id, file, rows, report, (lag, score)).
+pub(crate) type ImuStage<const N: usize> = (
+    u32,
+    PathBuf,
+    resample::Cleaned<N>,
+    LoadReport,
+    Option<(f64, f64)>,
+);
 
 pub(crate) fn io_err(file: &Path, e: std::io::Error) -> DatasetError {
     DatasetError::Io {

@@ -9,7 +9,8 @@ use super::align::lag_from_attitude;
 use super::resample::{check_gaps, clean, resample, unwrap_in_place, Cleaned};
 use super::{
     io_err, median, natural_key, select, strip_invisible, Candidate, DatasetError, FlightPath,
-    ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2, MAX_GYR_DPS,
+    ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2,
+    MAX_GYR_DPS,
 };
 use crate::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
 use rayon::prelude::*;
@@ -59,7 +60,7 @@ fn read_dir_sorted(dir: &Path) -> Result<Vec<(String, PathBuf, bool)>, DatasetEr
         let name = strip_invisible(&ent.file_name().to_string_lossy());
         out.push((name, p.clone(), p.is_dir()));
     }
-    out.sort_by(|a, b| natural_key(&a.0).cmp(&natural_key(&b.0)));
+    out.sort_by_key(|a| natural_key(&a.0));
     Ok(out)
 }
 
@@ -430,7 +431,7 @@ fn load_path(pe: &PathEntry, sel: &Selection) -> Result<Option<FlightPath>, Data
         return Ok(None);
     }
     let gt = read_gt(&pe.dir)?;
-    let stage1: Vec<(u32, PathBuf, Cleaned<NCH>, LoadReport, Option<(f64, f64)>)> = files
+    let stage1: Vec<ImuStage<NCH>> = files
         .par_iter()
         .map(|(k, f)| {
             let (c, rep) = read_imu(f)?;

@@ -10,10 +10,11 @@
 //! files duplicate `syncdata/imu` data and are ignored.
 
 use super::align::lag_from_course_rate;
-use super::resample::{check_gaps, clean, resample, Cleaned};
+use super::resample::{check_gaps, clean, resample};
 use super::{
     io_err, median, natural_key, select, strip_invisible, Candidate, DatasetError, FlightPath,
-    ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2, MAX_GYR_DPS,
+    ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2,
+    MAX_GYR_DPS,
 };
 use crate::frames::{ImuSample, RefSample, Vec3};
 use rayon::prelude::*;
@@ -166,7 +167,7 @@ fn list_missions(dir: &Path) -> Result<Vec<Mission>, DatasetError> {
             tracing::debug!(mission = %m, "RTK without IMU data: not loaded");
         }
     }
-    out.sort_by(|a, b| natural_key(&a.cand.bare).cmp(&natural_key(&b.cand.bare)));
+    out.sort_by_key(|a| natural_key(&a.cand.bare));
     Ok(out)
 }
 
@@ -243,7 +244,7 @@ fn load_mission(m: &Mission, sel: &Selection) -> Result<Option<FlightPath>, Data
     let ref_n: Vec<f64> = ned.iter().map(|r| r[0]).collect();
     let ref_e: Vec<f64> = ned.iter().map(|r| r[1]).collect();
 
-    let stage1: Vec<(u32, PathBuf, Cleaned<6>, LoadReport, Option<(f64, f64)>)> = files
+    let stage1: Vec<ImuStage<6>> = files
         .par_iter()
         .map(|(k, f)| {
             let rows = read_npy_2d(f, 6)?;

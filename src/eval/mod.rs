@@ -165,7 +165,7 @@ pub fn run(
     } else {
         Vec::new()
     };
-    let gate = cfg.gate();
+    let mut aiding = cfg.gnss_aiding();
     let mut next_fix = 0;
     let refs = &path.reference;
     let mut next_ref = refs.partition_point(|s| s.t < init.t - 1e-6);
@@ -179,8 +179,7 @@ pub fn run(
         // Bad samples are refused and counted by the filter; the run goes on.
         let _ = ekf.propagate(s);
         while next_fix < fixes.len() && fixes[next_fix].t <= s.t + 1e-9 {
-            let fx = &fixes[next_fix];
-            ekf.update_position(&origin.to_geodetic(&fx.p_n), &fx.covariance(), gate);
+            aiding.update(&mut ekf, &origin, &fixes[next_fix]);
             next_fix += 1;
         }
         let p = origin.to_ned(&ekf.state().pos);

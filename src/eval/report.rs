@@ -79,6 +79,10 @@ pub struct DatasetEntry {
     pub paths: Vec<PathEntry>,
     pub gnss_updates: u64,
     pub rejected_updates: u64,
+    /// Position re-anchorings after persistent rejections.
+    pub position_resets: u64,
+    /// Mean normalised innovation squared of the fused updates (3 for a consistent filter).
+    pub mean_nis: f64,
     pub rejected_imu_samples: u64,
 }
 
@@ -213,7 +217,7 @@ impl Aggregator<'_> {
                 })
             })
             .collect();
-        let (mut upd, mut rej, mut bad) = (0, 0, 0);
+        let (mut upd, mut rej, mut bad, mut resets, mut nis) = (0, 0, 0, 0, 0.0);
         for r in self
             .runs
             .iter()
@@ -222,6 +226,8 @@ impl Aggregator<'_> {
             upd += r.filter.updates;
             rej += r.filter.rejected_updates;
             bad += r.filter.rejected_samples;
+            resets += r.filter.position_resets;
+            nis += r.filter.nis_sum;
         }
         Some(DatasetEntry {
             dataset: ds.to_string(),
@@ -237,6 +243,8 @@ impl Aggregator<'_> {
             paths,
             gnss_updates: upd,
             rejected_updates: rej,
+            position_resets: resets,
+            mean_nis: if upd > 0 { nis / upd as f64 } else { 0.0 },
             rejected_imu_samples: bad,
         })
     }
@@ -343,8 +351,8 @@ pub fn render_text(r: &Report) -> String {
             if d.gnss_updates + d.rejected_updates > 0 {
                 let _ = writeln!(
                     s,
-                    "GNSS updates {} fused, {} rejected by the gate",
-                    d.gnss_updates, d.rejected_updates
+                    "GNSS updates {} fused (mean NIS {:.2}, consistent: 3), {} rejected by the gate, {} position resets",
+                    d.gnss_updates, d.mean_nis, d.rejected_updates, d.position_resets
                 );
             }
             if d.rejected_imu_samples > 0 {
