@@ -1,1 +1,66 @@
-fn main() {}
+//! Estimator cost per IMU sample (mechanization + covariance prediction) and per GNSS update.
+//! Run: `cargo bench --bench estimator`. Targets (issue 2): ≤ 5 µs per IMU sample, single thread.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use mqnav::earth::{Geodetic, Origin};
+use mqnav::ekf::{Ekf, InitialSigma};
+use mqnav::frames::{Euler, ImuSample, Vec3};
+use mqnav::ins::NavState;
+use std::hint::black_box;
+
+fn filter() -> Ekf {
+    let st = NavState {
+        t: 0.0,
+        pos: Geodetic::from_degrees(32.77, 35.02, 20.0),
+        v_n: Vec3::new(3.0, -2.0, 0.1),
+        q: Euler {
+            roll: 0.1,
+            pitch: -0.15,
+            yaw: 2.0,
+        }
+        .to_quat(),
+        b_a: Vec3::zeros(),
+        b_g: Vec3::zeros(),
+    };
+    let sig = InitialSigma {
+        pos: Vec3::repeat(1.0),
+        vel: Vec3::repeat(0.3),
+        att: Vec3::repeat(0.05),
+        accel_bias: Vec3::repeat(0.5),
+        gyro_bias: Vec3::repeat(0.02),
+    };
+    let noise = mqnav::config::ImuSpec::default().process_noise();
+    Ekf::new(st, &sig, noise)
+}
+
+fn bench(c: &mut Criterion) {
+    c.bench_function(
+        "propagate (mechanization + predict), one 120-Hz sample",
+        |b| {
+            let mut ekf = filter();
+            let mut k = 0u64;
+            b.iter(|| {
+                k += 1;
+                let t = k as f64 / 120.0;
+                let s = ImuSample {
+                    t,
+                    f_b: Vec3::new(0.3 * (t).sin(), -0.2, -9.8),
+                    w_b: Vec3::new(0.1 * (2.0 * t).sin(), 0.05, 0.2 * (0.5 * t).cos()),
+                };
+                black_box(ekf.propagate(black_box(&s))).ok();
+            })
+        },
+    );
+    c.bench_function("GNSS position update (3-D, Joseph form, gated)", |b| {
+        let mut ekf = filter();
+        let o = Origin::protocol_default();
+        let r = nalgebra::Matrix3::from_diagonal(&Vec3::new(9.0, 9.0, 25.0));
+        b.iter(|| {
+            let z = o.to_geodetic(&Vec3::new(1.0, -1.0, 0.5));
+            black_box(ekf.update_position(black_box(&z), &r, Some(16.27)));
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

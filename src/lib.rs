@@ -13,3 +13,4 @@ pub mod eval;
 pub mod frames;
 pub mod gnss;
 pub mod ins;
+pub mod mqn;

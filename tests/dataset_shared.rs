@@ -241,6 +241,7 @@ fn quadrotor_physical_sanity() {
     let Some(q) = quad() else { return };
     let mut horiz_fz = [(0.0, 0usize); 5];
     let mut all_fz = [(0.0, 0usize); 5];
+    let (mut worst_sd, mut min_slope, mut max_slope) = (0.0f64, f64::MAX, f64::MIN);
     for p in q {
         for i in &p.imus {
             let s = &i.samples;
@@ -295,8 +296,35 @@ fn quadrotor_physical_sanity() {
                 i.id,
                 sd.to_degrees()
             );
+            worst_sd = worst_sd.max(sd.to_degrees());
+            // Heading changes over 1 s: ahrs_yaw follows the reference with a positive slope
+            // (0.55–1.08 on this data: on some Horizontal paths the DJI compass heading swings
+            // only ~0.6× as far as the DOT yaw); a sign error would make it negative.
+            let (mut sxy, mut sxx) = (0.0, 0.0);
+            for w in p.reference.windows(11) {
+                let k0 = ((w[0].t - s[0].t) * 120.0).round();
+                let k1 = ((w[10].t - s[0].t) * 120.0).round();
+                if k0 >= 0.0 && (k1 as usize) < s.len() {
+                    let dr = wrap_pi(w[10].att.unwrap().yaw - w[0].att.unwrap().yaw);
+                    let di = yaw[k1 as usize] - yaw[k0 as usize];
+                    sxy += dr * di;
+                    sxx += di * di;
+                }
+            }
+            let slope = sxy / sxx;
+            min_slope = min_slope.min(slope);
+            max_slope = max_slope.max(slope);
+            assert!(
+                (0.4..1.3).contains(&slope),
+                "{} IMU_{}: heading-change slope {slope}",
+                p.name,
+                i.id
+            );
         }
     }
+    println!(
+        "heading offset sd ≤ {worst_sd:.2}°, heading-change slope {min_slope:.3}…{max_slope:.3}"
+    );
     for (k, (sum, n)) in all_fz.iter().enumerate().skip(1) {
         let m = sum / *n as f64;
         assert!(

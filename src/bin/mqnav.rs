@@ -32,6 +32,30 @@ enum Cmd {
     ///
     /// Example: mqnav eval --data ../shared/data/ansfl-quadrotor --scenario S1 --json out/eval.json
     Eval(EvalArgs),
+    /// Export labelled 1-s IMU windows (PROTOCOL.md) for training the networks in Python.
+    ///
+    /// Writes, into --out: inputs.npy (float32 [N, 6, 120]: f_x f_y f_z [m/s²] w_x w_y w_z [rad/s],
+    /// FRD, on the reference clock), labels.npy (float64 [N, 5]: d, dh, dx_h, dy_h, dz_h in metres;
+    /// the last three in the heading frame at the window start) and windows.jsonl (one JSON object
+    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a).
+    Windows(WindowsArgs),
+}
+
+#[derive(clap::Args)]
+struct WindowsArgs {
+    /// Dataset folder(s) in a published layout.
+    #[arg(long, value_delimiter = ',', required = true)]
+    data: Vec<PathBuf>,
+    #[arg(long, value_delimiter = ',')]
+    paths: Vec<String>,
+    #[arg(long, value_delimiter = ',')]
+    imus: Vec<u32>,
+    /// Samples between window starts (PROTOCOL.md: 60 for training, 120 for test).
+    #[arg(long, default_value_t = mqnav::mqn::window::TRAIN_STRIDE)]
+    stride: usize,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -75,7 +99,92 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().cmd {
         Cmd::Eval(a) => run_eval(a),
+        Cmd::Windows(a) => run_windows(a),
     }
+}
+
+fn load_all(data: &[PathBuf], sel: &Selection) -> Result<Vec<FlightPath>> {
+    let mut paths: Vec<FlightPath> = Vec::new();
+    for d in data {
+        let loaded =
+            dataset::load_dir(d, sel).with_context(|| format!("loading {}", d.display()))?;
+        paths.extend(loaded);
+    }
+    if paths.is_empty() {
+        bail!("no paths selected");
+    }
+    Ok(paths)
+}
+
+/// Write a C-ordered .npy array.
+fn write_npy<T: npyz::AutoSerialize + Copy>(
+    file: &std::path::Path,
+    shape: &[u64],
+    data: &[T],
+) -> Result<()> {
+    use npyz::WriterBuilder;
+    let go = || -> std::io::Result<()> {
+        let f = std::io::BufWriter::new(std::fs::File::create(file)?);
+        let mut w = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(shape)
+            .writer(f)
+            .begin_nd()?;
+        w.extend(data.iter().copied())?;
+        w.finish()
+    };
+    go().with_context(|| format!("writing {} {shape:?}", file.display()))
+}
+
+fn run_windows(a: WindowsArgs) -> Result<()> {
+    use mqnav::mqn::window::{windows, WINDOW};
+    use std::io::Write as _;
+    if a.stride == 0 {
+        bail!("--stride must be at least 1");
+    }
+    let paths = load_all(
+        &a.data,
+        &Selection {
+            paths: a.paths.clone(),
+            imus: a.imus.clone(),
+        },
+    )?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mut inputs: Vec<f32> = Vec::new();
+    let mut labels: Vec<f64> = Vec::new();
+    let meta_file = a.out.join("windows.jsonl");
+    let mut meta = std::io::BufWriter::new(
+        std::fs::File::create(&meta_file)
+            .with_context(|| format!("creating {}", meta_file.display()))?,
+    );
+    let mut n = 0u64;
+    for p in &paths {
+        for (ii, imu) in p.imus.iter().enumerate() {
+            for w in windows(p, ii, a.stride) {
+                for ch in &w.input {
+                    inputs.extend_from_slice(ch);
+                }
+                labels.extend_from_slice(&[w.d, w.dh, w.disp_h.x, w.disp_h.y, w.disp_h.z]);
+                let row = serde_json::json!({
+                    "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
+                    "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
+                    "psi_a": w.psi_a,
+                });
+                writeln!(meta, "{row}")?;
+                n += 1;
+            }
+        }
+    }
+    meta.flush()?;
+    write_npy(&a.out.join("inputs.npy"), &[n, 6, WINDOW as u64], &inputs)?;
+    write_npy(&a.out.join("labels.npy"), &[n, 5], &labels)?;
+    println!(
+        "{n} windows (stride {}) from {} paths written to {}",
+        a.stride,
+        paths.len(),
+        a.out.display()
+    );
+    Ok(())
 }
 
 fn run_eval(a: EvalArgs) -> Result<()> {

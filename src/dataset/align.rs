@@ -30,6 +30,9 @@ const MIN_SPEED_MPS: f64 = 0.2;
 ///   −Euler_Y). The IMU is interpolated linearly.
 ///
 /// Returns `(L, R²)`, L in seconds refined below the search step, R² at the best search step.
+/// The fit uses the reference rows inside the IMU span for every candidate L (i.e. at least 3 s
+/// from either end); a recording too short to leave 20 such rows uses, for each L, the rows it
+/// can (at least 10).
 pub fn lag_from_attitude(
     ref_t: &[f64],
     ref_roll: &[f64],
@@ -57,7 +60,8 @@ pub fn lag_from_attitude(
                 sp.add(x[1], ref_pitch[i]);
             }
             let tot = sr.ss_tot() + sp.ss_tot();
-            if sr.n < MIN_ROWS as f64 || !(tot > 0.0) {
+            // A constant IMU angle has no slope to fit: no score rather than R² = 0 everywhere.
+            if sr.n < MIN_ROWS as f64 || !(tot > 0.0) || !(sr.cxx() > 0.0) || !(sp.cxx() > 0.0) {
                 return f64::NAN;
             }
             1.0 - (sr.ss_res() + sp.ss_res()) / tot
@@ -217,7 +221,13 @@ impl<const N: usize> Uniform<N> {
         if !(step > 0.0) {
             return None;
         }
-        let rate = 1.0 / step;
+        // Bound the grid (irregular input with a tiny median step): about one point per sample.
+        let span = t[n - 1] - t[0];
+        let rate = if span / step > 4.0 * n as f64 {
+            (n - 1) as f64 / span
+        } else {
+            1.0 / step
+        };
         let v: Vec<[f64; N]> = (0..n)
             .map(|i| {
                 let mut r = [0.0; N];

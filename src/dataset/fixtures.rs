@@ -740,3 +740,56 @@ fn rccar_segment_only_mission_and_straight_runs() {
         "{e}"
     );
 }
+
+#[test]
+fn constant_imu_attitude_gives_no_lag_and_path_lag_from_the_others() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut flat = imu_rows();
+    for r in flat.iter_mut() {
+        r[1] = "0.5".into();
+        r[2] = "-0.25".into();
+    }
+    write_path(
+        tmp.path(),
+        "Horizontal",
+        "path_1",
+        &[(1, imu_rows()), (2, flat.clone())],
+    );
+    let p = load_one(tmp.path());
+    assert!(p.imus[1].lag_s.is_nan() && p.imus[1].lag_score.is_nan());
+    assert!((p.lag_s - LAG).abs() < 0.01, "{}", p.lag_s);
+    // With no usable IMU at all the path still loads, with lag 0.
+    let tmp = tempfile::tempdir().unwrap();
+    write_path(tmp.path(), "Horizontal", "path_1", &[(2, flat)]);
+    let p = load_one(tmp.path());
+    assert_eq!(p.lag_s, 0.0);
+    assert!(p.imus[0].lag_s.is_nan());
+    assert!(p.imus[0].samples[0].t == 0.0);
+}
+
+#[test]
+fn odd_guide_text_does_not_panic() {
+    let m = quadrotor::parse_guide(
+        "İİİ path 3 - is from 9.99\n\u{200f}from\npath x - path from\n from \n",
+    );
+    assert_eq!(m.get(&3).map(String::as_str), Some("9.99"));
+    assert_eq!(m.len(), 1);
+}
+
+#[test]
+fn truncated_npy_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("t.npy");
+    let rows: Vec<Vec<f64>> = (0..50).map(|i| vec![i as f64; 6]).collect();
+    write_npy(&f, &rows, false);
+    let bytes = fs::read(&f).unwrap();
+    fs::write(&f, &bytes[..bytes.len() - 2000]).unwrap();
+    let e = rccar::read_npy_2d(&f, 6).unwrap_err().to_string();
+    assert!(
+        e.contains("t.npy") && e.contains("header says 50 rows"),
+        "{e}"
+    );
+    fs::write(&f, &bytes[..bytes.len() - 4]).unwrap();
+    let e = rccar::read_npy_2d(&f, 6).unwrap_err().to_string();
+    assert!(e.contains("t.npy") && e.contains("truncated"), "{e}");
+}

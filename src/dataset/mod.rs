@@ -7,6 +7,18 @@
 //! Time alignment: the IMU content is late against the reference by a lag L (reference time =
 //! IMU time − L). Loaders estimate L per path and return IMU samples already on the reference
 //! clock, resampled onto a uniform 120-Hz grid.
+//!
+//! * Quadrotor: L from the attitude ([`lag_from_attitude`]: GT roll/pitch vs the DOT's
+//!   Euler_X / −Euler_Y), per IMU; the path's L is the median of its IMUs' estimates.
+//! * RC car: L from the course rate ([`lag_from_course_rate`]: RTK course rate vs the 1-Hz
+//!   low-passed w_z), per IMU; the mission's L is the median.
+//! * Applying L: an IMU sample of IMU time t moves to reference time t − L, and the IMU is
+//!   linearly interpolated onto the grid points k/120 s that fall inside its shifted span. So
+//!   with L > 0 the first IMU samples precede the first reference sample (negative t), with
+//!   L < 0 the IMU ends early; users start at the first reference sample they need.
+//!
+//! Every loader is parallel (rayon) over paths and IMUs and prints nothing; repairs are also
+//! reported through `tracing::warn!`.
 
 // `!(x > 0.0)` is used on purpose throughout: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -73,15 +85,21 @@ pub struct ImuStream {
     pub id: u32,
     /// File it came from.
     pub file: PathBuf,
-    /// Samples on a uniform 120-Hz grid, FRD/SI, time on the **reference** clock (lag applied).
+    /// Samples on a uniform 120-Hz grid, FRD/SI, time on the **reference** clock (lag applied):
+    /// the grid points k/120 s inside the IMU's span shifted by the path's lag.
     pub samples: Vec<ImuSample>,
     /// The IMU's own yaw output per sample (radians, clockwise from north in NED convention, i.e.
     /// −Euler_Z for the DOT), *uncalibrated*: a constant offset to true heading remains
-    /// (DATA.md pitfall 10). None where the dataset has no orientation output.
+    /// (DATA.md pitfall 10). **Unwrapped** (continuous, not limited to ±π; wrap with
+    /// [`crate::frames::wrap_pi`] where needed), on the same grid as `samples`, lag applied.
+    /// None where the dataset has no orientation output (RC car).
     pub ahrs_yaw: Option<Vec<f64>>,
-    /// Lag estimated from this IMU alone, seconds (reference time = IMU time − lag).
+    /// Lag estimated from this IMU alone, seconds (reference time = IMU time − lag); NaN if it
+    /// could not be estimated (too short, constant signals).
     pub lag_s: f64,
-    /// Quality of the lag fit (R² of the attitude regression, or the correlation coefficient).
+    /// Quality of the lag fit: R² of the attitude regression (quadrotor), or the correlation of
+    /// w_z with the course rate (RC car; weak, ~0.06–0.16, on the straight runs b and c). NaN
+    /// with a NaN `lag_s`.
     pub lag_score: f64,
     pub report: LoadReport,
 }
@@ -95,13 +113,20 @@ pub struct FlightPath {
     /// Path name relative to the dataset root with invisible marks stripped, e.g.
     /// "Horizontal/path_1", "Vertical/path_21", "StraightLine/path_2", "h" (RC-car mission).
     pub name: String,
-    /// Recording session (for splits by session), e.g. "12.49", where known.
+    /// Recording session (for splits by session), where known: quadrotor from the set's guide
+    /// file, the clock time plus the experiment tag where the guide gives one ("12.49",
+    /// "13.05 second_exp"); None for StraightLine (no guide). RC car: the mission letter.
     pub session: Option<String>,
     pub trajectory: Trajectory,
     /// Reference samples, 10 Hz, NED metres about the first sample, reference clock.
+    /// Quadrotor: GT.csv's rows, `t` = its `time` column, position = North/East/Down, attitude
+    /// from roll/pitch/compass_heading (yaw wrapped to (−π, π]). RC car: `ned_<m>.npy`,
+    /// t = row/10 s, no attitude; for a mission loaded from a `morpi_train` segment (a), only the
+    /// rows that cover the IMU samples, time base of `ned_<m>` kept, positions re-zeroed.
     pub reference: Vec<RefSample>,
     pub imus: Vec<ImuStream>,
-    /// Lag applied to every IMU of this path, seconds (common to all IMUs, DATA.md pitfall 9).
+    /// Lag applied to every IMU of this path, seconds (common to all IMUs, DATA.md pitfall 9):
+    /// the median of the IMUs' own estimates (0 with a warning if none could be made).
     pub lag_s: f64,
 }
 
@@ -109,8 +134,12 @@ pub struct FlightPath {
 #[derive(Debug, Clone, Default)]
 pub struct Selection {
     /// Path names ("Horizontal/path_1"), bare names matched within any set ("path_1"), or whole
-    /// sets ("Horizontal", "StraightLine", "Vertical"); RC-car missions by letter ("h").
+    /// sets ("Horizontal", "StraightLine", "Vertical"); RC-car missions by letter ("h"). Case
+    /// and invisible marks are ignored. Every entry must match at least one path, else
+    /// [`DatasetError::NothingSelected`] lists the entries that matched nothing.
     pub paths: Vec<String>,
+    /// IMU numbers (the k of IMU_k). Paths with none of them are left out; if that leaves no
+    /// path, [`DatasetError::NothingSelected`].
     pub imus: Vec<u32>,
 }
 
@@ -264,6 +293,13 @@ pub(crate) fn median(xs: impl IntoIterator<Item = f64>) -> Option<f64> {
     })
 }
 
+/// The path lag from the IMUs' `(lag, score)` estimates: the median of those scoring at least
+/// `good`, or of all estimates if none does; None without any estimate.
+pub(crate) fn path_lag(est: &[Option<(f64, f64)>], good: f64) -> Option<f64> {
+    let strong = median(est.iter().flatten().filter(|e| e.1 >= good).map(|e| e.0));
+    strong.or_else(|| median(est.iter().flatten().map(|e| e.0)))
+}
+
 /// Largest plausible specific force per axis, m/s² (16 g, the DOT's range).
 pub(crate) const MAX_ACC_MPS2: f64 = 16.0 * 9.80665;
 /// Largest plausible angular rate per axis, deg/s (the DOT's range).
@@ -333,6 +369,18 @@ mod tests {
         assert_eq!(median([3.0, f64::NAN, 1.0, 2.0]), Some(2.0));
         assert_eq!(median([4.0, 1.0, 2.0, 3.0]), Some(2.5));
         assert_eq!(median([]), None);
+        let est = [
+            Some((0.4, 0.99)),
+            None,
+            Some((3.0, 0.1)),
+            Some((0.42, 0.98)),
+        ];
+        assert!((path_lag(&est, 0.9).unwrap() - 0.41).abs() < 1e-12);
+        assert_eq!(
+            path_lag(&[Some((0.2, 0.1)), Some((0.4, 0.2))], 0.9),
+            Some(0.30000000000000004)
+        );
+        assert_eq!(path_lag(&[None], 0.9), None);
         assert_eq!(strip_invisible("\u{200f}\u{200f}path_21"), "path_21");
     }
 }

@@ -8,7 +8,7 @@
 use super::align::lag_from_attitude;
 use super::resample::{check_gaps, clean, resample, unwrap_in_place, Cleaned};
 use super::{
-    io_err, median, natural_key, select, strip_invisible, Candidate, DatasetError, FlightPath,
+    io_err, natural_key, path_lag, select, strip_invisible, Candidate, DatasetError, FlightPath,
     ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2,
     MAX_GYR_DPS,
 };
@@ -43,6 +43,9 @@ const IMU_COLS: [&str; 10] = [
 /// Cleaned IMU channels: f_b (FRD, m/s²) 0..3, w_b (FRD, rad/s) 3..6, DOT roll (deg), DOT pitch
 /// in the aerospace sense (−Euler_Y, deg), DOT yaw clockwise (−Euler_Z, rad, unwrapped).
 const NCH: usize = 9;
+/// Attitude-fit R² under which the lag estimate is reported as weak (DATA.md: 0.98–1.0 in
+/// almost all files).
+const WEAK_R2: f64 = 0.9;
 
 struct PathEntry {
     cand: Candidate,
@@ -102,11 +105,14 @@ pub(super) fn is_layout(dir: &Path) -> Result<bool, DatasetError> {
 pub(crate) fn parse_guide(text: &str) -> HashMap<u64, String> {
     let mut map = HashMap::new();
     for line in text.lines() {
-        let lower = line.to_lowercase();
+        // ASCII lower-casing keeps byte offsets, so `pos` indexes `line` too.
+        let lower = line.to_ascii_lowercase();
         let Some(pos) = lower.find(" from ") else {
             continue;
         };
-        let (left, right) = (&lower[..pos], &line[pos + 6..]);
+        let (Some(left), Some(right)) = (lower.get(..pos), line.get(pos + 6..)) else {
+            continue;
+        };
         let toks: Vec<&str> = left
             .split(|c: char| !c.is_alphanumeric())
             .filter(|t| !t.is_empty())
@@ -441,7 +447,8 @@ fn load_path(pe: &PathEntry, sel: &Selection) -> Result<Option<FlightPath>, Data
             Ok((*k, f.clone(), c, rep, lag))
         })
         .collect::<Result<_, DatasetError>>()?;
-    let lag_s = match median(stage1.iter().filter_map(|s| s.4.map(|l| l.0))) {
+    let est: Vec<Option<(f64, f64)>> = stage1.iter().map(|s| s.4).collect();
+    let lag_s = match path_lag(&est, WEAK_R2) {
         Some(l) => l,
         None => {
             tracing::warn!(path = %pe.dir.display(), gt = %gt.file.display(),
@@ -465,6 +472,10 @@ fn load_path(pe: &PathEntry, sel: &Selection) -> Result<Option<FlightPath>, Data
                     .collect();
             let ahrs_yaw = Some(g.v.iter().map(|v| v[8]).collect());
             let (own, score) = lag.unwrap_or((f64::NAN, f64::NAN));
+            if !(score >= WEAK_R2) {
+                tracing::warn!(file = %file.display(), lag_s = own, r2 = score,
+                    "weak attitude fit for the lag estimate");
+            }
             ImuStream {
                 id,
                 file,

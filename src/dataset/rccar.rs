@@ -12,7 +12,7 @@
 use super::align::lag_from_course_rate;
 use super::resample::{check_gaps, clean, resample};
 use super::{
-    io_err, median, natural_key, select, strip_invisible, Candidate, DatasetError, FlightPath,
+    io_err, natural_key, path_lag, select, strip_invisible, Candidate, DatasetError, FlightPath,
     ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2,
     MAX_GYR_DPS,
 };
@@ -23,7 +23,9 @@ use std::path::{Path, PathBuf};
 
 pub(super) const DATASET: &str = "morpinet-rccar";
 /// RTK rate, Hz.
-pub const RTK_RATE_HZ: f64 = 10.0;
+pub(super) const RTK_RATE_HZ: f64 = 10.0;
+/// Course-rate correlation under which the lag estimate is reported as weak (b, c: ~0.1).
+const WEAK_R: f64 = 0.5;
 /// IMU rows per RTK row.
 const IMU_PER_RTK: usize = 12;
 
@@ -38,6 +40,7 @@ pub(crate) fn read_npy_2d(file: &Path, cols: usize) -> Result<Vec<Vec<f64>>, Dat
         msg,
     };
     let f = std::fs::File::open(file).map_err(|e| io_err(file, e))?;
+    let file_len = f.metadata().map_err(|e| io_err(file, e))?.len();
     let npy = npyz::NpyFile::new(std::io::BufReader::with_capacity(1 << 16, f))
         .map_err(|e| fmt(format!("not a readable .npy file: {e}")))?;
     let shape = npy.shape().to_vec();
@@ -46,10 +49,23 @@ pub(crate) fn read_npy_2d(file: &Path, cols: usize) -> Result<Vec<Vec<f64>>, Dat
     }
     let strides = npy.strides().to_vec();
     let dtype = format!("{:?}", npy.dtype());
+    // The header's shape must fit in the file (f8: 8 bytes a value) before anything is allocated.
+    if shape[0] > file_len / (8 * cols as u64) {
+        return Err(fmt(format!(
+            "header says {} rows; the file is only {file_len} bytes",
+            shape[0]
+        )));
+    }
     let n = usize::try_from(shape[0]).map_err(|_| fmt("too many rows".into()))?;
-    let data: Vec<f64> = npy
-        .into_vec::<f64>()
-        .map_err(|e| fmt(format!("cannot read the data as f64 (dtype {dtype}): {e}")))?;
+    let data: Vec<f64> = npy.into_vec::<f64>().map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            fmt(format!(
+                "truncated: fewer values than the header's shape {shape:?}"
+            ))
+        } else {
+            fmt(format!("cannot read the data as f64 (dtype {dtype}): {e}"))
+        }
+    })?;
     if data.len() != n * cols || strides.len() != 2 {
         return Err(fmt(format!("{} values for shape {shape:?}", data.len())));
     }
@@ -275,7 +291,8 @@ fn load_mission(m: &Mission, sel: &Selection) -> Result<Option<FlightPath>, Data
             Ok((*k, f.clone(), c, report, lag))
         })
         .collect::<Result<_, DatasetError>>()?;
-    let lag_s = match median(stage1.iter().filter_map(|s| s.4.map(|l| l.0))) {
+    let est: Vec<Option<(f64, f64)>> = stage1.iter().map(|s| s.4).collect();
+    let lag_s = match path_lag(&est, WEAK_R) {
         Some(l) => l,
         None => {
             tracing::warn!(mission = %m.cand.bare, "no IMU gave a lag estimate; using 0");
@@ -301,6 +318,10 @@ fn load_mission(m: &Mission, sel: &Selection) -> Result<Option<FlightPath>, Data
                     })
                     .collect();
             let (own, score) = lag.unwrap_or((f64::NAN, f64::NAN));
+            if !(score >= WEAK_R) {
+                tracing::warn!(file = %file.display(), lag_s = own, r = score,
+                    "weak course-rate correlation for the lag estimate");
+            }
             ImuStream {
                 id,
                 file,

@@ -1,0 +1,164 @@
+//! End-to-end evaluation on the bundled sample flights (data/ansfl-quadrotor-sample, CC BY 4.0):
+//! the estimator through the same `eval::run` that `mqnav eval` uses, and the CLI's JSON report.
+
+use mqnav::config::EstimatorConfig;
+use mqnav::dataset::{self, Selection, Trajectory};
+use mqnav::eval::{self, metrics::ErrorStats, Scenario};
+use std::path::{Path, PathBuf};
+
+fn sample_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ansfl-quadrotor-sample")
+}
+
+#[test]
+fn ins_gnss_beats_raw_gnss_on_every_sample_path() {
+    let paths = dataset::load_dir(&sample_dir(), &Selection::default()).unwrap();
+    assert_eq!(paths.len(), 3);
+    let cfg = EstimatorConfig::default();
+    for p in &paths {
+        let mut pooled = ErrorStats::default();
+        let mut raw = ErrorStats::default();
+        for imu in &p.imus {
+            for d in 0..5 {
+                let o = eval::run(Scenario::InsGnss, p, imu, d, &cfg, false).unwrap();
+                // No run may lose the track: a diverged filter shows as tens of metres.
+                assert!(
+                    o.errors.max < 25.0,
+                    "{} IMU {} draw {d}: max {:.1} m",
+                    p.name,
+                    imu.id,
+                    o.errors.max
+                );
+                pooled.merge(&o.errors);
+                let fixes = mqnav::gnss::simulate(&cfg.gnss.simulation, p, imu.id, d, 0.0, 1e9);
+                for f in &fixes {
+                    raw.add(
+                        &(f.p_n - mqnav::gnss::interpolate_reference(&p.reference, f.t).unwrap()),
+                    );
+                }
+            }
+        }
+        // The raw fixes have a 3-D RMSE of √(3²+3²+5²) = 6.6 m; fusing them with the INS must do
+        // clearly better (the shared-data figure is 4.5–4.8 m).
+        assert!(
+            (raw.rmse() - 6.56).abs() < 0.5,
+            "raw GNSS {:.2}",
+            raw.rmse()
+        );
+        assert!(
+            pooled.rmse() < 5.5,
+            "{}: INS/GNSS RMSE {:.2} m",
+            p.name,
+            pooled.rmse()
+        );
+    }
+}
+
+#[test]
+fn pure_ins_drifts_by_tens_to_hundreds_of_metres_on_a_straight_line() {
+    let sel = Selection {
+        paths: vec!["StraightLine/path_2".into()],
+        imus: vec![],
+    };
+    let paths = dataset::load_dir(&sample_dir(), &sel).unwrap();
+    assert_eq!(paths[0].trajectory, Trajectory::StraightLine);
+    let cfg = EstimatorConfig::default();
+    let mut s = ErrorStats::default();
+    for imu in &paths[0].imus {
+        s.merge(
+            &eval::run(Scenario::Ins, &paths[0], imu, 0, &cfg, false)
+                .unwrap()
+                .errors,
+        );
+    }
+    // 15 s of unaided MEMS INS with ~1 °/s and ~0.5 m/s² turn-on biases: the paper reports 226 m
+    // on its straight lines, KF-GINS 147 m on these; we measure 62 m on this path.
+    assert!(
+        s.rmse() > 10.0 && s.rmse() < 300.0,
+        "pure INS RMSE {:.1} m",
+        s.rmse()
+    );
+}
+
+#[test]
+fn cli_eval_writes_the_documented_json_and_a_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("eval.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav"))
+        .args(["eval", "--data"])
+        .arg(sample_dir())
+        .args(["--draws", "3", "--json"])
+        .arg(&json)
+        .arg("--plots")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("INS/GNSS fusion with 1Hz GNSS position updates"),
+        "{stdout}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let s1 = &v["scenarios"][0];
+    assert_eq!(s1["id"], "S1");
+    let ds = &s1["datasets"][0];
+    assert_eq!(ds["dataset"], "ansfl-quadrotor");
+    for k in ["rmse_m", "hrmse_m", "max_m", "rmse_sd_m"] {
+        assert!(
+            ds[k].as_f64().is_some_and(|x| x.is_finite() && x > 0.0),
+            "{k}: {}",
+            ds[k]
+        );
+    }
+    assert_eq!(ds["draws"], 3);
+    assert_eq!(ds["paths"].as_array().unwrap().len(), 3);
+    assert_eq!(ds["paths"][0]["imus"].as_array().unwrap().len(), 4);
+    assert!(v["tables"]["ins_gnss"][0]["improvement_pct"]
+        .as_f64()
+        .is_some());
+    assert_eq!(v["scenarios"][1]["id"], "S2");
+    assert!(v["paths"][0]["lag_s"].as_f64().is_some());
+    let svg = std::fs::read_to_string(dir.path().join("ansfl-quadrotor-tracks.svg")).unwrap();
+    assert!(
+        svg.contains("<svg") && svg.contains("reference") && svg.contains("polyline"),
+        "plot content"
+    );
+}
+
+#[test]
+fn cli_rejects_bad_arguments_with_a_clear_message() {
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    let (ok, err) = run(&["eval", "--data", "/nonexistent/folder"]);
+    assert!(!ok && err.contains("/nonexistent/folder"), "{err}");
+    let (ok, err) = run(&[
+        "eval",
+        "--data",
+        sample_dir().to_str().unwrap(),
+        "--scenario",
+        "S9",
+    ]);
+    assert!(!ok && err.contains("S9"), "{err}");
+    let (ok, err) = run(&[
+        "eval",
+        "--data",
+        sample_dir().to_str().unwrap(),
+        "--paths",
+        "path_99",
+    ]);
+    assert!(!ok && err.contains("path_99"), "{err}");
+}
