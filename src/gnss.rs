@@ -214,6 +214,10 @@ pub fn simulate(
     let mut rng = NoiseStream::from_seed_string(&seed_string(&path.dataset, &path.name, imu, draw));
     let period = 1.0 / model.rate_hz;
     let mut fixes = Vec::new();
+    let Some(last) = path.reference.last() else {
+        return fixes;
+    };
+    let t_end = t_end.min(last.t);
     let mut k = (t_start / period).floor() as i64 + 1;
     loop {
         let t = k as f64 * period;
