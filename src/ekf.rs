@@ -115,6 +115,8 @@ pub enum UpdateOutcome {
 struct PositionClone {
     t: f64,
     pos: Geodetic,
+    /// Attitude at the clone epoch (for heading-frame displacement measurements).
+    q: Quat,
     /// Covariance of the clone's position error.
     p_cc: Matrix3<f64>,
     /// Cross-covariance clone × current error state.
@@ -366,14 +368,15 @@ impl Ekf {
         self.clone = Some(PositionClone {
             t: self.ins.state.t,
             pos: self.ins.state.pos,
+            q: self.ins.state.q,
             p_cc: self.p.fixed_view::<3, 3>(IP, IP).into_owned(),
             p_cx: self.p.fixed_rows::<3>(IP).into_owned(),
         });
     }
 
-    /// Time and position of the current clone.
-    pub fn clone_epoch(&self) -> Option<(f64, Geodetic)> {
-        self.clone.as_ref().map(|c| (c.t, c.pos))
+    /// Time, position and attitude of the current clone.
+    pub fn clone_epoch(&self) -> Option<(f64, Geodetic, Quat)> {
+        self.clone.as_ref().map(|c| (c.t, c.pos, c.q))
     }
 
     pub fn drop_clone(&mut self) {
@@ -407,6 +410,28 @@ impl Ekf {
             h,
             h_clone: None,
             r: *r,
+            gate,
+        })
+    }
+
+    /// Heading measurement (an AHRS, compass or the autopilot's yaw), rad, clockwise from north.
+    /// With C(true) = (I + [ε×]) C(est), yaw changes by δψ = ε_D + tan θ (cos ψ ε_N + sin ψ ε_E).
+    pub fn update_heading(&mut self, psi: f64, sigma: f64, gate: Option<f64>) -> UpdateOutcome {
+        let e = crate::frames::Euler::from_quat(&self.ins.state.q);
+        if !(psi.is_finite() && sigma.is_finite() && sigma > 0.0) || e.pitch.cos().abs() < 0.1 {
+            return UpdateOutcome::Invalid;
+        }
+        let tp = e.pitch.tan();
+        let mut h = SMatrix::<f64, 1, N>::zeros();
+        h[(0, IE)] = tp * e.yaw.cos();
+        h[(0, IE + 1)] = tp * e.yaw.sin();
+        h[(0, IE + 2)] = 1.0;
+        let residual = SVector::<f64, 1>::new(crate::frames::wrap_pi(psi - e.yaw));
+        self.update(&Measurement {
+            residual,
+            h,
+            h_clone: None,
+            r: SMatrix::<f64, 1, 1>::new(sigma * sigma),
             gate,
         })
     }
@@ -712,6 +737,27 @@ mod tests {
         let out = ekf.update_displacement(&Vec3::zeros(), &(Matrix3::identity() * 0.01), None);
         assert!(matches!(out, UpdateOutcome::Accepted { nis } if nis.abs() < 1e-12));
         assert!((ekf.p - p0).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn heading_jacobian_matches_a_numerical_derivative() {
+        let st = moving_state();
+        let e0 = Euler::from_quat(&st.q);
+        let ekf = Ekf::new(st, &sigma(), noise());
+        for k in 0..3 {
+            let mut eps = Vec3::zeros();
+            eps[k] = 1e-6;
+            let e1 = Euler::from_quat(&(Quat::from_scaled_axis(eps) * st.q));
+            let num = crate::frames::wrap_pi(e1.yaw - e0.yaw) / 1e-6;
+            let tp = e0.pitch.tan();
+            let ana = [tp * e0.yaw.cos(), tp * e0.yaw.sin(), 1.0][k];
+            assert!((num - ana).abs() < 1e-4, "axis {k}: {num} vs {ana}");
+        }
+        let mut ekf = ekf;
+        let out = ekf.update_heading(e0.yaw + 0.02, 0.01, None);
+        assert!(matches!(out, UpdateOutcome::Accepted { .. }));
+        let after = Euler::from_quat(&ekf.state().q).yaw;
+        assert!(after > e0.yaw && after < e0.yaw + 0.02);
     }
 
     #[test]

@@ -14,3 +14,4 @@ pub mod frames;
 pub mod gnss;
 pub mod ins;
 pub mod mqn;
+pub mod navigator;

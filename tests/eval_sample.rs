@@ -3,11 +3,25 @@
 
 use mqnav::config::EstimatorConfig;
 use mqnav::dataset::{self, Selection, Trajectory};
-use mqnav::eval::{self, metrics::ErrorStats, Scenario};
+use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, SharedModel, Variant};
+use mqnav::mqn::model::Model;
+use mqnav::navigator::NavigatorConfig;
 use std::path::{Path, PathBuf};
 
 fn sample_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ansfl-quadrotor-sample")
+}
+
+fn ctx(with_model: bool) -> RunContext {
+    let model = with_model.then(|| {
+        let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/quadrotor-compact.onnx");
+        SharedModel(std::sync::Arc::new(Model::load(&f).unwrap()))
+    });
+    RunContext {
+        estimator: EstimatorConfig::default(),
+        navigator: NavigatorConfig::default(),
+        model,
+    }
 }
 
 #[test]
@@ -15,12 +29,13 @@ fn ins_gnss_beats_raw_gnss_on_every_sample_path() {
     let paths = dataset::load_dir(&sample_dir(), &Selection::default()).unwrap();
     assert_eq!(paths.len(), 3);
     let cfg = EstimatorConfig::default();
+    let c = ctx(false);
     for p in &paths {
         let mut pooled = ErrorStats::default();
         let mut raw = ErrorStats::default();
         for imu in &p.imus {
             for d in 0..5 {
-                let o = eval::run(Scenario::InsGnss, p, imu, d, &cfg, false).unwrap();
+                let o = eval::run(Scenario::InsGnss, Variant::Ours, p, imu, d, &c, false).unwrap();
                 // No run may lose the track: a diverged filter shows as tens of metres.
                 assert!(
                     o.errors.max < 25.0,
@@ -62,11 +77,11 @@ fn pure_ins_drifts_by_tens_to_hundreds_of_metres_on_a_straight_line() {
     };
     let paths = dataset::load_dir(&sample_dir(), &sel).unwrap();
     assert_eq!(paths[0].trajectory, Trajectory::StraightLine);
-    let cfg = EstimatorConfig::default();
+    let c = ctx(false);
     let mut s = ErrorStats::default();
     for imu in &paths[0].imus {
         s.merge(
-            &eval::run(Scenario::Ins, &paths[0], imu, 0, &cfg, false)
+            &eval::run(Scenario::Ins, Variant::Ours, &paths[0], imu, 0, &c, false)
                 .unwrap()
                 .errors,
         );
@@ -81,13 +96,69 @@ fn pure_ins_drifts_by_tens_to_hundreds_of_metres_on_a_straight_line() {
 }
 
 #[test]
+fn network_bounds_the_outage_on_the_sample_flights() {
+    // S6 with the shipped quadrotor model: GNSS for 10 s, then the navigator alone. (These sample
+    // paths are from training sessions of the model: this checks the machinery, not the figure.)
+    let sel = Selection {
+        paths: vec!["Horizontal".into()],
+        imus: vec![],
+    };
+    let paths = dataset::load_dir(&sample_dir(), &sel).unwrap();
+    let (with, without) = (ctx(true), ctx(false));
+    let (mut ours, mut ins) = (ErrorStats::default(), ErrorStats::default());
+    let mut updates = 0;
+    for p in &paths {
+        for imu in &p.imus {
+            let o = eval::run(Scenario::Outage, Variant::Ours, p, imu, 0, &with, false).unwrap();
+            // The periodicity gate decides per window; path_12's slow S-curve mostly keeps it shut.
+            updates += o.nav.network_updates;
+            ours.merge(&o.errors);
+            ins.merge(
+                &eval::run(Scenario::Outage, Variant::Ours, p, imu, 0, &without, false)
+                    .unwrap()
+                    .errors,
+            );
+        }
+    }
+    assert!(updates > 20, "{updates} network updates");
+    assert!(
+        ours.rmse() < 25.0,
+        "outage RMSE with the network {:.1} m",
+        ours.rmse()
+    );
+    // Measured: 15.7 m against 36.7 m for the INS alone (with the same AHRS heading updates).
+    assert!(
+        ours.rmse() < ins.rmse() / 2.0,
+        "network {:.1} m vs unaided {:.1} m",
+        ours.rmse(),
+        ins.rmse()
+    );
+}
+
+#[test]
+fn network_scenarios_without_a_model_are_refused_clearly() {
+    let paths = dataset::load_dir(&sample_dir(), &Selection::default()).unwrap();
+    let e = eval::run(
+        Scenario::MqnEkf,
+        Variant::Ours,
+        &paths[0],
+        &paths[0].imus[0],
+        0,
+        &ctx(false),
+        false,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("needs a model"), "{e}");
+}
+
+#[test]
 fn cli_eval_writes_the_documented_json_and_a_plot() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("eval.json");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav"))
         .args(["eval", "--data"])
         .arg(sample_dir())
-        .args(["--draws", "3", "--json"])
+        .args(["--draws", "2", "--json"])
         .arg(&json)
         .arg("--plots")
         .arg(dir.path())
@@ -116,13 +187,33 @@ fn cli_eval_writes_the_documented_json_and_a_plot() {
             ds[k]
         );
     }
-    assert_eq!(ds["draws"], 3);
+    assert_eq!(ds["draws"], 2);
     assert_eq!(ds["paths"].as_array().unwrap().len(), 3);
     assert_eq!(ds["paths"][0]["imus"].as_array().unwrap().len(), 4);
     assert!(v["tables"]["ins_gnss"][0]["improvement_pct"]
         .as_f64()
         .is_some());
     assert_eq!(v["scenarios"][1]["id"], "S2");
+    // S3–S6, each as the paper's method and ours, and the network tables.
+    let ids: Vec<String> = v["scenarios"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| format!("{}/{}", s["id"], s["variant"]))
+        .collect();
+    assert_eq!(ids.len(), 10, "{ids:?}");
+    assert!(ids.contains(&"\"S6\"/\"ours\"".to_string()), "{ids:?}");
+    let dist = &v["tables"]["distance"][0];
+    assert!(
+        dist["drmse_m"].as_f64().is_some_and(|x| x > 0.0 && x < 3.0),
+        "{dist}"
+    );
+    assert!(v["tables"]["dead_reckoning"][0]["mqn_ekf_ours_m"]
+        .as_f64()
+        .is_some());
+    assert!(v["tables"]["mqn_ins_gnss"][0]["improvement_ours_pct"]
+        .as_f64()
+        .is_some());
     assert!(v["paths"][0]["lag_s"].as_f64().is_some());
     let svg = std::fs::read_to_string(dir.path().join("ansfl-quadrotor-tracks.svg")).unwrap();
     assert!(

@@ -5,10 +5,15 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use mqnav::config::{self, EstimatorConfig};
 use mqnav::dataset::{self, FlightPath, Selection};
-use mqnav::eval::report::{self, Aggregator, PathMeta, Report, RunRecord};
-use mqnav::eval::{self, plot, Scenario};
+use mqnav::dataset::{Platform, Trajectory};
+use mqnav::eval::report::{self, Aggregator, Case, DistanceRow, PathMeta, Report, RunRecord};
+use mqnav::eval::{self, plot, RunContext, Scenario, SharedModel, Variant};
+use mqnav::mqn::model::Model;
+use mqnav::navigator::NavigatorConfig;
 use rayon::prelude::*;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 #[derive(Parser)]
 #[command(
@@ -25,10 +30,12 @@ struct Cli {
 enum Cmd {
     /// Evaluate PROTOCOL.md scenarios on recorded flights and print/write the figures.
     ///
-    /// Runs S1 (INS/GNSS with simulated 1-Hz GNSS, 20 seeded noise draws) and S2 (pure INS) on
-    /// every path and IMU found under each --data folder (quadrotor CSV or RC-car .npy layout),
-    /// prints per-path, per-IMU and pooled RMSE / horizontal RMSE / max error and the paper's
-    /// tables, and writes a JSON report and SVG trajectory plots.
+    /// Runs S1 (INS/GNSS with simulated 1-Hz GNSS, 20 seeded noise draws), S2 (pure INS), S3
+    /// (network dead reckoning), S4 (INS + network updates), S5 (GNSS + network updates) and S6
+    /// (GNSS for 10 s, then an outage the navigator handles) on every path and IMU found under each
+    /// --data folder (quadrotor CSV or RC-car .npy layout). Prints per-path, per-IMU and pooled
+    /// RMSE / horizontal RMSE / max error, the network's distance error on the test windows and the
+    /// paper's tables beside ours, and writes a JSON report and SVG trajectory plots.
     ///
     /// Example: mqnav eval --data ../shared/data/ansfl-quadrotor --scenario S1 --json out/eval.json
     Eval(EvalArgs),
@@ -70,12 +77,18 @@ struct EvalArgs {
     /// IMU numbers to run. Default: all.
     #[arg(long, value_delimiter = ',')]
     imus: Vec<u32>,
-    /// Scenarios by id or name: S1/ins-gnss, S2/ins. Default: all.
+    /// Scenarios by id or name: S1/ins-gnss, S2/ins, S3/mqn-dr, S4/mqn-ekf, S5/mqn-ins-gnss,
+    /// S6/outage (PROTOCOL.md). S3–S6 run both the paper's method and ours. Default: all.
     #[arg(long, value_delimiter = ',')]
     scenario: Vec<String>,
     /// GNSS noise draws for GNSS-aided scenarios (PROTOCOL.md: 20).
     #[arg(long, default_value_t = 20)]
     draws: u32,
+    /// Network model(s) (.onnx with its .json metadata beside it). The first drives the network
+    /// scenarios; every one gets a distance-regression row. Default: the shipped model of each
+    /// dataset's platform (models/quadrotor-compact.onnx, models/rccar-compact.onnx).
+    #[arg(long, value_delimiter = ',')]
+    model: Vec<PathBuf>,
     /// Estimator configuration (YAML); defaults are the documented ones (config/estimator.yaml).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -187,6 +200,43 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     Ok(())
 }
 
+/// The shipped model for a platform: `models/<platform>-compact.onnx` under the current folder or,
+/// failing that, under the source tree this binary was built from.
+fn default_model(platform: Platform) -> PathBuf {
+    let name = match platform {
+        Platform::Quadrotor => "quadrotor-compact.onnx",
+        Platform::RcCar => "rccar-compact.onnx",
+    };
+    let here = PathBuf::from("models").join(name);
+    if here.exists() {
+        here
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(name)
+    }
+}
+
+fn load_model(p: &std::path::Path) -> Result<SharedModel> {
+    Ok(SharedModel(Arc::new(Model::load(p).with_context(
+        || format!("loading model {}", p.display()),
+    )?)))
+}
+
+/// Training sessions of a model (from its metadata), to tell held-out paths from training paths.
+fn train_sessions(m: &Model) -> Option<Vec<String>> {
+    let v = m
+        .metadata_json
+        .get("training")?
+        .get("train_sessions")?
+        .as_array()?;
+    Some(
+        v.iter()
+            .filter_map(|x| x.as_str().map(String::from))
+            .collect(),
+    )
+}
+
 fn run_eval(a: EvalArgs) -> Result<()> {
     if let Some(n) = a.threads {
         rayon::ThreadPoolBuilder::new()
@@ -194,7 +244,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .build_global()
             .ok();
     }
-    let cfg = match &a.config {
+    let estimator = match &a.config {
         Some(p) => config::load_estimator(p)?,
         None => EstimatorConfig::default(),
     };
@@ -203,28 +253,47 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     } else {
         a.scenario
             .iter()
-            .map(|s| {
-                Scenario::parse(s)
-                    .with_context(|| format!("unknown scenario {s:?} (known: S1/ins-gnss, S2/ins)"))
-            })
+            .map(|s| Scenario::parse(s).with_context(|| format!("unknown scenario {s:?} (known: S1/ins-gnss, S2/ins, S3/mqn-dr, S4/mqn-ekf, S5/mqn-ins-gnss, S6/outage)")))
             .collect::<Result<_>>()?
     };
     if a.draws == 0 {
         bail!("--draws must be at least 1");
     }
-    let sel = Selection {
-        paths: a.paths.clone(),
-        imus: a.imus.clone(),
-    };
-    let mut paths: Vec<FlightPath> = Vec::new();
-    for d in &a.data {
-        let loaded =
-            dataset::load_dir(d, &sel).with_context(|| format!("loading {}", d.display()))?;
-        paths.extend(loaded);
+    let paths = load_all(
+        &a.data,
+        &Selection {
+            paths: a.paths.clone(),
+            imus: a.imus.clone(),
+        },
+    )?;
+    // Models: the first --model drives the fusion scenarios of every dataset; without --model, each
+    // platform uses its shipped model. All of them get a distance-regression row.
+    let needs_net = scenarios.iter().any(|s| s.uses_network());
+    let mut platforms: Vec<Platform> = paths.iter().map(|p| p.platform).collect();
+    platforms.dedup();
+    let mut by_platform: BTreeMap<String, (String, SharedModel)> = BTreeMap::new();
+    let mut extra: Vec<(String, SharedModel)> = Vec::new();
+    if !a.model.is_empty() {
+        for (i, f) in a.model.iter().enumerate() {
+            let m = load_model(f)?;
+            if i == 0 {
+                for pl in &platforms {
+                    by_platform.insert(format!("{pl:?}"), (f.display().to_string(), m.clone()));
+                }
+            } else {
+                extra.push((f.display().to_string(), m));
+            }
+        }
+    } else if needs_net {
+        for pl in &platforms {
+            let f = default_model(*pl);
+            by_platform.insert(
+                format!("{pl:?}"),
+                (f.display().to_string(), load_model(&f)?),
+            );
+        }
     }
-    if paths.is_empty() {
-        bail!("no paths selected");
-    }
+    let navigator = NavigatorConfig::default();
     println!(
         "Loaded {} paths. IMU-vs-reference lag L found (reference time = IMU time − L):",
         paths.len()
@@ -243,15 +312,48 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             per.join(", ")
         );
     }
+    let model_for = |p: &FlightPath| by_platform.get(&format!("{:?}", p.platform));
+    let held_out = |p: &FlightPath| -> Option<bool> {
+        let (_, m) = model_for(p)?;
+        let sessions = train_sessions(&m.0)?;
+        Some(!p.session.as_ref().is_some_and(|s| sessions.contains(s)))
+    };
+    for (label, m) in by_platform.values() {
+        println!(
+            "Model {label}: {} ({}, {} parameters)",
+            m.0.meta.name, m.0.meta.architecture, m.0.meta.parameters
+        );
+    }
+    if needs_net && paths.iter().any(|p| held_out(p) == Some(false)) {
+        let inside: Vec<&str> = paths
+            .iter()
+            .filter(|p| held_out(p) == Some(false))
+            .map(|p| p.name.as_str())
+            .collect();
+        println!(
+            "Note: {} path(s) are from sessions the network was trained on (in-sample): {}",
+            inside.len(),
+            inside.join(", ")
+        );
+    }
 
-    // Every (scenario, path, IMU, draw) is an independent run.
-    let mut tasks = Vec::new();
+    // Every (scenario, variant, path, IMU, draw) is an independent run.
+    let mut cases: Vec<Case> = Vec::new();
     for &s in &scenarios {
-        let draws = if s.uses_gnss() { a.draws } else { 1 };
+        if s.uses_network() {
+            cases.push((s, Some(Variant::Paper)));
+            cases.push((s, Some(Variant::Ours)));
+        } else {
+            cases.push((s, None));
+        }
+    }
+    let mut tasks = Vec::new();
+    for &c in &cases {
+        let draws = if c.0.uses_gnss() { a.draws } else { 1 };
         for (pi, p) in paths.iter().enumerate() {
-            for (ii, _) in p.imus.iter().enumerate() {
+            for ii in 0..p.imus.len() {
                 for d in 0..draws {
-                    tasks.push((s, pi, ii, d));
+                    tasks.push((c, pi, ii, d));
                 }
             }
         }
@@ -267,40 +369,109 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let outputs: Vec<_> = tasks
         .par_iter()
-        .map(|&(s, pi, ii, d)| {
+        .map(|&(c, pi, ii, d)| {
             let p = &paths[pi];
             let imu = &p.imus[ii];
+            let ctx = RunContext {
+                estimator,
+                navigator,
+                model: model_for(p).map(|(_, m)| m.clone()),
+            };
             // Tracks are kept for the plots: first IMU, draw 0.
             let keep = plot_dir.is_some() && ii == 0 && d == 0;
-            let out = eval::run(s, p, imu, d, &cfg, keep);
+            let out = eval::run(c.0, c.1.unwrap_or(Variant::Ours), p, imu, d, &ctx, keep);
             bar.inc(1);
-            (s, pi, imu.id, d, out)
+            (c, pi, imu.id, d, out)
         })
         .collect();
     bar.finish_and_clear();
+
+    // Distance regression on the test windows, per model.
+    let mut distance = Vec::new();
+    let mut models_used: Vec<(String, SharedModel, Option<Platform>)> = by_platform
+        .values()
+        .map(|(l, m)| (l.clone(), m.clone(), None))
+        .collect();
+    models_used.extend(extra.iter().map(|(l, m)| (l.clone(), m.clone(), None)));
+    if needs_net {
+        let mut datasets: Vec<(String, Platform)> = paths
+            .iter()
+            .map(|p| (p.dataset.clone(), p.platform))
+            .collect();
+        datasets.dedup();
+        for (ds, pl) in &datasets {
+            for (label, m, _) in &models_used {
+                if m.0.meta.platform.replace('-', "") != format!("{pl:?}").to_lowercase()
+                    && a.model.is_empty()
+                {
+                    continue;
+                }
+                let rows: Vec<(bool, Vec<(f64, f64)>)> = paths
+                    .par_iter()
+                    .filter(|p| &p.dataset == ds && p.trajectory == Trajectory::Pts)
+                    .flat_map(|p| (0..p.imus.len()).into_par_iter().map(move |ii| (p, ii)))
+                    .map(|(p, ii)| (held_out(p).unwrap_or(true), eval::distance_errors(m, p, ii)))
+                    .collect();
+                let all: Vec<(f64, f64)> =
+                    rows.iter().flat_map(|(_, e)| e.iter().copied()).collect();
+                let ho: Vec<f64> = rows
+                    .iter()
+                    .filter(|(h, _)| *h)
+                    .flat_map(|(_, e)| e.iter().map(|x| x.0))
+                    .collect();
+                if all.is_empty() {
+                    continue;
+                }
+                let rms = |v: &mut dyn Iterator<Item = f64>| {
+                    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+                    (s / n.max(1) as f64).sqrt()
+                };
+                distance.push(DistanceRow {
+                    dataset: ds.clone(),
+                    model: format!(
+                        "{} ({})",
+                        m.0.meta.name,
+                        std::path::Path::new(label)
+                            .file_name()
+                            .map_or(label.clone(), |f| f.to_string_lossy().to_string())
+                    ),
+                    parameters: m.0.meta.parameters,
+                    windows: all.len(),
+                    drmse_m: rms(&mut all.iter().map(|x| x.0)),
+                    dmax_m: all.iter().map(|x| x.0.abs()).fold(0.0, f64::max),
+                    dh_rmse_m: rms(&mut all.iter().map(|x| x.1)),
+                    held_out_windows: ho.len(),
+                    held_out_drmse_m: (!ho.is_empty()).then(|| rms(&mut ho.iter().copied())),
+                    held_out_dmax_m: (!ho.is_empty())
+                        .then(|| ho.iter().map(|x| x.abs()).fold(0.0, f64::max)),
+                });
+            }
+        }
+    }
     let elapsed = started.elapsed().as_secs_f64();
 
     let mut runs = Vec::new();
     let mut tracks = std::collections::BTreeMap::new();
-    for (s, pi, imu, d, out) in outputs {
+    for (c, pi, imu, d, out) in outputs {
         match out {
             Ok(o) => {
                 runs.push(RunRecord {
-                    scenario: s,
+                    case: c,
                     path: pi,
                     imu,
                     draw: d,
                     errors: o.errors,
                     filter: o.filter,
+                    nav: o.nav,
                 });
                 if !o.track.is_empty() {
-                    tracks.insert((s, pi), o);
+                    tracks.insert((c, pi), o);
                 }
             }
             Err(e) => eprintln!("skipped: {e}"),
         }
     }
-    let metas: Vec<PathMeta> = paths.iter().map(PathMeta::of).collect();
+    let metas: Vec<PathMeta> = paths.iter().map(|p| PathMeta::of(p, held_out(p))).collect();
     let agg = Aggregator {
         paths: &metas,
         runs: &runs,
@@ -310,9 +481,11 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         version: env!("CARGO_PKG_VERSION").into(),
         data: a.data.iter().map(|d| d.display().to_string()).collect(),
         draws: a.draws,
-        config: cfg,
-        scenarios: agg.scenarios(&scenarios),
-        tables: agg.tables(),
+        config: estimator,
+        navigator,
+        models: models_used.iter().map(|(l, _, _)| l.clone()).collect(),
+        scenarios: agg.scenarios(&cases),
+        tables: agg.tables(distance),
         paths: metas.clone(),
     };
     print!("{}", report::render_text(&rep));
@@ -327,27 +500,34 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     }
     if let Some(dir) = plot_dir {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let datasets: Vec<String> = {
-            let mut v: Vec<String> = paths.iter().map(|p| p.dataset.clone()).collect();
-            v.dedup();
-            v
+        let mut datasets: Vec<String> = paths.iter().map(|p| p.dataset.clone()).collect();
+        datasets.dedup();
+        // The main estimate drawn: the product's own case (S6 ours) when run, else S1, else S2;
+        // pure INS beside it for scale.
+        let main: Case = [
+            (Scenario::Outage, Some(Variant::Ours)),
+            (Scenario::InsGnss, None),
+            (Scenario::Ins, None),
+        ]
+        .into_iter()
+        .find(|c| cases.contains(c))
+        .unwrap_or(cases[0]);
+        let label = match main.0 {
+            Scenario::Outage => "ours (S6: GNSS for 10 s, then outage)",
+            Scenario::InsGnss => "INS/GNSS (S1, draw 0)",
+            _ => "estimate",
         };
         for ds in datasets {
-            let main = if scenarios.contains(&Scenario::InsGnss) {
-                Scenario::InsGnss
-            } else {
-                Scenario::Ins
-            };
             let panels: Vec<plot::Panel> = paths
                 .iter()
                 .enumerate()
                 .filter(|(_, p)| p.dataset == ds)
                 .filter_map(|(pi, p)| {
                     let o = tracks.get(&(main, pi))?;
-                    let other = (main != Scenario::Ins)
+                    let other = (main.0 != Scenario::Ins)
                         .then(|| {
                             tracks
-                                .get(&(Scenario::Ins, pi))
+                                .get(&((Scenario::Ins, None), pi))
                                 .map(|x| ("pure INS (S2)", x.track.as_slice()))
                         })
                         .flatten();
@@ -361,11 +541,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                         track: &o.track,
                         fixes: &o.fixes,
                         other,
-                        estimate_label: if main == Scenario::InsGnss {
-                            "INS/GNSS (S1, draw 0)"
-                        } else {
-                            "pure INS (S2)"
-                        },
+                        estimate_label: label,
                     })
                 })
                 .collect();

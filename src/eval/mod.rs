@@ -1,6 +1,6 @@
-//! Offline evaluation of PROTOCOL.md's scenarios on recorded flights: drives the same estimator
-//! types as the daemon, over dataset paths, IMUs and GNSS noise draws, and scores the result
-//! against the reference.
+//! Offline evaluation of PROTOCOL.md's scenarios on recorded flights: drives the same navigator
+//! the daemon runs, over dataset paths, IMUs and GNSS noise draws, and scores the result against
+//! the reference.
 
 pub mod metrics;
 pub mod plot;
@@ -9,39 +9,87 @@ pub mod report;
 use crate::config::EstimatorConfig;
 use crate::dataset::{FlightPath, ImuStream};
 use crate::earth::Origin;
-use crate::ekf::{Ekf, FilterStats};
 use crate::frames::{Euler, Vec3};
 use crate::gnss::{self, GnssFix};
-use crate::ins::NavState;
+use crate::ins::{NavState, Strapdown};
+use crate::mqn::dr::{self, DrEquations};
+use crate::mqn::model::{Model, Prediction};
+use crate::mqn::window::{self, WINDOW};
+use crate::navigator::{NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel};
 use metrics::ErrorStats;
+use std::sync::Arc;
 
-/// PROTOCOL.md's scenarios (S3–S6 come with the network).
+/// PROTOCOL.md's scenarios.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
 pub enum Scenario {
     /// S1: GNSS at 1 Hz for the whole path.
     InsGnss,
     /// S2: pure inertial from t0.
     Ins,
+    /// S3: network dead reckoning only.
+    MqnDr,
+    /// S4: INS + network update every second, no GNSS.
+    MqnEkf,
+    /// S5: GNSS at whole seconds + network update at +0.5 s.
+    MqnInsGnss,
+    /// S6: GNSS for the first 10 s, then none; the navigator decides (scored over the outage).
+    Outage,
 }
 
-impl Scenario {
-    pub const ALL: [Scenario; 2] = [Scenario::InsGnss, Scenario::Ins];
+/// Paper's method or ours, for the network scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// The paper's equations (DR) and position update.
+    Paper,
+    /// Ours: vector dead reckoning, displacement update with cloning, AHRS heading aiding.
+    Ours,
+}
 
-    pub fn id(self) -> &'static str {
-        match self {
-            Scenario::InsGnss => "S1",
-            Scenario::Ins => "S2",
-        }
-    }
+impl Variant {
     pub fn name(self) -> &'static str {
         match self {
-            Scenario::InsGnss => "ins-gnss",
-            Scenario::Ins => "ins",
+            Variant::Paper => "paper",
+            Variant::Ours => "ours",
         }
+    }
+}
+
+/// GNSS is available for this long at the start of S6, s.
+pub const OUTAGE_AFTER_S: f64 = 10.0;
+
+impl Scenario {
+    pub const ALL: [Scenario; 6] = [
+        Self::InsGnss,
+        Self::Ins,
+        Self::MqnDr,
+        Self::MqnEkf,
+        Self::MqnInsGnss,
+        Self::Outage,
+    ];
+
+    pub fn id(self) -> &'static str {
+        ["S1", "S2", "S3", "S4", "S5", "S6"][self as usize]
+    }
+    pub fn name(self) -> &'static str {
+        [
+            "ins-gnss",
+            "ins",
+            "mqn-dr",
+            "mqn-ekf",
+            "mqn-ins-gnss",
+            "outage",
+        ][self as usize]
     }
     /// Whether the scenario uses simulated GNSS (and is therefore run for several noise draws).
     pub fn uses_gnss(self) -> bool {
-        matches!(self, Scenario::InsGnss)
+        matches!(self, Self::InsGnss | Self::MqnInsGnss | Self::Outage)
+    }
+    pub fn uses_network(self) -> bool {
+        matches!(
+            self,
+            Self::MqnDr | Self::MqnEkf | Self::MqnInsGnss | Self::Outage
+        )
     }
     pub fn parse(s: &str) -> Option<Self> {
         Self::ALL
@@ -62,7 +110,8 @@ pub struct TrackPoint {
 #[derive(Debug, Clone)]
 pub struct RunOutput {
     pub errors: ErrorStats,
-    pub filter: FilterStats,
+    pub nav: NavStats,
+    pub filter: crate::ekf::FilterStats,
     /// Kept only when asked for (for plots).
     pub track: Vec<TrackPoint>,
     pub fixes: Vec<GnssFix>,
@@ -72,6 +121,16 @@ pub struct RunOutput {
 pub enum EvalError {
     #[error("{path} IMU {imu}: {msg}")]
     Unusable { path: String, imu: u32, msg: String },
+}
+
+/// A model shared by all runs.
+#[derive(Clone)]
+pub struct SharedModel(pub Arc<Model>);
+
+impl Regressor for SharedModel {
+    fn predict(&self, w: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
+        self.0.predict(w, imu)
+    }
 }
 
 /// The protocol's initial state: index of the first IMU sample used and the state at its time.
@@ -143,70 +202,270 @@ pub fn initial_state(
     Ok((k0, state))
 }
 
-/// Run one scenario on one path and IMU with GNSS draw `draw`.
+/// Everything a run needs besides the data.
+#[derive(Clone)]
+pub struct RunContext {
+    pub estimator: EstimatorConfig,
+    pub navigator: NavigatorConfig,
+    pub model: Option<SharedModel>,
+}
+
+/// Scores estimates at reference sample times, interpolating between the estimator's epochs.
+struct Scorer<'a> {
+    refs: &'a [crate::frames::RefSample],
+    next: usize,
+    from_t: f64,
+    prev: Option<(f64, Vec3)>,
+    errors: ErrorStats,
+    track: Option<Vec<TrackPoint>>,
+}
+
+impl<'a> Scorer<'a> {
+    fn new(refs: &'a [crate::frames::RefSample], t0: f64, from_t: f64, keep: bool) -> Self {
+        Self {
+            refs,
+            next: refs.partition_point(|s| s.t < t0 - 1e-6),
+            from_t,
+            prev: None,
+            errors: ErrorStats::default(),
+            track: keep.then(Vec::new),
+        }
+    }
+
+    fn at(&mut self, t: f64, p: Vec3) {
+        while self.next < self.refs.len() && self.refs[self.next].t <= t + 1e-9 {
+            let r = &self.refs[self.next];
+            let est = match self.prev {
+                Some((tp, pp)) if r.t < t && t > tp => pp + (p - pp) * ((r.t - tp) / (t - tp)),
+                _ => p,
+            };
+            if r.t >= self.from_t - 1e-9 {
+                self.errors.add(&(est - r.p_n));
+            }
+            if let Some(tr) = &mut self.track {
+                tr.push(TrackPoint {
+                    t: r.t,
+                    reference: r.p_n,
+                    estimate: est,
+                });
+            }
+            self.next += 1;
+        }
+        self.prev = Some((t, p));
+    }
+}
+
+/// Run one scenario (and variant, for the network scenarios) on one path and IMU with GNSS draw
+/// `draw`.
 pub fn run(
     scenario: Scenario,
+    variant: Variant,
     path: &FlightPath,
     imu: &ImuStream,
     draw: u32,
-    cfg: &EstimatorConfig,
+    ctx: &RunContext,
     keep_track: bool,
 ) -> Result<RunOutput, EvalError> {
     let origin = Origin::protocol_default();
     let (k0, init) = initial_state(path, imu, &origin)?;
-    let mut ekf = Ekf::new(init, &cfg.initial_sigma(), cfg.imu.process_noise());
     let samples = &imu.samples[k0..];
     let t_end = samples
         .last()
         .map_or(init.t, |s| s.t)
         .min(path.reference.last().map_or(init.t, |s| s.t));
-    let fixes = if scenario.uses_gnss() {
-        gnss::simulate(&cfg.gnss.simulation, path, imu.id, draw, init.t, t_end)
+    let unusable = |msg: &str| EvalError::Unusable {
+        path: path.name.clone(),
+        imu: imu.id,
+        msg: msg.to_string(),
+    };
+    // S6 may run without a network (the navigator then has only the INS in the outage).
+    if scenario.uses_network() && scenario != Scenario::Outage && ctx.model.is_none() {
+        return Err(unusable("this scenario needs a model (--model)"));
+    }
+    let ahrs = dr::calibrated_ahrs_yaw(path, imu);
+    if scenario == Scenario::MqnDr {
+        return Ok(dead_reckon(
+            variant,
+            path,
+            imu,
+            k0,
+            &init,
+            t_end,
+            ctx,
+            ahrs.as_deref(),
+            &origin,
+            keep_track,
+        ));
+    }
+    let mut fixes = if scenario.uses_gnss() {
+        gnss::simulate(
+            &ctx.estimator.gnss.simulation,
+            path,
+            imu.id,
+            draw,
+            init.t,
+            t_end,
+        )
     } else {
         Vec::new()
     };
-    let mut aiding = cfg.gnss_aiding();
+    let score_from = if scenario == Scenario::Outage {
+        fixes.retain(|f| f.t <= init.t + OUTAGE_AFTER_S + 1e-9);
+        init.t + OUTAGE_AFTER_S
+    } else {
+        init.t
+    };
+    let mut ncfg = ctx.navigator;
+    ncfg.update_model = match variant {
+        Variant::Paper => UpdateModel::Paper,
+        Variant::Ours => UpdateModel::Displacement,
+    };
+    match scenario {
+        Scenario::InsGnss | Scenario::Ins => ncfg.network_use = NetworkUse::Off,
+        Scenario::MqnEkf => {
+            ncfg.network_use = NetworkUse::Always;
+            ncfg.require_periodic = false;
+        }
+        Scenario::MqnInsGnss => {
+            ncfg.network_use = NetworkUse::Always;
+            ncfg.require_periodic = false;
+            // Windows end half-way between fixes: they start 119 samples before k + 0.5 s.
+            ncfg.window_phase_s = 0.5 + 1.0 / crate::dataset::IMU_RATE_HZ;
+        }
+        Scenario::Outage => ncfg.network_use = NetworkUse::Outages,
+        Scenario::MqnDr => unreachable!("handled above"),
+    }
+    let regressor = if scenario.uses_network() {
+        ctx.model.clone().map(|m| Box::new(m) as Box<dyn Regressor>)
+    } else {
+        None
+    };
+    let mut nav = Navigator::new(ncfg, ctx.estimator, origin, regressor, Some(imu.id));
+    nav.initialise(init);
+    let feed_heading = scenario.uses_network() && ahrs.is_some();
+    let mut next_heading_t = init.t.floor() + 1.0;
     let mut next_fix = 0;
-    let refs = &path.reference;
-    let mut next_ref = refs.partition_point(|s| s.t < init.t - 1e-6);
-    let mut errors = ErrorStats::default();
-    let mut track = Vec::new();
-    let mut prev: Option<(f64, Vec3)> = None;
-    for s in samples {
+    let mut scorer = Scorer::new(&path.reference, init.t, score_from, keep_track);
+    for (j, s) in samples.iter().enumerate() {
         if s.t > t_end + 1e-9 {
             break;
         }
-        // Bad samples are refused and counted by the filter; the run goes on.
-        let _ = ekf.propagate(s);
+        nav.on_imu(s);
         while next_fix < fixes.len() && fixes[next_fix].t <= s.t + 1e-9 {
-            aiding.update(&mut ekf, &origin, &fixes[next_fix]);
+            nav.on_gnss(&fixes[next_fix]);
             next_fix += 1;
         }
-        let p = origin.to_ned(&ekf.state().pos);
-        // Score at reference sample times, interpolating between the IMU epochs around them.
-        while next_ref < refs.len() && refs[next_ref].t <= s.t + 1e-9 {
-            let rt = refs[next_ref].t;
-            let est = match prev {
-                Some((tp, pp)) if rt < s.t && s.t > tp => pp + (p - pp) * ((rt - tp) / (s.t - tp)),
-                _ => p,
-            };
-            let e = est - refs[next_ref].p_n;
-            errors.add(&e);
-            if keep_track {
-                track.push(TrackPoint {
-                    t: rt,
-                    reference: refs[next_ref].p_n,
-                    estimate: est,
-                });
+        // The AHRS heading is offered once a second (its errors are correlated in time).
+        if feed_heading && s.t >= next_heading_t - 1e-9 {
+            if let Some(psi) = ahrs.as_ref().and_then(|a| a.get(k0 + j)) {
+                nav.on_heading(*psi);
             }
-            next_ref += 1;
+            next_heading_t += 1.0;
         }
-        prev = Some((s.t, p));
+        if let Some(p) = nav.position_ned() {
+            scorer.at(s.t, p);
+        }
     }
+    let ekf = nav.ekf().expect("initialised");
     Ok(RunOutput {
-        errors,
+        errors: scorer.errors,
+        nav: *nav.stats(),
         filter: *ekf.stats(),
-        track,
+        track: scorer.track.unwrap_or_default(),
         fixes,
     })
+}
+
+/// S3: the network alone. Heading: the calibrated AHRS yaw where the IMU has one, otherwise the yaw
+/// of a free-running INS (PROTOCOL.md).
+#[allow(clippy::too_many_arguments)]
+fn dead_reckon(
+    variant: Variant,
+    path: &FlightPath,
+    imu: &ImuStream,
+    k0: usize,
+    init: &NavState,
+    t_end: f64,
+    ctx: &RunContext,
+    ahrs: Option<&[f64]>,
+    origin: &Origin,
+    keep: bool,
+) -> RunOutput {
+    let model = ctx.model.as_ref().expect("checked by the caller");
+    let eq = match variant {
+        Variant::Paper => DrEquations::Paper,
+        Variant::Ours => DrEquations::Vector,
+    };
+    let mut ins = Strapdown::new(*init);
+    let mut scorer = Scorer::new(&path.reference, init.t, init.t, keep);
+    let mut p = origin.to_ned(&init.pos);
+    let mut nav = NavStats::default();
+    let samples = &imu.samples;
+    let mut k = k0;
+    let mut yaw_at = Vec::with_capacity(samples.len());
+    for s in &samples[k0..] {
+        ins.step(s);
+        yaw_at.push(Euler::from_quat(&ins.state.q).yaw);
+    }
+    scorer.at(samples[k0].t, p);
+    while k + WINDOW <= samples.len() && samples[k + WINDOW - 1].t <= t_end + 1e-9 {
+        let mut input = [[0f32; WINDOW]; 6];
+        for (j, x) in samples[k..k + WINDOW].iter().enumerate() {
+            for c in 0..3 {
+                input[c][j] = x.f_b[c] as f32;
+                input[3 + c][j] = x.w_b[c] as f32;
+            }
+        }
+        nav.windows += 1;
+        let psi = ahrs
+            .and_then(|a| a.get(k).copied())
+            .unwrap_or(yaw_at[k - k0]);
+        match model.predict(&input, Some(imu.id)) {
+            Ok(pred) => {
+                let p_start = p;
+                let dp = dr::window_displacement(&pred, psi, eq) * dr::span_to_stride(WINDOW);
+                // Positions inside the window are interpolated linearly for scoring.
+                for (j, x) in samples[k..(k + WINDOW).min(samples.len())]
+                    .iter()
+                    .enumerate()
+                    .skip(1)
+                {
+                    scorer.at(x.t, p_start + dp * (j as f64 / WINDOW as f64));
+                }
+                p = p_start + dp;
+                nav.network_updates += 1;
+            }
+            Err(_) => nav.network_errors += 1,
+        }
+        k += WINDOW;
+        if let Some(x) = samples.get(k) {
+            scorer.at(x.t, p);
+        }
+    }
+    RunOutput {
+        errors: scorer.errors,
+        nav,
+        filter: Default::default(),
+        track: scorer.track.unwrap_or_default(),
+        fixes: Vec::new(),
+    }
+}
+
+/// Distance-regression errors of a model on the non-overlapping test windows of one IMU:
+/// (d − d̂) and (Δh − Δĥ) per window.
+pub fn distance_errors(
+    model: &dyn Regressor,
+    path: &FlightPath,
+    imu_index: usize,
+) -> Vec<(f64, f64)> {
+    let imu = &path.imus[imu_index];
+    window::windows(path, imu_index, WINDOW)
+        .iter()
+        .filter_map(|w| {
+            model
+                .predict(&w.input, Some(imu.id))
+                .ok()
+                .map(|p| (w.d - p.d, w.dh - p.dh))
+        })
+        .collect()
 }

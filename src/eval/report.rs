@@ -2,22 +2,27 @@
 //! (schema in the README, "eval JSON report").
 
 use super::metrics::{paired_improvement, ErrorStats, Figure};
-use super::Scenario;
+use super::{Scenario, Variant};
 use crate::dataset::{FlightPath, Platform, Trajectory};
 use crate::ekf::FilterStats;
+use crate::navigator::NavStats;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
+/// A scenario, and for the network scenarios the variant.
+pub type Case = (Scenario, Option<Variant>);
+
 /// One finished run.
 #[derive(Debug, Clone)]
 pub struct RunRecord {
-    pub scenario: Scenario,
+    pub case: Case,
     pub path: usize,
     pub imu: u32,
     pub draw: u32,
     pub errors: ErrorStats,
     pub filter: FilterStats,
+    pub nav: NavStats,
 }
 
 /// What a path contributes to the report's header.
@@ -31,14 +36,23 @@ pub struct PathMeta {
     pub lag_s: f64,
     pub imu_lags_s: BTreeMap<u32, f64>,
     pub duration_s: f64,
+    /// Horizontal length of the reference trajectory, m.
+    pub length_m: f64,
+    /// Whether the path's session was held out of the network's training (None without a model).
+    pub held_out: Option<bool>,
 }
 
 impl PathMeta {
-    pub fn of(p: &FlightPath) -> Self {
+    pub fn of(p: &FlightPath, held_out: Option<bool>) -> Self {
         let (a, b) = (
             p.reference.first().map_or(0.0, |r| r.t),
             p.reference.last().map_or(0.0, |r| r.t),
         );
+        let length_m = p
+            .reference
+            .windows(2)
+            .map(|w| (w[1].p_n - w[0].p_n).xy().norm())
+            .sum();
         Self {
             dataset: p.dataset.clone(),
             platform: p.platform,
@@ -48,6 +62,8 @@ impl PathMeta {
             lag_s: p.lag_s,
             imu_lags_s: p.imus.iter().map(|i| (i.id, i.lag_s)).collect(),
             duration_s: b - a,
+            length_m,
+            held_out,
         }
     }
 }
@@ -68,6 +84,19 @@ pub struct PathEntry {
     pub imus: Vec<ImuEntry>,
 }
 
+/// Network use in a scenario, summed over its runs.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct NetworkUseStats {
+    pub windows: u64,
+    pub updates: u64,
+    pub rejected: u64,
+    pub errors: u64,
+    /// Windows at which the periodicity detector was asked, and how often it let the network in.
+    pub periodic_checks: u64,
+    pub periodic_fired: u64,
+    pub heading_updates: u64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct DatasetEntry {
     pub dataset: String,
@@ -81,16 +110,34 @@ pub struct DatasetEntry {
     pub rejected_updates: u64,
     /// Position re-anchorings after persistent rejections.
     pub position_resets: u64,
-    /// Mean normalised innovation squared of the fused updates (3 for a consistent filter).
+    /// Mean normalised innovation squared of the fused updates (3 for a consistent 3-D update).
     pub mean_nis: f64,
     pub rejected_imu_samples: u64,
+    pub network: NetworkUseStats,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ScenarioEntry {
     pub id: &'static str,
     pub name: &'static str,
+    pub variant: Option<&'static str>,
     pub datasets: Vec<DatasetEntry>,
+}
+
+/// Distance regression of one model on the test windows (non-overlapping) of one dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct DistanceRow {
+    pub dataset: String,
+    pub model: String,
+    pub parameters: u64,
+    pub windows: usize,
+    pub drmse_m: f64,
+    pub dmax_m: f64,
+    pub dh_rmse_m: f64,
+    /// Over the held-out paths only (sessions not in the model's training data).
+    pub held_out_windows: usize,
+    pub held_out_drmse_m: Option<f64>,
+    pub held_out_dmax_m: Option<f64>,
 }
 
 /// The paper's table "INS/GNSS fusion with 1Hz GNSS position updates".
@@ -114,10 +161,41 @@ pub struct PureInsRow {
     pub paper_m: f64,
 }
 
+/// The paper's table "RMSE errors for INS, MQN, and MQN-EKF" (PTS paths selected).
+#[derive(Debug, Clone, Serialize)]
+pub struct DeadReckoningRow {
+    pub dataset: String,
+    pub length_m: f64,
+    pub ins_m: f64,
+    pub mqn_paper_m: f64,
+    pub mqn_ours_m: f64,
+    pub mqn_ekf_paper_m: f64,
+    pub mqn_ekf_ours_m: f64,
+    /// MQN-EKF (ours) RMSE as a percentage of the mean path length.
+    pub mqn_ekf_ours_pct_of_length: f64,
+    pub paper: [f64; 3],
+}
+
+/// The paper's figure "Position RMSE without and with MQN 1Hz updates" (PTS paths selected).
+#[derive(Debug, Clone, Serialize)]
+pub struct MqnGnssRow {
+    pub dataset: String,
+    pub ins_gnss: Figure,
+    pub with_mqn_paper: Figure,
+    pub with_mqn_ours: Figure,
+    pub improvement_paper_pct: f64,
+    pub improvement_ours_pct: f64,
+    pub improvement_ours_sd_pct: f64,
+    pub paper: [f64; 3],
+}
+
 #[derive(Debug, Clone, Serialize, Default)]
 pub struct Tables {
     pub ins_gnss: Vec<InsGnssRow>,
     pub pure_ins: Vec<PureInsRow>,
+    pub distance: Vec<DistanceRow>,
+    pub dead_reckoning: Vec<DeadReckoningRow>,
+    pub mqn_ins_gnss: Vec<MqnGnssRow>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -127,16 +205,44 @@ pub struct Report {
     pub data: Vec<String>,
     pub draws: u32,
     pub config: crate::config::EstimatorConfig,
+    pub navigator: crate::navigator::NavigatorConfig,
+    pub models: Vec<String>,
     pub paths: Vec<PathMeta>,
     pub scenarios: Vec<ScenarioEntry>,
     pub tables: Tables,
 }
 
-/// Paper figures per platform: (straight, PTS, improvement %, pure INS).
-fn paper(platform: Platform) -> (f64, f64, f64, f64) {
+/// Paper figures per platform.
+struct Paper {
+    straight: f64,
+    pts: f64,
+    improvement: f64,
+    ins: f64,
+    mqn: f64,
+    mqn_ekf: f64,
+    gnss: [f64; 3],
+}
+
+fn paper(platform: Platform) -> Paper {
     match platform {
-        Platform::Quadrotor => (5.46, 5.26, 3.3, 226.0),
-        Platform::RcCar => (6.12, 5.85, 4.5, 1832.0),
+        Platform::Quadrotor => Paper {
+            straight: 5.46,
+            pts: 5.26,
+            improvement: 3.3,
+            ins: 226.0,
+            mqn: 11.5,
+            mqn_ekf: 10.1,
+            gnss: [5.6, 4.3, 21.5],
+        },
+        Platform::RcCar => Paper {
+            straight: 6.12,
+            pts: 5.85,
+            improvement: 4.5,
+            ins: 1832.0,
+            mqn: 13.0,
+            mqn_ekf: 13.2,
+            gnss: [5.9, 4.2, 28.8],
+        },
     }
 }
 
@@ -147,21 +253,21 @@ pub struct Aggregator<'a> {
 }
 
 impl Aggregator<'_> {
-    /// Pooled stats per draw for the runs of `scn` that `keep` accepts (draws in order).
-    pub fn per_draw(&self, scn: Scenario, keep: impl Fn(usize, u32) -> bool) -> Vec<ErrorStats> {
+    /// Pooled stats per draw for the runs of `case` that `keep` accepts (draws in order).
+    pub fn per_draw(&self, case: Case, keep: impl Fn(usize, u32) -> bool) -> Vec<ErrorStats> {
         let mut by: BTreeMap<u32, ErrorStats> = BTreeMap::new();
         for r in self
             .runs
             .iter()
-            .filter(|r| r.scenario == scn && keep(r.path, r.imu))
+            .filter(|r| r.case == case && keep(r.path, r.imu))
         {
             by.entry(r.draw).or_default().merge(&r.errors);
         }
         by.into_values().collect()
     }
 
-    pub fn figure(&self, scn: Scenario, keep: impl Fn(usize, u32) -> bool) -> Figure {
-        Figure::from_draws(&self.per_draw(scn, keep))
+    pub fn figure(&self, case: Case, keep: impl Fn(usize, u32) -> bool) -> Figure {
+        Figure::from_draws(&self.per_draw(case, keep))
     }
 
     fn datasets(&self) -> Vec<(String, Platform)> {
@@ -174,17 +280,17 @@ impl Aggregator<'_> {
         v
     }
 
-    fn dataset_entry(&self, scn: Scenario, ds: &str) -> Option<DatasetEntry> {
+    fn dataset_entry(&self, case: Case, ds: &str) -> Option<DatasetEntry> {
         let in_ds = |p: usize| self.paths[p].dataset == ds;
-        if !self.runs.iter().any(|r| r.scenario == scn && in_ds(r.path)) {
-            return None;
-        }
-        let mut imus: Vec<u32> = self
+        let runs: Vec<&RunRecord> = self
             .runs
             .iter()
-            .filter(|r| in_ds(r.path))
-            .map(|r| r.imu)
+            .filter(|r| r.case == case && in_ds(r.path))
             .collect();
+        if runs.is_empty() {
+            return None;
+        }
+        let mut imus: Vec<u32> = runs.iter().map(|r| r.imu).collect();
         imus.sort_unstable();
         imus.dedup();
         let mut by_trajectory = BTreeMap::new();
@@ -193,7 +299,7 @@ impl Aggregator<'_> {
             Trajectory::VerticalPts,
             Trajectory::StraightLine,
         ] {
-            let f = self.figure(scn, |p, _| in_ds(p) && self.paths[p].trajectory == t);
+            let f = self.figure(case, |p, _| in_ds(p) && self.paths[p].trajectory == t);
             if f.draws > 0 {
                 by_trajectory.insert(trajectory_key(t).to_string(), f);
             }
@@ -201,7 +307,7 @@ impl Aggregator<'_> {
         let paths = (0..self.paths.len())
             .filter(|&p| in_ds(p))
             .filter_map(|p| {
-                let figure = self.figure(scn, |q, _| q == p);
+                let figure = self.figure(case, |q, _| q == p);
                 (figure.draws > 0).then(|| PathEntry {
                     path: self.paths[p].path.clone(),
                     trajectory: self.paths[p].trajectory,
@@ -210,7 +316,7 @@ impl Aggregator<'_> {
                         .iter()
                         .map(|&k| ImuEntry {
                             imu: k,
-                            figure: self.figure(scn, |q, i| q == p && i == k),
+                            figure: self.figure(case, |q, i| q == p && i == k),
                         })
                         .filter(|e| e.figure.draws > 0)
                         .collect(),
@@ -218,62 +324,77 @@ impl Aggregator<'_> {
             })
             .collect();
         let (mut upd, mut rej, mut bad, mut resets, mut nis) = (0, 0, 0, 0, 0.0);
-        for r in self
-            .runs
-            .iter()
-            .filter(|r| r.scenario == scn && in_ds(r.path))
-        {
-            upd += r.filter.updates;
-            rej += r.filter.rejected_updates;
+        let mut net = NetworkUseStats::default();
+        for r in &runs {
+            upd += r.nav.gnss_fused;
+            rej += r.nav.gnss_rejected;
+            resets += r.nav.gnss_resets;
             bad += r.filter.rejected_samples;
-            resets += r.filter.position_resets;
             nis += r.filter.nis_sum;
+            net.windows += r.nav.windows;
+            net.updates += r.nav.network_updates;
+            net.rejected += r.nav.network_rejected;
+            net.errors += r.nav.network_errors;
+            net.periodic_checks += r.nav.periodic_checks;
+            net.periodic_fired += r.nav.periodic_fired;
+            net.heading_updates += r.nav.heading_updates;
         }
+        let all_updates: u64 = runs.iter().map(|r| r.filter.updates).sum();
         Some(DatasetEntry {
             dataset: ds.to_string(),
-            figure: self.figure(scn, |p, _| in_ds(p)),
+            figure: self.figure(case, |p, _| in_ds(p)),
             by_trajectory,
             imus: imus
                 .iter()
                 .map(|&k| ImuEntry {
                     imu: k,
-                    figure: self.figure(scn, |p, i| in_ds(p) && i == k),
+                    figure: self.figure(case, |p, i| in_ds(p) && i == k),
                 })
                 .collect(),
             paths,
             gnss_updates: upd,
             rejected_updates: rej,
             position_resets: resets,
-            mean_nis: if upd > 0 { nis / upd as f64 } else { 0.0 },
+            mean_nis: if all_updates > 0 {
+                nis / all_updates as f64
+            } else {
+                0.0
+            },
             rejected_imu_samples: bad,
+            network: net,
         })
     }
 
-    pub fn scenarios(&self, scenarios: &[Scenario]) -> Vec<ScenarioEntry> {
-        scenarios
+    pub fn scenarios(&self, cases: &[Case]) -> Vec<ScenarioEntry> {
+        cases
             .iter()
-            .map(|&s| ScenarioEntry {
+            .map(|&(s, v)| ScenarioEntry {
                 id: s.id(),
                 name: s.name(),
+                variant: v.map(Variant::name),
                 datasets: self
                     .datasets()
                     .iter()
-                    .filter_map(|(d, _)| self.dataset_entry(s, d))
+                    .filter_map(|(d, _)| self.dataset_entry((s, v), d))
                     .collect(),
             })
             .collect()
     }
 
-    pub fn tables(&self) -> Tables {
-        let mut t = Tables::default();
+    pub fn tables(&self, distance: Vec<DistanceRow>) -> Tables {
+        let mut t = Tables {
+            distance,
+            ..Default::default()
+        };
         for (ds, platform) in self.datasets() {
-            let (p_sl, p_pts, p_imp, p_ins) = paper(platform);
+            let pp = paper(platform);
             let sel = |tr: Trajectory| {
                 let ds = ds.clone();
                 move |p: usize, _| self.paths[p].dataset == ds && self.paths[p].trajectory == tr
             };
-            let sl = self.per_draw(Scenario::InsGnss, sel(Trajectory::StraightLine));
-            let pts = self.per_draw(Scenario::InsGnss, sel(Trajectory::Pts));
+            let s1 = (Scenario::InsGnss, None);
+            let sl = self.per_draw(s1, sel(Trajectory::StraightLine));
+            let pts = self.per_draw(s1, sel(Trajectory::Pts));
             if !sl.is_empty() && !pts.is_empty() {
                 let (imp, sd) = paired_improvement(&sl, &pts);
                 t.ins_gnss.push(InsGnssRow {
@@ -282,19 +403,79 @@ impl Aggregator<'_> {
                     pts: Figure::from_draws(&pts),
                     improvement_pct: imp,
                     improvement_sd_pct: sd,
-                    paper_straight_line_m: p_sl,
-                    paper_pts_m: p_pts,
-                    paper_improvement_pct: p_imp,
+                    paper_straight_line_m: pp.straight,
+                    paper_pts_m: pp.pts,
+                    paper_improvement_pct: pp.improvement,
                 });
             }
-            let ins_sl = self.figure(Scenario::Ins, sel(Trajectory::StraightLine));
-            let ins_all = self.figure(Scenario::Ins, |p, _| self.paths[p].dataset == ds);
+            let s2 = (Scenario::Ins, None);
+            let ins_all = self.figure(s2, |p, _| self.paths[p].dataset == ds);
             if ins_all.draws > 0 {
                 t.pure_ins.push(PureInsRow {
                     dataset: ds.clone(),
-                    straight_line: ins_sl,
+                    straight_line: self.figure(s2, sel(Trajectory::StraightLine)),
                     all: ins_all,
-                    paper_m: p_ins,
+                    paper_m: pp.ins,
+                });
+            }
+            // The network tables are over the PTS paths, as in the paper.
+            let f = |s: Scenario, v: Option<Variant>| self.figure((s, v), sel(Trajectory::Pts));
+            let (ins, mp, mo, ep, eo) = (
+                f(Scenario::Ins, None),
+                f(Scenario::MqnDr, Some(Variant::Paper)),
+                f(Scenario::MqnDr, Some(Variant::Ours)),
+                f(Scenario::MqnEkf, Some(Variant::Paper)),
+                f(Scenario::MqnEkf, Some(Variant::Ours)),
+            );
+            let pts_paths: Vec<&PathMeta> = self
+                .paths
+                .iter()
+                .filter(|p| p.dataset == ds && p.trajectory == Trajectory::Pts)
+                .collect();
+            let length =
+                pts_paths.iter().map(|p| p.length_m).sum::<f64>() / pts_paths.len().max(1) as f64;
+            if mo.draws > 0 || eo.draws > 0 {
+                t.dead_reckoning.push(DeadReckoningRow {
+                    dataset: ds.clone(),
+                    length_m: length,
+                    ins_m: ins.rmse_m,
+                    mqn_paper_m: mp.rmse_m,
+                    mqn_ours_m: mo.rmse_m,
+                    mqn_ekf_paper_m: ep.rmse_m,
+                    mqn_ekf_ours_m: eo.rmse_m,
+                    mqn_ekf_ours_pct_of_length: 100.0 * eo.rmse_m / length.max(1e-9),
+                    paper: [pp.ins, pp.mqn, pp.mqn_ekf],
+                });
+            }
+            let base = self.per_draw(s1, sel(Trajectory::Pts));
+            let wp = self.per_draw(
+                (Scenario::MqnInsGnss, Some(Variant::Paper)),
+                sel(Trajectory::Pts),
+            );
+            let wo = self.per_draw(
+                (Scenario::MqnInsGnss, Some(Variant::Ours)),
+                sel(Trajectory::Pts),
+            );
+            if !base.is_empty() && (!wp.is_empty() || !wo.is_empty()) {
+                let (ip, _) = if wp.len() == base.len() {
+                    paired_improvement(&base, &wp)
+                } else {
+                    (f64::NAN, 0.0)
+                };
+                let (io, sd) = if wo.len() == base.len() {
+                    paired_improvement(&base, &wo)
+                } else {
+                    (f64::NAN, 0.0)
+                };
+                t.mqn_ins_gnss.push(MqnGnssRow {
+                    dataset: ds.clone(),
+                    ins_gnss: Figure::from_draws(&base),
+                    with_mqn_paper: Figure::from_draws(&wp),
+                    with_mqn_ours: Figure::from_draws(&wo),
+                    improvement_paper_pct: ip,
+                    improvement_ours_pct: io,
+                    improvement_ours_sd_pct: sd,
+                    paper: pp.gnss,
                 });
             }
         }
@@ -323,6 +504,14 @@ fn fig(f: &Figure) -> String {
     }
 }
 
+fn m(x: f64) -> String {
+    if x.is_finite() && x > 0.0 {
+        format!("{x:.2}")
+    } else {
+        "–".into()
+    }
+}
+
 /// The human-readable tables printed by `mqnav eval`.
 pub fn render_text(r: &Report) -> String {
     let mut s = String::new();
@@ -332,9 +521,10 @@ pub fn render_text(r: &Report) -> String {
     );
     for sc in &r.scenarios {
         for d in &sc.datasets {
+            let v = sc.variant.map(|v| format!(" ({v})")).unwrap_or_default();
             let _ = writeln!(
                 s,
-                "\n== {} {} on {} (m; mean over {} draw(s) of pooled RMSE) ==",
+                "\n== {} {}{v} on {} (m; mean over {} draw(s) of pooled RMSE) ==",
                 sc.id, sc.name, d.dataset, d.figure.draws
             );
             let _ = writeln!(s, "{head}");
@@ -351,9 +541,23 @@ pub fn render_text(r: &Report) -> String {
             if d.gnss_updates + d.rejected_updates > 0 {
                 let _ = writeln!(
                     s,
-                    "GNSS updates {} fused (mean NIS {:.2}, consistent: 3), {} rejected by the gate, {} position resets",
-                    d.gnss_updates, d.mean_nis, d.rejected_updates, d.position_resets
+                    "GNSS fixes {} fused, {} rejected by the gate, {} position resets; mean NIS of all updates {:.2}",
+                    d.gnss_updates, d.rejected_updates, d.position_resets, d.mean_nis
                 );
+            }
+            let n = &d.network;
+            if n.windows > 0 {
+                let gate = if n.periodic_checks > 0 {
+                    format!(
+                        ", periodicity gate open for {} of {} windows ({:.0} %)",
+                        n.periodic_fired,
+                        n.periodic_checks,
+                        100.0 * n.periodic_fired as f64 / n.periodic_checks as f64
+                    )
+                } else {
+                    String::new()
+                };
+                let _ = writeln!(s, "network: {} windows, {} updates fused, {} rejected{gate}; {} AHRS heading updates", n.windows, n.updates, n.rejected, n.heading_updates);
             }
             if d.rejected_imu_samples > 0 {
                 let _ = writeln!(
@@ -407,6 +611,95 @@ pub fn render_text(r: &Report) -> String {
             s,
             "{:<32} {:>10.1} {:>10}",
             "INS RMSE, all selected paths [m]", row.all.rmse_m, ""
+        );
+    }
+    if !r.tables.distance.is_empty() {
+        let _ = writeln!(s, "\n== Distance regression on the test windows (DRMSE; paper: QuadNet 0.70 / max 1.42, MQN 0.56 / max 1.30 m) ==");
+        let _ = writeln!(
+            s,
+            "{:<18} {:<28} {:>10} {:>8} {:>8} {:>8} {:>9} {:>10}",
+            "dataset", "model", "params", "windows", "DRMSE", "max", "Δh RMSE", "held-out"
+        );
+        for d in &r.tables.distance {
+            let ho = d
+                .held_out_drmse_m
+                .map(|x| format!("{x:.3} ({})", d.held_out_windows))
+                .unwrap_or_else(|| "–".into());
+            let _ = writeln!(
+                s,
+                "{:<18} {:<28} {:>10} {:>8} {:>8.3} {:>8.3} {:>9.3} {:>10}",
+                d.dataset, d.model, d.parameters, d.windows, d.drmse_m, d.dmax_m, d.dh_rmse_m, ho
+            );
+        }
+    }
+    for row in &r.tables.dead_reckoning {
+        let _ = writeln!(s, "\n== RMSE errors for INS, MQN, and MQN-EKF with 1Hz MQN updates: {} (PTS paths, mean length {:.0} m) ==", row.dataset, row.length_m);
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10}",
+            "", "paper's eqs", "ours", "paper"
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10.1}",
+            "INS (baseline) RMSE [m]",
+            m(row.ins_m),
+            "",
+            row.paper[0]
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10.1}",
+            "MQN (dead reckoning) [m]",
+            m(row.mqn_paper_m),
+            m(row.mqn_ours_m),
+            row.paper[1]
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10.1}",
+            "MQN-EKF RMSE [m]",
+            m(row.mqn_ekf_paper_m),
+            m(row.mqn_ekf_ours_m),
+            row.paper[2]
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>11.1}% {:>10}",
+            "MQN-EKF / path length", "", row.mqn_ekf_ours_pct_of_length, ""
+        );
+    }
+    for row in &r.tables.mqn_ins_gnss {
+        let _ = writeln!(
+            s,
+            "\n== Position RMSE without and with MQN 1Hz updates: {} (PTS paths) ==",
+            row.dataset
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10}",
+            "", "paper's upd", "ours", "paper"
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10.1}",
+            "INS/GNSS RMSE [m]",
+            m(row.ins_gnss.rmse_m),
+            m(row.ins_gnss.rmse_m),
+            row.paper[0]
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>12} {:>12} {:>10.1}",
+            "INS/GNSS/MQN RMSE [m]",
+            m(row.with_mqn_paper.rmse_m),
+            m(row.with_mqn_ours.rmse_m),
+            row.paper[1]
+        );
+        let _ = writeln!(
+            s,
+            "{:<28} {:>11.1}% {:>11.1}% {:>9.1}%",
+            "Improvement", row.improvement_paper_pct, row.improvement_ours_pct, row.paper[2]
         );
     }
     s

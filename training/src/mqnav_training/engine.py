@@ -136,6 +136,12 @@ def train(cfg: TrainConfig, x: np.ndarray, y: np.ndarray, epoch_callback=None) -
     set_seed(cfg.seed)
     kw = {"dropout": cfg.dropout}
     model = build(cfg.name, **kw)
+    with torch.no_grad():  # start the output at the training mean (and variance) of the targets
+        last = model.head[-1]
+        ym = torch.as_tensor(y).mean(0)
+        last.bias[: ym.numel()] = ym
+        if cfg.name == "compact":
+            last.bias[3:] = torch.log(torch.as_tensor(y).var(0).clamp_min(1e-6))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=0.7, patience=4)
     xt, yt = torch.as_tensor(x), torch.as_tensor(y)

@@ -1,0 +1,327 @@
+//! A trained network and its metadata (`mqnav-model/1`, written by `training/`), run with tract.
+//!
+//! Loading validates everything the runtime relies on — sample rate, window length, input layout,
+//! frame and units, normalisation, output meaning, the ONNX file's checksum and the graph's shapes —
+//! and refuses a model that does not fit with an error naming the file and the field.
+
+use super::window::WINDOW;
+use crate::frames::Vec3;
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use tract_onnx::prelude::*;
+
+pub const FORMAT: &str = "mqnav-model/1";
+pub const CHANNELS: [&str; 6] = ["f_x", "f_y", "f_z", "w_x", "w_y", "w_z"];
+pub const UNITS: [&str; 6] = ["m/s^2", "m/s^2", "m/s^2", "rad/s", "rad/s", "rad/s"];
+const COMPACT_OUTPUTS: [&str; 6] = ["dx_h", "dy_h", "dz_h", "logvar_x", "logvar_y", "logvar_z"];
+const DISTANCE_OUTPUTS: [&str; 2] = ["d", "dh"];
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Normaliser {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Normalisation {
+    pub default: Normaliser,
+    #[serde(default)]
+    pub per_imu: BTreeMap<String, Normaliser>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct InputSpec {
+    pub name: String,
+    pub layout: String,
+    pub shape: Vec<usize>,
+    pub channels: Vec<String>,
+    pub frame: String,
+    pub units: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct OutputSpec {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub names: Vec<String>,
+}
+
+/// The metadata fields the runtime uses; the file carries more (training data, validation
+/// figures), kept verbatim in [`Model::metadata_json`].
+#[derive(Debug, Clone, Deserialize)]
+pub struct Metadata {
+    pub format: String,
+    pub name: String,
+    pub architecture: String,
+    pub platform: String,
+    pub sample_rate_hz: f64,
+    pub window: usize,
+    pub input: InputSpec,
+    pub normalisation: Normalisation,
+    pub output: OutputSpec,
+    pub parameters: u64,
+    pub sha256: String,
+}
+
+/// What the network regresses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutputKind {
+    /// Ours: displacement in the heading frame and its log-variance per axis.
+    DisplacementWithVariance,
+    /// The paper's MQN/QuadNet: horizontal distance d and height change Δh.
+    DistanceAndHeight,
+}
+
+/// One window's prediction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    /// Horizontal distance, m.
+    pub d: f64,
+    /// Height change (up positive), m.
+    pub dh: f64,
+    /// Displacement in the heading frame (x nose, y right, z down), m, where the model gives it.
+    pub disp_h: Option<Vec3>,
+    /// Its variance per axis, m², where the model gives it.
+    pub var_h: Option<Vec3>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("{file}: {msg}")]
+    Invalid { file: PathBuf, msg: String },
+    #[error("{file}: {source}")]
+    Io {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{file}: ONNX: {msg}")]
+    Onnx { file: PathBuf, msg: String },
+}
+
+type Plan = TypedSimplePlan;
+
+/// A loaded, validated, optimised network.
+pub struct Model {
+    pub meta: Metadata,
+    pub kind: OutputKind,
+    pub metadata_json: serde_json::Value,
+    plan: std::sync::Arc<Plan>,
+    onnx: PathBuf,
+}
+
+impl std::fmt::Debug for Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Model")
+            .field("name", &self.meta.name)
+            .field("onnx", &self.onnx)
+            .finish()
+    }
+}
+
+/// Path of the metadata file of an ONNX model (same name, `.json`).
+pub fn metadata_path(onnx: &Path) -> PathBuf {
+    onnx.with_extension("json")
+}
+
+impl Model {
+    /// Load `file` (the .onnx) and its metadata beside it (`.json`).
+    pub fn load(file: &Path) -> Result<Self, ModelError> {
+        let invalid = |msg: String| ModelError::Invalid {
+            file: file.to_path_buf(),
+            msg,
+        };
+        let meta_file = metadata_path(file);
+        let text = std::fs::read_to_string(&meta_file).map_err(|e| ModelError::Io {
+            file: meta_file.clone(),
+            source: e,
+        })?;
+        let json: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| ModelError::Invalid {
+                file: meta_file.clone(),
+                msg: format!("not JSON: {e}"),
+            })?;
+        let meta: Metadata =
+            serde_json::from_value(json.clone()).map_err(|e| ModelError::Invalid {
+                file: meta_file.clone(),
+                msg: format!("metadata: {e}"),
+            })?;
+        let kind = validate(&meta).map_err(|m| ModelError::Invalid {
+            file: meta_file.clone(),
+            msg: m,
+        })?;
+        let bytes = std::fs::read(file).map_err(|e| ModelError::Io {
+            file: file.to_path_buf(),
+            source: e,
+        })?;
+        let digest = format!("{:x}", Sha256::digest(&bytes));
+        if !digest.eq_ignore_ascii_case(&meta.sha256) {
+            return Err(invalid(format!("sha256 {digest} does not match the metadata's {} (model and metadata from different exports?)", meta.sha256)));
+        }
+        let onnx_err = |e: anyhow::Error| ModelError::Onnx {
+            file: file.to_path_buf(),
+            msg: format!("{e:#}"),
+        };
+        let shape: Vec<usize> = meta.input.shape.clone();
+        let typed = tract_onnx::onnx()
+            .model_for_read(&mut bytes.as_slice())
+            .and_then(|m| m.with_input_fact(0, f32::fact(&shape).into()))
+            .and_then(|m| m.into_optimized())
+            .map_err(onnx_err)?;
+        let out_fact = typed.output_fact(0).map_err(onnx_err)?;
+        let out_shape: Option<Vec<usize>> = out_fact.shape.as_concrete().map(|s| s.to_vec());
+        if out_shape.as_deref() != Some(meta.output.shape.as_slice()) {
+            return Err(invalid(format!(
+                "graph output shape {:?} differs from metadata output.shape {:?}",
+                out_fact.shape, meta.output.shape
+            )));
+        }
+        let plan = typed.into_runnable().map_err(onnx_err)?;
+        Ok(Self {
+            meta,
+            kind,
+            metadata_json: json,
+            plan,
+            onnx: file.to_path_buf(),
+        })
+    }
+
+    /// The normaliser for an IMU (its own when the model was trained with it, else the default).
+    pub fn normaliser(&self, imu: Option<u32>) -> &Normaliser {
+        imu.and_then(|k| self.meta.normalisation.per_imu.get(&k.to_string()))
+            .unwrap_or(&self.meta.normalisation.default)
+    }
+
+    /// Run one window (raw FRD/SI samples, channel-major) from IMU `imu`.
+    pub fn run(
+        &self,
+        window: &[[f32; WINDOW]; 6],
+        imu: Option<u32>,
+    ) -> Result<Prediction, ModelError> {
+        let out = self.raw_outputs(window, imu)?;
+        Ok(match self.kind {
+            OutputKind::DisplacementWithVariance => {
+                let disp = Vec3::new(out[0] as f64, out[1] as f64, out[2] as f64);
+                // The log-variance is clamped so that a wild output cannot make R zero or infinite.
+                let var = Vec3::new(out[3] as f64, out[4] as f64, out[5] as f64)
+                    .map(|lv| lv.clamp(-12.0, 6.0).exp());
+                Prediction {
+                    d: disp.xy().norm(),
+                    dh: -disp.z,
+                    disp_h: Some(disp),
+                    var_h: Some(var),
+                }
+            }
+            OutputKind::DistanceAndHeight => Prediction {
+                d: out[0] as f64,
+                dh: out[1] as f64,
+                disp_h: None,
+                var_h: None,
+            },
+        })
+    }
+
+    /// The network's output vector for one window, after normalising it.
+    pub fn raw_outputs(
+        &self,
+        window: &[[f32; WINDOW]; 6],
+        imu: Option<u32>,
+    ) -> Result<Vec<f32>, ModelError> {
+        let n = self.normaliser(imu);
+        let mut data = Vec::with_capacity(6 * WINDOW);
+        for (c, ch) in window.iter().enumerate() {
+            let (m, s) = (n.mean[c] as f32, n.std[c] as f32);
+            data.extend(ch.iter().map(|x| (x - m) / s));
+        }
+        let err = |e: anyhow::Error| ModelError::Onnx {
+            file: self.onnx.clone(),
+            msg: format!("{e:#}"),
+        };
+        let input = Tensor::from_shape(&[1, 6, WINDOW], &data).map_err(err)?;
+        let result = self.plan.run(tvec!(input.into())).map_err(err)?;
+        let view = result[0].to_plain_array_view::<f32>().map_err(err)?;
+        let out: Vec<f32> = view.iter().copied().collect();
+        if out.iter().any(|x| !x.is_finite()) {
+            return Err(ModelError::Onnx {
+                file: self.onnx.clone(),
+                msg: "non-finite output".into(),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Check the metadata against what this runtime feeds and reads.
+fn validate(m: &Metadata) -> Result<OutputKind, String> {
+    if m.format != FORMAT {
+        return Err(format!(
+            "format is {:?}, this mqnav reads {FORMAT:?}",
+            m.format
+        ));
+    }
+    if (m.sample_rate_hz - crate::dataset::IMU_RATE_HZ).abs() > 1e-9 {
+        return Err(format!(
+            "sample_rate_hz {} (the runtime resamples the IMU to {} Hz)",
+            m.sample_rate_hz,
+            crate::dataset::IMU_RATE_HZ
+        ));
+    }
+    if m.window != WINDOW {
+        return Err(format!("window {} (expected {WINDOW} samples)", m.window));
+    }
+    let i = &m.input;
+    if i.layout != "NCL" || i.shape != [1, 6, WINDOW] {
+        return Err(format!(
+            "input.layout {:?} / input.shape {:?} (expected \"NCL\" [1, 6, {WINDOW}])",
+            i.layout, i.shape
+        ));
+    }
+    if i.channels != CHANNELS {
+        return Err(format!(
+            "input.channels {:?} (expected {CHANNELS:?})",
+            i.channels
+        ));
+    }
+    if i.units != UNITS {
+        return Err(format!("input.units {:?} (expected {UNITS:?})", i.units));
+    }
+    if i.frame != "body FRD" {
+        return Err(format!("input.frame {:?} (expected \"body FRD\")", i.frame));
+    }
+    let check_norm = |key: &str, n: &Normaliser| -> Result<(), String> {
+        if n.mean.len() != 6 || n.std.len() != 6 {
+            return Err(format!("normalisation.{key}: mean and std need 6 entries"));
+        }
+        if n.mean.iter().any(|x| !x.is_finite())
+            || n.std.iter().any(|x| !(x.is_finite() && *x > 0.0))
+        {
+            return Err(format!(
+                "normalisation.{key}: mean must be finite and std positive"
+            ));
+        }
+        Ok(())
+    };
+    check_norm("default", &m.normalisation.default)?;
+    for (k, n) in &m.normalisation.per_imu {
+        check_norm(&format!("per_imu.{k}"), n)?;
+    }
+    let names: Vec<&str> = m.output.names.iter().map(String::as_str).collect();
+    let kind = if names == COMPACT_OUTPUTS {
+        OutputKind::DisplacementWithVariance
+    } else if names == DISTANCE_OUTPUTS {
+        OutputKind::DistanceAndHeight
+    } else {
+        return Err(format!(
+            "output.names {names:?} (expected {COMPACT_OUTPUTS:?} or {DISTANCE_OUTPUTS:?})"
+        ));
+    };
+    if m.output.shape != [1, names.len()] {
+        return Err(format!(
+            "output.shape {:?} (expected [1, {}])",
+            m.output.shape,
+            names.len()
+        ));
+    }
+    Ok(kind)
+}

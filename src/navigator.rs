@@ -1,0 +1,582 @@
+//! The navigator: a sans-IO state machine that owns the estimator and decides which aiding to use.
+//!
+//! Modes: **initialising** (no state yet) → **GNSS-aided** → **dead reckoning** (no good fix for
+//! `gnss_timeout_s`, fixes worse than `max_h_acc_m`) → back to GNSS-aided when good fixes are fused
+//! again. In dead reckoning, and optionally between GNSS fixes (the paper's MQN/INS/GNSS), the
+//! network's 1-s windows update the filter — only while the periodicity detector says the motion
+//! looks like what the network was trained on, when so configured. Every transition is recorded.
+//!
+//! Fed with timestamped IMU samples, GNSS fixes and headings; reads no clock and does no I/O. The
+//! offline `eval`, the daemon and the replay harness drive this same type.
+
+use crate::config::EstimatorConfig;
+use crate::earth::Origin;
+use crate::ekf::{Ekf, UpdateOutcome};
+use crate::frames::{Euler, ImuSample, Vec3};
+use crate::gnss::{GnssAiding, GnssFix, GnssOutcome};
+use crate::ins::NavState;
+use crate::mqn::dr::{self, DrEquations};
+use crate::mqn::fusion::{self, NetworkUpdateConfig};
+use crate::mqn::model::{Model, Prediction};
+use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
+use crate::mqn::window::WINDOW;
+
+/// Anything that turns a window into a prediction: the tract [`Model`], or a stand-in in tests.
+pub trait Regressor: Send + Sync {
+    fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String>;
+}
+
+impl Regressor for Model {
+    fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
+        self.run(window, imu).map_err(|e| e.to_string())
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    Initialising,
+    GnssAided,
+    DeadReckoning,
+}
+
+impl Mode {
+    pub fn describe(self) -> &'static str {
+        match self {
+            Mode::Initialising => "initialising",
+            Mode::GnssAided => "GNSS-aided",
+            Mode::DeadReckoning => "inertial dead reckoning",
+        }
+    }
+}
+
+/// When the network's updates are used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NetworkUse {
+    Off,
+    /// In dead reckoning only.
+    Outages,
+    /// Also between GNSS fixes.
+    Always,
+}
+
+/// Which measurement model turns a window into an update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpdateModel {
+    /// The paper's: dead-reckoned position (x += d cos ψ, …) as an absolute position.
+    Paper,
+    /// Ours: displacement over the window against a position clone, with the network's variance.
+    Displacement,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NavigatorConfig {
+    pub network_use: NetworkUse,
+    pub update_model: UpdateModel,
+    /// Use network updates only while the motion is periodic.
+    pub require_periodic: bool,
+    /// A fix older than this means GNSS is lost, s.
+    pub gnss_timeout_s: f64,
+    /// Fixes with a worse horizontal accuracy are not fused, m.
+    pub max_h_acc_m: f64,
+    /// 1-σ of heading measurements (AHRS or the autopilot's yaw), deg; 0 ignores them.
+    pub heading_sigma_deg: f64,
+    /// Window starts are at whole multiples of 1 s plus this phase, s.
+    pub window_phase_s: f64,
+    pub network: NetworkUpdateConfig,
+    pub periodicity: PeriodicityConfig,
+}
+
+impl Default for NavigatorConfig {
+    fn default() -> Self {
+        Self {
+            network_use: NetworkUse::Outages,
+            update_model: UpdateModel::Displacement,
+            require_periodic: true,
+            gnss_timeout_s: 2.5,
+            max_h_acc_m: 15.0,
+            heading_sigma_deg: 3.0,
+            window_phase_s: 0.0,
+            network: NetworkUpdateConfig::default(),
+            periodicity: PeriodicityConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Transition {
+    pub t: f64,
+    pub from: Mode,
+    pub to: Mode,
+    pub reason: String,
+}
+
+/// Counters for reports and the daemon's health line.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct NavStats {
+    pub gnss_fused: u64,
+    pub gnss_rejected: u64,
+    pub gnss_poor: u64,
+    pub gnss_resets: u64,
+    pub windows: u64,
+    pub network_updates: u64,
+    pub network_rejected: u64,
+    pub network_errors: u64,
+    /// Windows that ended while network updates were wanted, and how many the periodicity gate let through.
+    pub periodic_checks: u64,
+    pub periodic_fired: u64,
+    pub heading_updates: u64,
+    pub imu_refused: u64,
+}
+
+pub struct Navigator {
+    cfg: NavigatorConfig,
+    est: EstimatorConfig,
+    origin: Origin,
+    regressor: Option<Box<dyn Regressor>>,
+    imu_id: Option<u32>,
+    ekf: Option<Ekf>,
+    mode: Mode,
+    gnss: GnssAiding,
+    periodic: PeriodicityDetector,
+    window: Vec<ImuSample>,
+    next_window_t: Option<f64>,
+    /// The paper's dead-reckoning chain (NED about the origin) and the heading it uses.
+    chain: Option<Vec3>,
+    last_heading: Option<f64>,
+    window_heading: Option<f64>,
+    last_good_fix_t: f64,
+    stats: NavStats,
+    transitions: Vec<Transition>,
+}
+
+impl Navigator {
+    pub fn new(
+        cfg: NavigatorConfig,
+        est: EstimatorConfig,
+        origin: Origin,
+        regressor: Option<Box<dyn Regressor>>,
+        imu_id: Option<u32>,
+    ) -> Self {
+        Self {
+            gnss: est.gnss_aiding(),
+            periodic: PeriodicityDetector::new(cfg.periodicity),
+            cfg,
+            est,
+            origin,
+            regressor,
+            imu_id,
+            ekf: None,
+            mode: Mode::Initialising,
+            window: Vec::with_capacity(WINDOW),
+            next_window_t: None,
+            chain: None,
+            last_heading: None,
+            window_heading: None,
+            last_good_fix_t: f64::NEG_INFINITY,
+            stats: NavStats::default(),
+            transitions: Vec::new(),
+        }
+    }
+
+    /// Start from a known state (as aided as a GNSS fix).
+    pub fn initialise(&mut self, state: NavState) {
+        self.ekf = Some(Ekf::new(
+            state,
+            &self.est.initial_sigma(),
+            self.est.imu.process_noise(),
+        ));
+        self.last_good_fix_t = state.t;
+        self.chain = Some(self.origin.to_ned(&state.pos));
+        self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+    pub fn ekf(&self) -> Option<&Ekf> {
+        self.ekf.as_ref()
+    }
+    pub fn stats(&self) -> &NavStats {
+        &self.stats
+    }
+    pub fn transitions(&self) -> &[Transition] {
+        &self.transitions
+    }
+    /// Current position in NED metres about the origin.
+    pub fn position_ned(&self) -> Option<Vec3> {
+        self.ekf
+            .as_ref()
+            .map(|e| self.origin.to_ned(&e.state().pos))
+    }
+
+    fn set_mode(&mut self, t: f64, to: Mode, reason: &str) {
+        if to != self.mode {
+            tracing::info!(
+                t,
+                from = self.mode.describe(),
+                to = to.describe(),
+                reason,
+                "navigator mode"
+            );
+            self.transitions.push(Transition {
+                t,
+                from: self.mode,
+                to,
+                reason: reason.to_string(),
+            });
+            self.mode = to;
+        }
+    }
+
+    fn network_wanted(&self) -> bool {
+        match self.cfg.network_use {
+            NetworkUse::Off => false,
+            NetworkUse::Outages => self.mode == Mode::DeadReckoning,
+            NetworkUse::Always => self.mode != Mode::Initialising,
+        }
+    }
+
+    /// Feed one IMU sample (FRD/SI, seconds).
+    pub fn on_imu(&mut self, s: &ImuSample) {
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        if ekf.propagate(s).is_err() {
+            self.stats.imu_refused += 1;
+            return;
+        }
+        self.periodic.push(s);
+        if self.mode == Mode::GnssAided && s.t - self.last_good_fix_t > self.cfg.gnss_timeout_s {
+            let why = format!("no good GNSS fix for {:.1} s", s.t - self.last_good_fix_t);
+            self.set_mode(s.t, Mode::DeadReckoning, &why);
+        }
+        if self.regressor.is_some() {
+            self.window_step(s);
+        }
+    }
+
+    fn window_step(&mut self, s: &ImuSample) {
+        if self.window.is_empty() {
+            let phase = self.cfg.window_phase_s;
+            let next = *self
+                .next_window_t
+                .get_or_insert_with(|| ((s.t - phase) - 1e-6).ceil() + phase);
+            if s.t < next - 0.5 / crate::dataset::IMU_RATE_HZ {
+                return;
+            }
+            let Some(ekf) = self.ekf.as_mut() else { return };
+            ekf.clone_position();
+            // The paper's dead reckoning uses the AHRS heading at the window start, else the INS's.
+            self.window_heading = Some(
+                self.last_heading
+                    .unwrap_or_else(|| Euler::from_quat(&ekf.state().q).yaw),
+            );
+            if self.mode == Mode::GnssAided {
+                // The paper's chain restarts from the filter wherever GNSS anchors it.
+                self.chain = Some(self.origin.to_ned(&ekf.state().pos));
+            }
+            self.next_window_t = Some(next + 1.0);
+        } else if s.t - self.window[self.window.len() - 1].t > 1.5 / crate::dataset::IMU_RATE_HZ {
+            // A gap inside the window: it no longer is 120 consecutive samples.
+            self.window.clear();
+            self.next_window_t = None;
+            return;
+        }
+        self.window.push(*s);
+        if self.window.len() < WINDOW {
+            return;
+        }
+        self.stats.windows += 1;
+        let mut input = [[0f32; WINDOW]; 6];
+        for (j, x) in self.window.iter().enumerate() {
+            for c in 0..3 {
+                input[c][j] = x.f_b[c] as f32;
+                input[3 + c][j] = x.w_b[c] as f32;
+            }
+        }
+        self.window.clear();
+        if !self.network_wanted() {
+            return;
+        }
+        if self.cfg.require_periodic {
+            self.stats.periodic_checks += 1;
+            if !self.periodic.check() {
+                return;
+            }
+            self.stats.periodic_fired += 1;
+        }
+        let Some(regressor) = self.regressor.as_ref() else {
+            return;
+        };
+        let pred = match regressor.predict(&input, self.imu_id) {
+            Ok(p) => p,
+            Err(e) => {
+                self.stats.network_errors += 1;
+                tracing::warn!(error = %e, "network inference failed");
+                return;
+            }
+        };
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        let out = match self.cfg.update_model {
+            UpdateModel::Displacement => fusion::displacement_update(ekf, &pred, &self.cfg.network),
+            UpdateModel::Paper => {
+                let psi = self
+                    .window_heading
+                    .unwrap_or_else(|| Euler::from_quat(&ekf.state().q).yaw);
+                let chain = self.chain.get_or_insert_with(Vec3::zeros);
+                *chain += dr::window_displacement(&pred, psi, DrEquations::Paper)
+                    * dr::span_to_stride(WINDOW);
+                let z = *chain;
+                fusion::paper_position_update(ekf, &self.origin, &z, &self.cfg.network)
+            }
+        };
+        match out {
+            UpdateOutcome::Accepted { .. } => self.stats.network_updates += 1,
+            UpdateOutcome::Rejected { .. } => self.stats.network_rejected += 1,
+            UpdateOutcome::Invalid => self.stats.network_errors += 1,
+        }
+    }
+
+    /// Feed one GNSS fix (the filter must have seen the IMU up to the fix time).
+    pub fn on_gnss(&mut self, fix: &GnssFix) {
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        if !(fix.h_acc.is_finite()
+            && fix.h_acc <= self.cfg.max_h_acc_m
+            && fix.v_acc.is_finite()
+            && fix.p_n.iter().all(|x| x.is_finite()))
+        {
+            self.stats.gnss_poor += 1;
+            return;
+        }
+        match self.gnss.update(ekf, &self.origin, fix) {
+            GnssOutcome::Fused { .. } => {
+                self.stats.gnss_fused += 1;
+                self.last_good_fix_t = fix.t;
+                self.set_mode(fix.t, Mode::GnssAided, "good GNSS fixes");
+            }
+            GnssOutcome::Reset => {
+                self.stats.gnss_resets += 1;
+                self.last_good_fix_t = fix.t;
+                self.set_mode(
+                    fix.t,
+                    Mode::GnssAided,
+                    "re-anchored on GNSS after persistent rejections",
+                );
+            }
+            GnssOutcome::Rejected { .. } => self.stats.gnss_rejected += 1,
+            GnssOutcome::Invalid => self.stats.gnss_poor += 1,
+        }
+    }
+
+    /// Feed a heading (AHRS or the autopilot's yaw), rad clockwise from north.
+    pub fn on_heading(&mut self, psi: f64) {
+        self.last_heading = Some(psi);
+        if self.cfg.heading_sigma_deg <= 0.0 || self.cfg.update_model == UpdateModel::Paper {
+            return;
+        }
+        if let Some(ekf) = self.ekf.as_mut() {
+            if matches!(
+                ekf.update_heading(psi, self.cfg.heading_sigma_deg.to_radians(), Some(16.0)),
+                UpdateOutcome::Accepted { .. }
+            ) {
+                self.stats.heading_updates += 1;
+            }
+        }
+    }
+
+    pub fn periodicity(&self) -> &PeriodicityDetector {
+        &self.periodic
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::earth;
+
+    /// A stand-in network that knows the true motion: constant velocity along the nose.
+    struct Truthful {
+        speed: f64,
+    }
+    impl Regressor for Truthful {
+        fn predict(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Result<Prediction, String> {
+            let d = self.speed * (WINDOW - 1) as f64 / crate::dataset::IMU_RATE_HZ;
+            Ok(Prediction {
+                d,
+                dh: 0.0,
+                disp_h: Some(Vec3::new(d, 0.0, 0.0)),
+                var_h: Some(Vec3::repeat(0.04)),
+            })
+        }
+    }
+
+    const SPEED: f64 = 4.0;
+    const YAW: f64 = 0.6;
+
+    fn start(cfg: NavigatorConfig, net: bool) -> (Navigator, Origin) {
+        let origin = Origin::protocol_default();
+        let reg: Option<Box<dyn Regressor>> = if net {
+            Some(Box::new(Truthful { speed: SPEED }))
+        } else {
+            None
+        };
+        let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, reg, Some(1));
+        nav.initialise(NavState {
+            t: 0.0,
+            pos: origin.geo,
+            v_n: Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0),
+            q: Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: YAW,
+            }
+            .to_quat(),
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        });
+        (nav, origin)
+    }
+
+    /// Level flight at constant velocity along the nose, seen by an IMU with a constant
+    /// accelerometer bias (what makes unaided INS drift).
+    fn imu(t: f64, weave: bool) -> ImuSample {
+        let g = earth::gravity(32.77f64.to_radians(), 0.0);
+        let q = Euler {
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: YAW,
+        }
+        .to_quat();
+        let mut f = q.inverse() * Vec3::new(0.0, 0.0, -g) + Vec3::new(0.05, -0.04, 0.0);
+        let mut w = q.inverse() * earth::earth_rate_n(32.77f64.to_radians());
+        if weave {
+            // A lateral weave the periodicity detector recognises (its effect on the truth is
+            // ignored: the stand-in network reports the mean motion).
+            f.y += 1.5 * (2.0 * std::f64::consts::PI * t / 2.0).sin();
+            w.z += 0.3 * (2.0 * std::f64::consts::PI * t / 2.0).cos();
+        }
+        ImuSample { t, f_b: f, w_b: w }
+    }
+
+    fn truth(t: f64) -> Vec3 {
+        Vec3::new(SPEED * YAW.cos() * t, SPEED * YAW.sin() * t, 0.0)
+    }
+
+    fn fix(t: f64, h_acc: f64) -> GnssFix {
+        GnssFix {
+            t,
+            p_n: truth(t),
+            h_acc,
+            v_acc: 5.0,
+        }
+    }
+
+    /// Fly for `secs` with GNSS until `gnss_until`; returns the final horizontal error.
+    fn fly(nav: &mut Navigator, secs: f64, gnss_until: f64, weave: bool) -> f64 {
+        for k in 0..=(secs * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            nav.on_imu(&imu(t, weave));
+            if k % 120 == 0 && k > 0 && t <= gnss_until {
+                nav.on_gnss(&fix(t, 3.0));
+            }
+        }
+        (nav.position_ned().unwrap() - truth(secs)).xy().norm()
+    }
+
+    #[test]
+    fn gnss_loss_and_recovery_are_transitions() {
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        assert_eq!(nav.mode(), Mode::GnssAided);
+        fly(&mut nav, 20.0, 10.0, false);
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        let tr = nav.transitions().last().unwrap();
+        assert!(
+            tr.t > 12.4 && tr.t < 12.6 && tr.reason.contains("no good GNSS fix"),
+            "{tr:?}"
+        );
+        // A fix too inaccurate to use does not end dead reckoning; a good one does.
+        nav.on_imu(&imu(20.01, false));
+        nav.on_gnss(&fix(20.01, 50.0));
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        assert_eq!(nav.stats().gnss_poor, 1);
+        nav.on_gnss(&fix(20.01, 3.0));
+        assert_eq!(nav.mode(), Mode::GnssAided);
+        assert_eq!(nav.transitions().len(), 3, "{:?}", nav.transitions());
+    }
+
+    #[test]
+    fn network_updates_bound_the_outage_drift() {
+        let cfg = NavigatorConfig {
+            require_periodic: false,
+            ..Default::default()
+        };
+        let (mut with, _) = start(cfg, true);
+        let (mut without, _) = start(cfg, false);
+        let e_with = fly(&mut with, 70.0, 10.0, false);
+        let e_without = fly(&mut without, 70.0, 10.0, false);
+        // 60 s of outage with a 0.05 m/s² bias: ½·0.05·60² ≈ 90 m unaided. With the (truthful)
+        // network's displacement the error stays within a few metres.
+        assert!(e_without > 40.0, "unaided error {e_without:.1} m");
+        assert!(e_with < 5.0, "aided error {e_with:.1} m");
+        assert!(with.stats().network_updates >= 55, "{:?}", with.stats());
+    }
+
+    #[test]
+    fn periodicity_gate_keeps_the_network_out_of_straight_flight() {
+        let (mut straight, _) = start(NavigatorConfig::default(), true);
+        fly(&mut straight, 40.0, 10.0, false);
+        assert!(straight.stats().periodic_checks > 20);
+        assert_eq!(
+            straight.stats().network_updates,
+            0,
+            "{:?}",
+            straight.stats()
+        );
+        let (mut weave, _) = start(NavigatorConfig::default(), true);
+        fly(&mut weave, 40.0, 10.0, true);
+        let s = weave.stats();
+        assert!(
+            s.periodic_fired as f64 > 0.8 * s.periodic_checks as f64,
+            "{s:?}"
+        );
+        assert!(s.network_updates > 20, "{s:?}");
+    }
+
+    #[test]
+    fn network_is_not_used_while_gnss_is_good_unless_asked() {
+        let (mut nav, _) = start(
+            NavigatorConfig {
+                require_periodic: false,
+                ..Default::default()
+            },
+            true,
+        );
+        fly(&mut nav, 8.0, 8.0, false);
+        assert_eq!(nav.stats().network_updates, 0);
+        let (mut always, _) = start(
+            NavigatorConfig {
+                require_periodic: false,
+                network_use: NetworkUse::Always,
+                ..Default::default()
+            },
+            true,
+        );
+        fly(&mut always, 8.0, 8.0, false);
+        assert!(always.stats().network_updates >= 6, "{:?}", always.stats());
+    }
+
+    #[test]
+    fn bad_imu_is_refused_and_counted() {
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        nav.on_imu(&imu(0.0, false));
+        nav.on_imu(&ImuSample {
+            t: 0.01,
+            f_b: Vec3::new(f64::NAN, 0.0, 0.0),
+            w_b: Vec3::zeros(),
+        });
+        nav.on_imu(&imu(0.0, false));
+        assert_eq!(nav.stats().imu_refused, 2);
+    }
+}
