@@ -30,6 +30,9 @@ pub struct NetworkUpdateConfig {
     /// The paper's update: fixed 1-σ of the dead-reckoned position, m (horizontal, vertical).
     pub paper_sigma_h_m: f64,
     pub paper_sigma_v_m: f64,
+    /// Let the displacement correct the heading (the ∂y/∂ε_D column). Right when the network's
+    /// frame is the body heading; wrong for a course-aligned network on a slipping vehicle.
+    pub correct_heading: bool,
 }
 
 impl Default for NetworkUpdateConfig {
@@ -40,6 +43,7 @@ impl Default for NetworkUpdateConfig {
             gate_chi2: 0.0,
             paper_sigma_h_m: 1.0,
             paper_sigma_v_m: 1.0,
+            correct_heading: true,
         }
     }
 }
@@ -83,8 +87,10 @@ pub fn displacement_update(
     let m_hat = ned_to_heading(&dp, psi_a);
     let mut h = SMatrix::<f64, 3, N>::zeros();
     h.fixed_view_mut::<3, 3>(0, IP).copy_from(&rt);
-    h[(0, IE + 2)] = m_hat.y;
-    h[(1, IE + 2)] = -m_hat.x;
+    if cfg.correct_heading {
+        h[(0, IE + 2)] = m_hat.y;
+        h[(1, IE + 2)] = -m_hat.x;
+    }
     let meas = Measurement {
         residual: m - m_hat,
         h,
