@@ -19,7 +19,7 @@ use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::fusion::{self, NetworkUpdateConfig};
 use crate::mqn::model::{Model, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
-use crate::mqn::window::WINDOW;
+use crate::mqn::window::{self, WINDOW};
 
 /// Anything that turns a window into a prediction: the tract [`Model`], or a stand-in in tests.
 pub trait Regressor: Send + Sync {
@@ -289,13 +289,7 @@ impl Navigator {
             return;
         }
         self.stats.windows += 1;
-        let mut input = [[0f32; WINDOW]; 6];
-        for (j, x) in self.window.iter().enumerate() {
-            for c in 0..3 {
-                input[c][j] = x.f_b[c] as f32;
-                input[3 + c][j] = x.w_b[c] as f32;
-            }
-        }
+        let input = window::pack(&self.window);
         self.window.clear();
         if !self.network_wanted() {
             return;

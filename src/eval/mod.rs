@@ -409,13 +409,7 @@ fn dead_reckon(
     }
     scorer.at(samples[k0].t, p);
     while k + WINDOW <= samples.len() && samples[k + WINDOW - 1].t <= t_end + 1e-9 {
-        let mut input = [[0f32; WINDOW]; 6];
-        for (j, x) in samples[k..k + WINDOW].iter().enumerate() {
-            for c in 0..3 {
-                input[c][j] = x.f_b[c] as f32;
-                input[3 + c][j] = x.w_b[c] as f32;
-            }
-        }
+        let input = window::pack(&samples[k..k + WINDOW]);
         nav.windows += 1;
         let psi = ahrs
             .and_then(|a| a.get(k).copied())

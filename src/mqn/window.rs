@@ -35,6 +35,19 @@ pub struct Window {
     pub psi_a: f64,
 }
 
+/// The network's channel-major input [f_x f_y f_z w_x w_y w_z] × WINDOW from consecutive samples
+/// (the first WINDOW of them; missing samples stay zero).
+pub fn pack(samples: &[crate::frames::ImuSample]) -> [[f32; WINDOW]; 6] {
+    let mut input = [[0f32; WINDOW]; 6];
+    for (j, x) in samples.iter().take(WINDOW).enumerate() {
+        for c in 0..3 {
+            input[c][j] = x.f_b[c] as f32;
+            input[3 + c][j] = x.w_b[c] as f32;
+        }
+    }
+    input
+}
+
 /// Heading of the reference at t (circular interpolation), where the reference has attitude.
 pub fn reference_heading(path: &FlightPath, t: f64) -> Option<f64> {
     let r = &path.reference;
@@ -75,13 +88,7 @@ pub fn windows(path: &FlightPath, imu_index: usize, stride: usize) -> Vec<Window
             let dp = pb - pa;
             let course = dp.y.atan2(dp.x);
             let psi_a = reference_heading(path, t_a).unwrap_or(course);
-            let mut input = [[0f32; WINDOW]; 6];
-            for (j, x) in s[start..start + WINDOW].iter().enumerate() {
-                for c in 0..3 {
-                    input[c][j] = x.f_b[c] as f32;
-                    input[3 + c][j] = x.w_b[c] as f32;
-                }
-            }
+            let input = pack(&s[start..start + WINDOW]);
             out.push(Window {
                 start,
                 t_a,
