@@ -12,6 +12,8 @@ pub mod ekf;
 pub mod eval;
 pub mod frames;
 pub mod gnss;
+pub mod imu;
 pub mod ins;
 pub mod mqn;
 pub mod navigator;
+pub mod output;
