@@ -14,6 +14,7 @@ pub mod frames;
 pub mod gnss;
 pub mod imu;
 pub mod ins;
+pub mod link;
 pub mod mqn;
 pub mod navigator;
 pub mod output;

@@ -1,0 +1,461 @@
+//! MAVLink ↔ navigator translation, sans-IO: decoded messages from the autopilot become IMU
+//! samples, GNSS fixes, headings and the EKF origin; poses become VISION_POSITION_ESTIMATE and the
+//! daemon's own HEARTBEAT. The daemon's async shell only moves frames (`mavlink` crate, 0.21,
+//! ardupilotmega dialect with message extensions; see `shared/AUTOPILOTS.md`).
+//!
+//! Time: the IMU's own timestamps (µs since the autopilot booted) are the clock. GPS_RAW_INT's
+//! `time_usec` may be UNIX time, so a fix is stamped with the latest IMU time at its arrival;
+//! ATTITUDE likewise.
+
+use crate::earth::{Geodetic, Origin};
+use crate::frames::{ImuSample, Quat, Vec3};
+use crate::gnss::GnssFix;
+use crate::imu::{from_scaled_imu, Resampler, ResamplerStats};
+use crate::output::PoseEstimate;
+use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
+
+/// Which IMU message feeds the estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum ImuSource {
+    /// ArduPilot: milli-g and milli-rad/s (`time_usec`).
+    RawImu,
+    /// SCALED_IMU / SCALED_IMU2 / SCALED_IMU3 (same scaling, `time_boot_ms`).
+    ScaledImu,
+    ScaledImu2,
+    ScaledImu3,
+    /// PX4: SI floats (`time_usec`).
+    HighresImu,
+}
+
+/// What the autopilot's HEARTBEAT says it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum AutopilotKind {
+    ArduPilot,
+    Px4,
+    Other,
+}
+
+/// One thing the navigator must hear about.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    /// Resampled IMU samples (body FRD, SI, seconds since the autopilot booted).
+    Imu(Vec<ImuSample>),
+    /// The IMU stream restarted (reboot or long gap): integration must not span it.
+    ImuRestarted,
+    Gnss(GnssFix),
+    /// Heading from the autopilot's AHRS, rad clockwise from north.
+    Heading(f64),
+    /// Attitude from the autopilot's AHRS (for initialisation).
+    Attitude {
+        roll: f64,
+        pitch: f64,
+        yaw: f64,
+    },
+    /// The autopilot's EKF origin.
+    Origin(Geodetic),
+    Heartbeat(AutopilotKind),
+}
+
+/// Counts of everything received, for the health line.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct LinkStats {
+    pub messages: u64,
+    pub imu_messages: u64,
+    pub gnss_messages: u64,
+    /// Fixes without a 3-D fix or with unusable values.
+    pub gnss_unusable: u64,
+    pub ignored_messages: u64,
+    pub from_other_systems: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InputConfig {
+    pub imu_source: ImuSource,
+    /// Rate the IMU is resampled to (the model's), Hz.
+    pub imu_rate_hz: f64,
+    /// Longest IMU gap bridged by interpolation, s.
+    pub max_imu_gap_s: f64,
+    /// Sensor-to-body rotation as roll, pitch, yaw in degrees (applied to the IMU).
+    pub sensor_to_body_deg: [f64; 3],
+    /// Only messages from this system id are used (0: the first autopilot heard).
+    pub autopilot_system_id: u8,
+    /// GNSS accuracy assumed when the receiver reports none, m (horizontal, vertical).
+    pub default_h_acc_m: f64,
+    pub default_v_acc_m: f64,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self {
+            imu_source: ImuSource::RawImu,
+            imu_rate_hz: crate::dataset::IMU_RATE_HZ,
+            max_imu_gap_s: 0.1,
+            sensor_to_body_deg: [0.0; 3],
+            autopilot_system_id: 0,
+            default_h_acc_m: 3.0,
+            default_v_acc_m: 5.0,
+        }
+    }
+}
+
+/// Decodes the autopilot's messages.
+#[derive(Debug, Clone)]
+pub struct InputDecoder {
+    cfg: InputConfig,
+    resampler: Resampler,
+    system_id: Option<u8>,
+    last_imu_t: Option<f64>,
+    origin: Option<Origin>,
+    stats: LinkStats,
+}
+
+impl InputDecoder {
+    pub fn new(cfg: InputConfig) -> Self {
+        let [r, p, y] = cfg.sensor_to_body_deg.map(f64::to_radians);
+        let mount = crate::frames::Euler {
+            roll: r,
+            pitch: p,
+            yaw: y,
+        }
+        .to_quat();
+        Self {
+            resampler: Resampler::new(cfg.imu_rate_hz, cfg.max_imu_gap_s, mount),
+            cfg,
+            system_id: (cfg.autopilot_system_id != 0).then_some(cfg.autopilot_system_id),
+            last_imu_t: None,
+            origin: None,
+            stats: LinkStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> &LinkStats {
+        &self.stats
+    }
+    pub fn imu_stats(&self) -> &ResamplerStats {
+        self.resampler.stats()
+    }
+    /// The system id of the autopilot served.
+    pub fn system_id(&self) -> Option<u8> {
+        self.system_id
+    }
+
+    /// Decode one message from system `sysid`, component `compid`.
+    pub fn on_message(&mut self, sysid: u8, compid: u8, msg: &MavMessage) -> Vec<Input> {
+        self.stats.messages += 1;
+        let mut out = Vec::new();
+        if let MavMessage::HEARTBEAT(h) = msg {
+            if compid == ap::MavComponent::MAV_COMP_ID_AUTOPILOT1 as u8 && self.system_id.is_none()
+            {
+                self.system_id = Some(sysid);
+            }
+            let kind = match h.autopilot {
+                ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => AutopilotKind::ArduPilot,
+                ap::MavAutopilot::MAV_AUTOPILOT_PX4 => AutopilotKind::Px4,
+                _ => AutopilotKind::Other,
+            };
+            if Some(sysid) == self.system_id && kind != AutopilotKind::Other {
+                out.push(Input::Heartbeat(kind));
+            }
+            return out;
+        }
+        if self.system_id.is_some_and(|s| s != sysid) {
+            self.stats.from_other_systems += 1;
+            return out;
+        }
+        let imu = |t: f64, f: Vec3, w: Vec3, me: &mut Self, out: &mut Vec<Input>| {
+            me.stats.imu_messages += 1;
+            let mut samples = Vec::new();
+            if me.resampler.push(t, f, w, &mut samples) {
+                out.push(Input::ImuRestarted);
+            }
+            if let Some(s) = samples.last() {
+                me.last_imu_t = Some(s.t);
+            }
+            if !samples.is_empty() {
+                out.push(Input::Imu(samples));
+            }
+        };
+        match (msg, self.cfg.imu_source) {
+            (MavMessage::RAW_IMU(m), ImuSource::RawImu) => {
+                let (f, w) = from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
+                imu(m.time_usec as f64 * 1e-6, f, w, self, &mut out);
+            }
+            (MavMessage::SCALED_IMU(m), ImuSource::ScaledImu) => {
+                let (f, w) = from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
+                imu(m.time_boot_ms as f64 * 1e-3, f, w, self, &mut out);
+            }
+            (MavMessage::SCALED_IMU2(m), ImuSource::ScaledImu2) => {
+                let (f, w) = from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
+                imu(m.time_boot_ms as f64 * 1e-3, f, w, self, &mut out);
+            }
+            (MavMessage::SCALED_IMU3(m), ImuSource::ScaledImu3) => {
+                let (f, w) = from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
+                imu(m.time_boot_ms as f64 * 1e-3, f, w, self, &mut out);
+            }
+            (MavMessage::HIGHRES_IMU(m), ImuSource::HighresImu) => {
+                let f = Vec3::new(m.xacc as f64, m.yacc as f64, m.zacc as f64);
+                let w = Vec3::new(m.xgyro as f64, m.ygyro as f64, m.zgyro as f64);
+                imu(m.time_usec as f64 * 1e-6, f, w, self, &mut out);
+            }
+            (MavMessage::GPS_RAW_INT(m), _) => {
+                self.stats.gnss_messages += 1;
+                match self.fix(m) {
+                    Some(f) => out.push(Input::Gnss(f)),
+                    None => self.stats.gnss_unusable += 1,
+                }
+            }
+            (MavMessage::ATTITUDE(m), _) => {
+                let (r, p, y) = (m.roll as f64, m.pitch as f64, m.yaw as f64);
+                if r.is_finite() && p.is_finite() && y.is_finite() {
+                    out.push(Input::Attitude {
+                        roll: r,
+                        pitch: p,
+                        yaw: y,
+                    });
+                    out.push(Input::Heading(crate::frames::wrap_pi(y)));
+                }
+            }
+            (MavMessage::GPS_GLOBAL_ORIGIN(m), _) => {
+                let g = Geodetic::from_degrees(
+                    m.latitude as f64 * 1e-7,
+                    m.longitude as f64 * 1e-7,
+                    m.altitude as f64 * 1e-3,
+                );
+                self.origin = Some(Origin::new(g));
+                out.push(Input::Origin(g));
+            }
+            _ => self.stats.ignored_messages += 1,
+        }
+        out
+    }
+
+    /// The EKF origin: the autopilot's when it has said it, else the first good fix's position.
+    pub fn origin(&self) -> Option<&Origin> {
+        self.origin.as_ref()
+    }
+
+    fn fix(&mut self, m: &ap::GPS_RAW_INT_DATA) -> Option<GnssFix> {
+        if (m.fix_type as u8) < ap::GpsFixType::GPS_FIX_TYPE_3D_FIX as u8
+            || (m.lat == 0 && m.lon == 0)
+        {
+            return None;
+        }
+        let g = Geodetic::from_degrees(
+            m.lat as f64 * 1e-7,
+            m.lon as f64 * 1e-7,
+            m.alt as f64 * 1e-3,
+        );
+        if !(g.lat.abs() <= std::f64::consts::FRAC_PI_2 && g.lon.abs() <= std::f64::consts::PI) {
+            return None;
+        }
+        let origin = *self.origin.get_or_insert_with(|| Origin::new(g));
+        // Accuracy: h_acc/v_acc (mm) when reported, else eph/epv (cm, HDOP-like), else defaults.
+        let h_acc = if m.h_acc > 0 {
+            m.h_acc as f64 * 1e-3
+        } else if m.eph != u16::MAX && m.eph > 0 {
+            m.eph as f64 * 1e-2
+        } else {
+            self.cfg.default_h_acc_m
+        };
+        let v_acc = if m.v_acc > 0 {
+            m.v_acc as f64 * 1e-3
+        } else if m.epv != u16::MAX && m.epv > 0 {
+            m.epv as f64 * 1e-2
+        } else {
+            self.cfg.default_v_acc_m
+        };
+        let t = self.last_imu_t?;
+        Some(GnssFix {
+            t,
+            p_n: origin.to_ned(&g),
+            h_acc,
+            v_acc,
+        })
+    }
+}
+
+/// VISION_POSITION_ESTIMATE for a pose; `usec` on the sender's clock (µs).
+pub fn vision_position_estimate(usec: u64, p: &PoseEstimate) -> MavMessage {
+    MavMessage::VISION_POSITION_ESTIMATE(ap::VISION_POSITION_ESTIMATE_DATA {
+        usec,
+        x: p.position.x as f32,
+        y: p.position.y as f32,
+        z: p.position.z as f32,
+        roll: p.attitude.roll as f32,
+        pitch: p.attitude.pitch as f32,
+        yaw: p.attitude.yaw as f32,
+        covariance: p.covariance,
+        reset_counter: p.reset_counter,
+    })
+}
+
+/// The daemon's own HEARTBEAT: an onboard controller (sent from component 197).
+pub fn heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: ap::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: ap::MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: ap::MavModeFlag::empty(),
+        system_status: ap::MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// Our component id (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
+pub const COMPONENT_ID: u8 = 197;
+
+/// Attitude quaternion of an Input::Attitude (for initialisation).
+pub fn attitude_quat(roll: f64, pitch: f64, yaw: f64) -> Quat {
+    crate::frames::Euler { roll, pitch, yaw }.to_quat()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raw_imu(t_us: u64, zacc: i16) -> MavMessage {
+        MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
+            time_usec: t_us,
+            zacc,
+            ..Default::default()
+        })
+    }
+
+    fn gps(lat: f64, lon: f64, fix: ap::GpsFixType, h_acc_mm: u32) -> MavMessage {
+        MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
+            lat: (lat * 1e7) as i32,
+            lon: (lon * 1e7) as i32,
+            alt: 100_000,
+            fix_type: fix,
+            h_acc: h_acc_mm,
+            eph: u16::MAX,
+            epv: u16::MAX,
+            ..Default::default()
+        })
+    }
+
+    fn autopilot_heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
+            autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            mavtype: ap::MavType::MAV_TYPE_QUADROTOR,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn raw_imu_becomes_resampled_si_samples_and_gps_a_fix() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        assert_eq!(
+            d.on_message(1, 1, &autopilot_heartbeat()),
+            vec![Input::Heartbeat(AutopilotKind::ArduPilot)]
+        );
+        assert_eq!(d.system_id(), Some(1));
+        let mut n = 0;
+        for k in 0..=100 {
+            for i in d.on_message(1, 1, &raw_imu(5_000_000 + k * 10_000, -1000)) {
+                if let Input::Imu(s) = i {
+                    n += s.len();
+                    assert!(s.iter().all(|x| (x.f_b.z + crate::imu::G0).abs() < 1e-9));
+                }
+            }
+        }
+        assert_eq!(n, 121, "1 s at 120 Hz plus the first sample");
+        let fix = d.on_message(
+            1,
+            1,
+            &gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 1500),
+        );
+        match &fix[..] {
+            [Input::Gnss(f)] => {
+                assert!(f.p_n.norm() < 1e-6, "the first fix sets the origin");
+                assert!((f.h_acc - 1.5).abs() < 1e-12 && (f.v_acc - 5.0).abs() < 1e-12);
+                assert!(
+                    (f.t - 6.0).abs() < 1e-6,
+                    "stamped with the IMU clock: {}",
+                    f.t
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        // 10 m north of the origin.
+        let north = 32.77 + 10.0 / 111_000.0;
+        match &d.on_message(
+            1,
+            1,
+            &gps(north, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 0),
+        )[..]
+        {
+            [Input::Gnss(f)] => assert!(
+                (f.p_n.x - 10.0).abs() < 0.1 && (f.h_acc - 3.0).abs() < 1e-12,
+                "{:?}",
+                f
+            ),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn unusable_fixes_other_systems_and_unknown_messages_are_counted() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &autopilot_heartbeat());
+        d.on_message(1, 1, &raw_imu(1_000_000, -1000));
+        assert!(d
+            .on_message(
+                1,
+                1,
+                &gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_2D_FIX, 1000)
+            )
+            .is_empty());
+        assert!(d.on_message(2, 1, &raw_imu(1_010_000, -1000)).is_empty());
+        let status = MavMessage::SYS_STATUS(Default::default());
+        assert!(d.on_message(1, 1, &status).is_empty());
+        let s = d.stats();
+        assert_eq!(
+            (s.gnss_unusable, s.from_other_systems, s.ignored_messages),
+            (1, 1, 1),
+            "{s:?}"
+        );
+    }
+
+    #[test]
+    fn an_autopilot_reboot_restarts_the_imu_stream() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &raw_imu(90_000_000, -1000));
+        d.on_message(1, 1, &raw_imu(90_010_000, -1000));
+        let after = d.on_message(1, 1, &raw_imu(100_000, -1000));
+        assert!(after.contains(&Input::ImuRestarted), "{after:?}");
+        assert_eq!(d.imu_stats().clock_restarts, 1);
+    }
+
+    #[test]
+    fn vpe_carries_pose_covariance_and_reset_counter() {
+        let pose = PoseEstimate {
+            position: Vec3::new(1.0, 2.0, -3.0),
+            attitude: crate::frames::Euler {
+                roll: 0.1,
+                pitch: 0.2,
+                yaw: 0.3,
+            },
+            covariance: std::array::from_fn(|i| i as f32),
+            reset_counter: 7,
+        };
+        match vision_position_estimate(123, &pose) {
+            MavMessage::VISION_POSITION_ESTIMATE(v) => {
+                assert_eq!(
+                    (v.usec, v.x, v.y, v.z, v.reset_counter),
+                    (123, 1.0, 2.0, -3.0, 7)
+                );
+                assert_eq!(v.covariance[20], 20.0);
+            }
+            other => panic!("{other:?}"),
+        }
+        match heartbeat() {
+            MavMessage::HEARTBEAT(h) => {
+                assert_eq!(h.mavtype, ap::MavType::MAV_TYPE_ONBOARD_CONTROLLER)
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}
