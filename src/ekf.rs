@@ -379,10 +379,6 @@ impl Ekf {
         self.clone.as_ref().map(|c| (c.t, c.pos, c.q))
     }
 
-    pub fn drop_clone(&mut self) {
-        self.clone = None;
-    }
-
     /// Residual of a position measurement z (geodetic) against the current estimate, as NED metres.
     pub fn position_residual(&self, z: &Geodetic) -> Vec3 {
         earth::local_delta_ned(z, &self.ins.state.pos)

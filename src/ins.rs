@@ -117,12 +117,6 @@ impl Strapdown {
             f_n: f_n_dt / dt,
         })
     }
-
-    /// Forget the previous sample (after a gap the interval would be meaningless). The next
-    /// sample restarts integration from the current state.
-    pub fn restart(&mut self) {
-        self.prev = None;
-    }
 }
 
 #[cfg(test)]

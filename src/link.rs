@@ -8,7 +8,7 @@
 //! ATTITUDE likewise.
 
 use crate::earth::{Geodetic, Origin};
-use crate::frames::{ImuSample, Quat, Vec3};
+use crate::frames::{ImuSample, Vec3};
 use crate::gnss::GnssFix;
 use crate::imu::{from_scaled_imu, Resampler, ResamplerStats};
 use crate::output::PoseEstimate;
@@ -305,11 +305,6 @@ pub fn heartbeat() -> MavMessage {
 
 /// Our component id (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
 pub const COMPONENT_ID: u8 = 197;
-
-/// Attitude quaternion of an Input::Attitude (for initialisation).
-pub fn attitude_quat(roll: f64, pitch: f64, yaw: f64) -> Quat {
-    crate::frames::Euler { roll, pitch, yaw }.to_quat()
-}
 
 #[cfg(test)]
 mod tests {

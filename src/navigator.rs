@@ -379,10 +379,6 @@ impl Navigator {
             }
         }
     }
-
-    pub fn periodicity(&self) -> &PeriodicityDetector {
-        &self.periodic
-    }
 }
 
 #[cfg(test)]

@@ -116,11 +116,16 @@ fn main() -> Result<()> {
     }
 }
 
-fn load_all(data: &[PathBuf], sel: &Selection) -> Result<Vec<FlightPath>> {
+/// Load the selected paths and IMUs of every dataset folder.
+fn load_all(data: &[PathBuf], paths: &[String], imus: &[u32]) -> Result<Vec<FlightPath>> {
+    let sel = Selection {
+        paths: paths.to_vec(),
+        imus: imus.to_vec(),
+    };
     let mut paths: Vec<FlightPath> = Vec::new();
     for d in data {
         let loaded =
-            dataset::load_dir(d, sel).with_context(|| format!("loading {}", d.display()))?;
+            dataset::load_dir(d, &sel).with_context(|| format!("loading {}", d.display()))?;
         paths.extend(loaded);
     }
     if paths.is_empty() {
@@ -155,13 +160,7 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     if a.stride == 0 {
         bail!("--stride must be at least 1");
     }
-    let paths = load_all(
-        &a.data,
-        &Selection {
-            paths: a.paths.clone(),
-            imus: a.imus.clone(),
-        },
-    )?;
+    let paths = load_all(&a.data, &a.paths, &a.imus)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut inputs: Vec<f32> = Vec::new();
     let mut labels: Vec<f64> = Vec::new();
@@ -259,13 +258,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if a.draws == 0 {
         bail!("--draws must be at least 1");
     }
-    let paths = load_all(
-        &a.data,
-        &Selection {
-            paths: a.paths.clone(),
-            imus: a.imus.clone(),
-        },
-    )?;
+    let paths = load_all(&a.data, &a.paths, &a.imus)?;
     // Models: the first --model drives the fusion scenarios of every dataset; without --model, each
     // platform uses its shipped model. All of them get a distance-regression row.
     let needs_net = scenarios.iter().any(|s| s.uses_network());
@@ -388,11 +381,11 @@ fn run_eval(a: EvalArgs) -> Result<()> {
 
     // Distance regression on the test windows, per model.
     let mut distance = Vec::new();
-    let mut models_used: Vec<(String, SharedModel, Option<Platform>)> = by_platform
+    let mut models_used: Vec<(String, SharedModel)> = by_platform
         .values()
-        .map(|(l, m)| (l.clone(), m.clone(), None))
+        .map(|(l, m)| (l.clone(), m.clone()))
         .collect();
-    models_used.extend(extra.iter().map(|(l, m)| (l.clone(), m.clone(), None)));
+    models_used.extend(extra.iter().cloned());
     if needs_net {
         let mut datasets: Vec<(String, Platform)> = paths
             .iter()
@@ -400,7 +393,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .collect();
         datasets.dedup();
         for (ds, pl) in &datasets {
-            for (label, m, _) in &models_used {
+            for (label, m) in &models_used {
                 if m.0.meta.platform.replace('-', "") != format!("{pl:?}").to_lowercase()
                     && a.model.is_empty()
                 {
@@ -483,7 +476,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         draws: a.draws,
         config: estimator,
         navigator,
-        models: models_used.iter().map(|(l, _, _)| l.clone()).collect(),
+        models: models_used.iter().map(|(l, _)| l.clone()).collect(),
         scenarios: agg.scenarios(&cases),
         tables: agg.tables(distance),
         paths: metas.clone(),
