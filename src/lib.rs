@@ -2,9 +2,11 @@
 //!
 //! The navigation core is sans-IO: [`ekf::Ekf`] (strapdown INS in a 15-state error-state EKF) is a
 //! plain value fed with timestamped samples and measurements. The offline evaluation
-//! ([`eval`]) and, later, the daemon and the replay harness drive the very same types.
+//! ([`eval`]), the daemon `mqnavd` (through [`companion`]) and the replay harness drive the very
+//! same types.
 //! Conventions (frames, units, time) are stated once, in [`frames`].
 
+pub mod companion;
 pub mod config;
 pub mod dataset;
 pub mod earth;
@@ -18,3 +20,4 @@ pub mod link;
 pub mod mqn;
 pub mod navigator;
 pub mod output;
+pub mod tlog;

@@ -4,12 +4,11 @@
 //! ardupilotmega dialect with message extensions; see `shared/AUTOPILOTS.md`).
 //!
 //! Time: the IMU's own timestamps (µs since the autopilot booted) are the clock. GPS_RAW_INT's
-//! `time_usec` may be UNIX time, so a fix is stamped with the latest IMU time at its arrival;
-//! ATTITUDE likewise.
+//! `time_usec` may be UNIX time, so the caller ([`crate::companion`]) stamps a fix with the latest
+//! IMU time at its arrival, and converts it to NED once the autopilot's EKF origin is known.
 
-use crate::earth::{Geodetic, Origin};
+use crate::earth::Geodetic;
 use crate::frames::{ImuSample, Vec3};
-use crate::gnss::GnssFix;
 use crate::imu::{from_scaled_imu, Resampler, ResamplerStats};
 use crate::output::PoseEstimate;
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
@@ -43,7 +42,7 @@ pub enum Input {
     Imu(Vec<ImuSample>),
     /// The IMU stream restarted (reboot or long gap): integration must not span it.
     ImuRestarted,
-    Gnss(GnssFix),
+    Gnss(GnssReading),
     /// Heading from the autopilot's AHRS, rad clockwise from north.
     Heading(f64),
     /// Attitude from the autopilot's AHRS (for initialisation).
@@ -55,6 +54,17 @@ pub enum Input {
     /// The autopilot's EKF origin.
     Origin(Geodetic),
     Heartbeat(AutopilotKind),
+}
+
+/// A usable 3-D GNSS fix as the receiver reported it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssReading {
+    pub pos: Geodetic,
+    /// 1-σ accuracy, m (the receiver's, or the configured default when it reports none).
+    pub h_acc: f64,
+    pub v_acc: f64,
+    /// Ground velocity in NED (vertical unknown: 0), m/s, when the receiver reports it.
+    pub vel_n: Option<Vec3>,
 }
 
 /// Counts of everything received, for the health line.
@@ -107,7 +117,6 @@ pub struct InputDecoder {
     resampler: Resampler,
     system_id: Option<u8>,
     last_imu_t: Option<f64>,
-    origin: Option<Origin>,
     stats: LinkStats,
 }
 
@@ -125,7 +134,6 @@ impl InputDecoder {
             cfg,
             system_id: (cfg.autopilot_system_id != 0).then_some(cfg.autopilot_system_id),
             last_imu_t: None,
-            origin: None,
             stats: LinkStats::default(),
         }
     }
@@ -135,6 +143,10 @@ impl InputDecoder {
     }
     pub fn imu_stats(&self) -> &ResamplerStats {
         self.resampler.stats()
+    }
+    /// The timestamp of the last IMU message, s on the autopilot's clock.
+    pub fn last_imu_time(&self) -> Option<f64> {
+        self.last_imu_t
     }
     /// The system id of the autopilot served.
     pub fn system_id(&self) -> Option<u8> {
@@ -166,12 +178,12 @@ impl InputDecoder {
         }
         let imu = |t: f64, f: Vec3, w: Vec3, me: &mut Self, out: &mut Vec<Input>| {
             me.stats.imu_messages += 1;
+            if t.is_finite() {
+                me.last_imu_t = Some(t);
+            }
             let mut samples = Vec::new();
             if me.resampler.push(t, f, w, &mut samples) {
                 out.push(Input::ImuRestarted);
-            }
-            if let Some(s) = samples.last() {
-                me.last_imu_t = Some(s.t);
             }
             if !samples.is_empty() {
                 out.push(Input::Imu(samples));
@@ -223,20 +235,18 @@ impl InputDecoder {
                     m.longitude as f64 * 1e-7,
                     m.altitude as f64 * 1e-3,
                 );
-                self.origin = Some(Origin::new(g));
-                out.push(Input::Origin(g));
+                if g.lat.is_finite() && g.lat.abs() <= std::f64::consts::FRAC_PI_2 {
+                    out.push(Input::Origin(g));
+                } else {
+                    self.stats.ignored_messages += 1;
+                }
             }
             _ => self.stats.ignored_messages += 1,
         }
         out
     }
 
-    /// The EKF origin: the autopilot's when it has said it, else the first good fix's position.
-    pub fn origin(&self) -> Option<&Origin> {
-        self.origin.as_ref()
-    }
-
-    fn fix(&mut self, m: &ap::GPS_RAW_INT_DATA) -> Option<GnssFix> {
+    fn fix(&mut self, m: &ap::GPS_RAW_INT_DATA) -> Option<GnssReading> {
         if (m.fix_type as u8) < ap::GpsFixType::GPS_FIX_TYPE_3D_FIX as u8
             || (m.lat == 0 && m.lon == 0)
         {
@@ -250,7 +260,6 @@ impl InputDecoder {
         if !(g.lat.abs() <= std::f64::consts::FRAC_PI_2 && g.lon.abs() <= std::f64::consts::PI) {
             return None;
         }
-        let origin = *self.origin.get_or_insert_with(|| Origin::new(g));
         // Accuracy: h_acc/v_acc (mm) when reported, else eph/epv (cm, HDOP-like), else defaults.
         let h_acc = if m.h_acc > 0 {
             m.h_acc as f64 * 1e-3
@@ -266,12 +275,16 @@ impl InputDecoder {
         } else {
             self.cfg.default_v_acc_m
         };
-        let t = self.last_imu_t?;
-        Some(GnssFix {
-            t,
-            p_n: origin.to_ned(&g),
+        // Ground speed (cm/s) and course over ground (cdeg); UINT16_MAX means unknown.
+        let vel_n = (m.vel != u16::MAX && m.cog != u16::MAX).then(|| {
+            let (v, c) = (m.vel as f64 * 1e-2, (m.cog as f64 * 1e-2).to_radians());
+            Vec3::new(v * c.cos(), v * c.sin(), 0.0)
+        });
+        Some(GnssReading {
+            pos: g,
             h_acc,
             v_acc,
+            vel_n,
         })
     }
 }
@@ -325,6 +338,8 @@ mod tests {
             alt: 100_000,
             fix_type: fix,
             h_acc: h_acc_mm,
+            vel: 500,
+            cog: 9000,
             eph: u16::MAX,
             epv: u16::MAX,
             ..Default::default()
@@ -364,29 +379,22 @@ mod tests {
         );
         match &fix[..] {
             [Input::Gnss(f)] => {
-                assert!(f.p_n.norm() < 1e-6, "the first fix sets the origin");
+                assert!((f.pos.lat.to_degrees() - 32.77).abs() < 1e-7);
                 assert!((f.h_acc - 1.5).abs() < 1e-12 && (f.v_acc - 5.0).abs() < 1e-12);
-                assert!(
-                    (f.t - 6.0).abs() < 1e-6,
-                    "stamped with the IMU clock: {}",
-                    f.t
-                );
+                // 5 m/s on a course of 90°: east.
+                let v = f.vel_n.unwrap();
+                assert!((v.x).abs() < 1e-9 && (v.y - 5.0).abs() < 1e-9, "{v:?}");
             }
             other => panic!("{other:?}"),
         }
-        // 10 m north of the origin.
-        let north = 32.77 + 10.0 / 111_000.0;
+        // No accuracy reported: the configured default.
         match &d.on_message(
             1,
             1,
-            &gps(north, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 0),
+            &gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 0),
         )[..]
         {
-            [Input::Gnss(f)] => assert!(
-                (f.p_n.x - 10.0).abs() < 0.1 && (f.h_acc - 3.0).abs() < 1e-12,
-                "{:?}",
-                f
-            ),
+            [Input::Gnss(f)] => assert!((f.h_acc - 3.0).abs() < 1e-12, "{:?}", f),
             other => panic!("{other:?}"),
         }
     }

@@ -26,6 +26,13 @@ pub trait Regressor: Send + Sync {
     fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String>;
 }
 
+/// One network shared by several navigators (the daemon re-creates its navigator after a failure).
+impl<R: Regressor + ?Sized> Regressor for std::sync::Arc<R> {
+    fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
+        (**self).predict(window, imu)
+    }
+}
+
 impl Regressor for Model {
     fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
         self.run(window, imu).map_err(|e| e.to_string())

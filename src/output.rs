@@ -25,6 +25,12 @@ pub struct OutputConfig {
     pub min_angle_sigma_rad: f64,
     /// Stop sending while the horizontal 1-σ (√(σ_N² + σ_E²)) exceeds this, m.
     pub max_horizontal_sigma_m: f64,
+    /// Poses per second of IMU time (ArduPilot needs ≥ 4 Hz, PX4 30–50 Hz).
+    pub rate_hz: f64,
+    /// Send VISION_POSITION_ESTIMATE.
+    pub vision_position_estimate: bool,
+    /// Send ODOMETRY (frame LOCAL_FRD, child BODY_FRD, with body velocity) as well.
+    pub odometry: bool,
 }
 
 impl Default for OutputConfig {
@@ -33,6 +39,9 @@ impl Default for OutputConfig {
             min_position_sigma_m: 0.1,
             min_angle_sigma_rad: 0.01,
             max_horizontal_sigma_m: 50.0,
+            rate_hz: 30.0,
+            vision_position_estimate: true,
+            odometry: false,
         }
     }
 }
@@ -77,6 +86,12 @@ impl OutputBuilder {
             cfg,
             ..Default::default()
         }
+    }
+
+    /// The frame the poses are expressed in moved (the autopilot's EKF origin changed): a
+    /// deliberate re-anchoring the autopilot must be told of.
+    pub fn frame_changed(&mut self) {
+        self.reset_counter = self.reset_counter.wrapping_add(1);
     }
 
     /// The pose to send now, or why not.
