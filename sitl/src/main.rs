@@ -1,4 +1,4 @@
 fn main() {
-    eprintln!("mqnav-sitl: the replay harness is not built yet (see the SITL issue)");
+    eprintln!("mqnav-sitl: being built");
     std::process::exit(2);
 }

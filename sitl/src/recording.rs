@@ -1,0 +1,297 @@
+//! A recorded flight prepared for replay: what the simulated autopilot's sensors "measure".
+//!
+//! Built from a dataset path and one of its IMUs with the library's own rules, so a replay starts
+//! where `mqnav eval` starts and sees the same GNSS noise:
+//! * the IMU samples from the protocol's t0 ([`mqnav::eval::initial_state`]: the first reference
+//!   sample inside the IMU's span) to the end of the shorter of IMU and reference;
+//! * the receiver's fixes from [`mqnav::gnss::simulate`] with the PROTOCOL seed of (path, IMU,
+//!   draw), i.e. exactly the fixes of `mqnav eval` draw `draw`;
+//! * the attitude an AHRS reports (ATTITUDE): roll and pitch from the reference, yaw from the IMU's
+//!   own yaw output calibrated like `eval` does ([`mqnav::mqn::dr::calibrated_ahrs_yaw`]), so the
+//!   daemon gets the heading the offline evaluation uses. Without a reference attitude (RC car),
+//!   roll/pitch come from accelerometer levelling and yaw from integrating the gyro from the
+//!   initial heading: an AHRS without a compass, never the true heading.
+
+use mqnav::dataset::{FlightPath, Platform, IMU_RATE_HZ};
+use mqnav::earth::Origin;
+use mqnav::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
+use mqnav::gnss::{self, GnssFix, GnssModel};
+
+/// Where the ATTITUDE stream's angles come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AttitudeSource {
+    /// Reference roll/pitch, the IMU's calibrated yaw output.
+    ReferenceWithAhrsYaw,
+    /// Reference roll/pitch/heading (the IMU has no yaw output).
+    Reference,
+    /// Accelerometer levelling and gyro-integrated yaw (no reference attitude).
+    LevelledGyroYaw,
+}
+
+#[derive(Debug, Clone)]
+pub struct Recording {
+    pub dataset: String,
+    pub path: String,
+    pub platform: Platform,
+    pub imu: u32,
+    /// GNSS noise draw (PROTOCOL.md seed).
+    pub draw: u32,
+    /// IMU samples (FRD, SI) on the reference clock, from t0 to `t_end`.
+    pub samples: Vec<ImuSample>,
+    /// The AHRS attitude at each sample.
+    pub attitude: Vec<Euler>,
+    pub attitude_source: AttitudeSource,
+    pub reference: Vec<RefSample>,
+    /// The receiver's fixes before any fault.
+    pub fixes: Vec<GnssFix>,
+    pub gnss: GnssModel,
+    /// Replay start (the protocol's t0) and end, reference clock, s.
+    pub t0: f64,
+    pub t_end: f64,
+}
+
+impl Recording {
+    /// Prepare IMU `imu_index` of `path` with GNSS draw `draw`.
+    pub fn new(
+        path: &FlightPath,
+        imu_index: usize,
+        gnss_model: &GnssModel,
+        draw: u32,
+    ) -> Result<Self, String> {
+        let imu = path
+            .imus
+            .get(imu_index)
+            .ok_or_else(|| format!("{}: no IMU at index {imu_index}", path.name))?;
+        if !(gnss_model.rate_hz > 0.0 && gnss_model.rate_hz <= IMU_RATE_HZ) {
+            return Err(format!(
+                "GNSS rate {} Hz: must be in (0, {IMU_RATE_HZ}]",
+                gnss_model.rate_hz
+            ));
+        }
+        let origin = Origin::protocol_default();
+        let (k0, init) =
+            mqnav::eval::initial_state(path, imu, &origin).map_err(|e| e.to_string())?;
+        let t0 = init.t;
+        let t_end = imu
+            .samples
+            .last()
+            .map_or(t0, |s| s.t)
+            .min(path.reference.last().map_or(t0, |s| s.t));
+        let samples: Vec<ImuSample> = imu.samples[k0..]
+            .iter()
+            .take_while(|s| s.t <= t_end + 1e-9)
+            .copied()
+            .collect();
+        if samples.len() < 2 {
+            return Err(format!(
+                "{} IMU {}: fewer than two IMU samples overlap the reference",
+                path.name, imu.id
+            ));
+        }
+        let has_ref_att = path.reference.iter().all(|r| r.att.is_some());
+        let ahrs = mqnav::mqn::dr::calibrated_ahrs_yaw(path, imu);
+        let (attitude, attitude_source) = match (has_ref_att, ahrs) {
+            (true, Some(yaw)) => (
+                samples
+                    .iter()
+                    .zip(&yaw[k0..])
+                    .map(|(s, y)| Euler {
+                        yaw: *y,
+                        ..reference_attitude(&path.reference, s.t)
+                    })
+                    .collect(),
+                AttitudeSource::ReferenceWithAhrsYaw,
+            ),
+            (true, None) => (
+                samples
+                    .iter()
+                    .map(|s| reference_attitude(&path.reference, s.t))
+                    .collect(),
+                AttitudeSource::Reference,
+            ),
+            (false, _) => (
+                levelled_gyro_attitude(&samples, Euler::from_quat(&init.q).yaw),
+                AttitudeSource::LevelledGyroYaw,
+            ),
+        };
+        let fixes = gnss::simulate(gnss_model, path, imu.id, draw, t0, t_end);
+        Ok(Self {
+            dataset: path.dataset.clone(),
+            path: path.name.clone(),
+            platform: path.platform,
+            imu: imu.id,
+            draw,
+            samples,
+            attitude,
+            attitude_source,
+            reference: path.reference.clone(),
+            fixes,
+            gnss: *gnss_model,
+            t0,
+            t_end,
+        })
+    }
+
+    pub fn rate_hz(&self) -> f64 {
+        IMU_RATE_HZ
+    }
+
+    /// Reference position at t (interpolated; None outside the reference).
+    pub fn position(&self, t: f64) -> Option<Vec3> {
+        gnss::interpolate_reference(&self.reference, t)
+    }
+
+    /// Reference velocity at t by central differences over ±0.1 s (one reference step, as the
+    /// protocol's initial state), one-sided at the ends.
+    pub fn velocity(&self, t: f64) -> Option<Vec3> {
+        let h = 0.1;
+        let (first, last) = (self.reference.first()?.t, self.reference.last()?.t);
+        let (a, b) = ((t - h).max(first), (t + h).min(last));
+        if b <= a {
+            return None;
+        }
+        Some((self.position(b)? - self.position(a)?) / (b - a))
+    }
+}
+
+/// Reference attitude at t, interpolated (yaw across the ±π cut). Requires every sample to carry
+/// an attitude (checked by the caller).
+fn reference_attitude(r: &[RefSample], t: f64) -> Euler {
+    let i = r.partition_point(|x| x.t <= t);
+    let at = |k: usize| r[k].att.unwrap_or_default();
+    if i == 0 {
+        return at(0);
+    }
+    if i >= r.len() {
+        return at(r.len() - 1);
+    }
+    let (a, b) = (at(i - 1), at(i));
+    let dt = r[i].t - r[i - 1].t;
+    let w = if dt > 0.0 {
+        ((t - r[i - 1].t) / dt).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    Euler {
+        roll: a.roll + (b.roll - a.roll) * w,
+        pitch: a.pitch + (b.pitch - a.pitch) * w,
+        yaw: wrap_pi(a.yaw + wrap_pi(b.yaw - a.yaw) * w),
+    }
+}
+
+/// A compass-less AHRS: roll/pitch by levelling the accelerometer averaged over the last 0.5 s
+/// (Groves eq. 5.101), yaw integrated from the gyro through the Euler-rate relation.
+fn levelled_gyro_attitude(samples: &[ImuSample], yaw0: f64) -> Vec<Euler> {
+    let n = (0.5 * IMU_RATE_HZ) as usize;
+    let mut out = Vec::with_capacity(samples.len());
+    let mut sum = Vec3::zeros();
+    let mut yaw = yaw0;
+    for (k, s) in samples.iter().enumerate() {
+        sum += s.f_b;
+        if k >= n {
+            sum -= samples[k - n].f_b;
+        }
+        let f = sum / (k + 1).min(n) as f64;
+        let roll = (-f.y).atan2(-f.z);
+        let pitch = f.x.atan2((f.y * f.y + f.z * f.z).sqrt());
+        if k > 0 {
+            let dt = s.t - samples[k - 1].t;
+            let yaw_rate = (roll.sin() * s.w_b.y + roll.cos() * s.w_b.z) / pitch.cos();
+            yaw = wrap_pi(yaw + yaw_rate * dt);
+        }
+        out.push(Euler { roll, pitch, yaw });
+    }
+    out
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use mqnav::dataset::{ImuStream, LoadReport, Trajectory};
+
+    /// A synthetic path: 20 s flying north at 2 m/s, level, heading 30°; IMU at rest-like values.
+    pub fn synthetic_path(with_attitude: bool) -> FlightPath {
+        let att = with_attitude.then_some(Euler {
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: 30f64.to_radians(),
+        });
+        let reference = (0..=200)
+            .map(|i| RefSample {
+                t: i as f64 * 0.1,
+                p_n: Vec3::new(2.0 * i as f64 * 0.1, 0.0, 0.0),
+                att,
+            })
+            .collect();
+        let n = 20 * 120 + 1;
+        let samples = (0..n)
+            .map(|k| ImuSample {
+                t: k as f64 / 120.0,
+                f_b: Vec3::new(0.01, -0.02, -9.8),
+                w_b: Vec3::new(0.0, 0.0, 0.01),
+            })
+            .collect();
+        FlightPath {
+            dataset: "synthetic".into(),
+            platform: Platform::Quadrotor,
+            name: "Horizontal/path_0".into(),
+            session: None,
+            trajectory: Trajectory::Pts,
+            reference,
+            imus: vec![ImuStream {
+                id: 1,
+                file: "IMU_1.csv".into(),
+                samples,
+                ahrs_yaw: with_attitude.then(|| vec![0.5; n]),
+                lag_s: 0.0,
+                lag_score: 1.0,
+                report: LoadReport::default(),
+            }],
+            lag_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn recording_starts_at_t0_with_eval_fixes_and_calibrated_yaw() {
+        let p = synthetic_path(true);
+        let r = Recording::new(&p, 0, &GnssModel::default(), 3).unwrap();
+        assert_eq!(r.t0, 0.0);
+        assert_eq!(r.samples.len(), 2401);
+        assert!((r.t_end - 20.0).abs() < 1e-9);
+        // Same fixes as eval's draw 3: whole seconds 1..=20.
+        let want = gnss::simulate(&GnssModel::default(), &p, 1, 3, 0.0, 20.0);
+        assert_eq!(r.fixes, want);
+        assert_eq!(r.fixes.len(), 20);
+        // The IMU yaw (0.5 rad) is calibrated onto the reference heading (30°).
+        assert_eq!(r.attitude_source, AttitudeSource::ReferenceWithAhrsYaw);
+        assert!((r.attitude[100].yaw - 30f64.to_radians()).abs() < 1e-9);
+        let v = r.velocity(5.0).unwrap();
+        assert!((v - Vec3::new(2.0, 0.0, 0.0)).norm() < 1e-9, "{v}");
+        assert!((r.velocity(0.0).unwrap().x - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn without_reference_attitude_the_ahrs_levels_and_integrates_the_gyro() {
+        let p = synthetic_path(false);
+        let r = Recording::new(&p, 0, &GnssModel::default(), 0).unwrap();
+        assert_eq!(r.attitude_source, AttitudeSource::LevelledGyroYaw);
+        let a = r.attitude.last().unwrap();
+        // f = (0.01, −0.02, −9.8): roll = atan2(0.02, 9.8), pitch = atan2(0.01, ~9.8).
+        assert!((a.roll - (0.02f64).atan2(9.8)).abs() < 1e-6);
+        assert!((a.pitch - 0.01f64.atan2(9.8)).abs() < 1e-5);
+        // Initial yaw from the course (north), plus 0.01 rad/s for 20 s.
+        assert!((a.yaw - 0.2).abs() < 1e-3, "{}", a.yaw);
+        assert!(Recording::new(
+            &p,
+            0,
+            &GnssModel {
+                rate_hz: 0.0,
+                ..Default::default()
+            },
+            0
+        )
+        .is_err());
+        assert!(Recording::new(&p, 5, &GnssModel::default(), 0).is_err());
+    }
+}
