@@ -1,0 +1,28 @@
+# mqnavd beside ArduPilot (Copter/Rover 4.5+, EKF3). Check: mqnavd --config FILE --check-config
+#
+# ArduPilot parameters to set (then reboot):
+#   SERIALn_PROTOCOL = 2      MAVLink 2 on the companion's port (SERIALn_BAUD = 921)
+#   VISO_TYPE        = 1      MAVLink external navigation (3 = VOXL also absorbs reset jumps)
+#   VISO_DELAY_MS    = 10     our poses carry the IMU's own timestamp: keep the default
+#   VISO_POS_M_NSE   = 0.2    floor of the position noise; ours comes from the filter
+#   EK3_SRC1_POSXY = 3, EK3_SRC1_VELXY = 3, EK3_SRC1_POSZ = 1, EK3_SRC1_YAW = 1   set 1: GPS
+#   EK3_SRC2_POSXY = 6, EK3_SRC2_VELXY = 0, EK3_SRC2_POSZ = 1, EK3_SRC2_YAW = 1   set 2: ExternalNav
+#   EK3_SRC_OPTIONS  = 0
+#   RCx_OPTION       = 90     optional: a pilot switch for the source set (overrides ours)
+# With ekf_source_switching below, mqnavd selects set 2 when GNSS is lost and set 1 when it is
+# back (MAV_CMD_SET_EKF_SOURCE_SET); while set 1 is active ArduPilot keeps ExternalNav aligned to
+# GPS, so the switch is jump-free.
+link:
+  connection: serial:/dev/ttyAMA0:921600
+autopilot:
+  ekf_source_switching: true
+  gnss_source_set: 1
+  external_nav_source_set: 2
+input:
+  imu_source: RAW_IMU          # milli-g, milli-rad/s
+model:
+  path: /usr/local/share/mqnav/models/quadrotor-compact.onnx
+output:
+  rate_hz: 30.0
+recording:
+  tlog_dir: /var/lib/mqnav

@@ -1,0 +1,58 @@
+# mqnavd configuration: the documented defaults, spelled out. Every key is optional; unknown keys
+# are refused with their line. Check a file with `mqnavd --config FILE --check-config`.
+# Frames and units: NED metres about the autopilot's EKF origin, body FRD, SI (src/frames.rs).
+link:
+  # Connection string as the MAVLink tools spell it: udpin:HOST:PORT (listen), udpout:HOST:PORT,
+  # tcpin:HOST:PORT (one client), tcpout:HOST:PORT, serial:DEVICE:BAUD. Loopback by default: open
+  # it to a network only where the autopilot really is on one.
+  connection: udpin:127.0.0.1:14550
+  accept_mavlink1: false     # we always send MAVLink 2
+  signing_key_file: null     # 64 hex digits or a passphrase (SHA-256, as MAVProxy's `signing setup`)
+  require_signed: true       # with a key: refuse and count unsigned frames
+  signing_link_id: 0
+  silence_timeout_s: 3.0     # nothing heard this long: link reported lost (TCP/serial re-opened)
+  reconnect_delay_s: 1.0
+autopilot:
+  request_streams: true      # MAV_CMD_SET_MESSAGE_INTERVAL for the streams below, origin request
+  imu_rate_hz: 120.0
+  gnss_rate_hz: 5.0
+  attitude_rate_hz: 10.0
+  request_interval_s: 5.0    # re-ask while a stream runs below half its rate
+  ekf_source_switching: false  # ArduPilot: MAV_CMD_SET_EKF_SOURCE_SET on outage / recovery
+  gnss_source_set: 1
+  external_nav_source_set: 2
+  statustext: true           # "mqnav: GNSS lost: inertial dead reckoning" etc. on the GCS
+  set_origin_after_s: 0.0    # >0: set the EKF origin to our first fix if the autopilot has none
+input:
+  imu_source: RAW_IMU        # RAW_IMU | SCALED_IMU | SCALED_IMU2 | SCALED_IMU3 | HIGHRES_IMU
+  imu_rate_hz: 120.0         # the networks' sample rate: the IMU is resampled to it
+  max_imu_gap_s: 0.1         # longer gaps are not interpolated (counted, integrated as one step)
+  sensor_to_body_deg: [0.0, 0.0, 0.0]  # roll, pitch, yaw of the IMU in the body frame
+  autopilot_system_id: 0     # 0: the first autopilot heard
+  default_h_acc_m: 3.0       # when GPS_RAW_INT reports neither h_acc nor eph
+  default_v_acc_m: 5.0
+estimator:                   # see config/estimator.yaml for the sensor model's keys
+  gnss:
+    gate_chi2: 16.27
+    reset_after_s: 3.0
+navigator:
+  network_use: outages       # off | outages | always (also between fixes: the paper's MQN/INS/GNSS)
+  update_model: displacement # displacement (ours) | paper
+  require_periodic: true     # network updates only while the motion is periodic
+  gnss_timeout_s: 2.5        # no good fix this long: dead reckoning
+  max_h_acc_m: 15.0          # fixes worse than this are not fused
+  heading_sigma_deg: 3.0     # ATTITUDE yaw as a heading measurement (0: unused)
+model:
+  path: null                 # e.g. /usr/local/share/mqnav/models/quadrotor-compact.onnx
+  imu_id: null               # the model's per-IMU normaliser (null: pooled)
+output:
+  rate_hz: 30.0              # PX4 wants 30-50 Hz, ArduPilot at least 4 Hz
+  vision_position_estimate: true
+  odometry: false            # ODOMETRY (LOCAL_FRD / BODY_FRD) with body velocity as well
+  min_position_sigma_m: 0.1
+  min_angle_sigma_rad: 0.01
+  max_horizontal_sigma_m: 50.0  # stop sending (STATUSTEXT says so) above this 1-sigma
+recording:
+  tlog_dir: null             # e.g. /var/lib/mqnav: mqnavd-<UNIX time>.tlog per run
+health:
+  interval_s: 10.0           # one-line health summary in the log

@@ -1,0 +1,325 @@
+//! The `mqnavd` process over a real loopback UDP link: identity, stream requests, TIMESYNC,
+//! poses on the autopilot's clock, the tlog, SIGTERM, and refusing bad set-ups before the link
+//! opens. The flight-level end-to-end tests (outages, faults, scores) are the replay harness's
+//! (`sitl/tests`). pymavlink's independent decoding of what is recorded here: `tests/pymavlink`.
+
+use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
+use mavlink::{MavConnection, MavHeader};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const DAEMON: &str = env!("CARGO_BIN_EXE_mqnavd");
+
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn write_config(dir: &Path, port: u16, extra: &str) -> PathBuf {
+    let p = dir.join("mqnavd.yaml");
+    let mut f = std::fs::File::create(&p).unwrap();
+    writeln!(
+        f,
+        "link: {{connection: 'udpin:127.0.0.1:{port}'}}\nhealth: {{interval_s: 1}}\n{extra}"
+    )
+    .unwrap();
+    p
+}
+
+struct Daemon(Child);
+
+impl Daemon {
+    fn start(config: &Path, tlog: &Path) -> Self {
+        let child = Command::new(DAEMON)
+            .arg("--config")
+            .arg(config)
+            .arg("--tlog")
+            .arg(tlog)
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("mqnavd starts");
+        Daemon(child)
+    }
+    /// SIGTERM; returns the exit status and the log.
+    fn stop(mut self) -> (Option<i32>, String) {
+        let pid = self.0.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Some(st) = self.0.try_wait().unwrap() {
+                let mut log = String::new();
+                use std::io::Read;
+                self.0
+                    .stderr
+                    .take()
+                    .unwrap()
+                    .read_to_string(&mut log)
+                    .unwrap();
+                return (st.code(), log);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        panic!("mqnavd did not stop within 5 s of SIGTERM");
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+    }
+}
+
+/// The test plays the autopilot: sysid 1, compid 1, over `udpout:` to the daemon.
+struct Autopilot {
+    conn: Arc<mavlink::Connection<MavMessage>>,
+    rx: mpsc::Receiver<(MavHeader, MavMessage)>,
+    seq: u8,
+}
+
+impl Autopilot {
+    fn connect(port: u16) -> Self {
+        let conn =
+            Arc::new(mavlink::connect::<MavMessage>(&format!("udpout:127.0.0.1:{port}")).unwrap());
+        let (tx, rx) = mpsc::channel();
+        let c = conn.clone();
+        std::thread::spawn(move || {
+            while let Ok(m) = c.recv() {
+                if tx.send(m).is_err() {
+                    return;
+                }
+            }
+        });
+        Self { conn, rx, seq: 0 }
+    }
+    fn send(&mut self, msg: &MavMessage) {
+        let h = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        self.conn.send(&h, msg).unwrap();
+    }
+    /// Wait until `pred` accepts a message; everything received meanwhile is kept in `log`.
+    fn wait_for(
+        &self,
+        log: &mut Vec<(MavHeader, MavMessage)>,
+        timeout: Duration,
+        pred: impl Fn(&MavHeader, &MavMessage) -> bool,
+    ) -> bool {
+        let deadline = Instant::now() + timeout;
+        while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+            match self.rx.recv_timeout(left) {
+                Ok((h, m)) => {
+                    let hit = pred(&h, &m);
+                    log.push((h, m));
+                    if hit {
+                        return true;
+                    }
+                }
+                Err(_) => return false,
+            }
+        }
+        false
+    }
+}
+
+fn heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
+        autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        mavtype: ap::MavType::MAV_TYPE_QUADROTOR,
+        ..Default::default()
+    })
+}
+
+/// PROTOCOL.md's origin, WGS-84 degrees.
+const LAT: f64 = 32.77;
+const LON: f64 = 35.02;
+
+#[test]
+fn serves_an_autopilot_over_loopback_udp_and_stops_on_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_udp_port();
+    let cfg = write_config(dir.path(), port, "");
+    let tlog = dir.path().join("run.tlog");
+    let daemon = Daemon::start(&cfg, &tlog);
+    let mut ap = Autopilot::connect(port);
+    let mut log = Vec::new();
+    // Heartbeats until the daemon has heard us and answers as an onboard controller, comp 197.
+    let mut identified = false;
+    for _ in 0..50 {
+        ap.send(&heartbeat());
+        if ap.wait_for(&mut log, Duration::from_millis(100), |h, m| {
+            matches!(m, MavMessage::HEARTBEAT(hb) if hb.mavtype == ap::MavType::MAV_TYPE_ONBOARD_CONTROLLER
+                && h.component_id == 197 && h.system_id == 1)
+        }) {
+            identified = true;
+            break;
+        }
+    }
+    assert!(
+        identified,
+        "no HEARTBEAT from comp 197 of system 1: {log:?}"
+    );
+    let imu_request = |_: &MavHeader, m: &MavMessage| {
+        matches!(m,
+            MavMessage::COMMAND_LONG(c) if c.command == ap::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                && c.param1 == 27.0 && (c.param2 - 1e6 / 120.0).abs() < 1.0 && c.target_system == 1)
+    };
+    assert!(
+        log.iter().any(|(h, m)| imu_request(h, m))
+            || ap.wait_for(&mut log, Duration::from_secs(2), imu_request),
+        "RAW_IMU stream not requested: {log:?}"
+    );
+    ap.send(&MavMessage::GPS_GLOBAL_ORIGIN(ap::GPS_GLOBAL_ORIGIN_DATA {
+        latitude: (LAT * 1e7) as i32,
+        longitude: (LON * 1e7) as i32,
+        altitude: 0,
+        time_usec: 0,
+    }));
+    // 6 s at rest at the origin, 100 Hz RAW_IMU, 10 Hz ATTITUDE, 5 Hz GPS; a TIMESYNC every 4
+    // IMU messages is the lockstep barrier (answered after everything before it).
+    let boot_us = 5_000_000u64;
+    let mut poses = Vec::new();
+    for k in 0..600u64 {
+        let t_us = boot_us + k * 10_000;
+        ap.send(&MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
+            time_usec: t_us,
+            zacc: -999,
+            ..Default::default()
+        }));
+        if k % 10 == 0 {
+            ap.send(&MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
+                time_boot_ms: (t_us / 1000) as u32,
+                yaw: 0.3,
+                ..Default::default()
+            }));
+        }
+        if k % 20 == 0 {
+            ap.send(&MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
+                lat: (LAT * 1e7) as i32,
+                lon: (LON * 1e7) as i32,
+                alt: 0,
+                fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
+                h_acc: 800,
+                v_acc: 1500,
+                vel: 0,
+                cog: 0,
+                eph: u16::MAX,
+                epv: u16::MAX,
+                ..Default::default()
+            }));
+        }
+        if k % 4 == 3 {
+            let ts1 = k as i64;
+            ap.send(&MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
+                tc1: 0,
+                ts1,
+                target_system: 1,
+                target_component: 197,
+            }));
+            let mut got = Vec::new();
+            let answered = ap.wait_for(
+                &mut got,
+                Duration::from_secs(2),
+                |_, m| matches!(m, MavMessage::TIMESYNC(t) if t.ts1 == ts1),
+            );
+            assert!(answered, "TIMESYNC {ts1} not answered");
+            if let Some((_, MavMessage::TIMESYNC(t))) = got.last() {
+                // The daemon's clock is the autopilot's (its last IMU time, plus what elapsed since).
+                let tc1_us = t.tc1 as f64 * 1e-3;
+                assert!(
+                    tc1_us >= t_us as f64 && tc1_us < t_us as f64 + 500_000.0,
+                    "tc1 {tc1_us} µs vs last IMU {t_us} µs"
+                );
+            }
+            for (_, m) in got {
+                if let MavMessage::VISION_POSITION_ESTIMATE(v) = m {
+                    poses.push(v);
+                }
+            }
+        }
+    }
+    // Initialised within the first second; 30 Hz of IMU time after that.
+    assert!(
+        poses.len() > 140 && poses.len() < 182,
+        "{} poses",
+        poses.len()
+    );
+    for v in &poses {
+        assert!(
+            v.usec >= boot_us && v.usec <= boot_us + 6_000_000,
+            "{}",
+            v.usec
+        );
+        assert!(
+            v.x.abs() < 1.0 && v.y.abs() < 1.0,
+            "at rest at the origin: {v:?}"
+        );
+        assert!(v.covariance.iter().all(|c| c.is_finite()) && v.covariance[0] > 0.0);
+    }
+    for w in poses.windows(2) {
+        assert!(w[1].usec > w[0].usec, "poses in time order");
+    }
+    // One more health line, now that the navigator runs.
+    std::thread::sleep(Duration::from_millis(1200));
+    let (code, log_text) = daemon.stop();
+    assert_eq!(code, Some(0), "exit status after SIGTERM; log:\n{log_text}");
+    assert!(log_text.contains("SIGTERM"), "{log_text}");
+    assert!(
+        log_text.contains("mode=GNSS-aided"),
+        "health line missing:\n{log_text}"
+    );
+    // The tlog holds both directions, decodable.
+    let reader = mqnav::tlog::TlogReader::new(std::fs::File::open(&tlog).unwrap());
+    let (mut ours, mut theirs) = (0, 0);
+    for rec in reader.flatten() {
+        match rec.frame.header().component_id {
+            197 => ours += 1,
+            1 => theirs += 1,
+            _ => {}
+        }
+    }
+    assert!(theirs > 600 && ours > 140, "tlog: {theirs} in, {ours} out");
+}
+
+#[test]
+fn refuses_bad_setups_before_opening_the_link() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_udp_port();
+    let run = |cfg: &Path| {
+        let out = Command::new(DAEMON)
+            .arg("--config")
+            .arg(cfg)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let bad_key = write_config(dir.path(), port, "output: {rate_hz: 30, ratehz: 5}");
+    let (code, err) = run(&bad_key);
+    assert_eq!(code, Some(78), "{err}");
+    assert!(err.contains("ratehz") && err.contains("line 3"), "{err}");
+    let no_model = write_config(dir.path(), port, "model: {path: /nonexistent/m.onnx}");
+    let (code, err) = run(&no_model);
+    assert_eq!(code, Some(78), "{err}");
+    assert!(err.contains("/nonexistent/m"), "{err}");
+    let (code, err) = run(&dir.path().join("missing.yaml"));
+    assert_eq!(code, Some(78), "{err}");
+    assert!(err.contains("missing.yaml"), "{err}");
+    // Nothing was bound: the port is still free.
+    assert!(std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok());
+}
