@@ -6,6 +6,9 @@
 //! Draws come from the library's documented generator ([`mqnav::gnss::NoiseStream`]) seeded from
 //! a string naming the run, so a scenario is repeatable bit for bit; each frame consumes the same
 //! number of draws whatever the outcome, so changing one rate does not reshuffle the others.
+//! Two lanes with their own draws: the autopilot's streams, and its replies to the daemon. The
+//! daemon may re-send requests on its own wall clock; those replies must not shift the faults of
+//! the streams, which are what a run is scored on.
 
 use crate::scenario::{LinkFaults, Window};
 use mqnav::gnss::NoiseStream;
@@ -22,18 +25,32 @@ pub struct LinkStats {
     pub reordered: u64,
 }
 
+/// Which traffic a frame belongs to (each lane draws its own faults).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lane {
+    /// The autopilot's own streams (IMU, GNSS, attitude, heartbeat).
+    Streams = 0,
+    /// Its answers to the daemon (ACKs, requested messages).
+    Replies = 1,
+}
+
+#[derive(Debug)]
+struct LaneState {
+    rng: NoiseStream,
+    last_delivery: f64,
+    /// A frame held back to go after the next one, with the id of its release timer.
+    held: Option<(u64, Vec<u8>)>,
+}
+
 #[derive(Debug)]
 pub struct Impairment {
     faults: LinkFaults,
     /// Link-drop windows in replay time (absolute).
     drops: Vec<(f64, f64)>,
-    rng: NoiseStream,
+    lanes: [LaneState; 2],
     /// Pending frames by (delivery time in ns, submission order).
     queue: BTreeMap<(i64, u64), Vec<u8>>,
     order: u64,
-    last_delivery: f64,
-    /// A frame held back to go after the next one, with the id of its release timer.
-    held: Option<(u64, Vec<u8>)>,
     stats: LinkStats,
 }
 
@@ -43,14 +60,17 @@ const HOLD_MAX_S: f64 = 0.1;
 impl Impairment {
     /// `t0`: replay start (the windows are relative to it); `seed`: names the run.
     pub fn new(faults: LinkFaults, drops: &[Window], t0: f64, seed: &str) -> Self {
+        let lane = |name: &str| LaneState {
+            rng: NoiseStream::from_seed_string(&format!("{seed}/{name}")),
+            last_delivery: f64::NEG_INFINITY,
+            held: None,
+        };
         Self {
             faults,
             drops: drops.iter().map(|w| (t0 + w.start, t0 + w.end())).collect(),
-            rng: NoiseStream::from_seed_string(seed),
+            lanes: [lane("streams"), lane("replies")],
             queue: BTreeMap::new(),
             order: 0,
-            last_delivery: f64::NEG_INFINITY,
-            held: None,
             stats: LinkStats::default(),
         }
     }
@@ -72,16 +92,14 @@ impl Impairment {
             .insert(((at * 1e9).round() as i64, self.order), frame);
     }
 
-    /// A frame leaves the autopilot at replay time t.
-    pub fn submit(&mut self, t: f64, frame: Vec<u8>) {
+    /// A frame of `lane` leaves the autopilot at replay time t.
+    pub fn submit(&mut self, t: f64, lane: Lane, frame: Vec<u8>) {
         self.stats.submitted += 1;
         let f = self.faults;
-        let (u_loss, u_jitter, u_reorder, u_dup) = (
-            self.rng.uniform(),
-            self.rng.uniform(),
-            self.rng.uniform(),
-            self.rng.uniform(),
-        );
+        let l = lane as usize;
+        let rng = &mut self.lanes[l].rng;
+        let (u_loss, u_jitter, u_reorder, u_dup) =
+            (rng.uniform(), rng.uniform(), rng.uniform(), rng.uniform());
         if self.link_down(t) {
             self.stats.dropped_link_down += 1;
             return;
@@ -91,13 +109,13 @@ impl Impairment {
             return;
         }
         // Jitter keeps the order (a frame cannot overtake the one before it).
-        let at = (t + f.latency_s + u_jitter * f.jitter_s).max(self.last_delivery);
-        self.last_delivery = at;
+        let at = (t + f.latency_s + u_jitter * f.jitter_s).max(self.lanes[l].last_delivery);
+        self.lanes[l].last_delivery = at;
         if u_dup * 100.0 < f.duplicate_pct {
             self.stats.duplicated += 1;
             self.push(at, frame.clone());
         }
-        if let Some((_, h)) = self.held.take() {
+        if let Some((_, h)) = self.lanes[l].held.take() {
             // The held frame goes right after this one.
             self.push(at, frame);
             self.push(at, h);
@@ -108,7 +126,7 @@ impl Impairment {
             // Not forgotten if nothing follows: a timer (an empty entry) releases it.
             self.order += 1;
             let id = self.order;
-            self.held = Some((id, frame));
+            self.lanes[l].held = Some((id, frame));
             let due = ((at + HOLD_MAX_S) * 1e9).round() as i64;
             self.queue.insert((due, id), Vec::new());
             return;
@@ -127,10 +145,12 @@ impl Impairment {
             let frame = entry.remove();
             if frame.is_empty() {
                 // A hold timer: release its frame if that is still waiting.
-                if self.held.as_ref().is_some_and(|(h, _)| *h == id) {
-                    let (_, h) = self.held.take().expect("checked");
-                    self.stats.delivered += 1;
-                    out.push(h);
+                for lane in &mut self.lanes {
+                    if lane.held.as_ref().is_some_and(|(h, _)| *h == id) {
+                        let (_, h) = lane.held.take().expect("checked");
+                        self.stats.delivered += 1;
+                        out.push(h);
+                    }
                 }
                 continue;
             }
@@ -141,7 +161,12 @@ impl Impairment {
 
     /// Whether frames (or a hold) are still in flight.
     pub fn pending(&self) -> bool {
-        self.held.is_some() || self.queue.values().any(|f| !f.is_empty())
+        self.lanes.iter().any(|l| l.held.is_some()) || self.queue.values().any(|f| !f.is_empty())
+    }
+
+    /// Replay time of the next delivery (or hold release), if any.
+    pub fn next_due(&self) -> Option<f64> {
+        self.queue.keys().next().map(|k| k.0 as f64 * 1e-9)
     }
 }
 
@@ -153,7 +178,7 @@ mod tests {
         let mut imp = Impairment::new(f, &[], 0.0, seed);
         let mut out = vec![];
         for k in 0..n {
-            imp.submit(k as f64 / 120.0, k.to_le_bytes().to_vec());
+            imp.submit(k as f64 / 120.0, Lane::Streams, k.to_le_bytes().to_vec());
             imp.deliver(k as f64 / 120.0, &mut out);
         }
         imp.deliver(1e9, &mut out);
@@ -204,6 +229,22 @@ mod tests {
             "{inversions} vs {s:?}"
         );
         assert_eq!(run(f, n, "seed-1").0, ids, "same seed, same faults");
+        // Replies drawn in between do not change the streams' faults.
+        let mut imp = Impairment::new(f, &[], 0.0, "seed-1");
+        let mut out = vec![];
+        for k in 0..n {
+            imp.submit(k as f64 / 120.0, Lane::Streams, k.to_le_bytes().to_vec());
+            if k % 7 == 0 {
+                imp.submit(k as f64 / 120.0, Lane::Replies, vec![0xFF; 9]);
+            }
+        }
+        imp.deliver(1e9, &mut out);
+        out.retain(|b| b.len() == 8);
+        let streams: Vec<u64> = out
+            .iter()
+            .map(|b| u64::from_le_bytes(b[..8].try_into().unwrap()))
+            .collect();
+        assert_eq!(streams, ids);
         assert_ne!(run(f, n, "seed-2").0, ids);
     }
 
@@ -216,7 +257,7 @@ mod tests {
         };
         let mut imp = Impairment::new(f, &[], 0.0, "lat");
         let mut out = vec![];
-        imp.submit(0.0, vec![1]);
+        imp.submit(0.0, Lane::Streams, vec![1]);
         imp.deliver(0.049, &mut out);
         assert!(out.is_empty(), "not before the latency");
         imp.deliver(0.081, &mut out);
@@ -231,7 +272,7 @@ mod tests {
         let mut imp = Impairment::new(LinkFaults::default(), &drops, 10.0, "d");
         let mut out = vec![];
         for k in 0..240 {
-            imp.submit(10.0 + k as f64 / 120.0, vec![k as u8]);
+            imp.submit(10.0 + k as f64 / 120.0, Lane::Streams, vec![k as u8]);
         }
         imp.deliver(100.0, &mut out);
         assert_eq!(imp.stats().dropped_link_down, 60);
@@ -247,7 +288,7 @@ mod tests {
         };
         let mut imp = Impairment::new(f, &[], 0.0, "h");
         let mut out = vec![];
-        imp.submit(0.0, vec![7]);
+        imp.submit(0.0, Lane::Streams, vec![7]);
         imp.deliver(0.05, &mut out);
         assert!(out.is_empty() && imp.pending());
         imp.deliver(0.1, &mut out);

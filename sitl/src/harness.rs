@@ -1,0 +1,326 @@
+//! One replay of one recorded flight, end to end: prepare the recording, start the daemon (or use
+//! one already running), run the shell, score, and compute the offline `mqnav eval` S6 figure on
+//! the same path, IMU, draw and configuration for comparison.
+
+use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotStats};
+use crate::daemon::{self, Daemon, GeneratedConfig};
+use crate::impair::{Impairment, LinkStats};
+use crate::observe::Observed;
+use crate::recording::{AttitudeSource, Recording};
+use crate::runner::{self, RunOptions, ShellStats};
+use crate::scenario::{Scenario, Window};
+use crate::score::{self, PhaseScore, Score};
+use anyhow::{Context, Result};
+use mqnav::dataset::FlightPath;
+use mqnav::eval::{RunContext, SharedModel, TrackPoint};
+use mqnav::gnss::GnssModel;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Which daemon to talk to.
+#[derive(Debug, Clone)]
+pub enum Target {
+    /// Start `bin` per replay with `config` (or a generated one using `model`).
+    Spawn {
+        bin: PathBuf,
+        config: Option<PathBuf>,
+        model: Option<PathBuf>,
+    },
+    /// A daemon already listening there (udpin).
+    External(SocketAddr),
+}
+
+#[derive(Debug, Clone)]
+pub struct FlightOptions {
+    pub autopilot: AutopilotConfig,
+    pub scenario: Scenario,
+    pub run: RunOptions,
+    pub gnss: GnssModel,
+    pub draw: u32,
+    pub target: Target,
+    /// Folder for the daemon's configuration, logs and tlogs.
+    pub work_dir: PathBuf,
+    /// Record the harness's side of the link to a tlog (and ask the daemon for its own).
+    pub tlogs: bool,
+    /// Compute the offline S6 figure for comparison (when the outage is S6's).
+    pub offline: bool,
+    /// The daemon's output rate, for the expected number of estimates.
+    pub output_rate_hz: f64,
+    /// Ask the generated configuration for ODOMETRY too.
+    pub odometry: bool,
+}
+
+/// The offline evaluation on the same path, IMU, draw and configuration.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Offline {
+    pub outage_rmse_m: f64,
+    pub outage_hrmse_m: f64,
+    pub outage_max_m: f64,
+    pub samples: u64,
+    #[serde(skip)]
+    pub track: Vec<TrackPoint>,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FlightReport {
+    pub dataset: String,
+    pub path: String,
+    pub imu: u32,
+    pub draw: u32,
+    pub t0: f64,
+    pub duration_s: f64,
+    pub attitude_source: AttitudeSource,
+    #[serde(flatten)]
+    pub score: Score,
+    pub offline_s6: Option<Offline>,
+    /// Daemon outage RMSE / offline S6 outage RMSE − 1, percent.
+    pub outage_vs_offline_pct: Option<f64>,
+    pub autopilot: AutopilotStats,
+    pub daemon: Observed,
+    pub link: LinkStats,
+    pub shell: ShellStats,
+    pub daemon_log: Option<PathBuf>,
+    pub tlog: Option<PathBuf>,
+    pub daemon_tlog: Option<PathBuf>,
+    #[serde(skip)]
+    pub recording: Arc<Recording>,
+}
+
+/// A file-name-safe name for a path and IMU.
+pub fn slug(rec: &Recording) -> String {
+    format!("{}-imu{}", rec.path.replace(['/', ' '], "_"), rec.imu)
+}
+
+/// Replay IMU `imu_index` of `path`.
+pub fn replay_flight(
+    path: &FlightPath,
+    imu_index: usize,
+    o: &FlightOptions,
+    progress: runner::Progress<'_>,
+) -> Result<FlightReport> {
+    o.scenario.validate().map_err(anyhow::Error::msg)?;
+    let rec =
+        Arc::new(Recording::new(path, imu_index, &o.gnss, o.draw).map_err(anyhow::Error::msg)?);
+    let name = slug(&rec);
+    std::fs::create_dir_all(&o.work_dir)
+        .with_context(|| format!("creating {}", o.work_dir.display()))?;
+    let tlog = o
+        .tlogs
+        .then(|| o.work_dir.join(format!("{name}-sitl.tlog")));
+    let mut config_used = None;
+    let (mut daemon, addr, daemon_tlog) = match &o.target {
+        Target::External(a) => (None, *a, None),
+        Target::Spawn { bin, config, model } => {
+            let cfg = match config {
+                Some(c) => c.clone(),
+                None => {
+                    let f = o.work_dir.join(format!("{name}-mqnavd.yaml"));
+                    let model = model
+                        .clone()
+                        .unwrap_or_else(|| daemon::default_model(rec.platform));
+                    daemon::write_config(
+                        &f,
+                        &GeneratedConfig {
+                            imu_source: match o.autopilot.imu_message {
+                                crate::autopilot::ImuMessage::RawImu => "RAW_IMU",
+                                crate::autopilot::ImuMessage::ScaledImu => "SCALED_IMU",
+                                crate::autopilot::ImuMessage::HighresImu => "HIGHRES_IMU",
+                            },
+                            model: model.exists().then_some(model),
+                            model_imu: Some(rec.imu),
+                            ekf_source_switching: o.autopilot.kind
+                                == crate::autopilot::AutopilotKind::ArduPilot,
+                            odometry: o.odometry,
+                        },
+                    )?;
+                    f
+                }
+            };
+            config_used = Some(cfg.clone());
+            let dt = o
+                .tlogs
+                .then(|| o.work_dir.join(format!("{name}-mqnavd.tlog")));
+            let log = o.work_dir.join(format!("{name}-mqnavd.log"));
+            let d = Daemon::start(bin, &cfg, dt.as_deref(), &log)?;
+            let a = d.addr();
+            (Some(d), a, dt)
+        }
+    };
+    let seed = format!(
+        "mqnav-sitl/{}/{}/{}/{}/{}",
+        rec.dataset, rec.path, rec.imu, rec.draw, o.scenario.seed
+    );
+    let link = Impairment::new(o.scenario.link, &o.scenario.link_drops, rec.t0, &seed);
+    let mut ap = Autopilot::new(o.autopilot, &rec, &o.scenario);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let result = rt.block_on(runner::run(
+        &mut ap,
+        link,
+        addr,
+        o.run,
+        tlog.clone(),
+        progress,
+    ));
+    let result = match result {
+        Ok(r) => r,
+        Err(e) => {
+            let why = daemon.as_mut().and_then(|d| d.exited());
+            return Err(match why {
+                Some(w) => e.context(format!("mqnavd exited: {w}")),
+                None => e,
+            });
+        }
+    };
+    if let Some(d) = &mut daemon {
+        d.stop();
+    }
+    let estimates = result.observed.scored();
+    let score = score::score(
+        &rec,
+        &o.scenario,
+        ap.boots(),
+        ap.stats().first_fix_t,
+        &estimates,
+        o.output_rate_hz,
+    );
+    let s6 = o.scenario.outages
+        == [Window {
+            start: mqnav::eval::OUTAGE_AFTER_S,
+            dur: None,
+        }];
+    let offline = if o.offline && s6 {
+        Some(offline_s6(
+            path,
+            imu_index,
+            o.draw,
+            config_used.as_deref(),
+            &o.target,
+        )?)
+    } else {
+        None
+    };
+    let outage_vs_offline_pct = offline.as_ref().and_then(|f| {
+        (f.outage_rmse_m > 0.0 && score.outage.samples > 0)
+            .then(|| 100.0 * (score.outage.rmse_m / f.outage_rmse_m - 1.0))
+    });
+    Ok(FlightReport {
+        dataset: rec.dataset.clone(),
+        path: rec.path.clone(),
+        imu: rec.imu,
+        draw: rec.draw,
+        t0: rec.t0,
+        duration_s: rec.t_end - rec.t0,
+        attitude_source: rec.attitude_source,
+        score,
+        offline_s6: offline,
+        outage_vs_offline_pct,
+        autopilot: ap.stats().clone(),
+        daemon: result.observed,
+        link: result.link,
+        shell: result.shell,
+        daemon_log: daemon.as_ref().map(|d| d.log.clone()),
+        tlog,
+        daemon_tlog,
+        recording: rec.clone(),
+    })
+}
+
+/// `mqnav eval`'s S6 ("ours") on the same path, IMU and draw, with the estimator, navigator and
+/// model of the daemon's configuration (its documented defaults when it has none).
+fn offline_s6(
+    path: &FlightPath,
+    imu_index: usize,
+    draw: u32,
+    config: Option<&std::path::Path>,
+    target: &Target,
+) -> Result<Offline> {
+    let cfg = match config {
+        Some(c) => mqnav::config::load_daemon(c).map_err(|e| anyhow::anyhow!("{e}"))?,
+        None => mqnav::config::DaemonConfig::default(),
+    };
+    let model_path = cfg.model.path.clone().or_else(|| match target {
+        Target::External(_) => Some(daemon::default_model(path.platform)),
+        Target::Spawn { .. } => None,
+    });
+    let model = match model_path {
+        Some(p) => Some(SharedModel(Arc::new(
+            mqnav::mqn::model::Model::load(&p)
+                .map_err(|e| anyhow::anyhow!("loading the model {}: {e}", p.display()))?,
+        ))),
+        None => None,
+    };
+    let ctx = RunContext {
+        estimator: cfg.estimator,
+        navigator: cfg.navigator,
+        model,
+    };
+    let imu = &path.imus[imu_index];
+    let out = mqnav::eval::run(
+        mqnav::eval::Scenario::Outage,
+        mqnav::eval::Variant::Ours,
+        path,
+        imu,
+        draw,
+        &ctx,
+        true,
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(Offline {
+        outage_rmse_m: out.errors.rmse(),
+        outage_hrmse_m: out.errors.hrmse(),
+        outage_max_m: out.errors.max,
+        samples: out.errors.n,
+        track: out.track,
+    })
+}
+
+/// Pooled figures over several replays (RMS over all samples, PROTOCOL.md's pooling).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Pooled {
+    pub flights: usize,
+    pub aided: PhaseScore,
+    pub outage: PhaseScore,
+    pub spoofed: PhaseScore,
+    pub produced: u64,
+    pub expected: u64,
+    pub longest_gap_s: f64,
+    pub offline_outage_rmse_m: Option<f64>,
+    pub outage_vs_offline_pct: Option<f64>,
+}
+
+pub fn pool(reports: &[FlightReport]) -> Pooled {
+    let mut p = Pooled {
+        flights: reports.len(),
+        ..Default::default()
+    };
+    let mut off = mqnav::eval::metrics::ErrorStats::default();
+    let mut all_offline = !reports.is_empty();
+    for r in reports {
+        p.aided.merge(&r.score.aided);
+        p.outage.merge(&r.score.outage);
+        p.spoofed.merge(&r.score.spoofed);
+        p.produced += r.score.coverage.produced;
+        p.expected += r.score.coverage.expected;
+        p.longest_gap_s = p.longest_gap_s.max(r.score.coverage.longest_gap_s);
+        match &r.offline_s6 {
+            Some(o) => off.merge(&mqnav::eval::metrics::ErrorStats {
+                n: o.samples,
+                sse: o.outage_rmse_m.powi(2) * o.samples as f64,
+                sse_h: o.outage_hrmse_m.powi(2) * o.samples as f64,
+                max: o.outage_max_m,
+            }),
+            None => all_offline = false,
+        }
+    }
+    if all_offline && off.n > 0 {
+        p.offline_outage_rmse_m = Some(off.rmse());
+        if p.outage.samples > 0 {
+            p.outage_vs_offline_pct = Some(100.0 * (p.outage.rmse_m / off.rmse() - 1.0));
+        }
+    }
+    p
+}

@@ -1,0 +1,231 @@
+//! The score table, the JSON report and the plot rows of a set of replays.
+
+use crate::harness::{FlightOptions, FlightReport, Pooled, Target};
+use crate::plot::PathPlot;
+use crate::scenario::Scenario;
+use anyhow::{Context, Result};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// One line describing the scenario, for titles.
+pub fn scenario_summary(sc: &Scenario) -> String {
+    let mut parts = Vec::new();
+    let w = |x: &crate::scenario::Window| match x.dur {
+        Some(d) => format!("{:.1}–{:.1} s", x.start, x.start + d),
+        None => format!("from {:.1} s", x.start),
+    };
+    if sc.outages.is_empty() {
+        parts.push("GNSS throughout".to_string());
+    } else {
+        parts.push(format!(
+            "GNSS outage {}",
+            sc.outages.iter().map(w).collect::<Vec<_>>().join(", ")
+        ));
+    }
+    for j in &sc.jumps {
+        parts.push(format!(
+            "jump ({:.0}, {:.0}, {:.0}) m {}",
+            j.offset_m[0],
+            j.offset_m[1],
+            j.offset_m[2],
+            w(&j.window)
+        ));
+    }
+    for r in &sc.reboots {
+        parts.push(format!("reboot at {:.1} s", r.at));
+    }
+    for g in &sc.imu_gaps {
+        parts.push(format!("IMU gap {}", w(g)));
+    }
+    for d in &sc.link_drops {
+        parts.push(format!("link drop {}", w(d)));
+    }
+    let l = &sc.link;
+    if l.loss_pct > 0.0 {
+        parts.push(format!("{}% loss", l.loss_pct));
+    }
+    if l.latency_s > 0.0 || l.jitter_s > 0.0 {
+        parts.push(format!(
+            "latency {:.0}+{:.0} ms",
+            l.latency_s * 1e3,
+            l.jitter_s * 1e3
+        ));
+    }
+    if l.reorder_pct > 0.0 {
+        parts.push(format!("{}% reordered", l.reorder_pct));
+    }
+    if l.duplicate_pct > 0.0 {
+        parts.push(format!("{}% duplicated", l.duplicate_pct));
+    }
+    parts.join(", ")
+}
+
+fn m(x: f64, n: u64) -> String {
+    if n == 0 {
+        "–".into()
+    } else {
+        format!("{x:.2}")
+    }
+}
+
+/// The score table (per replay, then pooled).
+pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<24} {:>3} {:>6} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>11} {:>6} {:>5}",
+        "path",
+        "imu",
+        "dur s",
+        "aided",
+        "max",
+        "outage",
+        "horiz",
+        "max",
+        "offline",
+        "Δ %",
+        "spoof",
+        "estimates",
+        "gap s",
+        "reset"
+    );
+    let _ = writeln!(
+        s,
+        "{:<24} {:>3} {:>6} | {:>13} | {:>20} | {:>14} | {:>6} |",
+        "", "", "", "RMSE / max [m]", "RMSE / hRMSE / max [m]", "S6 RMSE [m]", "max"
+    );
+    for r in reports {
+        let sc = &r.score;
+        let _ = writeln!(
+            s,
+            "{:<24} {:>3} {:>6.1} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>5}/{:<5} {:>6.2} {:>5}",
+            r.path,
+            r.imu,
+            r.duration_s,
+            m(sc.aided.rmse_m, sc.aided.samples),
+            m(sc.aided.max_m, sc.aided.samples),
+            m(sc.outage.rmse_m, sc.outage.samples),
+            m(sc.outage.hrmse_m, sc.outage.samples),
+            m(sc.outage.max_m, sc.outage.samples),
+            r.offline_s6
+                .as_ref()
+                .map_or("–".into(), |o| format!("{:.2}", o.outage_rmse_m)),
+            r.outage_vs_offline_pct
+                .map_or("–".into(), |p| format!("{p:+.1}")),
+            m(sc.spoofed.max_m, sc.spoofed.samples),
+            sc.coverage.produced,
+            sc.coverage.expected,
+            sc.coverage.longest_gap_s,
+            sc.coverage.reset_counter_changes
+        );
+    }
+    let p = pooled;
+    let _ = writeln!(
+        s,
+        "{:<24} {:>3} {:>6} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>5}/{:<5} {:>6.2}",
+        format!("pooled ({} replays)", p.flights),
+        "",
+        "",
+        m(p.aided.rmse_m, p.aided.samples),
+        m(p.aided.max_m, p.aided.samples),
+        m(p.outage.rmse_m, p.outage.samples),
+        m(p.outage.hrmse_m, p.outage.samples),
+        m(p.outage.max_m, p.outage.samples),
+        p.offline_outage_rmse_m
+            .map_or("–".into(), |x| format!("{x:.2}")),
+        p.outage_vs_offline_pct
+            .map_or("–".into(), |x| format!("{x:+.1}")),
+        m(p.spoofed.max_m, p.spoofed.samples),
+        p.produced,
+        p.expected,
+        p.longest_gap_s
+    );
+    let texts: std::collections::BTreeSet<&str> = reports
+        .iter()
+        .flat_map(|r| r.daemon.statustexts.iter().map(|t| t.1.as_str()))
+        .collect();
+    if !texts.is_empty() {
+        let _ = writeln!(
+            s,
+            "daemon said: {}",
+            texts.into_iter().collect::<Vec<_>>().join(" | ")
+        );
+    }
+    s
+}
+
+/// The JSON report.
+pub fn write_json(
+    file: &Path,
+    data: &[PathBuf],
+    o: &FlightOptions,
+    reports: &[FlightReport],
+    pooled: &Pooled,
+    failed: &[String],
+    wall_s: f64,
+) -> Result<()> {
+    let target = match &o.target {
+        Target::Spawn { bin, config, model } => serde_json::json!({
+            "spawn": bin, "config": config, "model": model
+        }),
+        Target::External(a) => serde_json::json!({ "external": a.to_string() }),
+    };
+    let v = serde_json::json!({
+        "tool": "mqnav-sitl",
+        "version": env!("CARGO_PKG_VERSION"),
+        "data": data,
+        "draw": o.draw,
+        "gnss": o.gnss,
+        "autopilot": o.autopilot,
+        "scenario": o.scenario,
+        "timing": o.run.timing,
+        "daemon": target,
+        "wall_s": wall_s,
+        "pooled": pooled,
+        "flights": reports,
+        "failed": failed,
+    });
+    let text = serde_json::to_string_pretty(&v).context("serialising the report")?;
+    if let Some(d) = file.parent() {
+        std::fs::create_dir_all(d).ok();
+    }
+    std::fs::write(file, text).with_context(|| format!("writing {}", file.display()))
+}
+
+/// The plot row of one replay.
+pub fn plot_row<'a>(r: &'a FlightReport, sc: &Scenario) -> PathPlot<'a> {
+    let rec = &r.recording;
+    let reference = rec
+        .reference
+        .iter()
+        .filter(|x| x.t >= rec.t0 - 1e-9 && x.t <= rec.t_end + 1e-9)
+        .map(|x| (x.t - rec.t0, x.p_n.x, x.p_n.y))
+        .collect();
+    let dur = rec.t_end - rec.t0;
+    let win = |w: &crate::scenario::Window| (w.start, w.end().min(dur));
+    let outage = r.score.outage;
+    PathPlot {
+        title: format!(
+            "{} IMU {} (draw {}): outage RMSE {}{}",
+            r.path,
+            r.imu,
+            r.draw,
+            if outage.samples > 0 {
+                format!("{:.1} m", outage.rmse_m)
+            } else {
+                "–".into()
+            },
+            r.offline_s6.as_ref().map_or(String::new(), |o| format!(
+                " (offline S6 {:.1} m)",
+                o.outage_rmse_m
+            ))
+        ),
+        reference,
+        fixes: &r.autopilot.fixes,
+        points: &r.score.points,
+        t0: rec.t0,
+        outages: sc.outages.iter().map(win).collect(),
+        spoofed: sc.jumps.iter().map(|j| win(&j.window)).collect(),
+        offline: r.offline_s6.as_ref().map(|o| o.track.as_slice()),
+    }
+}

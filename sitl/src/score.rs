@@ -1,0 +1,252 @@
+//! Scoring the daemon's estimates against the reference, sans-IO.
+//!
+//! Each estimate's `usec` (the autopilot's clock of the sample it refers to) is mapped back to
+//! replay time through the harness's own boot history ([`crate::autopilot::dataset_time`]), so
+//! reboots are undone, and compared with the reference interpolated at that time. Phases by the
+//! scenario: **aided** (GNSS honest), **outage**, **spoofed** (inside a GNSS jump). Figures per
+//! phase: 3-D RMSE, horizontal RMSE, maximum error (PROTOCOL.md's metrics, reusing
+//! [`mqnav::eval::metrics::ErrorStats`]), and the mean horizontal NEES of the reported covariance
+//! (about 2 for an honest one).
+//!
+//! Coverage: estimates produced (unique timestamps) against those expected at the daemon's output
+//! rate from the first fix (the earliest it can initialise) to the end, and the longest stretch of
+//! replay time without one.
+
+use crate::autopilot::dataset_time;
+use crate::observe::Estimate;
+use crate::recording::Recording;
+use crate::scenario::Scenario;
+use mqnav::eval::metrics::ErrorStats;
+use mqnav::frames::Vec3;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Phase {
+    Aided,
+    Outage,
+    Spoofed,
+}
+
+/// Error figures of one phase.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PhaseScore {
+    pub samples: u64,
+    pub rmse_m: f64,
+    pub hrmse_m: f64,
+    pub max_m: f64,
+    /// Mean of e_N²/σ_N² + e_E²/σ_E² (2 for a consistent horizontal covariance).
+    pub mean_h_nees: Option<f64>,
+    #[serde(skip)]
+    pub stats: ErrorStats,
+    #[serde(skip)]
+    nees_sum: f64,
+}
+
+impl PhaseScore {
+    fn add(&mut self, e: &Vec3, var: &[f64; 3]) {
+        self.stats.add(e);
+        if var[0] > 0.0 && var[1] > 0.0 {
+            self.nees_sum += e.x * e.x / var[0] + e.y * e.y / var[1];
+        }
+        self.finish();
+    }
+    pub fn merge(&mut self, o: &PhaseScore) {
+        self.stats.merge(&o.stats);
+        self.nees_sum += o.nees_sum;
+        self.finish();
+    }
+    fn finish(&mut self) {
+        let s = &self.stats;
+        self.samples = s.n;
+        self.rmse_m = s.rmse();
+        self.hrmse_m = s.hrmse();
+        self.max_m = s.max;
+        self.mean_h_nees = (s.n > 0).then(|| self.nees_sum / s.n as f64);
+    }
+}
+
+/// One scored estimate (for plots).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredPoint {
+    /// Replay time of the sample it refers to.
+    pub t: f64,
+    pub estimate: Vec3,
+    pub reference: Vec3,
+    pub phase: Phase,
+    /// √(σ_N² + σ_E²), m.
+    pub sigma_h: f64,
+}
+
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Coverage {
+    /// Estimates with distinct timestamps inside the replay.
+    pub produced: u64,
+    /// At the expected rate from the first fix to the end.
+    pub expected: u64,
+    /// Estimates repeating a timestamp already seen.
+    pub duplicates: u64,
+    /// Timestamps that map to no time of the replay (unknown clock).
+    pub unmapped: u64,
+    /// From the first 3-D fix sent to the first estimate, s.
+    pub first_estimate_delay_s: Option<f64>,
+    /// Longest stretch without an estimate (from the first fix to the end), s, and where it
+    /// starts (s after t0).
+    pub longest_gap_s: f64,
+    pub longest_gap_from_s: f64,
+    pub reset_counter_changes: u64,
+}
+
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Score {
+    pub aided: PhaseScore,
+    pub outage: PhaseScore,
+    pub spoofed: PhaseScore,
+    pub coverage: Coverage,
+    #[serde(skip)]
+    pub points: Vec<ScoredPoint>,
+}
+
+/// Score `estimates` of a replay of `rec` under `sc`. `boots`: the autopilot's boot history,
+/// `first_fix_t`: when the first 3-D fix went out, `rate_hz`: the daemon's output rate.
+pub fn score(
+    rec: &Recording,
+    sc: &Scenario,
+    boots: &[f64],
+    first_fix_t: Option<f64>,
+    estimates: &[Estimate],
+    rate_hz: f64,
+) -> Score {
+    let mut s = Score::default();
+    let mut seen = std::collections::HashSet::new();
+    let mut times = Vec::new();
+    let mut last_reset = None;
+    for e in estimates {
+        let Some(t) = dataset_time(boots, e.usec, e.received_t) else {
+            s.coverage.unmapped += 1;
+            continue;
+        };
+        let Some(r) = rec.position(t) else {
+            s.coverage.unmapped += 1;
+            continue;
+        };
+        // Keyed by the mapped time: the same usec in two boots are two samples.
+        if !seen.insert((t * 1e6).round() as i64) {
+            s.coverage.duplicates += 1;
+            continue;
+        }
+        if last_reset.is_some_and(|c| c != e.reset_counter) {
+            s.coverage.reset_counter_changes += 1;
+        }
+        last_reset = Some(e.reset_counter);
+        let p = Vec3::from(e.p);
+        let err = p - r;
+        let rel = t - rec.t0;
+        let phase = if sc.jump_at(rel).is_some() {
+            Phase::Spoofed
+        } else if sc.in_outage(rel) {
+            Phase::Outage
+        } else {
+            Phase::Aided
+        };
+        match phase {
+            Phase::Aided => s.aided.add(&err, &e.var),
+            Phase::Outage => s.outage.add(&err, &e.var),
+            Phase::Spoofed => s.spoofed.add(&err, &e.var),
+        }
+        times.push(t);
+        s.points.push(ScoredPoint {
+            t,
+            estimate: p,
+            reference: r,
+            phase,
+            sigma_h: (e.var[0] + e.var[1]).max(0.0).sqrt(),
+        });
+    }
+    s.points.sort_by(|a, b| a.t.total_cmp(&b.t));
+    times.sort_by(f64::total_cmp);
+    let c = &mut s.coverage;
+    c.produced = times.len() as u64;
+    if let Some(ready) = first_fix_t {
+        c.expected = ((rec.t_end - ready) * rate_hz + 1e-6).floor().max(0.0) as u64 + 1;
+        c.first_estimate_delay_s = times.first().map(|t| t - ready);
+        let mut edges = vec![ready];
+        edges.extend(times.iter().copied().filter(|&t| t >= ready));
+        edges.push(rec.t_end);
+        for w in edges.windows(2) {
+            if w[1] - w[0] > c.longest_gap_s {
+                c.longest_gap_s = w[1] - w[0];
+                c.longest_gap_from_s = w[0] - rec.t0;
+            }
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observe::EstimateKind;
+    use crate::recording::tests::synthetic_path;
+    use mqnav::gnss::GnssModel;
+
+    fn est(usec: u64, received_t: f64, p: Vec3) -> Estimate {
+        Estimate {
+            kind: EstimateKind::VisionPositionEstimate,
+            received_t,
+            usec,
+            p: [p.x, p.y, p.z],
+            var: [1.0, 1.0, 4.0],
+            reset_counter: 0,
+        }
+    }
+
+    #[test]
+    fn errors_by_phase_coverage_and_reboots_are_scored_against_the_reference() {
+        let rec = Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap();
+        let sc = Scenario {
+            jumps: vec!["4+1:30".parse().unwrap()],
+            ..Default::default()
+        };
+        // Boot at −20 s, reboot at 15 s. Estimates at 30 Hz from 1 s: 1 m east of the truth
+        // while aided, 3 m north (and 4 m down) in the outage; none between 12 and 13 s.
+        let boots = [-20.0, 15.0];
+        let mut v = Vec::new();
+        for k in 30..=600 {
+            let t = k as f64 / 30.0;
+            if (12.0..13.0).contains(&t) {
+                continue;
+            }
+            let truth = rec.position(t).unwrap();
+            let off = if t >= 10.0 {
+                Vec3::new(3.0, 0.0, 4.0)
+            } else {
+                Vec3::new(0.0, 1.0, 0.0)
+            };
+            let b = if t >= 15.0 { 15.0 } else { -20.0 };
+            v.push(est(((t - b) * 1e6).round() as u64, t + 0.01, truth + off));
+        }
+        v.push(v[5]); // a duplicate
+        let s = score(&rec, &sc, &boots, Some(1.0), &v, 30.0);
+        assert!((s.aided.rmse_m - 1.0).abs() < 1e-6 && (s.aided.hrmse_m - 1.0).abs() < 1e-6);
+        assert!((s.outage.rmse_m - 5.0).abs() < 1e-6 && (s.outage.hrmse_m - 3.0).abs() < 1e-6);
+        assert!((s.outage.max_m - 5.0).abs() < 1e-6);
+        // NEES: aided 1²/1 = 1; outage 3²/1 = 9.
+        assert!((s.aided.mean_h_nees.unwrap() - 1.0).abs() < 1e-9);
+        assert!((s.outage.mean_h_nees.unwrap() - 9.0).abs() < 1e-9);
+        // The spoofed window [4, 5) s holds 30 estimates, scored apart.
+        assert_eq!(s.spoofed.samples, 30);
+        let c = &s.coverage;
+        assert_eq!(c.expected, 19 * 30 + 1);
+        assert_eq!(c.produced, 19 * 30 + 1 - 30);
+        assert_eq!((c.duplicates, c.unmapped), (1, 0));
+        assert!(
+            (c.longest_gap_s - (13.0 - 11.0 - 29.0 / 30.0)).abs() < 1e-6,
+            "{c:?}"
+        );
+        assert!((c.longest_gap_from_s - (12.0 - 1.0 / 30.0)).abs() < 1e-6);
+        assert_eq!(c.first_estimate_delay_s, Some(0.0));
+        // Everything after the reboot was mapped onto the new boot: the errors above prove it
+        // (a wrong boot would put them 35 s off along a 2 m/s track).
+        assert_eq!(s.points.len() as u64, c.produced);
+    }
+}
