@@ -620,7 +620,7 @@ impl<'a> Autopilot<'a> {
         let fix = self.rec.fixes[j];
         let rel = fix.t - self.rec.t0;
         let time_usec = self.clock_us(t);
-        if self.sc.in_outage(rel) {
+        if self.sc.fix_withheld(rel) {
             if self.sc.outage_silent {
                 return None;
             }
@@ -874,9 +874,9 @@ mod tests {
             .collect();
         assert_eq!(gps.len(), 20);
         let fix3d = |g: &ap::GPS_RAW_INT_DATA| g.fix_type == ap::GpsFixType::GPS_FIX_TYPE_3D_FIX;
-        // Fixes at 1..=9 s; the outage starts at 10 s (S6).
-        assert_eq!(gps.iter().filter(|g| fix3d(g)).count(), 9);
-        assert!(gps[9..].iter().all(|g| !fix3d(g) && g.lat == 0));
+        // Fixes at 1..=10 s; the outage starts after the fix at 10 s (S6).
+        assert_eq!(gps.iter().filter(|g| fix3d(g)).count(), 10);
+        assert!(gps[10..].iter().all(|g| !fix3d(g) && g.lat == 0));
         let g = &gps[0];
         assert_eq!(
             (g.h_acc, g.v_acc, g.eph, g.vel, g.cog),
@@ -891,7 +891,7 @@ mod tests {
             ))
         };
         // Sent positions are the simulated fixes (+30 m north at 4 and 5 s).
-        for (k, g) in gps[..9].iter().enumerate() {
+        for (k, g) in gps[..10].iter().enumerate() {
             let jump = if (3..5).contains(&k) { 30.0 } else { 0.0 };
             let want = r.fixes[k].p_n + Vec3::new(jump, 0.0, 0.0);
             assert!(
@@ -903,7 +903,7 @@ mod tests {
         let s = a.stats();
         assert_eq!(s.fixes.iter().filter(|f| f.jumped).count(), 2);
         assert_eq!(s.first_fix_t, Some(1.0));
-        assert_eq!(s.no_fix_messages, 11);
+        assert_eq!(s.no_fix_messages, 10);
     }
 
     #[test]

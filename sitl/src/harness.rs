@@ -49,6 +49,8 @@ pub struct FlightOptions {
     pub output_rate_hz: f64,
     /// Ask the generated configuration for ODOMETRY too.
     pub odometry: bool,
+    /// Send a noise-free fix of this accuracy at t0 (the protocol's initial state).
+    pub initial_fix_m: Option<f64>,
 }
 
 /// The offline evaluation on the same path, IMU, draw and configuration.
@@ -100,8 +102,11 @@ pub fn replay_flight(
     progress: runner::Progress<'_>,
 ) -> Result<FlightReport> {
     o.scenario.validate().map_err(anyhow::Error::msg)?;
-    let rec =
-        Arc::new(Recording::new(path, imu_index, &o.gnss, o.draw).map_err(anyhow::Error::msg)?);
+    let mut rec = Recording::new(path, imu_index, &o.gnss, o.draw).map_err(anyhow::Error::msg)?;
+    if let Some(s) = o.initial_fix_m {
+        rec.add_initial_fix(s).map_err(anyhow::Error::msg)?;
+    }
+    let rec = Arc::new(rec);
     let name = slug(&rec);
     std::fs::create_dir_all(&o.work_dir)
         .with_context(|| format!("creating {}", o.work_dir.display()))?;

@@ -73,6 +73,11 @@ struct FlyArgs {
     /// Stream IMU, GPS and ATTITUDE from boot, without waiting for the daemon's requests.
     #[arg(long)]
     streams_at_boot: bool,
+    /// Send a noise-free fix with this accuracy (m) at the replay start before the receiver's
+    /// first: the protocol's initial state (reference at t0, `mqnav eval`'s 0.5 m), for comparing
+    /// with the offline evaluation. Default: the daemon starts from the first noisy fix.
+    #[arg(long)]
+    initial_fix: Option<f64>,
     /// The autopilot's uptime at the replay start, s.
     #[arg(long, default_value_t = 20.0)]
     boot_offset: f64,
@@ -302,6 +307,7 @@ fn fly(a: FlyArgs) -> Result<()> {
         offline: !a.no_offline,
         output_rate_hz: a.output_rate,
         odometry: a.odometry,
+        initial_fix_m: a.initial_fix,
     };
     let loaded_s = started.elapsed().as_secs_f64();
     // Progress in tenths of a replay second, over all replays.

@@ -133,6 +133,30 @@ impl Recording {
         })
     }
 
+    /// Add a noise-free fix at t0 with accuracy `sigma_m`, before the receiver's first: the
+    /// protocol's initial state (the reference at t0, `mqnav eval`'s position σ), for replays meant
+    /// to compare with the offline evaluation rather than with a receiver's first fix.
+    pub fn add_initial_fix(&mut self, sigma_m: f64) -> Result<(), String> {
+        if !(sigma_m > 0.0 && sigma_m.is_finite()) {
+            return Err(format!(
+                "initial fix accuracy {sigma_m} m: must be positive"
+            ));
+        }
+        let p = self
+            .position(self.t0)
+            .ok_or("no reference position at t0")?;
+        self.fixes.insert(
+            0,
+            GnssFix {
+                t: self.t0,
+                p_n: p,
+                h_acc: sigma_m,
+                v_acc: sigma_m,
+            },
+        );
+        Ok(())
+    }
+
     pub fn rate_hz(&self) -> f64 {
         IMU_RATE_HZ
     }
@@ -269,6 +293,14 @@ pub(crate) mod tests {
         let v = r.velocity(5.0).unwrap();
         assert!((v - Vec3::new(2.0, 0.0, 0.0)).norm() < 1e-9, "{v}");
         assert!((r.velocity(0.0).unwrap().x - 2.0).abs() < 1e-9);
+        let mut r = r;
+        r.add_initial_fix(0.5).unwrap();
+        assert_eq!(
+            (r.fixes[0].t, r.fixes[0].p_n, r.fixes[0].h_acc),
+            (0.0, Vec3::zeros(), 0.5)
+        );
+        assert_eq!(r.fixes[1], want[0]);
+        assert!(r.add_initial_fix(0.0).is_err());
     }
 
     #[test]

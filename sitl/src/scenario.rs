@@ -3,8 +3,9 @@
 //!
 //! Default: PROTOCOL.md's S6, GNSS for the first 10 s, then none to the end
 //! ([`mqnav::eval::OUTAGE_AFTER_S`]), so the daemon's outage figure compares with `mqnav eval`'s
-//! S6 on the same path, IMU and draw. The daemon, initialised from the first fix at t0 + 1 s, then
-//! has nine fixes where `eval` (initialised from the reference at t0) has ten.
+//! S6 on the same path, IMU and draw: the fixes at t0 + 1 … t0 + 10 s are sent, the outage is scored
+//! from t0 + 10 s. The daemon initialises from the first of them (position ±3 m, velocity from the
+//! fix's ground speed and course), where `eval` starts from the reference state at t0.
 //!
 //! Spec syntax (command line and tests): a window is `START` (to the end) or `START+DURATION`;
 //! a GNSS jump adds `:N/E/D` metres (or `:N` for north only).
@@ -193,9 +194,17 @@ impl Scenario {
         Ok(())
     }
 
-    /// Whether GNSS is out at relative time r.
+    /// Whether relative time r is in an outage (for scoring: from the start on).
     pub fn in_outage(&self, r: f64) -> bool {
         self.outages.iter().any(|w| w.contains(r))
+    }
+    /// Whether the receiver's fix of relative time r is withheld. A fix at exactly an outage's
+    /// start is still sent: "GNSS for the first 10 s" includes the fix at 10 s, as in `mqnav
+    /// eval` S6, whose scoring starts at that same instant.
+    pub fn fix_withheld(&self, r: f64) -> bool {
+        self.outages
+            .iter()
+            .any(|w| r > w.start + 1e-9 && r <= w.end() + 1e-9)
     }
     /// The jump offset at relative time r (the sum of overlapping jumps).
     pub fn jump_at(&self, r: f64) -> Option<Vec3> {
@@ -247,6 +256,7 @@ mod tests {
     fn default_is_protocol_s6_and_queries_follow_the_windows() {
         let mut s = Scenario::default();
         assert!(!s.in_outage(9.99) && s.in_outage(10.0) && s.in_outage(1e6));
+        assert!(!s.fix_withheld(10.0) && s.fix_withheld(11.0));
         s.jumps = vec!["5+2:10".parse().unwrap(), "6+2:0/3".parse().unwrap()];
         assert_eq!(s.jump_at(4.9), None);
         assert_eq!(s.jump_at(6.5), Some(Vec3::new(10.0, 3.0, 0.0)));
