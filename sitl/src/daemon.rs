@@ -126,6 +126,8 @@ impl Daemon {
         if let Some(t) = tlog {
             cmd.arg("--tlog").arg(t);
         }
+        // Plain text: the log is read by people and by the tests.
+        cmd.env("NO_COLOR", "1");
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "info");
         }

@@ -56,10 +56,18 @@ pub struct FlightOptions {
 /// The offline evaluation on the same path, IMU, draw and configuration.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Offline {
+    /// Over the whole outage (t0 + 10 s to the end), as `mqnav eval` reports it.
     pub outage_rmse_m: f64,
     pub outage_hrmse_m: f64,
     pub outage_max_m: f64,
     pub samples: u64,
+    /// Over the reference samples at which the daemon sent an estimate (within 1/60 s): the
+    /// daemon withholds its output above its uncertainty bound, where the offline error is
+    /// largest, so only these samples compare like with like.
+    pub matched_rmse_m: f64,
+    pub matched_samples: u64,
+    #[serde(skip)]
+    pub matched: mqnav::eval::metrics::ErrorStats,
     #[serde(skip)]
     pub track: Vec<TrackPoint>,
 }
@@ -198,19 +206,15 @@ pub fn replay_flight(
             dur: None,
         }];
     let offline = if o.offline && s6 {
-        Some(offline_s6(
-            path,
-            imu_index,
-            o.draw,
-            config_used.as_deref(),
-            &o.target,
-        )?)
+        let mut f = offline_s6(path, imu_index, o.draw, config_used.as_deref(), &o.target)?;
+        match_offline(&mut f, &score, rec.t0 + mqnav::eval::OUTAGE_AFTER_S);
+        Some(f)
     } else {
         None
     };
     let outage_vs_offline_pct = offline.as_ref().and_then(|f| {
-        (f.outage_rmse_m > 0.0 && score.outage.samples > 0)
-            .then(|| 100.0 * (score.outage.rmse_m / f.outage_rmse_m - 1.0))
+        (f.matched_rmse_m > 0.0 && score.outage.samples > 0)
+            .then(|| 100.0 * (score.outage.rmse_m / f.matched_rmse_m - 1.0))
     });
     Ok(FlightReport {
         dataset: rec.dataset.clone(),
@@ -232,6 +236,29 @@ pub fn replay_flight(
         daemon_tlog,
         recording: rec.clone(),
     })
+}
+
+/// The offline errors at the reference samples (from `from`) where the daemon sent an outage
+/// estimate within 1/60 s.
+fn match_offline(f: &mut Offline, score: &Score, from: f64) {
+    let outage_t: Vec<f64> = score
+        .points
+        .iter()
+        .filter(|p| p.phase == score::Phase::Outage)
+        .map(|p| p.t)
+        .collect();
+    for q in f.track.iter().filter(|q| q.t >= from - 1e-9) {
+        let i = outage_t.partition_point(|&t| t < q.t);
+        let near = [i.wrapping_sub(1), i]
+            .iter()
+            .filter_map(|&k| outage_t.get(k))
+            .any(|&t| (t - q.t).abs() <= 1.0 / 60.0);
+        if near {
+            f.matched.add(&(q.estimate - q.reference));
+        }
+    }
+    f.matched_rmse_m = f.matched.rmse();
+    f.matched_samples = f.matched.n;
 }
 
 /// `mqnav eval`'s S6 ("ours") on the same path, IMU and draw, with the estimator, navigator and
@@ -279,6 +306,9 @@ fn offline_s6(
         outage_hrmse_m: out.errors.hrmse(),
         outage_max_m: out.errors.max,
         samples: out.errors.n,
+        matched_rmse_m: 0.0,
+        matched_samples: 0,
+        matched: Default::default(),
         track: out.track,
     })
 }
@@ -293,7 +323,9 @@ pub struct Pooled {
     pub produced: u64,
     pub expected: u64,
     pub longest_gap_s: f64,
+    /// Offline S6 over the samples where the daemon had output (see [`Offline`]), and the whole.
     pub offline_outage_rmse_m: Option<f64>,
+    pub offline_outage_rmse_all_m: Option<f64>,
     pub outage_vs_offline_pct: Option<f64>,
 }
 
@@ -303,6 +335,7 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
         ..Default::default()
     };
     let mut off = mqnav::eval::metrics::ErrorStats::default();
+    let mut off_all = mqnav::eval::metrics::ErrorStats::default();
     let mut all_offline = !reports.is_empty();
     for r in reports {
         p.aided.merge(&r.score.aided);
@@ -312,17 +345,21 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
         p.expected += r.score.coverage.expected;
         p.longest_gap_s = p.longest_gap_s.max(r.score.coverage.longest_gap_s);
         match &r.offline_s6 {
-            Some(o) => off.merge(&mqnav::eval::metrics::ErrorStats {
-                n: o.samples,
-                sse: o.outage_rmse_m.powi(2) * o.samples as f64,
-                sse_h: o.outage_hrmse_m.powi(2) * o.samples as f64,
-                max: o.outage_max_m,
-            }),
+            Some(o) => {
+                off.merge(&o.matched);
+                off_all.merge(&mqnav::eval::metrics::ErrorStats {
+                    n: o.samples,
+                    sse: o.outage_rmse_m.powi(2) * o.samples as f64,
+                    sse_h: o.outage_hrmse_m.powi(2) * o.samples as f64,
+                    max: o.outage_max_m,
+                });
+            }
             None => all_offline = false,
         }
     }
     if all_offline && off.n > 0 {
         p.offline_outage_rmse_m = Some(off.rmse());
+        p.offline_outage_rmse_all_m = Some(off_all.rmse());
         if p.outage.samples > 0 {
             p.outage_vs_offline_pct = Some(100.0 * (p.outage.rmse_m / off.rmse() - 1.0));
         }

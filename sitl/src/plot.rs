@@ -219,7 +219,7 @@ where
         .fold(1.0f64, f64::max)
         * 1.1;
     let mut chart = ChartBuilder::on(area)
-        .caption("position error", ("sans-serif", 15))
+        .caption(format!("{}: position error", p.title), ("sans-serif", 15))
         .margin(8)
         .x_label_area_size(30)
         .y_label_area_size(44)

@@ -109,7 +109,7 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
             m(sc.outage.max_m, sc.outage.samples),
             r.offline_s6
                 .as_ref()
-                .map_or("–".into(), |o| format!("{:.2}", o.outage_rmse_m)),
+                .map_or("–".into(), |o| format!("{:.2}", o.matched_rmse_m)),
             r.outage_vs_offline_pct
                 .map_or("–".into(), |p| format!("{p:+.1}")),
             m(sc.spoofed.max_m, sc.spoofed.samples),
@@ -140,6 +140,15 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
         p.expected,
         p.longest_gap_s
     );
+    if p.offline_outage_rmse_m.is_some() {
+        let _ = writeln!(
+            s,
+            "* offline: `mqnav eval` S6 (ours) on the same path, IMU, draw and configuration, over the \
+             reference samples where mqnavd sent an estimate (over the whole outage: {:.2} m); \
+             Δ: mqnavd vs offline",
+            p.offline_outage_rmse_all_m.unwrap_or(f64::NAN)
+        );
+    }
     let texts: std::collections::BTreeSet<&str> = reports
         .iter()
         .flat_map(|r| r.daemon.statustexts.iter().map(|t| t.1.as_str()))
