@@ -217,6 +217,39 @@ pub async fn replay(
         }
         hit
     };
+    // Wait until the daemon listens (it answers a TIMESYNC): frames sent before are lost, and a
+    // tlog cannot answer the daemon's requests for what it missed (the origin above all).
+    let probe = |ts1: i64| {
+        Frame::encode(
+            FrameVersion::V2,
+            MavHeader {
+                system_id: sys,
+                component_id: comp,
+                sequence: 0,
+            },
+            &MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
+                tc1: 0,
+                ts1,
+                target_system: 0,
+                target_component: 0,
+            }),
+        )
+    };
+    let ready_by = Instant::now() + Duration::from_secs(30);
+    'ready: loop {
+        if Instant::now() >= ready_by {
+            bail!("the daemon at {daemon} did not answer TIMESYNC within 30 s");
+        }
+        let _ = sock.send(&probe(i64::MAX).bytes).await;
+        let until = Instant::now() + Duration::from_millis(50);
+        while let Ok(r) = tokio::time::timeout_at(until.into(), sock.recv(&mut buf)).await {
+            if let Ok(n) = r {
+                if handle(&mut seen, 0.0, &buf[..n], Some(i64::MAX)) {
+                    break 'ready;
+                }
+            }
+        }
+    }
     let start = Instant::now();
     if lockstep {
         let end = frames.last().map_or(0.0, |f| f.t);
@@ -231,20 +264,7 @@ pub async fn replay(
                 i += 1;
             }
             ts1 += 1;
-            let barrier = Frame::encode(
-                FrameVersion::V2,
-                MavHeader {
-                    system_id: sys,
-                    component_id: comp,
-                    sequence: 0,
-                },
-                &MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
-                    tc1: 0,
-                    ts1,
-                    target_system: 0,
-                    target_component: 0,
-                }),
-            );
+            let barrier = probe(ts1);
             let give_up = Instant::now() + Duration::from_secs(10);
             'wait: loop {
                 let _ = sock.send(&barrier.bytes).await;
