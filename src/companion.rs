@@ -149,6 +149,7 @@ pub struct Companion {
     last_request_host_t: f64,
     /// Ask for every stream and the origin at the next request (start, autopilot reboot).
     request_all: bool,
+    imu_since_heartbeat: u64,
     streams: Vec<Stream>,
     last_heard: Option<f64>,
     sequences: Vec<((u32, u8), u8)>,
@@ -210,6 +211,7 @@ impl Companion {
             next_request: None,
             last_request_host_t: 0.0,
             request_all: true,
+            imu_since_heartbeat: 0,
             streams,
             last_heard: None,
             sequences: Vec::new(),
@@ -365,10 +367,18 @@ impl Companion {
                 if self.autopilot.is_none() {
                     tracing::info!(sysid, compid, autopilot = ?kind, "autopilot found");
                     self.autopilot = Some((sysid, compid, kind));
-                    self.next_request = Some(now);
+                    self.request(now);
+                } else if self.imu_since_heartbeat == 0 {
+                    // A whole heartbeat period of the autopilot without IMU (it rebooted and
+                    // forgot the intervals, or never started them): ask again now, on its
+                    // clock rather than ours.
+                    self.request_all = true;
+                    self.request(now);
                 }
+                self.imu_since_heartbeat = 0;
             }
             Input::Imu(samples) => {
+                self.imu_since_heartbeat += 1;
                 for s in samples {
                     self.on_sample(now, s);
                 }
@@ -448,12 +458,16 @@ impl Companion {
                 if last - s.t > 1.0 {
                     // The autopilot's clock restarted: carry on from where we were, across the
                     // host time that passed. Its EKF origin may have changed: ask again.
-                    let gap = (now - self.host_at_prev_imu).max(1.0 / self.cfg.input.imu_rate_hz);
+                    // At least the new clock's own reading has passed since the reboot (a
+                    // replay in lockstep has no host time to measure).
+                    let gap = (now - self.host_at_prev_imu)
+                        .max(raw_t)
+                        .max(1.0 / self.cfg.input.imu_rate_hz);
                     self.offset = last + gap - raw_t;
                     s.t = raw_t + self.offset;
                     self.stats.clock_restarts += 1;
-                    self.next_request = Some(now);
                     self.request_all = true;
+                    self.request(now);
                     tracing::warn!(gap_s = gap, "autopilot clock restarted (reboot?)");
                 } else {
                     self.stats.imu_out_of_order += 1;
@@ -461,11 +475,18 @@ impl Companion {
                 }
             }
         }
+        if let (Some(last), Some(nav)) = (self.last_nav_t, self.nav.as_mut()) {
+            if s.t - last > self.cfg.input.max_imu_gap_s {
+                nav.imu_gap(s.t - last);
+            }
+        }
         self.last_nav_t = Some(s.t);
         self.last_sample = Some(s);
         match self.nav.as_mut() {
             Some(nav) => {
-                nav.on_imu(&s);
+                // A window left queued by a caller that did not call `run_deferred`.
+                nav.run_network();
+                nav.on_imu_deferred(&s);
                 self.report_transitions();
             }
             None => self.try_initialise(now, s.t),
@@ -676,26 +697,37 @@ impl Companion {
         }
     }
 
-    /// Periodic duties (call at ≥ 10 Hz): our HEARTBEAT at 1 Hz, stream and origin requests.
+    /// Work that may wait until what `on_frame` produced has been sent: the network's update on
+    /// a window that just completed (~0.2 ms), so that it does not delay that window's pose.
+    pub fn run_deferred(&mut self) {
+        if let Some(nav) = self.nav.as_mut() {
+            nav.run_network();
+            self.report_transitions();
+        }
+    }
+
+    /// Periodic duties (call at ≥ 10 Hz): our HEARTBEAT at 1 Hz, stream and origin requests
+    /// while they are unanswered.
     pub fn on_tick(&mut self, now: f64) {
         if now >= self.next_heartbeat {
             self.out.push(link::heartbeat());
             self.next_heartbeat = now + 1.0;
         }
-        if !self.cfg.autopilot.request_streams || self.autopilot.is_none() {
-            return;
+        if self.next_request.is_some_and(|t| now >= t) {
+            self.request(now);
         }
-        let Some(when) = self.next_request else {
-            return;
-        };
-        if now < when {
+    }
+
+    /// MAV_CMD_SET_MESSAGE_INTERVAL for the streams running below half their rate since the
+    /// last request (all of them after a start or reboot), and the origin while unknown.
+    fn request(&mut self, now: f64) {
+        if !self.cfg.autopilot.request_streams || self.autopilot.is_none() {
             return;
         }
         let elapsed = (now - self.last_request_host_t).max(1e-3);
         let all = std::mem::take(&mut self.request_all);
         let mut wanted = Vec::new();
         for s in &mut self.streams {
-            // Asked again while it runs below half the rate asked for.
             if all || (s.seen as f64) < 0.5 * s.hz * elapsed {
                 wanted.push((s.id, s.hz));
             }
@@ -1047,6 +1079,27 @@ mod tests {
         let t = 14.99;
         let err = Vec3::new(last.x as f64, last.y as f64, last.z as f64) - Autopilot::truth(t);
         assert!(err.norm() < 3.0, "{err:?}");
+    }
+
+    #[test]
+    fn a_silent_imu_stream_is_requested_again() {
+        let ap = Autopilot {
+            origin: Origin::protocol_default(),
+            gnss: true,
+        };
+        let mut c = Companion::new(config(), None);
+        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        fly(&mut c, &ap, 0, 300, BOOT_US);
+        // The autopilot keeps its heartbeat but streams nothing (rebooted, intervals forgotten):
+        // the second heartbeat without IMU brings the requests, without waiting for our clock.
+        c.on_message(3.0, 1, 1, &Autopilot::heartbeat());
+        assert!(commands(&c.take_outgoing()).is_empty());
+        c.on_message(3.001, 1, 1, &Autopilot::heartbeat());
+        let cmds = commands(&c.take_outgoing());
+        assert!(
+            cmds.contains(&(ap::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 27.0)),
+            "{cmds:?}"
+        );
     }
 
     #[test]

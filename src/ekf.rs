@@ -547,6 +547,16 @@ impl Ekf {
         self.clone = None;
         self.stats.position_resets += 1;
     }
+
+    /// Add uncorrelated uncertainty (1-σ per axis of position, velocity and attitude): what
+    /// the process noise cannot know, such as the motion during a stretch with no IMU data.
+    pub fn widen(&mut self, pos_sigma: f64, vel_sigma: f64, att_sigma: f64) {
+        for j in 0..3 {
+            self.p[(IP + j, IP + j)] += pos_sigma * pos_sigma;
+            self.p[(IV + j, IV + j)] += vel_sigma * vel_sigma;
+            self.p[(IE + j, IE + j)] += att_sigma * att_sigma;
+        }
+    }
 }
 
 #[cfg(test)]

@@ -64,6 +64,8 @@ pub struct GnssAiding {
     reset_after_s: f64,
     /// Time of the first fix of the current run of rejections.
     rejecting_since: Option<f64>,
+    /// Residual (fix − filter, NED m) of the last rejected fix.
+    rejected_residual: Option<Vec3>,
 }
 
 impl GnssAiding {
@@ -74,25 +76,44 @@ impl GnssAiding {
             gate,
             reset_after_s,
             rejecting_since: None,
+            rejected_residual: None,
         }
     }
 
     /// Fuse one fix (the filter must have been propagated to the fix time).
+    ///
+    /// During a run of rejections the filter's uncertainty grows, so a fix carrying the same
+    /// offset as the rejected one (a GNSS jump, spoofing) would soon pass the gate and drag the
+    /// filter. Such a fix — its residual within 3σ of the rejected fix's residual — is refused
+    /// as well; a fix that agrees with the filter again (the jump is over) is tested as usual.
+    /// An offset that persists for `reset_after_s` is taken to be the filter's error and
+    /// re-anchored on (the trade-off between a drifted filter and a long spoof).
     pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, fix: &GnssFix) -> GnssOutcome {
         let z = origin.to_geodetic(&fix.p_n);
-        match ekf.update_position(&z, &fix.covariance(), self.gate) {
+        let residual = ekf.position_residual(&z);
+        let same_offset = self.rejected_residual.is_some_and(|r| {
+            let d = residual - r;
+            let s2 = 2.0 * fix.h_acc * fix.h_acc;
+            d.x * d.x + d.y * d.y < 9.0 * s2
+        });
+        // A gate of 0 rejects any innovation and still reports its NIS.
+        let gate = if same_offset { Some(0.0) } else { self.gate };
+        match ekf.update_position(&z, &fix.covariance(), gate) {
             UpdateOutcome::Accepted { nis } => {
                 self.rejecting_since = None;
+                self.rejected_residual = None;
                 GnssOutcome::Fused { nis }
             }
             UpdateOutcome::Rejected { nis } => {
                 let since = *self.rejecting_since.get_or_insert(fix.t);
+                self.rejected_residual = Some(residual);
                 if fix.t - since >= self.reset_after_s {
                     // Re-anchor on the fix with its own accuracy; the velocity is widened to what
                     // a position error growing over the rejection time implies.
-                    let dv = ekf.position_residual(&z).norm() / self.reset_after_s.max(1.0);
+                    let dv = residual.norm() / self.reset_after_s.max(1.0);
                     ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
                     self.rejecting_since = None;
+                    self.rejected_residual = None;
                     GnssOutcome::Reset
                 } else {
                     GnssOutcome::Rejected { nis }
@@ -246,6 +267,95 @@ pub fn simulate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A stationary filter with a vibrating airframe's process noise (its uncertainty grows
+    /// fast between fixes), fed fixes at the truth except where `offset` says.
+    fn stationary_run(offset: impl Fn(f64) -> f64, secs: u32) -> (Vec<GnssOutcome>, Ekf) {
+        use crate::ekf::{InitialSigma, ProcessNoise};
+        use crate::frames::{ImuSample, Quat};
+        use crate::ins::NavState;
+        let origin = Origin::protocol_default();
+        let g = crate::earth::gravity(origin.geo.lat, 0.0);
+        let mut ekf = Ekf::new(
+            NavState {
+                t: 0.0,
+                pos: origin.geo,
+                v_n: Vec3::zeros(),
+                q: Quat::identity(),
+                b_a: Vec3::zeros(),
+                b_g: Vec3::zeros(),
+            },
+            &InitialSigma {
+                pos: Vec3::repeat(3.0),
+                vel: Vec3::repeat(0.3),
+                att: Vec3::repeat(0.05),
+                accel_bias: Vec3::repeat(0.5),
+                gyro_bias: Vec3::repeat(0.01),
+            },
+            ProcessNoise {
+                accel: Vec3::repeat(0.5),
+                gyro: Vec3::repeat(1e-3),
+                accel_bias: Vec3::repeat(1e-3),
+                gyro_bias: Vec3::repeat(1e-5),
+            },
+        );
+        let mut aiding = GnssAiding::new(Some(16.27), 3.0);
+        let mut out = Vec::new();
+        for k in 1..=secs * 100 {
+            let t = k as f64 / 100.0;
+            let w = crate::earth::earth_rate_n(origin.geo.lat);
+            ekf.propagate(&ImuSample {
+                t,
+                f_b: Vec3::new(0.0, 0.0, -g),
+                w_b: w,
+            })
+            .unwrap();
+            if k % 100 == 0 {
+                let fix = GnssFix {
+                    t,
+                    p_n: Vec3::new(offset(t), 0.0, 0.0),
+                    h_acc: 3.0,
+                    v_acc: 5.0,
+                };
+                out.push(aiding.update(&mut ekf, &origin, &fix));
+            }
+        }
+        (out, ekf)
+    }
+
+    #[test]
+    fn a_short_gnss_jump_is_refused_even_as_the_uncertainty_grows() {
+        // 25 m north at t = 20, 21, 22 s: three fixes, under the 3-s re-anchoring time.
+        let jump = |t: f64| if (19.5..22.5).contains(&t) { 25.0 } else { 0.0 };
+        let (out, ekf) = stationary_run(jump, 30);
+        let during = &out[19..22];
+        assert!(
+            during
+                .iter()
+                .all(|o| matches!(o, GnssOutcome::Rejected { .. })),
+            "{during:?}"
+        );
+        // The plain χ² gate would have let the later ones in: their NIS fell under 16.27.
+        assert!(
+            matches!(during[2], GnssOutcome::Rejected { nis } if nis < 16.27),
+            "{during:?}"
+        );
+        assert!(
+            matches!(out[22], GnssOutcome::Fused { .. }),
+            "{:?}",
+            out[22]
+        );
+        let p = crate::earth::local_delta_ned(&ekf.state().pos, &Origin::protocol_default().geo);
+        assert!(p.norm() < 3.0, "the filter stayed at the truth: {p:?}");
+    }
+
+    #[test]
+    fn a_persisting_offset_is_re_anchored_on() {
+        let (out, ekf) = stationary_run(|t| if t > 19.5 { 30.0 } else { 0.0 }, 30);
+        assert!(out[19..].contains(&GnssOutcome::Reset), "{:?}", &out[19..]);
+        let p = crate::earth::local_delta_ned(&ekf.state().pos, &Origin::protocol_default().geo);
+        assert!((p.x - 30.0).abs() < 3.0, "{p:?}");
+    }
 
     #[test]
     fn fnv_and_splitmix_match_their_reference_values() {

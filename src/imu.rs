@@ -112,7 +112,9 @@ impl Resampler {
         };
         let dt = 1.0 / self.rate_hz;
         let mut k = self.next_t.unwrap_or(t);
-        while k <= t + 1e-12 {
+        // MAVLink stamps are whole microseconds: a grid time up to 1 µs past this sample is due
+        // now (extrapolated by at most 1 µs) rather than one sample later.
+        while k <= t + 1e-6 {
             let a = (k - p.t) / (s.t - p.t);
             out.push(ImuSample {
                 t: k,

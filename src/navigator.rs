@@ -93,6 +93,10 @@ pub struct NavigatorConfig {
     pub heading_sigma_deg: f64,
     /// Window starts are at whole multiples of 1 s plus this phase, s.
     pub window_phase_s: f64,
+    /// 1-σ acceleration and turn rate of the vehicle while the IMU is silent (a reboot, a long
+    /// gap): the uncertainty added for the motion nobody measured, m/s² and deg/s.
+    pub gap_accel_m_s2: f64,
+    pub gap_rate_deg_s: f64,
     pub network: NetworkUpdateConfig,
     pub periodicity: PeriodicityConfig,
 }
@@ -107,6 +111,8 @@ impl Default for NavigatorConfig {
             max_h_acc_m: 15.0,
             heading_sigma_deg: 3.0,
             window_phase_s: 0.0,
+            gap_accel_m_s2: 3.0,
+            gap_rate_deg_s: 20.0,
             network: NetworkUpdateConfig::default(),
             periodicity: PeriodicityConfig::default(),
         }
@@ -155,6 +161,8 @@ pub struct Navigator {
     chain: Option<Vec3>,
     last_heading: Option<f64>,
     window_heading: Option<f64>,
+    /// A complete window waiting for the network.
+    pending: Option<Box<[[f32; WINDOW]; 6]>>,
     last_good_fix_t: f64,
     stats: NavStats,
     transitions: Vec<Transition>,
@@ -183,6 +191,7 @@ impl Navigator {
             chain: None,
             last_heading: None,
             window_heading: None,
+            pending: None,
             last_good_fix_t: f64::NEG_INFINITY,
             stats: NavStats::default(),
             transitions: Vec::new(),
@@ -247,8 +256,32 @@ impl Navigator {
         }
     }
 
+    /// The IMU was silent for `gap_s` before the next sample (which bridges the gap in one step):
+    /// widen the state by the motion that may have happened meanwhile, so that the next fixes
+    /// are fused rather than refused.
+    pub fn imu_gap(&mut self, gap_s: f64) {
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        let (a, w) = (
+            self.cfg.gap_accel_m_s2,
+            self.cfg.gap_rate_deg_s.to_radians(),
+        );
+        ekf.widen(0.5 * a * gap_s * gap_s, a * gap_s, w * gap_s);
+        // A window cannot span it.
+        self.window.clear();
+        self.next_window_t = None;
+        tracing::debug!(gap_s, "IMU gap: state uncertainty widened");
+    }
+
     /// Feed one IMU sample (FRD/SI, seconds).
     pub fn on_imu(&mut self, s: &ImuSample) {
+        self.on_imu_deferred(s);
+        self.run_network();
+    }
+
+    /// [`Navigator::on_imu`] without running the network on a window this sample completes: it
+    /// is queued for [`Navigator::run_network`], so that a caller can send the estimate of this
+    /// sample first (the network's update then shows in the next one).
+    pub fn on_imu_deferred(&mut self, s: &ImuSample) {
         let Some(ekf) = self.ekf.as_mut() else { return };
         if ekf.propagate(s).is_err() {
             self.stats.imu_refused += 1;
@@ -308,6 +341,15 @@ impl Navigator {
             }
             self.stats.periodic_fired += 1;
         }
+        self.pending = Some(Box::new(input));
+    }
+
+    /// Run the network on the window queued by [`Navigator::on_imu_deferred`], if any, and
+    /// update the filter with it.
+    pub fn run_network(&mut self) {
+        let Some(input) = self.pending.take() else {
+            return;
+        };
         let Some(regressor) = self.regressor.as_ref() else {
             return;
         };
@@ -351,7 +393,9 @@ impl Navigator {
             self.stats.gnss_poor += 1;
             return;
         }
-        match self.gnss.update(ekf, &self.origin, fix) {
+        let outcome = self.gnss.update(ekf, &self.origin, fix);
+        tracing::debug!(t = fix.t, ?outcome, "GNSS fix");
+        match outcome {
             GnssOutcome::Fused { .. } => {
                 self.stats.gnss_fused += 1;
                 self.last_good_fix_t = fix.t;

@@ -154,8 +154,9 @@ fn reboot_replay() -> FlightReport {
         ..Default::default()
     };
     // An autopilot that streams from boot (ArduPilot's SRx_ parameters): after the reboot the
-    // IMU comes back by itself. (One that only streams on request needs the daemon to ask again;
-    // mqnavd re-asks on its host clock, every 5 s, which lockstep compresses to nothing.)
+    // IMU comes back by itself. (One that streams only on request is asked again by mqnavd once
+    // a heartbeat period passes without IMU, which adds that period to the outage; the unit test
+    // `companion::tests::a_silent_imu_stream_is_requested_again` covers it.)
     let mut o = options(sc, "reboot");
     o.autopilot.streams_at_boot = true;
     fly_with(o)
@@ -176,9 +177,6 @@ fn an_autopilot_reboot_is_survived_and_scored_on_the_right_clock() {
 }
 
 #[test]
-#[ignore = "fails today: after a reboot mqnavd bridges the IMU clock restart as one sample \
-            (log: gap_s=0.0083) instead of the new clock's time since boot (1 s here), so its \
-            state lags by the downtime, good fixes are refused and the error reaches 51 m"]
 fn an_autopilot_reboot_keeps_the_error_bounded() {
     let r = reboot_replay();
     let a = r.score.aided;
@@ -186,9 +184,6 @@ fn an_autopilot_reboot_keeps_the_error_bounded() {
 }
 
 #[test]
-#[ignore = "fails today: mqnavd fuses the second spoofed fix (t = 9 s) and diverges to 75 m; \
-            reproduce with `mqnav-sitl fly --data data/ansfl-quadrotor-sample --paths path_6 \
-            --outage none --gnss-jump 8+2.5:30`"]
 fn a_short_gnss_jump_is_rejected_and_a_long_one_shows_as_accepted() {
     // 30 m north for 2.5 s (three fixes, under the daemon's 3-s re-anchoring time): refused.
     let short = Scenario {

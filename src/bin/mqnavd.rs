@@ -408,17 +408,23 @@ async fn session(
                 let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog]);
             },
         }
-        // Whatever the core wants sent goes now, in order.
-        for msg in core.take_outgoing() {
-            let header = MavHeader {
-                system_id: core.system_id().into(),
-                component_id: mqnav::link::COMPONENT_ID,
-                sequence,
-            };
-            sequence = sequence.wrapping_add(1);
-            rec.message(header, &msg);
-            if let Err(e) = conn.send(&header, &msg).await {
-                tracing::debug!(error = %e, "send failed");
+        // Whatever the core wants sent goes now, in order; then the work it deferred (the
+        // network), whose own messages go out too.
+        for deferred in [false, true] {
+            if deferred {
+                core.run_deferred();
+            }
+            for msg in core.take_outgoing() {
+                let header = MavHeader {
+                    system_id: core.system_id().into(),
+                    component_id: mqnav::link::COMPONENT_ID,
+                    sequence,
+                };
+                sequence = sequence.wrapping_add(1);
+                rec.message(header, &msg);
+                if let Err(e) = conn.send(&header, &msg).await {
+                    tracing::debug!(error = %e, "send failed");
+                }
             }
         }
     };
