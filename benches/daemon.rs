@@ -7,7 +7,8 @@
 //! * CPU: the daemon's user + system time over the run, in % of one core;
 //! * memory: its resident set at the end and its peak (VmRSS, VmHWM).
 //!
-//! `cargo bench --bench daemon` (30 s); `cargo bench --bench daemon -- --seconds 60`.
+//! `cargo bench --bench daemon` (30 s); `cargo bench --bench daemon -- --seconds 60`;
+//! `-- --no-network` for the same run without the network.
 //! Targets (issue 4): p99 ≤ 200 µs, CPU ≤ 2 %, RSS ≤ 30 MB.
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
@@ -63,6 +64,8 @@ fn main() {
     if let Some(i) = args.iter().position(|a| a == "--seconds") {
         seconds = args.get(i + 1).and_then(|s| s.parse().ok()).unwrap_or(30.0);
     }
+    // --no-network: the same run without the network (separates its cost from the link's).
+    let network = !args.iter().any(|a| a == "--no-network");
     if args.iter().any(|a| a == "--list") {
         println!("daemon: benchmark");
         return;
@@ -79,17 +82,19 @@ fn main() {
         &cfg,
         format!(
             "link: {{connection: 'udpin:127.0.0.1:{port}'}}\nhealth: {{interval_s: 0}}\n\
-             model: {{path: '{}'}}\nnavigator: {{network_use: always, require_periodic: false}}\n",
-            root.join("models/quadrotor-compact.onnx").display()
+             model: {{path: '{}'}}\nnavigator: {{network_use: {}, require_periodic: false}}\n",
+            root.join("models/quadrotor-compact.onnx").display(),
+            if network { "always" } else { "off" }
         ),
     )
     .unwrap();
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_mqnavd"))
         .arg("--config")
         .arg(&cfg)
-        .env("RUST_LOG", "warn")
+        .env("RUST_LOG", "warn,mqnavd=info")
+        .env("NO_COLOR", "1")
         .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("mqnavd starts");
     let pid = daemon.id();
@@ -227,6 +232,17 @@ fn main() {
         .args(["-TERM", &pid.to_string()])
         .status();
     let _ = daemon.wait();
+    let mut log = String::new();
+    if let Some(mut e) = daemon.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut log);
+    }
+    let own = |key: &str| {
+        log.split_whitespace()
+            .find_map(|w| w.strip_prefix(key))
+            .and_then(|v| v.parse::<u64>().ok())
+    };
+    let (own50, own99) = (own("pose_latency_p50_us="), own("pose_latency_p99_us="));
     // Each pose refers to a grid time; the IMU message that completed it is the first one sent
     // at or after that time.
     let mut lat_us = Vec::new();
@@ -240,7 +256,14 @@ fn main() {
     }
     let poses = lat_us.len();
     lat_us.sort_by(|a, b| a.total_cmp(b));
-    println!("mqnavd over loopback UDP, {seconds:.0} s real time, RAW_IMU 120 Hz, poses 30 Hz, compact network on every window");
+    println!(
+        "mqnavd over loopback UDP, {seconds:.0} s real time, RAW_IMU 120 Hz, poses 30 Hz, {}",
+        if network {
+            "compact network on every window"
+        } else {
+            "no network"
+        }
+    );
     println!(
         "  poses received      {poses} (expected ≈ {:.0})",
         seconds * 30.0
@@ -250,6 +273,11 @@ fn main() {
         percentile(&lat_us, 0.5),
         percentile(&lat_us, 0.99),
         lat_us.last().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "  of which in mqnavd  median ≤ {} µs, p99 ≤ {} µs   (frame in → pose sent, its own histogram)",
+        own50.map_or("?".into(), |v| v.to_string()),
+        own99.map_or("?".into(), |v| v.to_string())
     );
     println!(
         "  CPU                 {:.2} % of one core over {wall:.0} s   (target ≤ 2 %)",

@@ -189,6 +189,39 @@ enum Ended {
     LinkLost(String),
 }
 
+/// Time from a frame's arrival to the last send of the poses it produced, 10-µs bins to 20 ms:
+/// the daemon's own share of the latency, reported when it stops.
+struct Latency {
+    bins: Vec<u32>,
+    n: u64,
+}
+
+impl Latency {
+    fn new() -> Self {
+        Self {
+            bins: vec![0; 2000],
+            n: 0,
+        }
+    }
+    fn add(&mut self, d: Duration) {
+        let i = ((d.as_micros() / 10) as usize).min(self.bins.len() - 1);
+        self.bins[i] += 1;
+        self.n += 1;
+    }
+    /// Upper edge of the bin holding quantile `q`, µs.
+    fn quantile_us(&self, q: f64) -> Option<u64> {
+        let want = (q * self.n as f64).ceil().max(1.0) as u64;
+        let mut seen = 0u64;
+        for (i, c) in self.bins.iter().enumerate() {
+            seen += *c as u64;
+            if self.n > 0 && seen >= want {
+                return Some((i as u64 + 1) * 10);
+            }
+        }
+        None
+    }
+}
+
 struct Recorder {
     tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>>>,
     failed: bool,
@@ -237,6 +270,7 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         tlog,
         failed: false,
     };
+    let mut latency = Latency::new();
     let mut shutdown = Box::pin(shutdown_signal());
     let mut notified_ready = false;
     let mut watchdog_usec = 0u64;
@@ -266,6 +300,7 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
             &conn,
             &mut core,
             &mut rec,
+            &mut latency,
             &now,
             &mut shutdown,
             watchdog.then_some(watchdog_usec),
@@ -291,6 +326,8 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         frames = st.frames,
         lost_frames = st.frames_lost,
         unsigned_rejected = st.unsigned_rejected,
+        pose_latency_p50_us = latency.quantile_us(0.5),
+        pose_latency_p99_us = latency.quantile_us(0.99),
         "mqnavd stopped"
     );
     code
@@ -336,6 +373,7 @@ async fn session(
     conn: &Arc<Conn>,
     core: &mut Companion,
     rec: &mut Recorder,
+    latency: &mut Latency,
     now: &impl Fn() -> f64,
     shutdown: &mut std::pin::Pin<Box<impl std::future::Future<Output = ()>>>,
     watchdog_usec: Option<u64>,
@@ -374,11 +412,13 @@ async fn session(
     let mut dog = tokio::time::interval(dog_period);
     let mut silent_warned = false;
     let ended = loop {
+        let mut arrived = None;
         tokio::select! {
             biased;
             _ = &mut *shutdown => break Ended::Shutdown,
             frame = rx.recv() => match frame {
                 Some(Ok(raw)) => {
+                    arrived = Some(Instant::now());
                     rec.frame(raw_bytes(&raw));
                     core.on_frame(now(), &raw);
                     silent_warned = false;
@@ -414,7 +454,14 @@ async fn session(
             if deferred {
                 core.run_deferred();
             }
-            for msg in core.take_outgoing() {
+            let out = core.take_outgoing();
+            let pose = out.iter().any(|m| {
+                matches!(
+                    m,
+                    MavMessage::VISION_POSITION_ESTIMATE(_) | MavMessage::ODOMETRY(_)
+                )
+            });
+            for msg in out {
                 let header = MavHeader {
                     system_id: core.system_id().into(),
                     component_id: mqnav::link::COMPONENT_ID,
@@ -425,6 +472,9 @@ async fn session(
                 if let Err(e) = conn.send(&header, &msg).await {
                     tracing::debug!(error = %e, "send failed");
                 }
+            }
+            if let (Some(t), true, false) = (arrived, pose, deferred) {
+                latency.add(t.elapsed());
             }
         }
     };
