@@ -923,6 +923,23 @@ mod tests {
         }
     }
 
+    impl Autopilot {
+        fn default_flight() -> Self {
+            Autopilot {
+                origin: Origin::protocol_default(),
+                gnss: true,
+            }
+        }
+    }
+
+    /// A companion that has been told the autopilot's origin.
+    fn with_origin() -> (Autopilot, Companion) {
+        let ap = Autopilot::default_flight();
+        let mut c = Companion::new(config(), None);
+        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        (ap, c)
+    }
+
     fn config() -> DaemonConfig {
         let mut c = DaemonConfig::default();
         c.autopilot.ekf_source_switching = true;
@@ -975,10 +992,7 @@ mod tests {
 
     #[test]
     fn asks_for_streams_initialises_and_sends_poses_at_30_hz_on_the_imu_clock() {
-        let ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
+        let ap = Autopilot::default_flight();
         let mut c = Companion::new(config(), None);
         // Before the origin: streams and the origin are requested, nothing is estimated.
         let sent = fly(&mut c, &ap, 0, 100, BOOT_US);
@@ -1023,12 +1037,7 @@ mod tests {
 
     #[test]
     fn gnss_loss_and_recovery_tell_the_pilot_and_switch_the_ekf_source() {
-        let mut ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
-        let mut c = Companion::new(config(), None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        let (mut ap, mut c) = with_origin();
         fly(&mut c, &ap, 0, 1000, BOOT_US);
         ap.gnss = false;
         let lost = fly(&mut c, &ap, 1000, 1500, BOOT_US);
@@ -1051,12 +1060,7 @@ mod tests {
 
     #[test]
     fn an_autopilot_reboot_keeps_the_state_and_restamps_on_the_new_clock() {
-        let ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
-        let mut c = Companion::new(config(), None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        let (ap, mut c) = with_origin();
         fly(&mut c, &ap, 0, 1000, BOOT_US);
         // The autopilot reboots: its clock starts again near zero 2 s later.
         let after = fly(&mut c, &ap, 1200, 1500, 100_000 - 1200 * 10_000);
@@ -1083,12 +1087,7 @@ mod tests {
 
     #[test]
     fn a_silent_imu_stream_is_requested_again() {
-        let ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
-        let mut c = Companion::new(config(), None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        let (ap, mut c) = with_origin();
         fly(&mut c, &ap, 0, 300, BOOT_US);
         // The autopilot keeps its heartbeat but streams nothing (rebooted, intervals forgotten):
         // the second heartbeat without IMU brings the requests, without waiting for our clock.
@@ -1104,10 +1103,7 @@ mod tests {
 
     #[test]
     fn timesync_is_answered_on_the_autopilot_clock() {
-        let ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
+        let ap = Autopilot::default_flight();
         let mut c = Companion::new(config(), None);
         fly(&mut c, &ap, 0, 50, BOOT_US);
         c.on_message(
@@ -1181,12 +1177,7 @@ mod tests {
 
     #[test]
     fn the_autopilots_origin_moving_is_a_reset() {
-        let ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
-        let mut c = Companion::new(config(), None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        let (ap, mut c) = with_origin();
         let before = fly(&mut c, &ap, 0, 300, BOOT_US);
         let moved = Autopilot {
             origin: Origin::new(earth::displace(&ap.origin.geo, &Vec3::new(10.0, 0.0, 0.0))),
@@ -1208,12 +1199,7 @@ mod tests {
 
     #[test]
     fn health_line_reports_rates_and_mode() {
-        let ap = Autopilot {
-            origin: Origin::protocol_default(),
-            gnss: true,
-        };
-        let mut c = Companion::new(config(), None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        let (ap, mut c) = with_origin();
         fly(&mut c, &ap, 0, 200, BOOT_US);
         c.health(1.99);
         fly(&mut c, &ap, 200, 700, BOOT_US);
