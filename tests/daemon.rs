@@ -323,3 +323,73 @@ fn refuses_bad_setups_before_opening_the_link() {
     // Nothing was bound: the port is still free.
     assert!(std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok());
 }
+
+/// A TCP link that the autopilot side closes is re-opened, and the daemon serves the new one.
+#[test]
+fn a_lost_tcp_link_is_reopened() {
+    use mqnav::tlog::{parse_frame, Frame, FrameVersion};
+    use std::io::Read;
+    let dir = tempfile::tempdir().unwrap();
+    let port = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap().port()
+    };
+    let cfg = dir.path().join("tcp.yaml");
+    std::fs::write(
+        &cfg,
+        format!("link: {{connection: 'tcpin:127.0.0.1:{port}', reconnect_delay_s: 0.2}}\n"),
+    )
+    .unwrap();
+    let daemon = Daemon::start(&cfg, &dir.path().join("tcp.tlog"));
+    let hb = Frame::encode(
+        FrameVersion::V2,
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &heartbeat(),
+    );
+    // Connect, say who we are, and read until a frame from component 197 arrives.
+    let session = || -> bool {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut s = loop {
+            match std::net::TcpStream::connect(("127.0.0.1", port)) {
+                Ok(s) => break s,
+                Err(_) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(50))
+                }
+                Err(e) => panic!("cannot connect: {e}"),
+            }
+        };
+        s.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let mut buf = Vec::new();
+        while Instant::now() < deadline {
+            let _ = s.write_all(&hb.bytes);
+            let mut chunk = [0u8; 512];
+            if let Ok(n) = s.read(&mut chunk) {
+                buf.extend_from_slice(&chunk[..n]);
+            }
+            let mut at = 0;
+            while at < buf.len() {
+                match parse_frame(&buf[at..]) {
+                    Ok((f, len)) => {
+                        if f.component_id == 197 {
+                            return true;
+                        }
+                        at += len;
+                    }
+                    Err(_) => at += 1,
+                }
+            }
+        }
+        false
+    };
+    assert!(session(), "no answer on the first connection");
+    // The first connection is closed here; the daemon must come back on the port.
+    assert!(session(), "no answer after the link was lost and re-opened");
+    let (code, log) = daemon.stop();
+    assert_eq!(code, Some(0), "{log}");
+    assert!(log.contains("link lost; re-opening"), "{log}");
+}
