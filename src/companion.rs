@@ -1086,6 +1086,50 @@ mod tests {
     }
 
     #[test]
+    fn odometry_is_sent_in_the_frames_ardupilot_accepts() {
+        let ap = Autopilot::default_flight();
+        let mut cfg = config();
+        cfg.output.odometry = true;
+        let mut c = Companion::new(cfg, None);
+        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        let sent = fly(&mut c, &ap, 0, 600, BOOT_US);
+        let odo: Vec<_> = sent
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::ODOMETRY(o) => Some(o),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(odo.len(), poses(&sent).len(), "one ODOMETRY per pose");
+        let o = odo.last().unwrap();
+        assert_eq!(o.frame_id, ap::MavFrame::MAV_FRAME_LOCAL_FRD);
+        assert_eq!(o.child_frame_id, ap::MavFrame::MAV_FRAME_BODY_FRD);
+        // Flying along the nose at 3 m/s: body velocity ≈ (3, 0, 0); attitude quaternion of yaw 0.6.
+        assert!(
+            (o.vx as f64 - SPEED).abs() < 0.3 && (o.vy as f64).abs() < 0.3,
+            "{o:?}"
+        );
+        assert!(
+            (o.q[0] as f64 - (YAW / 2.0).cos()).abs() < 0.01,
+            "{:?}",
+            o.q
+        );
+        assert!(
+            (o.q[3] as f64 - (YAW / 2.0).sin()).abs() < 0.01,
+            "{:?}",
+            o.q
+        );
+        for i in [0, 6, 11, 15, 18, 20] {
+            assert!(
+                o.pose_covariance[i] > 0.0 && o.velocity_covariance[i] > 0.0,
+                "{o:?}"
+            );
+        }
+        assert!(o.velocity_covariance.iter().all(|x| x.is_finite()));
+        assert!(o.quality > 50, "{}", o.quality);
+    }
+
+    #[test]
     fn a_silent_imu_stream_is_requested_again() {
         let (ap, mut c) = with_origin();
         fly(&mut c, &ap, 0, 300, BOOT_US);

@@ -393,3 +393,51 @@ fn a_lost_tcp_link_is_reopened() {
     assert_eq!(code, Some(0), "{log}");
     assert!(log.contains("link lost; re-opening"), "{log}");
 }
+
+/// MAVLink 1 from the autopilot is ignored unless `link.accept_mavlink1` is set.
+#[test]
+fn mavlink1_is_accepted_only_when_configured() {
+    use mqnav::tlog::{parse_frame, Frame, FrameVersion};
+    let v1 = Frame::encode(
+        FrameVersion::V1,
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &heartbeat(),
+    );
+    let answered = |accept: bool| -> bool {
+        let dir = tempfile::tempdir().unwrap();
+        let port = free_udp_port();
+        let cfg = write_config(dir.path(), port, "");
+        let text = std::fs::read_to_string(&cfg).unwrap().replace(
+            &format!("'udpin:127.0.0.1:{port}'"),
+            &format!("'udpin:127.0.0.1:{port}', accept_mavlink1: {accept}"),
+        );
+        std::fs::write(&cfg, text).unwrap();
+        let daemon = Daemon::start(&cfg, &dir.path().join("v1.tlog"));
+        let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let mut got = false;
+        let deadline = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < deadline && !got {
+            let _ = sock.send_to(&v1.bytes, ("127.0.0.1", port));
+            let mut buf = [0u8; 512];
+            // Its HEARTBEAT comes to any peer (udpin answers the last one heard, decoded or not);
+            // stream requests only once our HEARTBEAT was understood.
+            if let Ok(n) = sock.recv(&mut buf) {
+                got = parse_frame(&buf[..n])
+                    .is_ok_and(|(f, _)| matches!(f.decode(), Ok(MavMessage::COMMAND_LONG(_))));
+            }
+        }
+        daemon.stop();
+        got
+    };
+    assert!(
+        !answered(false),
+        "a MAVLink 1 frame was used without accept_mavlink1"
+    );
+    assert!(answered(true), "accept_mavlink1: true, but no answer");
+}
