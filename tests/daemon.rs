@@ -441,3 +441,54 @@ fn mavlink1_is_accepted_only_when_configured() {
     );
     assert!(answered(true), "accept_mavlink1: true, but no answer");
 }
+
+/// systemd's notification protocol (Type=notify): READY=1 once set up, WATCHDOG=1 at half the
+/// watchdog period, STOPPING=1 on SIGTERM, over the socket systemd names in NOTIFY_SOCKET.
+#[test]
+fn tells_systemd_it_is_ready_and_alive() {
+    use std::os::unix::net::UnixDatagram;
+    let dir = tempfile::tempdir().unwrap();
+    let sock_path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let cfg = write_config(dir.path(), free_udp_port(), "");
+    // systemd names the watched process in WATCHDOG_PID: `exec` keeps the shell's pid.
+    let child = Command::new("sh")
+        .arg("-c")
+        .arg("WATCHDOG_PID=$$ exec \"$0\" --config \"$1\"")
+        .arg(DAEMON)
+        .arg(&cfg)
+        .env("NOTIFY_SOCKET", &sock_path)
+        .env("WATCHDOG_USEC", "200000")
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let daemon = Daemon(child);
+    let mut seen = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < deadline {
+        let mut buf = [0u8; 256];
+        if let Ok(n) = sock.recv(&mut buf) {
+            seen.push(String::from_utf8_lossy(&buf[..n]).to_string());
+        }
+        if seen.iter().filter(|s| s.contains("WATCHDOG=1")).count() >= 3 {
+            break;
+        }
+    }
+    assert!(seen.iter().any(|s| s.contains("READY=1")), "{seen:?}");
+    assert!(
+        seen.iter().filter(|s| s.contains("WATCHDOG=1")).count() >= 3,
+        "{seen:?}"
+    );
+    let (code, _) = daemon.stop();
+    assert_eq!(code, Some(0));
+    let mut buf = [0u8; 256];
+    let mut stopping = false;
+    while let Ok(n) = sock.recv(&mut buf) {
+        stopping |= String::from_utf8_lossy(&buf[..n]).contains("STOPPING=1");
+    }
+    assert!(stopping, "no STOPPING=1 on SIGTERM");
+}

@@ -272,9 +272,21 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
     };
     let mut latency = Latency::new();
     let mut shutdown = Box::pin(shutdown_signal());
-    let mut notified_ready = false;
+    // Ready once the configuration and the model are loaded: the link may take a while (a
+    // TCP server not up yet), which is the reconnect loop's business, not a failed start.
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
     let mut watchdog_usec = 0u64;
-    let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec);
+    if sd_notify::watchdog_enabled(false, &mut watchdog_usec) {
+        // On this single-threaded runtime the pings stop if anything blocks it.
+        let period = Duration::from_micros(watchdog_usec / 2);
+        tokio::spawn(async move {
+            let mut dog = tokio::time::interval(period);
+            loop {
+                dog.tick().await;
+                let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog]);
+            }
+        });
+    }
     let code = loop {
         let conn = tokio::select! {
             c = open(&cfg, s.key) => c,
@@ -291,10 +303,6 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
             }
         };
         tracing::info!(connection = %cfg.link.connection, "link open");
-        if !notified_ready {
-            let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
-            notified_ready = true;
-        }
         let ended = session(
             &cfg,
             &conn,
@@ -303,7 +311,6 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
             &mut latency,
             &now,
             &mut shutdown,
-            watchdog.then_some(watchdog_usec),
         )
         .await;
         match ended {
@@ -376,7 +383,6 @@ async fn session(
     latency: &mut Latency,
     now: &impl Fn() -> f64,
     shutdown: &mut std::pin::Pin<Box<impl std::future::Future<Output = ()>>>,
-    watchdog_usec: Option<u64>,
 ) -> Ended {
     // The reader owns the receiving half; frames reach the core in arrival order.
     let (tx, mut rx) = mpsc::channel::<Result<MAVLinkMessageRaw, String>>(1024);
@@ -407,9 +413,6 @@ async fn session(
     let health_every = cfg.health.interval_s;
     let mut health = tokio::time::interval(Duration::from_secs_f64(health_every.max(0.1)));
     health.tick().await;
-    let dog_period =
-        watchdog_usec.map_or(Duration::from_secs(3600), |u| Duration::from_micros(u / 2));
-    let mut dog = tokio::time::interval(dog_period);
     let mut silent_warned = false;
     let ended = loop {
         let mut arrived = None;
@@ -443,9 +446,6 @@ async fn session(
                 let h = core.health(now());
                 tracing::info!(target: "mqnavd::health", "{h}");
                 let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Status(&format!("{} {}", h.mode, h.pose_hz.round()))]);
-            },
-            _ = dog.tick(), if watchdog_usec.is_some() => {
-                let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog]);
             },
         }
         // Whatever the core wants sent goes now, in order; then the work it deferred (the
