@@ -78,6 +78,27 @@ pub struct GeneratedConfig {
     pub model_imu: Option<u32>,
     pub ekf_source_switching: bool,
     pub odometry: bool,
+    /// `output.max_horizontal_sigma_m` (None: the documented 50 m).
+    pub max_horizontal_sigma_m: Option<f64>,
+    /// `link.signing_key_file` (with `link.require_signed`'s default, true).
+    pub signing_key_file: Option<PathBuf>,
+    /// `health.interval_s` (the daemon's wall clock).
+    pub health_interval_s: f64,
+}
+
+impl Default for GeneratedConfig {
+    fn default() -> Self {
+        Self {
+            imu_source: "RAW_IMU",
+            model: None,
+            model_imu: None,
+            ekf_source_switching: true,
+            odometry: false,
+            max_horizontal_sigma_m: None,
+            signing_key_file: None,
+            health_interval_s: 10.0,
+        }
+    }
 }
 
 /// Write a daemon configuration for a replay: the documented defaults plus `g`. Connection and
@@ -95,8 +116,20 @@ pub fn write_config(file: &Path, g: &GeneratedConfig) -> Result<()> {
         let imu = g.model_imu.map_or("null".to_string(), |k| k.to_string());
         y += &format!("model: {{path: '{}', imu_id: {imu}}}\n", m.display());
     }
-    y += &format!("output: {{odometry: {}}}\n", g.odometry);
-    y += "health: {interval_s: 10}\n";
+    match g.max_horizontal_sigma_m {
+        Some(m) => {
+            y += &format!(
+                "output: {{odometry: {}, max_horizontal_sigma_m: {m}}}\n",
+                g.odometry
+            )
+        }
+        None => y += &format!("output: {{odometry: {}}}\n", g.odometry),
+    }
+    if let Some(k) = &g.signing_key_file {
+        let k = std::fs::canonicalize(k).with_context(|| format!("signing key {}", k.display()))?;
+        y += &format!("link: {{signing_key_file: '{}'}}\n", k.display());
+    }
+    y += &format!("health: {{interval_s: {}}}\n", g.health_interval_s);
     std::fs::write(file, y).with_context(|| format!("writing {}", file.display()))
 }
 
@@ -141,6 +174,11 @@ impl Daemon {
         })
     }
 
+    /// Its process id (for /proc/<pid>/status).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     pub fn addr(&self) -> std::net::SocketAddr {
         std::net::SocketAddr::from(([127, 0, 0, 1], self.port))
     }
@@ -182,6 +220,57 @@ impl Drop for Daemon {
     fn drop(&mut self) {
         self.stop();
     }
+}
+
+/// Resident memory of a process, kB (VmRSS in /proc/<pid>/status; None off Linux or once it
+/// has exited).
+pub fn rss_kb(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The `key=value` fields of the last line of `log` that contains `marker` (the daemon's health
+/// lines contain `mode=`, its final line "mqnavd stopped"), colour codes removed.
+pub fn log_fields(log: &Path, marker: &str) -> Option<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(log).ok()?;
+    let line = text.lines().rev().find(|l| l.contains(marker))?;
+    let clean: String = {
+        // Strip ANSI escapes (ESC [ ... letter), in case NO_COLOR was not honoured.
+        let mut out = String::with_capacity(line.len());
+        let mut chars = line.chars();
+        while let Some(c) = chars.next() {
+            if c == '\u{1b}' {
+                for d in chars.by_ref() {
+                    if d.is_ascii_alphabetic() {
+                        break;
+                    }
+                }
+            } else {
+                out.push(c);
+            }
+        }
+        out
+    };
+    Some(
+        clean
+            .split_whitespace()
+            .filter_map(|w| w.split_once('='))
+            .map(|(k, v)| (k.to_string(), v.trim_matches('"').to_string()))
+            .collect(),
+    )
+}
+
+/// A numeric field of [`log_fields`] (leading digits of the value: `12.0s` → 12).
+pub fn log_number(log: &Path, marker: &str, key: &str) -> Option<u64> {
+    let f = log_fields(log, marker)?;
+    let v = f.get(key)?;
+    let digits: String = v.chars().take_while(|c| c.is_ascii_digit()).collect();
+    digits.parse().ok()
 }
 
 /// The last lines of a log file, for error messages.

@@ -51,6 +51,106 @@ pub struct FlightOptions {
     pub odometry: bool,
     /// Send a noise-free fix of this accuracy at t0 (the protocol's initial state).
     pub initial_fix_m: Option<f64>,
+    /// The generated configuration's `output.max_horizontal_sigma_m` (None: its 50-m default).
+    pub max_horizontal_sigma_m: Option<f64>,
+    /// The generated configuration's `link.signing_key_file` (the harness signs with
+    /// `run.signing`).
+    pub daemon_signing_key: Option<PathBuf>,
+    /// The generated configuration's `health.interval_s` (wall clock), s.
+    pub health_interval_s: f64,
+}
+
+impl FlightOptions {
+    /// Defaults for a spawned daemon: ArduPilot, S6, lockstep, draw 0, no tlogs, no offline.
+    pub fn new(target: Target, work_dir: PathBuf) -> Self {
+        Self {
+            autopilot: AutopilotConfig::default(),
+            scenario: Scenario::default(),
+            run: RunOptions::default(),
+            gnss: GnssModel::default(),
+            draw: 0,
+            target,
+            work_dir,
+            tlogs: false,
+            offline: false,
+            output_rate_hz: 30.0,
+            odometry: false,
+            initial_fix_m: None,
+            max_horizontal_sigma_m: None,
+            daemon_signing_key: None,
+            health_interval_s: 10.0,
+        }
+    }
+}
+
+/// The daemon a replay talks to: started here (and stopped on drop) or already running.
+pub struct Prepared {
+    pub daemon: Option<Daemon>,
+    pub addr: SocketAddr,
+    pub config: Option<PathBuf>,
+    pub daemon_tlog: Option<PathBuf>,
+}
+
+/// Start the daemon of `o.target` for a replay named `name` of a recording of `platform`
+/// (IMU `imu`), with the generated configuration unless one is given.
+pub fn prepare_daemon(
+    o: &FlightOptions,
+    name: &str,
+    platform: mqnav::dataset::Platform,
+    imu: u32,
+) -> Result<Prepared> {
+    std::fs::create_dir_all(&o.work_dir)
+        .with_context(|| format!("creating {}", o.work_dir.display()))?;
+    match &o.target {
+        Target::External(a) => Ok(Prepared {
+            daemon: None,
+            addr: *a,
+            config: None,
+            daemon_tlog: None,
+        }),
+        Target::Spawn { bin, config, model } => {
+            let cfg = match config {
+                Some(c) => c.clone(),
+                None => {
+                    let f = o.work_dir.join(format!("{name}-mqnavd.yaml"));
+                    let model = model
+                        .clone()
+                        .unwrap_or_else(|| daemon::default_model(platform));
+                    daemon::write_config(
+                        &f,
+                        &GeneratedConfig {
+                            imu_source: match o.autopilot.imu_message {
+                                crate::autopilot::ImuMessage::RawImu => "RAW_IMU",
+                                crate::autopilot::ImuMessage::ScaledImu => "SCALED_IMU",
+                                crate::autopilot::ImuMessage::HighresImu => "HIGHRES_IMU",
+                            },
+                            model: model.exists().then_some(model),
+                            model_imu: Some(imu),
+                            ekf_source_switching: o.autopilot.kind
+                                == crate::autopilot::AutopilotKind::ArduPilot,
+                            odometry: o.odometry,
+                            max_horizontal_sigma_m: o.max_horizontal_sigma_m,
+                            signing_key_file: o.daemon_signing_key.clone(),
+                            health_interval_s: o.health_interval_s,
+                        },
+                    )?;
+                    f
+                }
+            };
+            let dt = o
+                .tlogs
+                .then(|| o.work_dir.join(format!("{name}-mqnavd.tlog")));
+            let log = o.work_dir.join(format!("{name}-mqnavd.log"));
+            let d = Daemon::start(bin, &cfg, dt.as_deref(), &log)?;
+            let a = d.addr();
+            Ok(Prepared {
+                daemon: Some(d),
+                addr: a,
+                config: Some(cfg),
+                daemon_tlog: dt,
+            })
+        }
+    }
 }
 
 /// The offline evaluation on the same path, IMU, draw and configuration.
@@ -91,6 +191,8 @@ pub struct FlightReport {
     pub link: LinkStats,
     pub shell: ShellStats,
     pub daemon_log: Option<PathBuf>,
+    /// The fields of the daemon's final log line ("mqnavd stopped poses=… unsigned_rejected=…").
+    pub daemon_final: std::collections::BTreeMap<String, String>,
     pub tlog: Option<PathBuf>,
     pub daemon_tlog: Option<PathBuf>,
     #[serde(skip)]
@@ -121,45 +223,12 @@ pub fn replay_flight(
     let tlog = o
         .tlogs
         .then(|| o.work_dir.join(format!("{name}-sitl.tlog")));
-    let mut config_used = None;
-    let (mut daemon, addr, daemon_tlog) = match &o.target {
-        Target::External(a) => (None, *a, None),
-        Target::Spawn { bin, config, model } => {
-            let cfg = match config {
-                Some(c) => c.clone(),
-                None => {
-                    let f = o.work_dir.join(format!("{name}-mqnavd.yaml"));
-                    let model = model
-                        .clone()
-                        .unwrap_or_else(|| daemon::default_model(rec.platform));
-                    daemon::write_config(
-                        &f,
-                        &GeneratedConfig {
-                            imu_source: match o.autopilot.imu_message {
-                                crate::autopilot::ImuMessage::RawImu => "RAW_IMU",
-                                crate::autopilot::ImuMessage::ScaledImu => "SCALED_IMU",
-                                crate::autopilot::ImuMessage::HighresImu => "HIGHRES_IMU",
-                            },
-                            model: model.exists().then_some(model),
-                            model_imu: Some(rec.imu),
-                            ekf_source_switching: o.autopilot.kind
-                                == crate::autopilot::AutopilotKind::ArduPilot,
-                            odometry: o.odometry,
-                        },
-                    )?;
-                    f
-                }
-            };
-            config_used = Some(cfg.clone());
-            let dt = o
-                .tlogs
-                .then(|| o.work_dir.join(format!("{name}-mqnavd.tlog")));
-            let log = o.work_dir.join(format!("{name}-mqnavd.log"));
-            let d = Daemon::start(bin, &cfg, dt.as_deref(), &log)?;
-            let a = d.addr();
-            (Some(d), a, dt)
-        }
-    };
+    let Prepared {
+        mut daemon,
+        addr,
+        config: config_used,
+        daemon_tlog,
+    } = prepare_daemon(o, &name, rec.platform, rec.imu)?;
     let seed = format!(
         "mqnav-sitl/{}/{}/{}/{}/{}",
         rec.dataset, rec.path, rec.imu, rec.draw, o.scenario.seed
@@ -191,6 +260,10 @@ pub fn replay_flight(
     if let Some(d) = &mut daemon {
         d.stop();
     }
+    let daemon_final = daemon
+        .as_ref()
+        .and_then(|d| daemon::log_fields(&d.log, "mqnavd stopped"))
+        .unwrap_or_default();
     let estimates = result.observed.scored();
     let score = score::score(
         &rec,
@@ -232,6 +305,7 @@ pub fn replay_flight(
         link: result.link,
         shell: result.shell,
         daemon_log: daemon.as_ref().map(|d| d.log.clone()),
+        daemon_final,
         tlog,
         daemon_tlog,
         recording: rec.clone(),
@@ -323,6 +397,7 @@ pub struct Pooled {
     pub produced: u64,
     pub expected: u64,
     pub longest_gap_s: f64,
+    pub safety: score::Safety,
     /// Offline S6 over the samples where the daemon had output (see [`Offline`]), and the whole.
     pub offline_outage_rmse_m: Option<f64>,
     pub offline_outage_rmse_all_m: Option<f64>,
@@ -344,6 +419,7 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
         p.produced += r.score.coverage.produced;
         p.expected += r.score.coverage.expected;
         p.longest_gap_s = p.longest_gap_s.max(r.score.coverage.longest_gap_s);
+        p.safety.merge(&r.score.safety);
         match &r.offline_s6 {
             Some(o) => {
                 off.merge(&o.matched);

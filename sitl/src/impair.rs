@@ -52,6 +52,9 @@ pub struct Impairment {
     queue: BTreeMap<(i64, u64), Vec<u8>>,
     order: u64,
     stats: LinkStats,
+    /// Faults that change over the run: (absolute replay time from which they apply, faults),
+    /// in time order; before the first entry `faults` applies.
+    schedule: Vec<(f64, LinkFaults)>,
 }
 
 /// Release a held frame this long after its submission even if nothing follows it, s.
@@ -72,6 +75,25 @@ impl Impairment {
             queue: BTreeMap::new(),
             order: 0,
             stats: LinkStats::default(),
+            schedule: Vec::new(),
+        }
+    }
+
+    /// Faults that change during the run (the soak's one fault per segment): each entry
+    /// `(start, faults)`, `start` relative to `t0` as the windows are, applies from then until
+    /// the next entry. Draws per frame are unchanged, so a schedule only changes the outcomes.
+    pub fn with_schedule(mut self, t0: f64, schedule: &[(f64, LinkFaults)]) -> Self {
+        self.schedule = schedule.iter().map(|&(s, f)| (t0 + s, f)).collect();
+        self.schedule.sort_by(|a, b| a.0.total_cmp(&b.0));
+        self
+    }
+
+    /// The faults in force at replay time t.
+    pub fn faults_at(&self, t: f64) -> LinkFaults {
+        let i = self.schedule.partition_point(|e| e.0 <= t + 1e-9);
+        match i {
+            0 => self.faults,
+            i => self.schedule[i - 1].1,
         }
     }
 
@@ -95,7 +117,7 @@ impl Impairment {
     /// A frame of `lane` leaves the autopilot at replay time t.
     pub fn submit(&mut self, t: f64, lane: Lane, frame: Vec<u8>) {
         self.stats.submitted += 1;
-        let f = self.faults;
+        let f = self.faults_at(t);
         let l = lane as usize;
         let rng = &mut self.lanes[l].rng;
         let (u_loss, u_jitter, u_reorder, u_dup) =
@@ -278,6 +300,25 @@ mod tests {
         assert_eq!(imp.stats().dropped_link_down, 60);
         assert_eq!(out.len(), 180);
         assert!(imp.link_down(11.2) && !imp.link_down(11.5) && !imp.link_down(10.9));
+    }
+
+    #[test]
+    fn a_schedule_switches_the_faults_at_its_times() {
+        let lossy = LinkFaults {
+            loss_pct: 100.0,
+            ..Default::default()
+        };
+        let mut imp = Impairment::new(LinkFaults::default(), &[], 10.0, "s")
+            .with_schedule(10.0, &[(1.0, lossy), (2.0, LinkFaults::default())]);
+        let mut out = vec![];
+        for k in 0..360 {
+            imp.submit(10.0 + k as f64 / 120.0, Lane::Streams, vec![0]);
+        }
+        imp.deliver(100.0, &mut out);
+        assert_eq!(imp.stats().lost, 120, "everything in [1, 2) s after t0");
+        assert_eq!(out.len(), 240);
+        assert_eq!(imp.faults_at(10.5), LinkFaults::default());
+        assert_eq!(imp.faults_at(11.5), lossy);
     }
 
     #[test]

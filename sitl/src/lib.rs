@@ -4,7 +4,8 @@
 //! outages and faults, the simulated [`autopilot`], the faulty link ([`impair`]), what is heard
 //! back ([`observe`]) and the scoring ([`score`]). The async shell ([`runner`], [`replay`] for
 //! tlogs) only moves datagrams and keeps time; [`harness`] runs one replay end to end with the
-//! daemon ([`daemon`]); [`report`] and [`plot`] present the results.
+//! daemon ([`daemon`]); [`report`] and [`plot`] present the results; [`soak`] flies one daemon
+//! for hours through every fault in turn.
 
 pub mod autopilot;
 pub mod daemon;
@@ -18,6 +19,7 @@ pub mod report;
 pub mod runner;
 pub mod scenario;
 pub mod score;
+pub mod soak;
 
 /// `udpout:HOST:PORT` (or `udp:HOST:PORT`, or bare `HOST:PORT`): the daemon's address, where it
 /// listens with udpin.

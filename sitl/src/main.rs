@@ -43,6 +43,87 @@ enum Cmd {
     Fly(Box<FlyArgs>),
     /// Replay a tlog's autopilot traffic to the daemon with its timing.
     Tlog(replay::TlogArgs),
+    /// Fly ONE daemon for hours of accelerated flight through every fault in turn.
+    #[command(long_about = SOAK_ABOUT)]
+    Soak(Box<SoakArgs>),
+}
+
+const SOAK_ABOUT: &str = "Soak test: ONE mqnavd process flies the dataset's paths back to back as \
+one continuous flight (the autopilot's clock and the IMU stream never break), looping the set until \
+--hours of flight time, in accelerated lockstep, with one fault per path (segment), cycling through \
+--faults: none, loss (20 %), jitter (20 ms + 0-30 ms), reorder (5 %), duplicate (5 %), imu-gap \
+(0.5 s), gnss-jump (30 m for 2.5 s, refused, and every other time for 10 s, re-anchored on), \
+gnss-outage (20 s), reboot (autopilot clock back to 0, 1 s silent), link-drop (2 s). \
+Joins (--joins): `continuous` (default) moves each path rigidly so it starts where and with the \
+heading the previous one ended (the remaining speed step is absorbed through GNSS: no teleport, \
+no re-anchoring needed); `teleport` keeps each path's coordinates, so every join is a persistent \
+GNSS offset the daemon must re-anchor on (counted as reset_counter changes).\n\n\
+Prints and writes to OUT/soak.json: estimates produced vs expected, the longest gap (overall and \
+outside deliberate outages), the daemon's VmRSS at start, every --memory-every s of flight and at \
+the end with its slope (kB per hour of flight, after the first 10 %), GNSS fixes rejected (the \
+daemon's last health line) and recoveries (STATUSTEXT), re-anchorings, unjustified position jumps \
+(output safety), faults survived per kind, and the wall time.\n\n\
+Example (the issue's one-hour soak, about a minute of wall time on 2 cores):\n  \
+mqnav-sitl soak --hours 1\n\
+(default data ../shared/data/ansfl-quadrotor, IMU 1; exit status 1 if a fault is not survived \
+or the daemon dies).";
+
+#[derive(clap::Args)]
+struct SoakArgs {
+    /// Dataset folder(s).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "../shared/data/ansfl-quadrotor"
+    )]
+    data: Vec<PathBuf>,
+    /// Paths (as for `fly`). Default: all.
+    #[arg(long, value_delimiter = ',')]
+    paths: Vec<String>,
+    /// The IMU replayed.
+    #[arg(long, default_value_t = 1)]
+    imu: u32,
+    /// Flight time, hours (at least; the last path is flown to its end).
+    #[arg(long, default_value_t = 1.0)]
+    hours: f64,
+    /// How consecutive paths are joined.
+    #[arg(long, value_enum, default_value = "continuous")]
+    joins: mqnav_sitl::soak::Joins,
+    /// The faults, one per segment, in turn (comma-separated). Default: all ten.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    faults: Vec<mqnav_sitl::soak::FaultKind>,
+    /// Flight seconds between two samples of the daemon's VmRSS.
+    #[arg(long, default_value_t = 60.0)]
+    memory_every: f64,
+    /// GNSS noise draw.
+    #[arg(long, default_value_t = 0)]
+    draw: u32,
+    /// Seed of the link faults.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, value_enum, default_value = "ardupilot")]
+    autopilot: AutopilotKind,
+    /// Stream IMU, GPS and ATTITUDE from boot (and after each reboot) without being asked.
+    #[arg(long)]
+    streams_at_boot: bool,
+    /// Lockstep epochs per second of IMU time.
+    #[arg(long, default_value_t = 30.0)]
+    epoch_hz: f64,
+    /// The daemon binary (default as for `fly`).
+    #[arg(long)]
+    daemon: Option<PathBuf>,
+    /// Model for the generated configuration.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// `output.max_horizontal_sigma_m` of the generated configuration (default: 50 m).
+    #[arg(long)]
+    max_sigma: Option<f64>,
+    /// Output folder (daemon configuration and log, soak.json).
+    #[arg(long, default_value = "out/sitl-soak")]
+    out: PathBuf,
+    /// JSON report (default: OUT/soak.json).
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -150,6 +231,20 @@ struct FlyArgs {
     /// Ask the generated configuration for ODOMETRY as well.
     #[arg(long)]
     odometry: bool,
+    /// `output.max_horizontal_sigma_m` of the generated configuration, m (default: its 50 m):
+    /// a small bound shows the daemon withholding its position.
+    #[arg(long)]
+    max_sigma: Option<f64>,
+    /// MAVLink 2 signing: the key file (64 hex digits, or a passphrase hashed with SHA-256, as
+    /// the daemon's `link.signing_key_file`). The harness signs its frames, and the generated
+    /// configuration gives the daemon the same key (with `link.require_signed`'s default, true).
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
+    /// With --signing-key: send the autopilot's frames unsigned (only the lockstep barrier is
+    /// signed), to check that the daemon uses none of them and counts them (its final log line's
+    /// unsigned_rejected). Implies --streams-at-boot (the daemon never hears it to ask).
+    #[arg(long, requires = "signing_key")]
+    unsigned: bool,
 
     /// Output folder (daemon configurations and logs, tlogs, report, plot).
     #[arg(long, default_value = "out/sitl")]
@@ -184,6 +279,7 @@ fn main() {
     let r = match Cli::parse().cmd {
         Cmd::Fly(a) => fly(*a),
         Cmd::Tlog(a) => replay::run_cli(a),
+        Cmd::Soak(a) => soak(*a),
     };
     if let Err(e) = r {
         eprintln!("mqnav-sitl: {e:#}");
@@ -282,7 +378,8 @@ fn fly(a: FlyArgs) -> Result<()> {
                 .imu_message
                 .unwrap_or(ImuMessage::for_autopilot(a.autopilot)),
             boot_offset_s: a.boot_offset,
-            streams_at_boot: a.streams_at_boot,
+            // An unsigned autopilot is never heard, so never asked for its streams.
+            streams_at_boot: a.streams_at_boot || a.unsigned,
             ..Default::default()
         },
         scenario: sc,
@@ -293,6 +390,14 @@ fn fly(a: FlyArgs) -> Result<()> {
                 Timing::Lockstep {
                     epoch_hz: a.epoch_hz,
                 }
+            },
+            signing: match &a.signing_key {
+                Some(k) => Some(mqnav_sitl::runner::Signing {
+                    key: mqnav::config::signing_key(k).map_err(|e| anyhow::anyhow!("{e}"))?,
+                    link_id: 0,
+                    autopilot_unsigned: a.unsigned,
+                }),
+                None => None,
             },
             ..Default::default()
         },
@@ -308,6 +413,9 @@ fn fly(a: FlyArgs) -> Result<()> {
         output_rate_hz: a.output_rate,
         odometry: a.odometry,
         initial_fix_m: a.initial_fix,
+        max_horizontal_sigma_m: a.max_sigma,
+        daemon_signing_key: a.signing_key.clone(),
+        health_interval_s: 10.0,
     };
     let loaded_s = started.elapsed().as_secs_f64();
     // Progress in tenths of a replay second, over all replays.
@@ -424,6 +532,100 @@ fn fly(a: FlyArgs) -> Result<()> {
             eprintln!("mqnav-sitl: {f}");
         }
         bail!("{} of {} replays failed", failed.len(), jobs_list.len());
+    }
+    Ok(())
+}
+
+fn soak(a: SoakArgs) -> Result<()> {
+    use mqnav_sitl::soak::{self, FaultKind, SoakOptions};
+    if !(a.hours > 0.0 && a.hours <= 100.0) {
+        bail!("--hours must be in (0, 100]");
+    }
+    let sel = Selection {
+        paths: a.paths.clone(),
+        imus: vec![a.imu],
+    };
+    let mut paths: Vec<FlightPath> = Vec::new();
+    for d in &a.data {
+        paths.extend(
+            dataset::load_dir(d, &sel).with_context(|| format!("loading {}", d.display()))?,
+        );
+    }
+    let chosen: Vec<(&FlightPath, usize)> = paths
+        .iter()
+        .filter_map(|p| p.imus.iter().position(|i| i.id == a.imu).map(|i| (p, i)))
+        .collect();
+    if chosen.is_empty() {
+        bail!("no path with IMU {} in {:?}", a.imu, a.data);
+    }
+    let target = Target::Spawn {
+        bin: match &a.daemon {
+            Some(d) => d.clone(),
+            None => mqnav_sitl::daemon::locate()?,
+        },
+        config: None,
+        model: a.model.clone(),
+    };
+    let mut flight = FlightOptions::new(target, a.out.clone());
+    flight.autopilot = AutopilotConfig {
+        kind: a.autopilot,
+        imu_message: ImuMessage::for_autopilot(a.autopilot),
+        streams_at_boot: a.streams_at_boot,
+        ..Default::default()
+    };
+    flight.run.timing = Timing::Lockstep {
+        epoch_hz: a.epoch_hz,
+    };
+    flight.scenario.seed = a.seed;
+    flight.draw = a.draw;
+    flight.max_horizontal_sigma_m = a.max_sigma;
+    flight.health_interval_s = 1.0;
+    let o = SoakOptions {
+        flight,
+        flight_s: a.hours * 3600.0,
+        joins: a.joins,
+        faults: if a.faults.is_empty() {
+            FaultKind::ALL.to_vec()
+        } else {
+            a.faults.clone()
+        },
+        memory_every_s: a.memory_every,
+    };
+    let bar = ProgressBar::new((o.flight_s * 10.0) as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} soak [{bar:40}] {percent}% of the flight time, {elapsed} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let progress = |done: f64, _total: f64| bar.set_position((done * 10.0) as u64);
+    let r = soak::run(&chosen, &o, &progress);
+    bar.finish_and_clear();
+    let r = r?;
+    print!("{}", soak::summary(&r));
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let json = a.json.clone().unwrap_or_else(|| a.out.join("soak.json"));
+    let v = serde_json::json!({
+        "tool": "mqnav-sitl soak",
+        "version": env!("CARGO_PKG_VERSION"),
+        "data": a.data,
+        "imu": a.imu,
+        "hours_asked": a.hours,
+        "faults": o.faults,
+        "autopilot": o.flight.autopilot,
+        "timing": o.flight.run.timing,
+        "report": r,
+    });
+    std::fs::write(&json, serde_json::to_string_pretty(&v)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("report: {}", json.display());
+    if r.faults_survived < r.faults_injected {
+        bail!(
+            "{} of {} faults not survived",
+            r.faults_injected - r.faults_survived,
+            r.faults_injected
+        );
     }
     Ok(())
 }

@@ -73,7 +73,7 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<24} {:>3} {:>6} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>11} {:>6} {:>5}",
+        "{:<24} {:>3} {:>6} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>11} {:>6} {:>5} {:>5}",
         "path",
         "imu",
         "dur s",
@@ -87,7 +87,8 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
         "spoof",
         "estimates",
         "gap s",
-        "reset"
+        "reset",
+        "jumps"
     );
     let _ = writeln!(
         s,
@@ -98,7 +99,7 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
         let sc = &r.score;
         let _ = writeln!(
             s,
-            "{:<24} {:>3} {:>6.1} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>5}/{:<5} {:>6.2} {:>5}",
+            "{:<24} {:>3} {:>6.1} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>5}/{:<5} {:>6.2} {:>5} {:>5}",
             r.path,
             r.imu,
             r.duration_s,
@@ -116,13 +117,14 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
             sc.coverage.produced,
             sc.coverage.expected,
             sc.coverage.longest_gap_s,
-            sc.coverage.reset_counter_changes
+            sc.coverage.reset_counter_changes,
+            sc.safety.unjustified
         );
     }
     let p = pooled;
     let _ = writeln!(
         s,
-        "{:<24} {:>3} {:>6} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>5}/{:<5} {:>6.2}",
+        "{:<24} {:>3} {:>6} | {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>7} {:>6} | {:>6} | {:>5}/{:<5} {:>6.2} {:>5} {:>5}",
         format!("pooled ({} replays)", p.flights),
         "",
         "",
@@ -138,7 +140,22 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
         m(p.spoofed.max_m, p.spoofed.samples),
         p.produced,
         p.expected,
-        p.longest_gap_s
+        p.longest_gap_s,
+        "",
+        p.safety.unjustified
+    );
+    let _ = writeln!(
+        s,
+        "* jumps: consecutive poses with the same reset_counter that moved more than \
+         {}·√(tr Σ_a + tr Σ_b) + ({}·v_ref + {} m/s)·Δt (unjustified; aided {}, outage {}, \
+         spoofed {}; worst step / allowance {:.2})",
+        crate::score::JUMP_SIGMAS,
+        crate::score::JUMP_SPEED_FACTOR,
+        crate::score::JUMP_SPEED_MARGIN,
+        p.safety.unjustified_aided,
+        p.safety.unjustified_outage,
+        p.safety.unjustified_spoofed,
+        p.safety.worst_ratio
     );
     if p.offline_outage_rmse_m.is_some() {
         let _ = writeln!(

@@ -31,6 +31,29 @@ pub enum Timing {
     RealTime { speed: f64 },
 }
 
+/// MAVLink 2 signing of the harness's frames (the daemon's `link.signing_key_file`).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct Signing {
+    /// The 32-byte secret key ([`mqnav::config::signing_key`] reads the daemon's file format).
+    pub key: [u8; 32],
+    pub link_id: u8,
+    /// Send the autopilot's own frames (streams, replies, preroll) unsigned; only the lockstep
+    /// barrier (the harness's clock, not autopilot traffic) stays signed, so that a daemon that
+    /// refuses them all can still be stepped and scored as having produced nothing.
+    pub autopilot_unsigned: bool,
+}
+
+impl std::fmt::Debug for Signing {
+    // The key is a secret: never printed.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Signing")
+            .field("key", &"<redacted>")
+            .field("link_id", &self.link_id)
+            .field("autopilot_unsigned", &self.autopilot_unsigned)
+            .finish()
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 pub struct RunOptions {
     pub timing: Timing,
@@ -40,6 +63,8 @@ pub struct RunOptions {
     pub stall_timeout: Duration,
     /// Give up if the daemon has not asked for an IMU stream by then.
     pub startup_timeout: Duration,
+    /// Sign what the harness sends (None: unsigned MAVLink 2).
+    pub signing: Option<Signing>,
 }
 
 impl Default for RunOptions {
@@ -49,6 +74,7 @@ impl Default for RunOptions {
             barrier_timeout: Duration::from_millis(200),
             stall_timeout: Duration::from_secs(10),
             startup_timeout: Duration::from_secs(30),
+            signing: None,
         }
     }
 }
@@ -61,7 +87,12 @@ pub struct ShellStats {
     /// Frames from the daemon dropped because the link was down.
     pub uplink_dropped: u64,
     pub frames_sent: u64,
+    /// Of those, signed (MAVLink 2 signing) and unsigned.
+    pub frames_signed: u64,
+    pub frames_unsigned: u64,
     pub frames_received: u64,
+    /// Frames from the daemon that carried a signature.
+    pub frames_received_signed: u64,
     pub wall_s: f64,
     /// Wall time from the first preroll heartbeat to the daemon's IMU request.
     pub startup_s: f64,
@@ -85,6 +116,7 @@ struct Shell<'a, 'b> {
     /// Before the flight: replies bypass the faulty link and go out at once.
     preflight: bool,
     direct: Vec<Emitted>,
+    signer: Option<(mavlink::SigningData, Signing)>,
 }
 
 /// What a run produced.
@@ -130,6 +162,14 @@ pub async fn run(
         buf: vec![0u8; 65536],
         preflight: true,
         direct: Vec::new(),
+        signer: opts.signing.map(|g| {
+            (
+                mavlink::SigningData::from_config(mavlink::SigningConfig::new(
+                    g.key, g.link_id, true, false,
+                )),
+                g,
+            )
+        }),
     };
     sh.startup(opts).await?;
     sh.stats.startup_s = started.elapsed().as_secs_f64();
@@ -168,8 +208,31 @@ impl<'a, 'b> Shell<'a, 'b> {
         let _ = self.sock.send(bytes).await;
     }
 
+    /// The autopilot's frame of `msg`.
     fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
-        Frame::encode(FrameVersion::V2, self.ap.next_header(), msg).bytes
+        let sign = self
+            .signer
+            .as_ref()
+            .is_some_and(|(_, g)| !g.autopilot_unsigned);
+        self.encode_with(msg, sign)
+    }
+
+    /// A frame of `msg`, signed if `sign` and a key is set.
+    fn encode_with(&mut self, msg: &MavMessage, sign: bool) -> Vec<u8> {
+        let header = self.ap.next_header();
+        match &self.signer {
+            Some((data, _)) if sign => {
+                self.stats.frames_signed += 1;
+                let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+                raw.serialize_message_for_signing(header, msg);
+                data.sign_message(&mut raw);
+                raw.raw_bytes().to_vec()
+            }
+            _ => {
+                self.stats.frames_unsigned += 1;
+                Frame::encode(FrameVersion::V2, header, msg).bytes
+            }
+        }
     }
 
     /// Send messages straight, bypassing the faulty link (the preroll).
@@ -214,6 +277,9 @@ impl<'a, 'b> Shell<'a, 'b> {
             };
             at += len;
             self.stats.frames_received += 1;
+            if frame.bytes.len() > 10 && frame.bytes[0] == 0xFD && frame.bytes[2] & 0x01 != 0 {
+                self.stats.frames_received_signed += 1;
+            }
             let bytes = frame.bytes.clone();
             self.record(t, &bytes);
             let Ok(msg) = frame.decode() else {
@@ -257,7 +323,8 @@ impl<'a, 'b> Shell<'a, 'b> {
             target_system: 0,
             target_component: 0,
         });
-        let frame = self.encode(&msg);
+        // The barrier is signed whenever a key is set (see [`Signing::autopilot_unsigned`]).
+        let frame = self.encode_with(&msg, true);
         let end = Instant::now() + give_up;
         loop {
             self.send_raw(t, &frame).await;

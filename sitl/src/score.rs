@@ -11,6 +11,18 @@
 //! Coverage: estimates produced (unique timestamps) against those expected at the daemon's output
 //! rate from the first fix (the earliest it can initialise) to the end, and the longest stretch of
 //! replay time without one.
+//!
+//! Output safety ([`Safety`]): the daemon must not move its position by more than its own
+//! uncertainty and the vehicle's motion justify without telling the autopilot (reset_counter).
+//! For every pair of consecutive estimates a, b (by sample time) with the same reset_counter, the
+//! jump is **unjustified** when
+//!
+//! `|p_b − p_a| > K·√(tr Σ_a + tr Σ_b) + (1.5·v_ref + 2 m/s)·(t_b − t_a)`
+//!
+//! with K = [`JUMP_SIGMAS`] (5), Σ the reported position covariance (its N, E, D variances) and
+//! v_ref the largest reference speed within 0.5 s of the pair. A filter's correction is bounded by
+//! its prior uncertainty, and its motion between the two by the vehicle's; anything larger is a
+//! step the autopilot would follow blindly. Counted per phase (that of the later estimate).
 
 use crate::autopilot::dataset_time;
 use crate::observe::Estimate;
@@ -75,6 +87,121 @@ pub struct ScoredPoint {
     pub phase: Phase,
     /// √(σ_N² + σ_E²), m.
     pub sigma_h: f64,
+    /// The reported N, E, D variances, m².
+    pub var: [f64; 3],
+    pub reset_counter: u8,
+}
+
+/// Number of standard deviations a step may reach without a reset_counter change.
+pub const JUMP_SIGMAS: f64 = 5.0;
+/// Motion allowance: this factor × the reference speed, plus [`JUMP_SPEED_MARGIN`].
+pub const JUMP_SPEED_FACTOR: f64 = 1.5;
+pub const JUMP_SPEED_MARGIN: f64 = 2.0;
+
+/// One flagged jump.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Jump {
+    /// Sample time of the later estimate, s after t0.
+    pub at_s: f64,
+    pub dt_s: f64,
+    pub step_m: f64,
+    pub allowed_m: f64,
+    pub phase: Phase,
+}
+
+/// The output-safety check (module docs).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Safety {
+    /// Consecutive pairs checked (same reset_counter).
+    pub pairs: u64,
+    /// Unjustified jumps, total and by phase of the later estimate.
+    pub unjustified: u64,
+    pub unjustified_aided: u64,
+    pub unjustified_outage: u64,
+    pub unjustified_spoofed: u64,
+    /// Pairs across a reset_counter change (deliberate re-anchoring, not checked).
+    pub across_resets: u64,
+    /// Largest step / allowance over all pairs (< 1: none flagged).
+    pub worst_ratio: f64,
+    /// The first flagged jumps (at most 20).
+    pub examples: Vec<Jump>,
+}
+
+impl Safety {
+    pub fn merge(&mut self, o: &Safety) {
+        self.pairs += o.pairs;
+        self.unjustified += o.unjustified;
+        self.unjustified_aided += o.unjustified_aided;
+        self.unjustified_outage += o.unjustified_outage;
+        self.unjustified_spoofed += o.unjustified_spoofed;
+        self.across_resets += o.across_resets;
+        self.worst_ratio = self.worst_ratio.max(o.worst_ratio);
+        for e in &o.examples {
+            if self.examples.len() < 20 {
+                self.examples.push(*e);
+            }
+        }
+    }
+}
+
+/// Largest reference speed over [a, b] (reference steps overlapping it), m/s.
+fn reference_speed(rec: &Recording, a: f64, b: f64) -> f64 {
+    let r = &rec.reference;
+    let i = r.partition_point(|x| x.t < a).saturating_sub(1);
+    let mut v: f64 = 0.0;
+    for w in r[i..].windows(2) {
+        if w[0].t > b {
+            break;
+        }
+        let dt = w[1].t - w[0].t;
+        if dt > 1e-6 {
+            v = v.max((w[1].p_n - w[0].p_n).norm() / dt);
+        }
+    }
+    v
+}
+
+/// The output-safety check over scored points sorted by time.
+pub fn safety(rec: &Recording, points: &[ScoredPoint]) -> Safety {
+    let mut s = Safety::default();
+    for w in points.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        if a.reset_counter != b.reset_counter {
+            s.across_resets += 1;
+            continue;
+        }
+        s.pairs += 1;
+        let dt = (b.t - a.t).max(0.0);
+        let v = reference_speed(rec, a.t - 0.5, b.t + 0.5);
+        let tr = |x: &[f64; 3]| x.iter().map(|v| v.max(0.0)).sum::<f64>();
+        let allowed = JUMP_SIGMAS * (tr(&a.var) + tr(&b.var)).sqrt()
+            + (JUMP_SPEED_FACTOR * v + JUMP_SPEED_MARGIN) * dt;
+        let step = (b.estimate - a.estimate).norm();
+        let ratio = if allowed > 0.0 {
+            step / allowed
+        } else {
+            f64::INFINITY
+        };
+        s.worst_ratio = s.worst_ratio.max(ratio);
+        if step > allowed {
+            s.unjustified += 1;
+            match b.phase {
+                Phase::Aided => s.unjustified_aided += 1,
+                Phase::Outage => s.unjustified_outage += 1,
+                Phase::Spoofed => s.unjustified_spoofed += 1,
+            }
+            if s.examples.len() < 20 {
+                s.examples.push(Jump {
+                    at_s: b.t - rec.t0,
+                    dt_s: dt,
+                    step_m: step,
+                    allowed_m: allowed,
+                    phase: b.phase,
+                });
+            }
+        }
+    }
+    s
 }
 
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -102,6 +229,7 @@ pub struct Score {
     pub outage: PhaseScore,
     pub spoofed: PhaseScore,
     pub coverage: Coverage,
+    pub safety: Safety,
     #[serde(skip)]
     pub points: Vec<ScoredPoint>,
 }
@@ -160,9 +288,12 @@ pub fn score(
             reference: r,
             phase,
             sigma_h: (e.var[0] + e.var[1]).max(0.0).sqrt(),
+            var: e.var,
+            reset_counter: e.reset_counter,
         });
     }
     s.points.sort_by(|a, b| a.t.total_cmp(&b.t));
+    s.safety = safety(rec, &s.points);
     times.sort_by(f64::total_cmp);
     let c = &mut s.coverage;
     c.produced = times.len() as u64;
@@ -248,5 +379,46 @@ mod tests {
         // Everything after the reboot was mapped onto the new boot: the errors above prove it
         // (a wrong boot would put them 35 s off along a 2 m/s track).
         assert_eq!(s.points.len() as u64, c.produced);
+        // Output safety: the step from "1 m east" to "3 m north, 4 m down" at 10 s is
+        // √(1 + 9 + 16) = 5.1 m against 5·√12 = 17 m of uncertainty: justified.
+        assert_eq!(s.safety.unjustified, 0, "{:?}", s.safety);
+        assert!(s.safety.pairs > 500 && s.safety.worst_ratio < 1.0);
+    }
+
+    #[test]
+    fn a_jump_beyond_the_uncertainty_is_flagged_unless_the_reset_counter_changes() {
+        let rec = Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap();
+        let sc = Scenario::default();
+        let boots = [-20.0];
+        let make = |reset_at_jump: bool| {
+            (30..=300)
+                .map(|k| {
+                    let t = k as f64 / 30.0;
+                    // 40 m east from 5 s on: far beyond 5·√(2·6 m²) + 5 m/s · 1/30 s ≈ 17.5 m.
+                    let off = if t >= 5.0 { 40.0 } else { 0.0 };
+                    let mut e = est(
+                        ((t + 20.0) * 1e6).round() as u64,
+                        t + 0.01,
+                        rec.position(t).unwrap() + Vec3::new(0.0, off, 0.0),
+                    );
+                    e.reset_counter = u8::from(reset_at_jump && t >= 5.0);
+                    e
+                })
+                .collect::<Vec<_>>()
+        };
+        let s = score(&rec, &sc, &boots, Some(1.0), &make(false), 30.0);
+        assert_eq!(s.safety.unjustified, 1, "{:?}", s.safety);
+        assert_eq!(s.safety.unjustified_aided, 1);
+        let j = s.safety.examples[0];
+        assert!(
+            (j.at_s - 5.0).abs() < 1e-6 && (j.step_m - 40.0).abs() < 1e-3,
+            "{j:?}"
+        );
+        assert!(
+            (j.allowed_m - (5.0 * 12f64.sqrt() + 5.0 / 30.0)).abs() < 1e-4,
+            "{j:?}"
+        );
+        let s = score(&rec, &sc, &boots, Some(1.0), &make(true), 30.0);
+        assert_eq!((s.safety.unjustified, s.safety.across_resets), (0, 1));
     }
 }

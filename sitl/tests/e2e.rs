@@ -8,9 +8,8 @@
 //! broken link (lost samples, wrong clock mapping) or an accepted spoofed fix.
 
 use mqnav::dataset::{load_dir, FlightPath, Selection};
-use mqnav_sitl::autopilot::AutopilotConfig;
 use mqnav_sitl::harness::{replay_flight, FlightOptions, FlightReport, Target};
-use mqnav_sitl::runner::RunOptions;
+use mqnav_sitl::runner::Signing;
 use mqnav_sitl::scenario::{LinkFaults, Scenario};
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -32,25 +31,16 @@ fn path() -> &'static FlightPath {
 fn options(sc: Scenario, name: &str) -> FlightOptions {
     let bin =
         mqnav_sitl::daemon::locate().expect("mqnavd must be built first: cargo build --bin mqnavd");
-    FlightOptions {
-        autopilot: AutopilotConfig::default(),
-        scenario: sc,
-        run: RunOptions::default(),
-        gnss: Default::default(),
-        draw: 0,
-        target: Target::Spawn {
+    let mut o = FlightOptions::new(
+        Target::Spawn {
             bin,
             config: None,
             model: None,
         },
-        work_dir: std::env::temp_dir()
-            .join(format!("mqnav-sitl-e2e-{}-{name}", std::process::id())),
-        tlogs: false,
-        offline: false,
-        output_rate_hz: 30.0,
-        odometry: false,
-        initial_fix_m: None,
-    }
+        std::env::temp_dir().join(format!("mqnav-sitl-e2e-{}-{name}", std::process::id())),
+    );
+    o.scenario = sc;
+    o
 }
 
 fn fly(sc: Scenario, name: &str) -> FlightReport {
@@ -210,4 +200,165 @@ fn a_short_gnss_jump_is_rejected_and_a_long_one_shows_as_accepted() {
     };
     let r = fly(long, "jump-long");
     assert!(r.score.spoofed.max_m > 20.0, "{:?}", r.score.spoofed);
+}
+
+#[test]
+fn gnss_jumps_and_outages_never_move_the_output_more_than_its_uncertainty_justifies() {
+    // A refused 30-m jump, a 5-s outage with recovery, a 20-m jump east, and the S6 outage to
+    // the end: every step between consecutive poses with the same reset_counter stays within
+    // 5·√(tr Σ_a + tr Σ_b) + (1.5·v_ref + 2 m/s)·Δt (mqnav_sitl::score's definition).
+    let sc = Scenario {
+        outages: vec!["6+5".parse().unwrap(), "18".parse().unwrap()],
+        jumps: vec!["3+2.5:30".parse().unwrap(), "13+2:0/20".parse().unwrap()],
+        ..Default::default()
+    };
+    let r = fly(sc, "safety");
+    let s = &r.score.safety;
+    assert!(s.pairs > 500, "{s:?}");
+    assert_eq!(s.unjustified, 0, "unjustified jumps: {:?}", s.examples);
+    assert_eq!(
+        (
+            s.unjustified_aided,
+            s.unjustified_outage,
+            s.unjustified_spoofed
+        ),
+        (0, 0, 0)
+    );
+    assert!(s.worst_ratio < 1.0);
+    assert!(r.score.spoofed.samples > 60 && r.score.outage.samples > 100);
+}
+
+#[test]
+fn the_daemon_withholds_its_position_above_its_bound_and_says_so() {
+    // A 10-m bound on the horizontal 1-σ: in the S6 outage the uncertainty passes it within
+    // seconds, and from then on nothing may be sent with σ_h above it.
+    let mut o = options(Scenario::default(), "withheld");
+    o.max_horizontal_sigma_m = Some(10.0);
+    let r = fly_with(o);
+    let texts = &r.daemon.statustexts;
+    assert!(
+        texts.iter().any(|t| t.1.contains("position withheld")),
+        "{texts:?}"
+    );
+    let worst = r.score.points.iter().map(|p| p.sigma_h).fold(0.0, f64::max);
+    assert!(
+        worst <= 10.0 + 1e-3,
+        "a pose was sent with σ_h {worst:.2} m > 10 m"
+    );
+    // It sent while under the bound (aided), and the poses it withheld are missing from the
+    // output and counted in its final log line.
+    assert!(r.score.aided.samples > 200, "{:?}", r.score.aided);
+    let withheld: u64 = r.daemon_final["withheld"].parse().unwrap();
+    let c = &r.score.coverage;
+    assert!(
+        withheld > 10,
+        "the daemon counts what it withheld: {withheld}"
+    );
+    assert!(
+        c.produced + withheld + 2 >= c.expected && c.produced + 10 < c.expected,
+        "{withheld} withheld, {c:?}"
+    );
+}
+
+fn key_file(dir: &std::path::Path, text: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let f = dir.join("signing.key");
+    std::fs::write(&f, text).unwrap();
+    f
+}
+
+fn signed_options(name: &str, key: &std::path::Path, autopilot_unsigned: bool) -> FlightOptions {
+    let mut o = options(Scenario::default(), name);
+    o.daemon_signing_key = Some(key.to_path_buf());
+    o.run.signing = Some(Signing {
+        key: mqnav::config::signing_key(key).unwrap(),
+        link_id: 0,
+        autopilot_unsigned,
+    });
+    o
+}
+
+#[test]
+fn with_a_signing_key_signed_frames_are_flown_and_unsigned_ones_refused_and_counted() {
+    let dir = std::env::temp_dir().join(format!("mqnav-sitl-e2e-{}-key", std::process::id()));
+    for (k, text) in [
+        ("hex", "0f".repeat(32) + "\n"),
+        ("passphrase", "correct horse battery staple\n".to_string()),
+    ] {
+        let key = key_file(&dir.join(k), &text);
+        // Signed: the flight is scored as without signing.
+        let r = fly_with(signed_options(&format!("signed-{k}"), &key, false));
+        let s = &r.score;
+        assert!(s.aided.rmse_m < 7.0 && s.outage.rmse_m < 15.0, "{k}: {s:?}");
+        assert!(
+            s.coverage.produced + 2 >= s.coverage.expected,
+            "{:?}",
+            s.coverage
+        );
+        assert_eq!(r.daemon_final["unsigned_rejected"], "0", "{k}");
+        assert!(
+            r.shell.frames_signed > 3000 && r.shell.frames_unsigned == 0,
+            "{:?}",
+            r.shell
+        );
+        assert!(
+            r.shell.frames_received_signed > 600,
+            "the daemon signs its own frames: {:?}",
+            r.shell
+        );
+    }
+    // Unsigned autopilot (only the harness's lockstep barrier is signed): the daemon uses none
+    // of it, and counts every frame. It hears no heartbeat, so it asks for nothing: the
+    // autopilot streams from boot.
+    let key = key_file(&dir.join("hex"), &"0f".repeat(32));
+    let mut o = signed_options("unsigned", &key, true);
+    o.autopilot.streams_at_boot = true;
+    let r = fly_with(o);
+    assert_eq!(r.score.coverage.produced, 0, "{:?}", r.score.coverage);
+    assert!(r.daemon.estimates.is_empty());
+    assert!(
+        r.autopilot.commands.is_empty(),
+        "{:?}",
+        r.autopilot.commands
+    );
+    let rejected: u64 = r.daemon_final["unsigned_rejected"].parse().unwrap();
+    let sent = r.shell.frames_unsigned;
+    assert!(
+        sent > 3000 && rejected <= sent && rejected as f64 >= 0.99 * sent as f64,
+        "the daemon refused {rejected} of {sent} unsigned frames"
+    );
+}
+
+#[test]
+#[ignore = "daemon defect: an IMU silence of about 1 s (an IMU dropout or a link drop) \
+            sends the GNSS-aided error past 100 m and forces a re-anchoring (2026-12 soak)"]
+fn a_one_second_imu_silence_keeps_the_aided_error_bounded() {
+    for (name, sc) in [
+        (
+            "imu-gap-1s",
+            Scenario {
+                outages: vec![],
+                imu_gaps: vec!["12+1".parse().unwrap()],
+                ..Default::default()
+            },
+        ),
+        (
+            "link-drop-1s",
+            Scenario {
+                outages: vec![],
+                link_drops: vec!["12+1".parse().unwrap()],
+                ..Default::default()
+            },
+        ),
+    ] {
+        let r = fly(sc, name);
+        let a = r.score.aided;
+        assert!(a.max_m < 20.0, "{name}: {a:?}");
+        assert_eq!(r.score.coverage.reset_counter_changes, 0, "{name}");
+        assert_eq!(
+            r.score.safety.unjustified, 0,
+            "{name}: {:?}",
+            r.score.safety
+        );
+    }
 }
