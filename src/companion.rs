@@ -150,6 +150,8 @@ pub struct Companion {
     /// Ask for every stream and the origin at the next request (start, autopilot reboot).
     request_all: bool,
     imu_since_heartbeat: u64,
+    /// The IMU was silent: take the next ATTITUDE as our attitude.
+    attitude_after_gap: bool,
     streams: Vec<Stream>,
     last_heard: Option<f64>,
     sequences: Vec<((u32, u8), u8)>,
@@ -212,6 +214,7 @@ impl Companion {
             last_request_host_t: 0.0,
             request_all: true,
             imu_since_heartbeat: 0,
+            attitude_after_gap: false,
             streams,
             last_heard: None,
             sequences: Vec::new(),
@@ -273,6 +276,9 @@ impl Companion {
             MAVLinkMessageRaw::V1(_) => false,
             MAVLinkMessageRaw::V2(m) => m.incompatibility_flags() & 0x01 != 0,
         };
+        // Sequence numbers of every frame received, refused or not: what is missing was lost
+        // on the link.
+        self.track_sequence(raw.system_id(), raw.component_id(), raw.sequence());
         if self.cfg.link.signing_key_file.is_some() && self.cfg.link.require_signed && !signed {
             self.stats.unsigned_rejected += 1;
             if self.stats.unsigned_rejected.is_power_of_two() {
@@ -285,7 +291,6 @@ impl Companion {
             }
             return;
         }
-        self.track_sequence(raw.system_id(), raw.component_id(), raw.sequence());
         match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
             Ok(msg) => {
                 let sysid = u8::try_from(raw.system_id()).unwrap_or(0);
@@ -410,8 +415,15 @@ impl Companion {
                 }
             }
             Input::Attitude { roll, pitch, yaw } => {
+                let att = Euler { roll, pitch, yaw };
                 if let Some(t) = self.last_nav_t {
-                    self.last_attitude = Some((t, Euler { roll, pitch, yaw }));
+                    self.last_attitude = Some((t, att));
+                }
+                // The first attitude after an IMU silence: the autopilot kept (or, after a
+                // reboot, re-established) its own; ours only coasted.
+                if let (true, Some(nav)) = (self.attitude_after_gap, self.nav.as_mut()) {
+                    nav.reset_attitude(att);
+                    self.attitude_after_gap = false;
                 }
             }
             Input::Origin(g) => self.on_origin(g),
@@ -477,7 +489,8 @@ impl Companion {
         }
         if let (Some(last), Some(nav)) = (self.last_nav_t, self.nav.as_mut()) {
             if s.t - last > self.cfg.input.max_imu_gap_s {
-                nav.imu_gap(s.t - last);
+                nav.bridge_gap(s.t);
+                self.attitude_after_gap = true;
             }
         }
         self.last_nav_t = Some(s.t);

@@ -548,6 +548,44 @@ impl Ekf {
         self.stats.position_resets += 1;
     }
 
+    /// Carry the state across a stretch without IMU data, to time `t`: attitude and velocity
+    /// held, position advanced at that velocity, the covariance with it (δp += δv·Δt). Integrating
+    /// the gap as one mechanisation step would instead rotate and accelerate the state by the
+    /// rates and forces of its two end samples for the whole gap. The caller widens the state for
+    /// the motion nobody measured ([`Ekf::widen`]); the next sample starts the integration afresh.
+    pub fn coast(&mut self, t: f64) {
+        let dt = t - self.ins.state.t;
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
+        }
+        let st = &mut self.ins.state;
+        st.pos = earth::displace(&st.pos, &(st.v_n * dt));
+        st.t = t;
+        self.ins.forget_last_sample();
+        let mut phi = Cov::identity();
+        for j in 0..3 {
+            phi[(IP + j, IV + j)] = dt;
+        }
+        self.p = phi * self.p * phi.transpose();
+    }
+
+    /// Replace the attitude by an independent estimate (the autopilot's, after a gap) with 1-σ
+    /// `sigma` about N, E, D; its correlations with the rest of the state are dropped.
+    pub fn reset_attitude(&mut self, q: Quat, sigma: &Vec3) {
+        self.ins.state.q = q;
+        for i in 0..N {
+            for j in 0..3 {
+                if i != IE + j {
+                    self.p[(IE + j, i)] = 0.0;
+                    self.p[(i, IE + j)] = 0.0;
+                }
+            }
+        }
+        for j in 0..3 {
+            self.p[(IE + j, IE + j)] = sigma[j] * sigma[j];
+        }
+    }
+
     /// Add uncorrelated uncertainty (1-σ per axis of position, velocity and attitude): what
     /// the process noise cannot know, such as the motion during a stretch with no IMU data.
     pub fn widen(&mut self, pos_sigma: f64, vel_sigma: f64, att_sigma: f64) {

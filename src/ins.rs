@@ -49,6 +49,12 @@ impl Strapdown {
         self.prev.as_ref()
     }
 
+    /// Forget the previous sample: the next one starts the integration afresh (after a gap
+    /// that no interval may span).
+    pub fn forget_last_sample(&mut self) {
+        self.prev = None;
+    }
+
     /// Integrate up to `s.t`. The first call only records the sample (the state is taken to be at
     /// that time). Returns None when no time elapsed (dt ≤ 0); the caller must have rejected
     /// backward time already.

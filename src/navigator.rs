@@ -256,20 +256,35 @@ impl Navigator {
         }
     }
 
-    /// The IMU was silent for `gap_s` before the next sample (which bridges the gap in one step):
-    /// widen the state by the motion that may have happened meanwhile, so that the next fixes
-    /// are fused rather than refused.
-    pub fn imu_gap(&mut self, gap_s: f64) {
+    /// The IMU was silent until `t`, the time of the next sample (a dropout, a link drop, a
+    /// reboot): coast across the silence and widen the state by the motion that may have happened
+    /// meanwhile, so that the next fixes are fused rather than refused. The attitude is best
+    /// restored from the autopilot's own ([`Navigator::reset_attitude`]) when it has one.
+    pub fn bridge_gap(&mut self, t: f64) {
         let Some(ekf) = self.ekf.as_mut() else { return };
+        let gap_s = t - ekf.state().t;
+        if !(gap_s.is_finite() && gap_s > 0.0) {
+            return;
+        }
         let (a, w) = (
             self.cfg.gap_accel_m_s2,
             self.cfg.gap_rate_deg_s.to_radians(),
         );
-        ekf.widen(0.5 * a * gap_s * gap_s, a * gap_s, w * gap_s);
+        ekf.coast(t);
+        ekf.widen(0.5 * a * gap_s * gap_s, a * gap_s, (w * gap_s).min(0.5));
         // A window cannot span it.
         self.window.clear();
         self.next_window_t = None;
-        tracing::debug!(gap_s, "IMU gap: state uncertainty widened");
+        tracing::debug!(gap_s, "IMU gap: coasted, state uncertainty widened");
+    }
+
+    /// Take the attitude from an independent estimate (the autopilot's AHRS) with the configured
+    /// initial tilt and heading uncertainty.
+    pub fn reset_attitude(&mut self, att: Euler) {
+        let sigma = self.est.initial_sigma().att;
+        if let Some(ekf) = self.ekf.as_mut() {
+            ekf.reset_attitude(att.to_quat(), &sigma);
+        }
     }
 
     /// Feed one IMU sample (FRD/SI, seconds).

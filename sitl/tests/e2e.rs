@@ -330,8 +330,6 @@ fn with_a_signing_key_signed_frames_are_flown_and_unsigned_ones_refused_and_coun
 }
 
 #[test]
-#[ignore = "daemon defect: an IMU silence of about 1 s (an IMU dropout or a link drop) \
-            sends the GNSS-aided error past 100 m and forces a re-anchoring (2026-12 soak)"]
 fn a_one_second_imu_silence_keeps_the_aided_error_bounded() {
     for (name, sc) in [
         (

@@ -327,7 +327,15 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
     rec.flush();
     let st = core.stats();
+    let nav = core.navigator().map(|n| *n.stats()).unwrap_or_default();
     tracing::info!(
+        gnss_fused = nav.gnss_fused,
+        gnss_rejected = nav.gnss_rejected,
+        gnss_resets = nav.gnss_resets,
+        network_updates = nav.network_updates,
+        initialisations = st.initialisations,
+        clock_restarts = st.clock_restarts,
+        estimator_failures = st.estimator_failures,
         poses = st.poses_sent,
         withheld = st.poses_withheld,
         frames = st.frames,
