@@ -83,33 +83,21 @@ fn track<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &PathPlot) -> Res
 where
     DB::ErrorType: 'static,
 {
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     let pts = p
         .reference
         .iter()
         .map(|r| (r.2, r.1))
         .chain(p.points.iter().map(|s| (s.estimate.y, s.estimate.x)))
         .chain(p.fixes.iter().map(|f| (f.p_n[1], f.p_n[0])));
-    for (x, y) in pts.filter(|(x, y)| x.is_finite() && y.is_finite()) {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if x0 > x1 {
+    let Some((xr, yr)) = mqnav::eval::plot::square_ranges(pts, 1.08) else {
         return Ok(());
-    }
-    let span = (x1 - x0).max(y1 - y0).max(1.0) * 1.08;
-    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    };
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, ("sans-serif", 15))
         .margin(8)
         .x_label_area_size(30)
         .y_label_area_size(44)
-        .build_cartesian_2d(
-            cx - span / 2.0..cx + span / 2.0,
-            cy - span / 2.0..cy + span / 2.0,
-        )?;
+        .build_cartesian_2d(xr, yr)?;
     chart
         .configure_mesh()
         .x_desc("east [m]")

@@ -17,6 +17,30 @@ pub struct Panel<'a> {
     pub estimate_label: &'a str,
 }
 
+/// Axis ranges of an equal-scale box around the finite points (east, north), `margin` times
+/// the larger extent (at least 1 m); None without a finite point.
+pub fn square_ranges(
+    pts: impl Iterator<Item = (f64, f64)>,
+    margin: f64,
+) -> Option<(std::ops::Range<f64>, std::ops::Range<f64>)> {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, y) in pts.filter(|(x, y)| x.is_finite() && y.is_finite()) {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 > x1 {
+        return None;
+    }
+    let span = (x1 - x0).max(y1 - y0).max(1.0) * margin;
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    Some((
+        cx - span / 2.0..cx + span / 2.0,
+        cy - span / 2.0..cy + span / 2.0,
+    ))
+}
+
 /// Write the panels as a grid to an SVG file.
 pub fn write_tracks(file: &Path, title: &str, panels: &[Panel]) -> Result<(), String> {
     if panels.is_empty() {
@@ -55,29 +79,15 @@ where
         .iter()
         .flat_map(|t| [(t.reference.y, t.reference.x), (t.estimate.y, t.estimate.x)])
         .chain(p.fixes.iter().map(|f| (f.p_n.y, f.p_n.x)));
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for (x, y) in pts {
-        if x.is_finite() && y.is_finite() {
-            x0 = x0.min(x);
-            x1 = x1.max(x);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
-        }
-    }
-    if x0 > x1 {
+    let Some((xr, yr)) = square_ranges(pts, 1.1) else {
         return Ok(());
-    }
-    let span = (x1 - x0).max(y1 - y0).max(1.0) * 1.1;
-    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    };
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, ("sans-serif", 15))
         .margin(8)
         .x_label_area_size(28)
         .y_label_area_size(40)
-        .build_cartesian_2d(
-            cx - span / 2.0..cx + span / 2.0,
-            cy - span / 2.0..cy + span / 2.0,
-        )
+        .build_cartesian_2d(xr.clone(), yr.clone())
         .map_err(wrap)?;
     chart
         .configure_mesh()
@@ -108,12 +118,7 @@ where
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
     if let Some((label, other)) = p.other {
         let red = RGBColor(200, 60, 40);
-        let (lo_x, hi_x, lo_y, hi_y) = (
-            cx - span / 2.0,
-            cx + span / 2.0,
-            cy - span / 2.0,
-            cy + span / 2.0,
-        );
+        let (lo_x, hi_x, lo_y, hi_y) = (xr.start, xr.end, yr.start, yr.end);
         let inside = other.iter().take_while(|t| {
             t.estimate.y > lo_x && t.estimate.y < hi_x && t.estimate.x > lo_y && t.estimate.x < hi_y
         });
