@@ -425,6 +425,34 @@ impl DaemonConfig {
                 errs.push(format!("{k} must be a positive number (got {v})"));
             }
         }
+        // Bounds a link and an IMU can have (found by fuzzing: resampling at 2·10⁹ Hz hangs the
+        // daemon; at 10⁻³²⁰ Hz the stream interval it asks for is infinite).
+        for (k, v, lo, hi) in [
+            ("input.imu_rate_hz", self.input.imu_rate_hz, 1.0, 1000.0),
+            ("input.max_imu_gap_s", self.input.max_imu_gap_s, 0.0, 10.0),
+            (
+                "autopilot.imu_rate_hz",
+                self.autopilot.imu_rate_hz,
+                1e-3,
+                1e4,
+            ),
+            (
+                "autopilot.gnss_rate_hz",
+                self.autopilot.gnss_rate_hz,
+                1e-3,
+                1e4,
+            ),
+            (
+                "autopilot.attitude_rate_hz",
+                self.autopilot.attitude_rate_hz,
+                1e-3,
+                1e4,
+            ),
+        ] {
+            if v.is_finite() && v > 0.0 && !(lo..=hi).contains(&v) {
+                errs.push(format!("{k} must be within {lo}..={hi} (got {v})"));
+            }
+        }
         for (k, v) in [
             (
                 "autopilot.set_origin_after_s",
@@ -550,6 +578,26 @@ mod tests {
             e.contains("imu.vibration_factor") && e.contains("initial.tilt_deg"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn absurd_rates_are_refused() {
+        // Regressions (fuzz/regressions/config/): each of these validated, then hung the
+        // daemon (IMU resampled at 2·10⁹ Hz) or made it ask for an infinite stream interval.
+        for (text, key) in [
+            ("input: {imu_rate_hz: 0x7fffffff}", "input.imu_rate_hz"),
+            ("input: {max_imu_gap_s: 1e9}", "input.max_imu_gap_s"),
+            ("autopilot: {imu_rate_hz: 1e-320}", "autopilot.imu_rate_hz"),
+            (
+                "autopilot: {gnss_rate_hz: 1e-300}",
+                "autopilot.gnss_rate_hz",
+            ),
+        ] {
+            let c: DaemonConfig = from_yaml_str(text, "x").unwrap();
+            let e = c.validate().expect_err(text).to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+        DaemonConfig::default().validate().unwrap();
     }
 
     #[test]

@@ -567,6 +567,11 @@ impl Ekf {
             phi[(IP + j, IV + j)] = dt;
         }
         self.p = phi * self.p * phi.transpose();
+        // The clone's cross-covariance moves with the state (found by the property tests: a
+        // displacement update after coasting made the velocity variances negative).
+        if let Some(cl) = &mut self.clone {
+            cl.p_cx *= phi.transpose();
+        }
     }
 
     /// Replace the attitude by an independent estimate (the autopilot's, after a gap) with 1-σ
@@ -583,6 +588,11 @@ impl Ekf {
         }
         for j in 0..3 {
             self.p[(IE + j, IE + j)] = sigma[j] * sigma[j];
+        }
+        // And with the clone's position (found by the property tests: left in place, a later
+        // displacement update made the attitude variances negative).
+        if let Some(cl) = &mut self.clone {
+            cl.p_cx.fixed_columns_mut::<3>(IE).fill(0.0);
         }
     }
 
@@ -802,6 +812,62 @@ mod tests {
         assert!(matches!(out, UpdateOutcome::Accepted { .. }));
         let after = Euler::from_quat(&ekf.state().q).yaw;
         assert!(after > e0.yaw && after < e0.yaw + 0.02);
+    }
+
+    #[test]
+    fn coasting_carries_the_clone_cross_covariance() {
+        // Regression (tests/properties.rs): clone, coast across a silence, then fuse a
+        // displacement: with the clone's cross-covariance left behind, P lost definiteness.
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        ekf.propagate(&ImuSample {
+            t: 0.0,
+            f_b: Vec3::new(0.0, 0.0, -9.8),
+            w_b: Vec3::zeros(),
+        })
+        .unwrap();
+        // A velocity error correlated with the position one (coasting makes it), then the clone.
+        ekf.reset_position(ekf.state().pos, &Vec3::repeat(0.1), 1.0);
+        ekf.coast(0.05);
+        ekf.clone_position();
+        ekf.coast(8.6);
+        let d = ekf.predicted_displacement().unwrap();
+        let out = ekf.update_displacement(&d, &(Matrix3::identity() * 1e-4), None);
+        assert!(matches!(out, UpdateOutcome::Accepted { .. }), "{out:?}");
+        let p = ekf.covariance();
+        assert!(p.diagonal().iter().all(|x| *x > 0.0), "{:?}", p.diagonal());
+        assert!(p.cholesky().is_some(), "{p}");
+    }
+
+    #[test]
+    fn an_attitude_reset_drops_the_clone_correlation_too() {
+        // Regression (tests/properties.rs): clone, reset the attitude, fuse a displacement.
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        let g = Vec3::new(0.0, 0.0, -9.8);
+        for k in 0..240 {
+            let t = k as f64 / 120.0;
+            ekf.propagate(&ImuSample {
+                t,
+                f_b: ekf.state().q.inverse() * g,
+                w_b: Vec3::new(0.0, 0.0, 0.3),
+            })
+            .unwrap();
+        }
+        ekf.clone_position();
+        ekf.widen(0.0, 0.0, 0.3);
+        for k in 240..480 {
+            let t = k as f64 / 120.0;
+            ekf.propagate(&ImuSample {
+                t,
+                f_b: ekf.state().q.inverse() * g + Vec3::new(1.0, 0.0, 0.0),
+                w_b: Vec3::new(0.0, 0.0, 0.3),
+            })
+            .unwrap();
+        }
+        ekf.reset_attitude(moving_state().q, &Vec3::new(0.001, 0.001, 0.001));
+        let d = ekf.predicted_displacement().unwrap();
+        ekf.update_displacement(&d, &(Matrix3::identity() * 1e-4), None);
+        let p = ekf.covariance();
+        assert!(p.diagonal().iter().all(|x| *x > 0.0), "{:?}", p.diagonal());
     }
 
     #[test]

@@ -60,7 +60,8 @@ pub struct PoseEstimate {
 /// Why nothing was sent.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Withheld {
-    /// The filter's state or covariance is not finite.
+    /// The filter's state or covariance is not finite (or its pose covariance not positive
+    /// definite).
     NotFinite,
     /// The horizontal 1-σ exceeds the configured bound.
     TooUncertain { horizontal_sigma_m: f64 },
@@ -144,6 +145,11 @@ impl OutputBuilder {
                 self.cfg.min_angle_sigma_rad
             };
             full[(i, i)] = full[(i, i)].max(floor * floor);
+        }
+        // A covariance that round-off has made indefinite (after a huge widening, say) would go
+        // out with the floors' false certainty: the filter has failed (found by fuzzing).
+        if full.cholesky().is_none() {
+            return Err(Withheld::NotFinite);
         }
         let mut covariance = [0f32; 21];
         for i in 0..6 {
@@ -286,6 +292,32 @@ mod tests {
             other => panic!("{other:?}"),
         }
         assert_eq!(out.withheld, 1);
+    }
+
+    #[test]
+    fn an_indefinite_covariance_is_not_sent() {
+        // Regression (fuzz/regressions/frames/odometry-huge-imu-gap.bin): one IMU timestamp
+        // 285 years ahead widened the state by ~1e20 m; the fixes fused after it left a
+        // covariance indefinite by round-off, whose pose went out at the floors' 0.1 m.
+        let (mut e, o) = ekf(0.0);
+        let gap: f64 = 9.007e9;
+        e.widen(1.5 * gap * gap, 3.0 * gap, 0.35 * gap);
+        let mut out = OutputBuilder::new(OutputConfig::default());
+        let r = nalgebra::Matrix3::identity();
+        for k in 0..5 {
+            let z = o.to_geodetic(&Vec3::new(k as f64, 0.0, 0.0));
+            e.update_position(&z, &r, None);
+            if let Ok(p) = out.build(&e, &o) {
+                let mut m = SMatrix::<f64, 6, 6>::zeros();
+                for i in 0..6 {
+                    for j in i..6 {
+                        m[(i, j)] = p.covariance[triangle_index(i, j)] as f64;
+                        m[(j, i)] = m[(i, j)];
+                    }
+                }
+                assert!(m.cholesky().is_some(), "update {k}: {:?}", p.covariance);
+            }
+        }
     }
 
     #[test]
