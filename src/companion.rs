@@ -32,6 +32,10 @@ use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MAVLinkMessageRaw, Message, MessageData};
 use std::sync::Arc;
 
+/// How far the autopilot's IMU clock may run ahead of the host's between two messages, s,
+/// before it is taken as re-based rather than as a silence to bridge.
+const MAX_CLOCK_LEAD_S: f64 = 10.0;
+
 /// Counters for the health line and the tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct CompanionStats {
@@ -487,6 +491,20 @@ impl Companion {
                 }
             }
         }
+        // A clock that ran ahead of real time (a corrupt or re-based timestamp): bridge only what
+        // the host saw pass, never years of "gap".
+        if let Some(last) = self.last_nav_t {
+            let host_gap = (now - self.host_at_prev_imu).max(1.0 / self.cfg.input.imu_rate_hz);
+            if s.t - last > host_gap + MAX_CLOCK_LEAD_S {
+                self.offset = last + host_gap - raw_t;
+                s.t = raw_t + self.offset;
+                self.stats.clock_restarts += 1;
+                tracing::warn!(
+                    jumped_s = s.t - last,
+                    "autopilot IMU clock jumped ahead of real time: re-based"
+                );
+            }
+        }
         if let (Some(last), Some(nav)) = (self.last_nav_t, self.nav.as_mut()) {
             if s.t - last > self.cfg.input.max_imu_gap_s {
                 nav.bridge_gap(s.t);
@@ -821,7 +839,8 @@ fn odometry(usec: u64, pose: &PoseEstimate, ekf: &Ekf, w_b: &Vec3, max_sigma: f6
     let mut vel_cov = [0f32; 21];
     for i in 0..3 {
         for k in i..3 {
-            vel_cov[triangle_index(i, k)] = pv_b[(i, k)] as f32;
+            // Kept inside f32 (a variance of 1e12 m²/s² already says "do not use").
+            vel_cov[triangle_index(i, k)] = pv_b[(i, k)].clamp(-1e12, 1e12) as f32;
         }
     }
     // Angular rates: the gyro's noise, finite so no autopilot reads it as "unknown".
@@ -1156,6 +1175,26 @@ mod tests {
             cmds.contains(&(ap::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 27.0)),
             "{cmds:?}"
         );
+    }
+
+    #[test]
+    fn an_imu_clock_far_ahead_of_real_time_is_rebased_not_bridged() {
+        let (ap, mut c) = with_origin();
+        fly(&mut c, &ap, 0, 500, BOOT_US);
+        // One timestamp 285 years ahead (2^53 µs), 10 ms after the last one on the host's clock.
+        let jump = MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
+            time_usec: 1 << 53,
+            zacc: -999,
+            ..Default::default()
+        });
+        c.on_message(5.0, 1, 1, &jump);
+        assert_eq!(c.stats().clock_restarts, 1);
+        let sigma = c.health(5.0).horizontal_sigma_m.unwrap();
+        assert!(
+            sigma < 5.0,
+            "bridged as a tiny gap, not years: σ_h {sigma} m"
+        );
+        assert_eq!(c.stats().initialisations, 1);
     }
 
     #[test]
