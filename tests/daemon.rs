@@ -492,3 +492,69 @@ fn tells_systemd_it_is_ready_and_alive() {
     }
     assert!(stopping, "no STOPPING=1 on SIGTERM");
 }
+
+/// The signing key never reaches the logs or the configuration summary.
+#[test]
+fn the_signing_key_is_not_logged() {
+    let dir = tempfile::tempdir().unwrap();
+    let key = dir.path().join("signing.key");
+    let secret = "correct horse battery staple";
+    std::fs::write(&key, secret).unwrap();
+    let port = free_udp_port();
+    let cfg = write_config(dir.path(), port, "");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        &format!("'udpin:127.0.0.1:{port}'"),
+        &format!(
+            "'udpin:127.0.0.1:{port}', signing_key_file: '{}'",
+            key.display()
+        ),
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let check = Command::new(DAEMON)
+        .args(["--check-config", "--config"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let summary = String::from_utf8_lossy(&check.stdout).to_string();
+    assert!(
+        check.status.success() && summary.contains("signing: required"),
+        "{summary}"
+    );
+    // A run with debug logs, an unsigned autopilot talking to it, and SIGTERM.
+    let child = Command::new(DAEMON)
+        .arg("--config")
+        .arg(&cfg)
+        .env("RUST_LOG", "trace")
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let daemon = Daemon(child);
+    let mut ap = Autopilot::connect(port);
+    for _ in 0..10 {
+        ap.send(&heartbeat());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (code, log) = daemon.stop();
+    assert_eq!(code, Some(0));
+    // Every frame heard was refused (the first may predate the daemon's socket).
+    let field = |k: &str| {
+        log.split_whitespace()
+            .find_map(|w| w.strip_prefix(k))
+            .and_then(|v| v.parse::<u64>().ok())
+    };
+    let (frames, refused) = (field("frames="), field("unsigned_rejected="));
+    assert!(frames >= Some(5) && refused == frames, "{log}");
+    use sha2::Digest;
+    let hex: String = sha2::Sha256::digest(secret.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    for leak in [secret, "horse", &hex[..16]] {
+        assert!(
+            !log.contains(leak) && !summary.contains(leak),
+            "{leak:?} in the output"
+        );
+    }
+}
