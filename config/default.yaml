@@ -42,6 +42,9 @@ navigator:
   gnss_timeout_s: 2.5        # no good fix this long: dead reckoning
   max_h_acc_m: 15.0          # fixes worse than this are not fused
   heading_sigma_deg: 3.0     # ATTITUDE yaw as a heading measurement (0: unused)
+  gap_accel_m_s2: 3.0        # motion assumed while the IMU is silent (reboot, link drop): the
+  gap_rate_deg_s: 20.0       #   uncertainty added when coasting across the silence
+  # network: and periodicity: tune the network updates (src/mqn/fusion.rs, periodicity.rs)
 model:
   path: null                 # e.g. /usr/local/share/mqnav/models/quadrotor-compact.onnx
   imu_id: null               # the model's per-IMU normaliser (null: pooled)
