@@ -387,6 +387,7 @@ impl DaemonConfig {
                 self.link.connection
             ));
         }
+        let (net, per) = (&self.navigator.network, &self.navigator.periodicity);
         let positive = [
             ("link.silence_timeout_s", self.link.silence_timeout_s),
             ("link.reconnect_delay_s", self.link.reconnect_delay_s),
@@ -407,6 +408,12 @@ impl DaemonConfig {
             ("navigator.gnss_timeout_s", self.navigator.gnss_timeout_s),
             ("navigator.max_h_acc_m", self.navigator.max_h_acc_m),
             ("output.rate_hz", self.output.rate_hz),
+            ("navigator.network.variance_scale", net.variance_scale),
+            ("navigator.network.paper_sigma_h_m", net.paper_sigma_h_m),
+            ("navigator.network.paper_sigma_v_m", net.paper_sigma_v_m),
+            ("navigator.periodicity.horizon_s", per.horizon_s),
+            ("navigator.periodicity.min_period_s", per.min_period_s),
+            ("navigator.periodicity.max_period_s", per.max_period_s),
             (
                 "output.min_position_sigma_m",
                 self.output.min_position_sigma_m,
@@ -463,6 +470,14 @@ impl DaemonConfig {
                 "navigator.heading_sigma_deg",
                 self.navigator.heading_sigma_deg,
             ),
+            ("navigator.window_phase_s", self.navigator.window_phase_s),
+            ("navigator.gap_accel_m_s2", self.navigator.gap_accel_m_s2),
+            ("navigator.gap_rate_deg_s", self.navigator.gap_rate_deg_s),
+            ("navigator.network.sigma_floor_m", net.sigma_floor_m),
+            ("navigator.network.gate_chi2", net.gate_chi2),
+            ("navigator.periodicity.threshold", per.threshold),
+            ("navigator.periodicity.min_rate_rms", per.min_rate_rms),
+            ("navigator.periodicity.min_accel_rms", per.min_accel_rms),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 errs.push(format!("{k} must be ≥ 0 (got {v})"));
@@ -654,6 +669,24 @@ mod tests {
             "link.connection",
             "output.rate_hz",
             "estimator.initial.tilt_deg",
+        ] {
+            assert!(e.contains(k), "{k} missing from {e}");
+        }
+    }
+
+    #[test]
+    fn navigator_keys_are_range_checked() {
+        // Fuzz regression (fuzz/regressions/config/nan-gap-rate.bin): a NaN went through.
+        let c: DaemonConfig = from_yaml_str(
+            "navigator: {gap_rate_deg_s: .nan, network: {variance_scale: 0}, periodicity: {horizon_s: -1}}\n",
+            "d.yaml",
+        )
+        .unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        for k in [
+            "navigator.gap_rate_deg_s",
+            "navigator.network.variance_scale",
+            "navigator.periodicity.horizon_s",
         ] {
             assert!(e.contains(k), "{k} missing from {e}");
         }

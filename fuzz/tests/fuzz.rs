@@ -47,10 +47,13 @@ fn frame_seeds_reach_the_navigator_and_its_output() {
 #[test]
 fn every_target_runs_clean_for_two_seconds() {
     mqnav_fuzz::engine::quiet_panics();
-    // A different seed each day spreads CI's runs over the input space; the seed is printed.
-    let seed = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| d.as_secs() / 86_400);
+    // A fixed seed keeps CI deterministic (a new seed each day once turned it red on a finding
+    // unrelated to the change under test); MQNAV_FUZZ_SEED explores others, and the longer runs
+    // of `mqnav-fuzz all` are where new inputs are found.
+    let seed = std::env::var("MQNAV_FUZZ_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20_800);
     for t in mqnav_fuzz::all() {
         let r = mqnav_fuzz::fuzz(&t, Duration::from_secs(2), seed);
         println!(
