@@ -911,14 +911,7 @@ mod tests {
             }
             .to_quat();
             let f = q.inverse() * Vec3::new(0.0, 0.0, -g);
-            let mg = |x: f64| (x / crate::imu::G0 * 1000.0).round() as i16;
-            let mut out = vec![MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
-                time_usec: time_us,
-                xacc: mg(f.x),
-                yacc: mg(f.y),
-                zacc: mg(f.z),
-                ..Default::default()
-            })];
+            let mut out = vec![link::raw_imu(time_us, &f, &Vec3::zeros())];
             if k % 10 == 0 {
                 out.push(MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
                     time_boot_ms: (time_us / 1000) as u32,
@@ -927,20 +920,15 @@ mod tests {
                 }));
             }
             if k % 20 == 0 && self.gnss {
-                let p = self.origin.to_geodetic(&Self::truth(t));
-                out.push(MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
-                    lat: (p.lat.to_degrees() * 1e7).round() as i32,
-                    lon: (p.lon.to_degrees() * 1e7).round() as i32,
-                    alt: (p.h * 1e3).round() as i32,
-                    fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    h_acc: 1000,
-                    v_acc: 2000,
-                    eph: u16::MAX,
-                    epv: u16::MAX,
-                    vel: (SPEED * 100.0) as u16,
-                    cog: (YAW.to_degrees() * 100.0).round() as u16,
-                    ..Default::default()
-                }));
+                out.push(link::gps_raw_int(
+                    time_us,
+                    &GnssReading {
+                        pos: self.origin.to_geodetic(&Self::truth(t)),
+                        h_acc: 1.0,
+                        v_acc: 2.0,
+                        vel_n: Some(Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0)),
+                    },
+                ));
             }
             out
         }

@@ -289,6 +289,62 @@ impl InputDecoder {
     }
 }
 
+/// The autopilot's side of the scaling, for simulated autopilots (the replay harness, the tests,
+/// the fuzzer): the inverse of [`from_scaled_imu`], rounded and saturated to i16 (milli-g,
+/// milli-rad/s).
+pub fn to_scaled_imu(f_b: &Vec3, w_b: &Vec3) -> ([i16; 3], [i16; 3]) {
+    let q = |v: f64| (v * 1000.0).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16;
+    let a = f_b / crate::imu::G0;
+    ([q(a.x), q(a.y), q(a.z)], [q(w_b.x), q(w_b.y), q(w_b.z)])
+}
+
+/// RAW_IMU as ArduPilot sends it (body FRD, SI in), the inverse of the decoder's scaling.
+pub fn raw_imu(time_usec: u64, f_b: &Vec3, w_b: &Vec3) -> MavMessage {
+    let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) = to_scaled_imu(f_b, w_b);
+    MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
+        time_usec,
+        xacc,
+        yacc,
+        zacc,
+        xgyro,
+        ygyro,
+        zgyro,
+        ..Default::default()
+    })
+}
+
+/// GPS_RAW_INT for a 3-D fix as a receiver reports it, the inverse of the decoder: h_acc/v_acc
+/// in mm, eph/epv as the 1-σ in cm (what decoders without h_acc fall back to), ground speed and
+/// course from the velocity (unknown: UINT16_MAX).
+pub fn gps_raw_int(time_usec: u64, r: &GnssReading) -> MavMessage {
+    let cm16 = |m: f64| (m * 100.0).round().clamp(0.0, u16::MAX as f64 - 1.0) as u16;
+    let (vel, cog) = match r.vel_n {
+        Some(v) => (
+            cm16(v.xy().norm()),
+            ((v.y.atan2(v.x).to_degrees().rem_euclid(360.0) * 100.0).round() as u32 % 36000) as u16,
+        ),
+        None => (u16::MAX, u16::MAX),
+    };
+    let mm = |m: f64| (m * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;
+    let alt = (r.pos.h * 1e3).round() as i32;
+    MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
+        time_usec,
+        lat: (r.pos.lat.to_degrees() * 1e7).round() as i32,
+        lon: (r.pos.lon.to_degrees() * 1e7).round() as i32,
+        alt,
+        eph: cm16(r.h_acc),
+        epv: cm16(r.v_acc),
+        vel,
+        cog,
+        fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
+        satellites_visible: 12,
+        alt_ellipsoid: alt,
+        h_acc: mm(r.h_acc),
+        v_acc: mm(r.v_acc),
+        ..Default::default()
+    })
+}
+
 /// VISION_POSITION_ESTIMATE for a pose; `usec` on the sender's clock (µs).
 pub fn vision_position_estimate(usec: u64, p: &PoseEstimate) -> MavMessage {
     MavMessage::VISION_POSITION_ESTIMATE(ap::VISION_POSITION_ESTIMATE_DATA {
@@ -397,6 +453,35 @@ mod tests {
             [Input::Gnss(f)] => assert!((f.h_acc - 3.0).abs() < 1e-12, "{:?}", f),
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn the_simulated_autopilots_encoders_invert_the_decoder() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &autopilot_heartbeat());
+        let r = GnssReading {
+            pos: Geodetic::from_degrees(32.77, 35.02, 212.5),
+            h_acc: 1.7,
+            v_acc: 2.9,
+            vel_n: Some(Vec3::new(-3.0, 4.0, 0.0)),
+        };
+        match &d.on_message(1, 1, &gps_raw_int(0, &r))[..] {
+            [Input::Gnss(g)] => {
+                assert!((g.pos.lat - r.pos.lat).abs() < 1e-9 && (g.pos.h - r.pos.h).abs() < 1e-3);
+                assert!((g.h_acc - 1.7).abs() < 1e-9 && (g.v_acc - 2.9).abs() < 1e-9);
+                let v = g.vel_n.unwrap();
+                assert!((v - Vec3::new(-3.0, 4.0, 0.0)).norm() < 0.01, "{v:?}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let (f, w) = (Vec3::new(0.5, -0.2, -9.8), Vec3::new(0.1, -0.05, 0.3));
+        let (a, g) = to_scaled_imu(&f, &w);
+        let (f2, w2) = from_scaled_imu(a, g);
+        assert!((f2 - f).norm() < 0.01 && (w2 - w).norm() < 0.001);
+        assert_eq!(
+            to_scaled_imu(&Vec3::repeat(1e9), &Vec3::zeros()).0,
+            [i16::MAX; 3]
+        );
     }
 
     #[test]

@@ -98,17 +98,7 @@ pub fn messages(f: &Flight) -> Vec<(f64, MavMessage)> {
                 }),
             ));
         } else {
-            let mg = |x: f64| (x / mqnav::imu::G0 * 1000.0).round() as i16;
-            out.push((
-                t,
-                MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
-                    time_usec: time_us,
-                    xacc: mg(sf.x),
-                    yacc: mg(sf.y),
-                    zacc: mg(sf.z),
-                    ..Default::default()
-                }),
-            ));
+            out.push((t, mqnav::link::raw_imu(time_us, &sf, &Vec3::zeros())));
         }
         if k % 10 == 0 {
             out.push((
@@ -121,25 +111,13 @@ pub fn messages(f: &Flight) -> Vec<(f64, MavMessage)> {
             ));
         }
         if k % 20 == 0 && t < f.gnss_until {
-            let p = origin.to_geodetic(&truth(t));
-            out.push((
-                t,
-                MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
-                    time_usec: time_us,
-                    lat: (p.lat.to_degrees() * 1e7).round() as i32,
-                    lon: (p.lon.to_degrees() * 1e7).round() as i32,
-                    alt: (p.h * 1e3).round() as i32,
-                    fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    h_acc: 1000,
-                    v_acc: 2000,
-                    eph: u16::MAX,
-                    epv: u16::MAX,
-                    vel: (SPEED * 100.0) as u16,
-                    cog: (YAW.to_degrees() * 100.0).round() as u16,
-                    satellites_visible: 12,
-                    ..Default::default()
-                }),
-            ));
+            let fix = mqnav::link::GnssReading {
+                pos: origin.to_geodetic(&truth(t)),
+                h_acc: 1.0,
+                v_acc: 2.0,
+                vel_n: Some(Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0)),
+            };
+            out.push((t, mqnav::link::gps_raw_int(time_us, &fix)));
         }
         if k % 100 == 50 {
             out.push((t, heartbeat(f.px4)));

@@ -21,7 +21,6 @@ use mavlink::dialects::ardupilotmega::{self as ap, MavCmd, MavMessage, MavResult
 use mavlink::{MavHeader, Message, MessageData};
 use mqnav::earth::Origin;
 use mqnav::frames::Vec3;
-use mqnav::imu::G0;
 use std::collections::BTreeMap;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
@@ -569,31 +568,23 @@ impl<'a> Autopilot<'a> {
     fn imu_msg(&self, id: u32, k: usize) -> MavMessage {
         let s = &self.rec.samples[k];
         let time_usec = self.clock_us(s.t);
-        // Milli-g and milli-rad/s, rounded and saturated to i16 (from_scaled_imu's inverse).
-        let q = |v: f64| (v * 1000.0).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16;
-        let a = s.f_b / G0;
         let w = s.w_b;
         match id {
-            ap::RAW_IMU_DATA::ID => MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
-                time_usec,
-                xacc: q(a.x),
-                yacc: q(a.y),
-                zacc: q(a.z),
-                xgyro: q(w.x),
-                ygyro: q(w.y),
-                zgyro: q(w.z),
-                ..Default::default()
-            }),
-            ap::SCALED_IMU_DATA::ID => MavMessage::SCALED_IMU(ap::SCALED_IMU_DATA {
-                time_boot_ms: (time_usec / 1000) as u32,
-                xacc: q(a.x),
-                yacc: q(a.y),
-                zacc: q(a.z),
-                xgyro: q(w.x),
-                ygyro: q(w.y),
-                zgyro: q(w.z),
-                ..Default::default()
-            }),
+            ap::RAW_IMU_DATA::ID => mqnav::link::raw_imu(time_usec, &s.f_b, &w),
+            ap::SCALED_IMU_DATA::ID => {
+                let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) =
+                    mqnav::link::to_scaled_imu(&s.f_b, &w);
+                MavMessage::SCALED_IMU(ap::SCALED_IMU_DATA {
+                    time_boot_ms: (time_usec / 1000) as u32,
+                    xacc,
+                    yacc,
+                    zacc,
+                    xgyro,
+                    ygyro,
+                    zgyro,
+                    ..Default::default()
+                })
+            }
             _ => {
                 use ap::HighresImuUpdatedFlags as F;
                 MavMessage::HIGHRES_IMU(ap::HIGHRES_IMU_DATA {
@@ -639,38 +630,27 @@ impl<'a> Autopilot<'a> {
         let p = fix.p_n + jump.unwrap_or_else(Vec3::zeros);
         let g = self.origin.to_geodetic(&p);
         let v = self.rec.velocity(fix.t).unwrap_or_else(Vec3::zeros);
-        let speed = v.xy().norm();
-        let cog = (v.y.atan2(v.x).to_degrees().rem_euclid(360.0) * 100.0).round() as u32 % 36000;
         self.stats.fixes.push(SentFix {
             t,
             p_n: [p.x, p.y, p.z],
             jumped: jump.is_some(),
         });
         self.stats.first_fix_t.get_or_insert(t);
-        let mm = |m: f64| (m * 1000.0).round() as u32;
-        // eph/epv are "HDOP/VDOP × 100"; sent as the 1-σ in cm (a UERE of 1 m), what decoders
-        // without h_acc fall back to.
-        let cm16 = |m: f64| (m * 100.0).round().min(u16::MAX as f64 - 1.0) as u16;
-        Some(MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
+        let mut msg = mqnav::link::gps_raw_int(
             time_usec,
-            lat: (g.lat.to_degrees() * 1e7).round() as i32,
-            lon: (g.lon.to_degrees() * 1e7).round() as i32,
-            alt: (g.h * 1e3).round() as i32,
-            eph: cm16(fix.h_acc),
-            epv: cm16(fix.v_acc),
-            vel: (speed * 100.0).round().min(u16::MAX as f64 - 1.0) as u16,
-            cog: cog as u16,
-            fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
-            satellites_visible: 12,
-            alt_ellipsoid: (g.h * 1e3).round() as i32,
-            h_acc: mm(fix.h_acc),
-            v_acc: mm(fix.v_acc),
+            &mqnav::link::GnssReading {
+                pos: g,
+                h_acc: fix.h_acc,
+                v_acc: fix.v_acc,
+                vel_n: Some(v),
+            },
+        );
+        if let MavMessage::GPS_RAW_INT(m) = &mut msg {
             // The reference velocity is sent without noise (as the protocol's initial state);
             // its stated accuracy is the estimator's documented initial velocity σ.
-            vel_acc: 300,
-            hdg_acc: 0,
-            yaw: 0,
-        }))
+            m.vel_acc = 300;
+        }
+        Some(msg)
     }
 
     fn attitude_msg(&self, k: usize, t: f64) -> MavMessage {
@@ -824,7 +804,7 @@ mod tests {
         assert_eq!(m.time_usec, 20_000_000);
         let (f, w) =
             mqnav::imu::from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
-        assert!((f - Vec3::new(0.01, -0.02, -9.8)).norm() < 0.5e-3 * G0 * 3f64.sqrt());
+        assert!((f - Vec3::new(0.01, -0.02, -9.8)).norm() < 0.5e-3 * mqnav::imu::G0 * 3f64.sqrt());
         assert_eq!(m.zgyro, 10);
         assert!((w.z - 0.01).abs() < 1e-12);
         let cfg = AutopilotConfig {
