@@ -195,6 +195,14 @@ impl Daemon {
         }
     }
 
+    /// A replay's error, with the daemon's exit status and log when it died (the likely cause).
+    pub fn explain(daemon: Option<&mut Daemon>, e: anyhow::Error) -> anyhow::Error {
+        match daemon.and_then(|d| d.exited()) {
+            Some(w) => e.context(format!("mqnavd exited: {w}")),
+            None => e,
+        }
+    }
+
     /// SIGTERM, then SIGKILL if it has not exited within 3 s.
     pub fn stop(&mut self) {
         if let Ok(Some(_)) = self.child.try_wait() {

@@ -247,16 +247,7 @@ pub fn replay_flight(
         tlog.clone(),
         progress,
     ));
-    let result = match result {
-        Ok(r) => r,
-        Err(e) => {
-            let why = daemon.as_mut().and_then(|d| d.exited());
-            return Err(match why {
-                Some(w) => e.context(format!("mqnavd exited: {w}")),
-                None => e,
-            });
-        }
-    };
+    let result = result.map_err(|e| Daemon::explain(daemon.as_mut(), e))?;
     if let Some(d) = &mut daemon {
         d.stop();
     }

@@ -628,16 +628,7 @@ pub fn run(
         .build()
         .context("starting the async runtime")?;
     let result = rt.block_on(runner::run(&mut ap, link, addr, fo.run, None, &sampler));
-    let result = match result {
-        Ok(r) => r,
-        Err(e) => {
-            let why = daemon.as_mut().and_then(|d| d.exited());
-            return Err(match why {
-                Some(w) => e.context(format!("mqnavd exited: {w}")),
-                None => e,
-            });
-        }
-    };
+    let result = result.map_err(|e| daemon::Daemon::explain(daemon.as_mut(), e))?;
     // The final sample, and a fresh health line (the daemon writes one every
     // health.interval_s of its wall clock) before stopping it.
     sample(rec.t_end - rec.t0);
