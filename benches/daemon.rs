@@ -13,7 +13,7 @@
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::MavHeader;
-use mqnav::tlog::{parse_frame, Frame, FrameVersion};
+use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;

@@ -3,9 +3,9 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mqnav::earth::{Geodetic, Origin};
-use mqnav::ekf::{Ekf, InitialSigma};
 use mqnav::frames::{Euler, ImuSample, Vec3};
-use mqnav::ins::NavState;
+use mqnav::nav::ekf::{Ekf, InitialSigma};
+use mqnav::nav::ins::NavState;
 use std::hint::black_box;
 
 fn filter() -> Ekf {
@@ -29,7 +29,7 @@ fn filter() -> Ekf {
         accel_bias: Vec3::repeat(0.5),
         gyro_bias: Vec3::repeat(0.02),
     };
-    let noise = mqnav::config::ImuSpec::default().process_noise();
+    let noise = mqnav::nav::config::ImuSpec::default().process_noise();
     Ekf::new(st, &sig, noise)
 }
 

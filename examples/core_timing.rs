@@ -4,7 +4,7 @@
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader};
-use mqnav::companion::Companion;
+use mqnav::mavlink::companion::Companion;
 use std::time::Instant;
 fn frame(seq: u8, m: &MavMessage) -> MAVLinkMessageRaw {
     let mut r = MAVLinkV2MessageRaw::new();

@@ -7,10 +7,10 @@
 //! turn-on biases and bias random walks drawn from exactly the densities it is told.
 
 use mqnav::earth::{self, Geodetic};
-use mqnav::ekf::{Ekf, InitialSigma, ProcessNoise, IBA, IBG, IE, IP, IV, N};
+use mqnav::eval::gnss_sim::NoiseStream;
 use mqnav::frames::{Euler, ImuSample, Vec3};
-use mqnav::gnss::NoiseStream;
-use mqnav::ins::{NavState, Strapdown};
+use mqnav::nav::ekf::{Ekf, InitialSigma, ProcessNoise, IBA, IBG, IE, IP, IV, N};
+use mqnav::nav::ins::{NavState, Strapdown};
 use nalgebra::{Matrix3, SVector};
 
 const RATE: f64 = 120.0;

@@ -282,7 +282,7 @@ fn serves_an_autopilot_over_loopback_udp_and_stops_on_sigterm() {
         "health line missing:\n{log_text}"
     );
     // The tlog holds both directions, decodable.
-    let reader = mqnav::tlog::TlogReader::new(std::fs::File::open(&tlog).unwrap());
+    let reader = mqnav::mavlink::tlog::TlogReader::new(std::fs::File::open(&tlog).unwrap());
     let (mut ours, mut theirs) = (0, 0);
     for rec in reader.flatten() {
         match rec.frame.header().component_id {
@@ -327,7 +327,7 @@ fn refuses_bad_setups_before_opening_the_link() {
 /// A TCP link that the autopilot side closes is re-opened, and the daemon serves the new one.
 #[test]
 fn a_lost_tcp_link_is_reopened() {
-    use mqnav::tlog::{parse_frame, Frame, FrameVersion};
+    use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
     use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
     let port = {
@@ -397,7 +397,7 @@ fn a_lost_tcp_link_is_reopened() {
 /// MAVLink 1 from the autopilot is ignored unless `link.accept_mavlink1` is set.
 #[test]
 fn mavlink1_is_accepted_only_when_configured() {
-    use mqnav::tlog::{parse_frame, Frame, FrameVersion};
+    use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
     let v1 = Frame::encode(
         FrameVersion::V1,
         MavHeader {

@@ -1,11 +1,11 @@
 //! End-to-end evaluation on the bundled sample flights (data/ansfl-quadrotor-sample, CC BY 4.0):
 //! the estimator through the same `eval::run` that `mqnav eval` uses, and the CLI's JSON report.
 
-use mqnav::config::EstimatorConfig;
 use mqnav::dataset::{self, Selection, Trajectory};
-use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, SharedModel, Variant};
+use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, Variant};
 use mqnav::mqn::model::Model;
-use mqnav::navigator::NavigatorConfig;
+use mqnav::nav::config::EstimatorConfig;
+use mqnav::nav::navigator::NavigatorConfig;
 use std::path::{Path, PathBuf};
 
 fn sample_dir() -> PathBuf {
@@ -15,7 +15,7 @@ fn sample_dir() -> PathBuf {
 fn ctx(with_model: bool) -> RunContext {
     let model = with_model.then(|| {
         let f = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/quadrotor-compact.onnx");
-        SharedModel(std::sync::Arc::new(Model::load(&f).unwrap()))
+        std::sync::Arc::new(Model::load(&f).unwrap())
     });
     RunContext {
         estimator: EstimatorConfig::default(),
@@ -45,10 +45,12 @@ fn ins_gnss_beats_raw_gnss_on_every_sample_path() {
                     o.errors.max
                 );
                 pooled.merge(&o.errors);
-                let fixes = mqnav::gnss::simulate(&cfg.gnss.simulation, p, imu.id, d, 0.0, 1e9);
+                let fixes =
+                    mqnav::eval::gnss_sim::simulate(&cfg.gnss.simulation, p, imu.id, d, 0.0, 1e9);
                 for f in &fixes {
                     raw.add(
-                        &(f.p_n - mqnav::gnss::interpolate_reference(&p.reference, f.t).unwrap()),
+                        &(f.p_n
+                            - mqnav::dataset::interpolate_reference(&p.reference, f.t).unwrap()),
                     );
                 }
             }

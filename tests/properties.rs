@@ -6,10 +6,10 @@
 //! variances at 0, 6, 11, 15, 18, 20 (shared/AUTOPILOTS.md).
 
 use mqnav::earth::Origin;
-use mqnav::ekf::{Cov, Ekf, InitialSigma};
 use mqnav::frames::{Euler, ImuSample, Vec3};
-use mqnav::ins::NavState;
-use mqnav::output::{OutputBuilder, OutputConfig, Withheld};
+use mqnav::mavlink::pose::{OutputBuilder, OutputConfig, Withheld};
+use mqnav::nav::ekf::{Cov, Ekf, InitialSigma};
+use mqnav::nav::ins::NavState;
 use nalgebra::Matrix3;
 use proptest::prelude::*;
 
@@ -100,7 +100,7 @@ fn new_ekf(att: Euler, v: [f64; 3], origin: &Origin) -> Ekf {
     Ekf::new(
         st,
         &sigma,
-        mqnav::config::ImuSpec::default().process_noise(),
+        mqnav::nav::config::ImuSpec::default().process_noise(),
     )
 }
 

@@ -5,7 +5,7 @@ use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::MavHeader;
 use mqnav::earth::{self, Origin};
 use mqnav::frames::{Euler, Vec3};
-use mqnav::tlog::{Frame, FrameVersion};
+use mqnav::mavlink::tlog::{Frame, FrameVersion};
 
 pub const SPEED: f64 = 3.0;
 pub const YAW: f64 = 0.6;
@@ -98,7 +98,10 @@ pub fn messages(f: &Flight) -> Vec<(f64, MavMessage)> {
                 }),
             ));
         } else {
-            out.push((t, mqnav::link::raw_imu(time_us, &sf, &Vec3::zeros())));
+            out.push((
+                t,
+                mqnav::mavlink::encode::raw_imu(time_us, &sf, &Vec3::zeros()),
+            ));
         }
         if k % 10 == 0 {
             out.push((
@@ -111,13 +114,13 @@ pub fn messages(f: &Flight) -> Vec<(f64, MavMessage)> {
             ));
         }
         if k % 20 == 0 && t < f.gnss_until {
-            let fix = mqnav::link::GnssReading {
+            let fix = mqnav::mavlink::decode::GnssReading {
                 pos: origin.to_geodetic(&truth(t)),
                 h_acc: 1.0,
                 v_acc: 2.0,
                 vel_n: Some(Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0)),
             };
-            out.push((t, mqnav::link::gps_raw_int(time_us, &fix)));
+            out.push((t, mqnav::mavlink::encode::gps_raw_int(time_us, &fix)));
         }
         if k % 100 == 50 {
             out.push((t, heartbeat(f.px4)));

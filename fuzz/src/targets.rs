@@ -4,19 +4,21 @@ use crate::engine::{Rng, Target};
 use crate::sim::{self, Flight};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MavHeader, Message};
-use mqnav::companion::Companion;
-use mqnav::config::{DaemonConfig, EstimatorConfig};
+use mqnav::config::Validate as _;
 use mqnav::earth::Origin;
-use mqnav::ekf::Ekf;
 use mqnav::frames::{Euler, ImuSample, Vec3};
-use mqnav::gnss::GnssFix;
-use mqnav::ins::NavState;
-use mqnav::link::ImuSource;
+use mqnav::mavlink::companion::Companion;
+use mqnav::mavlink::config::DaemonConfig;
+use mqnav::mavlink::decode::ImuSource;
+use mqnav::mavlink::pose::{OutputBuilder, OutputConfig, Withheld};
+use mqnav::mavlink::tlog::{self, FrameError, FrameVersion, TlogReader, TlogWriter};
 use mqnav::mqn::model::Prediction;
 use mqnav::mqn::window::WINDOW;
-use mqnav::navigator::{NavigatorConfig, NetworkUse, Regressor, UpdateModel};
-use mqnav::output::{OutputBuilder, OutputConfig, Withheld};
-use mqnav::tlog::{self, FrameError, FrameVersion, TlogReader, TlogWriter};
+use mqnav::nav::aiding::gnss::GnssFix;
+use mqnav::nav::config::EstimatorConfig;
+use mqnav::nav::ekf::Ekf;
+use mqnav::nav::ins::NavState;
+use mqnav::nav::navigator::{NavigatorConfig, NetworkUse, Regressor, UpdateModel};
 use std::sync::{Arc, Mutex};
 
 pub fn all() -> Vec<Target> {
@@ -128,7 +130,7 @@ fn check_outgoing(c: &Companion, msgs: &[MavMessage]) -> Result<(), String> {
         // Everything we send must serialise and read back.
         let header = MavHeader {
             system_id: c.system_id() as u32,
-            component_id: mqnav::link::COMPONENT_ID,
+            component_id: mqnav::mavlink::encode::COMPONENT_ID,
             sequence: 0,
         };
         let f = tlog::Frame::encode(FrameVersion::V2, header, m);
@@ -1112,8 +1114,13 @@ fn run_navigator(data: &[u8]) -> Result<(), String> {
     let reg: Option<Box<dyn Regressor>> =
         (cfg_byte & 16 != 0).then(|| Box::new(Stub(pred.clone())) as Box<dyn Regressor>);
     let origin = Origin::protocol_default();
-    let mut nav =
-        mqnav::navigator::Navigator::new(cfg, EstimatorConfig::default(), origin, reg, Some(1));
+    let mut nav = mqnav::nav::navigator::Navigator::new(
+        cfg,
+        EstimatorConfig::default(),
+        origin,
+        reg,
+        Some(1),
+    );
     let start = nav_start();
     nav.initialise(start);
     let mut out = OutputBuilder::new(OutputConfig::default());
@@ -1128,7 +1135,7 @@ fn run_navigator(data: &[u8]) -> Result<(), String> {
         let Ok(op) = u.arbitrary::<Op>() else { break };
         ops += 1;
         let ok = |x: f64, lim: f64| x.is_finite() && x.abs() <= lim;
-        let imu = |nav: &mut mqnav::navigator::Navigator,
+        let imu = |nav: &mut mqnav::nav::navigator::Navigator,
                    last: &mut ImuSample,
                    s: ImuSample,
                    physical: &mut bool| {

@@ -570,10 +570,10 @@ impl<'a> Autopilot<'a> {
         let time_usec = self.clock_us(s.t);
         let w = s.w_b;
         match id {
-            ap::RAW_IMU_DATA::ID => mqnav::link::raw_imu(time_usec, &s.f_b, &w),
+            ap::RAW_IMU_DATA::ID => mqnav::mavlink::encode::raw_imu(time_usec, &s.f_b, &w),
             ap::SCALED_IMU_DATA::ID => {
                 let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) =
-                    mqnav::link::to_scaled_imu(&s.f_b, &w);
+                    mqnav::mavlink::encode::to_scaled_imu(&s.f_b, &w);
                 MavMessage::SCALED_IMU(ap::SCALED_IMU_DATA {
                     time_boot_ms: (time_usec / 1000) as u32,
                     xacc,
@@ -636,9 +636,9 @@ impl<'a> Autopilot<'a> {
             jumped: jump.is_some(),
         });
         self.stats.first_fix_t.get_or_insert(t);
-        let mut msg = mqnav::link::gps_raw_int(
+        let mut msg = mqnav::mavlink::encode::gps_raw_int(
             time_usec,
-            &mqnav::link::GnssReading {
+            &mqnav::mavlink::decode::GnssReading {
                 pos: g,
                 h_acc: fix.h_acc,
                 v_acc: fix.v_acc,
@@ -686,7 +686,7 @@ pub fn dataset_time(boots: &[f64], usec: u64, received_t: f64) -> Option<f64> {
 mod tests {
     use super::*;
     use crate::recording::tests::synthetic_path;
-    use mqnav::gnss::GnssModel;
+    use mqnav::nav::aiding::gnss::GnssModel;
 
     fn rec() -> Recording {
         Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap()
@@ -802,9 +802,14 @@ mod tests {
         let m = m.unwrap();
         // 20 s of uptime at t0; f = (0.01, −0.02, −9.8) m/s², w_z = 0.01 rad/s.
         assert_eq!(m.time_usec, 20_000_000);
-        let (f, w) =
-            mqnav::imu::from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
-        assert!((f - Vec3::new(0.01, -0.02, -9.8)).norm() < 0.5e-3 * mqnav::imu::G0 * 3f64.sqrt());
+        let (f, w) = mqnav::mavlink::imu_stream::from_scaled_imu(
+            [m.xacc, m.yacc, m.zacc],
+            [m.xgyro, m.ygyro, m.zgyro],
+        );
+        assert!(
+            (f - Vec3::new(0.01, -0.02, -9.8)).norm()
+                < 0.5e-3 * mqnav::mavlink::imu_stream::G0 * 3f64.sqrt()
+        );
         assert_eq!(m.zgyro, 10);
         assert!((w.z - 0.01).abs() < 1e-12);
         let cfg = AutopilotConfig {

@@ -12,8 +12,8 @@ use crate::scenario::{Scenario, Window};
 use crate::score::{self, PhaseScore, Score};
 use anyhow::{Context, Result};
 use mqnav::dataset::FlightPath;
-use mqnav::eval::{RunContext, SharedModel, TrackPoint};
-use mqnav::gnss::GnssModel;
+use mqnav::eval::{RunContext, TrackPoint};
+use mqnav::nav::aiding::gnss::GnssModel;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -336,18 +336,17 @@ fn offline_s6(
     target: &Target,
 ) -> Result<Offline> {
     let cfg = match config {
-        Some(c) => mqnav::config::load_daemon(c).map_err(|e| anyhow::anyhow!("{e}"))?,
-        None => mqnav::config::DaemonConfig::default(),
+        Some(c) => mqnav::mavlink::config::load_daemon(c).map_err(|e| anyhow::anyhow!("{e}"))?,
+        None => mqnav::mavlink::config::DaemonConfig::default(),
     };
     let model_path = cfg.model.path.clone().or_else(|| match target {
         Target::External(_) => Some(daemon::default_model(path.platform)),
         Target::Spawn { .. } => None,
     });
     let model = match model_path {
-        Some(p) => Some(SharedModel(Arc::new(
-            mqnav::mqn::model::Model::load(&p)
-                .map_err(|e| anyhow::anyhow!("loading the model {}: {e}", p.display()))?,
-        ))),
+        Some(p) => Some(Arc::new(mqnav::mqn::model::Model::load(&p).map_err(
+            |e| anyhow::anyhow!("loading the model {}: {e}", p.display()),
+        )?)),
         None => None,
     };
     let ctx = RunContext {

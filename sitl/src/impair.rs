@@ -3,7 +3,7 @@
 //! late, reordered or twice as [`LinkFaults`] and the link-drop windows say. The same type serves
 //! real-time and lockstep replays, so both see the same faults.
 //!
-//! Draws come from the library's documented generator ([`mqnav::gnss::NoiseStream`]) seeded from
+//! Draws come from the library's documented generator ([`mqnav::eval::gnss_sim::NoiseStream`]) seeded from
 //! a string naming the run, so a scenario is repeatable bit for bit; each frame consumes the same
 //! number of draws whatever the outcome, so changing one rate does not reshuffle the others.
 //! Two lanes with their own draws: the autopilot's streams, and its replies to the daemon. The
@@ -11,7 +11,7 @@
 //! the streams, which are what a run is scored on.
 
 use crate::scenario::{LinkFaults, Window};
-use mqnav::gnss::NoiseStream;
+use mqnav::eval::gnss_sim::NoiseStream;
 use std::collections::BTreeMap;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]

@@ -393,7 +393,8 @@ fn fly(a: FlyArgs) -> Result<()> {
             },
             signing: match &a.signing_key {
                 Some(k) => Some(mqnav_sitl::runner::Signing {
-                    key: mqnav::config::signing_key(k).map_err(|e| anyhow::anyhow!("{e}"))?,
+                    key: mqnav::mavlink::config::signing_key(k)
+                        .map_err(|e| anyhow::anyhow!("{e}"))?,
                     link_id: 0,
                     autopilot_unsigned: a.unsigned,
                 }),
@@ -401,7 +402,7 @@ fn fly(a: FlyArgs) -> Result<()> {
             },
             ..Default::default()
         },
-        gnss: mqnav::gnss::GnssModel {
+        gnss: mqnav::nav::aiding::gnss::GnssModel {
             rate_hz: a.gnss_rate,
             ..Default::default()
         },

@@ -4,18 +4,19 @@
 //! where `mqnav eval` starts and sees the same GNSS noise:
 //! * the IMU samples from the protocol's t0 ([`mqnav::eval::initial_state`]: the first reference
 //!   sample inside the IMU's span) to the end of the shorter of IMU and reference;
-//! * the receiver's fixes from [`mqnav::gnss::simulate`] with the PROTOCOL seed of (path, IMU,
+//! * the receiver's fixes from [`mqnav::eval::gnss_sim::simulate`] with the PROTOCOL seed of (path, IMU,
 //!   draw), i.e. exactly the fixes of `mqnav eval` draw `draw`;
 //! * the attitude an AHRS reports (ATTITUDE): roll and pitch from the reference, yaw from the IMU's
-//!   own yaw output calibrated like `eval` does ([`mqnav::mqn::dr::calibrated_ahrs_yaw`]), so the
+//!   own yaw output calibrated like `eval` does ([`mqnav::eval::ahrs::calibrated_ahrs_yaw`]), so the
 //!   daemon gets the heading the offline evaluation uses. Without a reference attitude (RC car),
 //!   roll/pitch come from accelerometer levelling and yaw from integrating the gyro from the
 //!   initial heading: an AHRS without a compass, never the true heading.
 
 use mqnav::dataset::{FlightPath, Platform, IMU_RATE_HZ};
 use mqnav::earth::Origin;
+use mqnav::eval::gnss_sim;
 use mqnav::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
-use mqnav::gnss::{self, GnssFix, GnssModel};
+use mqnav::nav::aiding::gnss::{GnssFix, GnssModel};
 
 /// Where the ATTITUDE stream's angles come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -90,7 +91,7 @@ impl Recording {
             ));
         }
         let has_ref_att = path.reference.iter().all(|r| r.att.is_some());
-        let ahrs = mqnav::mqn::dr::calibrated_ahrs_yaw(path, imu);
+        let ahrs = mqnav::eval::ahrs::calibrated_ahrs_yaw(path, imu);
         let (attitude, attitude_source) = match (has_ref_att, ahrs) {
             (true, Some(yaw)) => (
                 samples
@@ -115,7 +116,7 @@ impl Recording {
                 AttitudeSource::LevelledGyroYaw,
             ),
         };
-        let fixes = gnss::simulate(gnss_model, path, imu.id, draw, t0, t_end);
+        let fixes = gnss_sim::simulate(gnss_model, path, imu.id, draw, t0, t_end);
         Ok(Self {
             dataset: path.dataset.clone(),
             path: path.name.clone(),
@@ -163,7 +164,7 @@ impl Recording {
 
     /// Reference position at t (interpolated; None outside the reference).
     pub fn position(&self, t: f64) -> Option<Vec3> {
-        gnss::interpolate_reference(&self.reference, t)
+        mqnav::dataset::interpolate_reference(&self.reference, t)
     }
 
     /// Reference velocity at t by central differences over ±0.1 s (one reference step, as the
@@ -284,7 +285,7 @@ pub(crate) mod tests {
         assert_eq!(r.samples.len(), 2401);
         assert!((r.t_end - 20.0).abs() < 1e-9);
         // Same fixes as eval's draw 3: whole seconds 1..=20.
-        let want = gnss::simulate(&GnssModel::default(), &p, 1, 3, 0.0, 20.0);
+        let want = gnss_sim::simulate(&GnssModel::default(), &p, 1, 3, 0.0, 20.0);
         assert_eq!(r.fixes, want);
         assert_eq!(r.fixes.len(), 20);
         // The IMU yaw (0.5 rad) is calibrated onto the reference heading (30°).

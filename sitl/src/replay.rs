@@ -7,7 +7,7 @@ use crate::observe::Observed;
 use anyhow::{bail, Context, Result};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::MavHeader;
-use mqnav::tlog::{parse_frame, Frame, FrameVersion, TlogReader};
+use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion, TlogReader};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tokio::net::UdpSocket;
@@ -312,7 +312,7 @@ pub async fn replay(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mqnav::tlog::TlogWriter;
+    use mqnav::mavlink::tlog::TlogWriter;
 
     #[test]
     fn only_the_autopilots_frames_are_replayed_with_their_timing() {

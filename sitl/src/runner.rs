@@ -18,7 +18,7 @@ use crate::impair::{Impairment, Lane};
 use crate::observe::Observed;
 use anyhow::{bail, Context, Result};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
-use mqnav::tlog::{parse_frame, Frame, FrameVersion, TlogWriter};
+use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion, TlogWriter};
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 use tokio::net::UdpSocket;
@@ -34,7 +34,7 @@ pub enum Timing {
 /// MAVLink 2 signing of the harness's frames (the daemon's `link.signing_key_file`).
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub struct Signing {
-    /// The 32-byte secret key ([`mqnav::config::signing_key`] reads the daemon's file format).
+    /// The 32-byte secret key ([`mqnav::mavlink::config::signing_key`] reads the daemon's file format).
     pub key: [u8; 32],
     pub link_id: u8,
     /// Send the autopilot's own frames (streams, replies, preroll) unsigned; only the lockstep

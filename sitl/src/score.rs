@@ -318,7 +318,7 @@ mod tests {
     use super::*;
     use crate::observe::EstimateKind;
     use crate::recording::tests::synthetic_path;
-    use mqnav::gnss::GnssModel;
+    use mqnav::nav::aiding::gnss::GnssModel;
 
     fn est(usec: u64, received_t: f64, p: Vec3) -> Estimate {
         Estimate {

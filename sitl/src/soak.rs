@@ -40,7 +40,7 @@ use crate::scenario::{Jump, LinkFaults, Reboot, Scenario, Window};
 use crate::score::{self, Score};
 use anyhow::{bail, Context, Result};
 use mqnav::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
-use mqnav::gnss::GnssFix;
+use mqnav::nav::aiding::gnss::GnssFix;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -423,7 +423,7 @@ fn bridge(
             att: None,
         });
     }
-    let mut rng = mqnav::gnss::NoiseStream::from_seed_string(seed);
+    let mut rng = mqnav::eval::gnss_sim::NoiseStream::from_seed_string(seed);
     for j in 1..(big_t.round() as usize) {
         let t = t_a + j as f64;
         let noise = Vec3::new(
@@ -936,7 +936,7 @@ pub fn summary(r: &SoakReport) -> String {
 mod tests {
     use super::*;
     use crate::recording::tests::synthetic_path;
-    use mqnav::gnss::GnssModel;
+    use mqnav::nav::aiding::gnss::GnssModel;
 
     #[test]
     fn continuous_joins_keep_the_clock_position_and_heading_through_a_bridge() {

@@ -271,7 +271,7 @@ fn signed_options(name: &str, key: &std::path::Path, autopilot_unsigned: bool) -
     let mut o = options(Scenario::default(), name);
     o.daemon_signing_key = Some(key.to_path_buf());
     o.run.signing = Some(Signing {
-        key: mqnav::config::signing_key(key).unwrap(),
+        key: mqnav::mavlink::config::signing_key(key).unwrap(),
         link_id: 0,
         autopilot_unsigned,
     });

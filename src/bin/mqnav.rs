@@ -3,17 +3,15 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use mqnav::config::{self, EstimatorConfig};
+use mqnav::config;
 use mqnav::dataset::{self, FlightPath, Selection};
-use mqnav::dataset::{Platform, Trajectory};
-use mqnav::eval::report::{self, Aggregator, Case, DistanceRow, PathMeta, Report, RunRecord};
-use mqnav::eval::{self, plot, RunContext, Scenario, SharedModel, Variant};
-use mqnav::mqn::model::Model;
-use mqnav::navigator::NavigatorConfig;
+use mqnav::eval::plan::{self, Models};
+use mqnav::eval::report::{self, Aggregator, Case, PathMeta, Report, RunRecord};
+use mqnav::eval::{self, plot, RunContext, Scenario, Variant};
+use mqnav::nav::config::EstimatorConfig;
+use mqnav::nav::navigator::NavigatorConfig;
 use rayon::prelude::*;
-use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 #[derive(Parser)]
 #[command(
@@ -155,7 +153,8 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
 }
 
 fn run_windows(a: WindowsArgs) -> Result<()> {
-    use mqnav::mqn::window::{windows, WINDOW};
+    use mqnav::dataset::windows::windows;
+    use mqnav::mqn::window::WINDOW;
     use std::io::Write as _;
     if a.stride == 0 {
         bail!("--stride must be at least 1");
@@ -199,43 +198,6 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     Ok(())
 }
 
-/// The shipped model for a platform: `models/<platform>-compact.onnx` under the current folder or,
-/// failing that, under the source tree this binary was built from.
-fn default_model(platform: Platform) -> PathBuf {
-    let name = match platform {
-        Platform::Quadrotor => "quadrotor-compact.onnx",
-        Platform::RcCar => "rccar-compact.onnx",
-    };
-    let here = PathBuf::from("models").join(name);
-    if here.exists() {
-        here
-    } else {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("models")
-            .join(name)
-    }
-}
-
-fn load_model(p: &std::path::Path) -> Result<SharedModel> {
-    Ok(SharedModel(Arc::new(Model::load(p).with_context(
-        || format!("loading model {}", p.display()),
-    )?)))
-}
-
-/// Training sessions of a model (from its metadata), to tell held-out paths from training paths.
-fn train_sessions(m: &Model) -> Option<Vec<String>> {
-    let v = m
-        .metadata_json
-        .get("training")?
-        .get("train_sessions")?
-        .as_array()?;
-    Some(
-        v.iter()
-            .filter_map(|x| x.as_str().map(String::from))
-            .collect(),
-    )
-}
-
 fn run_eval(a: EvalArgs) -> Result<()> {
     if let Some(n) = a.threads {
         rayon::ThreadPoolBuilder::new()
@@ -244,7 +206,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .ok();
     }
     let estimator = match &a.config {
-        Some(p) => config::load_estimator(p)?,
+        Some(p) => config::load::<EstimatorConfig>(p)?,
         None => EstimatorConfig::default(),
     };
     let scenarios: Vec<Scenario> = if a.scenario.is_empty() {
@@ -259,33 +221,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         bail!("--draws must be at least 1");
     }
     let paths = load_all(&a.data, &a.paths, &a.imus)?;
-    // Models: the first --model drives the fusion scenarios of every dataset; without --model, each
-    // platform uses its shipped model. All of them get a distance-regression row.
     let needs_net = scenarios.iter().any(|s| s.uses_network());
-    let mut platforms: Vec<Platform> = paths.iter().map(|p| p.platform).collect();
-    platforms.dedup();
-    let mut by_platform: BTreeMap<String, (String, SharedModel)> = BTreeMap::new();
-    let mut extra: Vec<(String, SharedModel)> = Vec::new();
-    if !a.model.is_empty() {
-        for (i, f) in a.model.iter().enumerate() {
-            let m = load_model(f)?;
-            if i == 0 {
-                for pl in &platforms {
-                    by_platform.insert(format!("{pl:?}"), (f.display().to_string(), m.clone()));
-                }
-            } else {
-                extra.push((f.display().to_string(), m));
-            }
-        }
-    } else if needs_net {
-        for pl in &platforms {
-            let f = default_model(*pl);
-            by_platform.insert(
-                format!("{pl:?}"),
-                (f.display().to_string(), load_model(&f)?),
-            );
-        }
-    }
+    let models = Models::choose(&a.model, &paths, needs_net)?;
     let navigator = NavigatorConfig::default();
     println!(
         "Loaded {} paths. IMU-vs-reference lag L found (reference time = IMU time − L):",
@@ -305,22 +242,17 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             per.join(", ")
         );
     }
-    let model_for = |p: &FlightPath| by_platform.get(&format!("{:?}", p.platform));
-    let held_out = |p: &FlightPath| -> Option<bool> {
-        let (_, m) = model_for(p)?;
-        let sessions = train_sessions(&m.0)?;
-        Some(!p.session.as_ref().is_some_and(|s| sessions.contains(s)))
-    };
-    for (label, m) in by_platform.values() {
+    for m in models.driving() {
+        let meta = &m.model.meta;
         println!(
-            "Model {label}: {} ({}, {} parameters)",
-            m.0.meta.name, m.0.meta.architecture, m.0.meta.parameters
+            "Model {}: {} ({}, {} parameters)",
+            m.label, meta.name, meta.architecture, meta.parameters
         );
     }
-    if needs_net && paths.iter().any(|p| held_out(p) == Some(false)) {
+    if needs_net && paths.iter().any(|p| models.held_out(p) == Some(false)) {
         let inside: Vec<&str> = paths
             .iter()
-            .filter(|p| held_out(p) == Some(false))
+            .filter(|p| models.held_out(p) == Some(false))
             .map(|p| p.name.as_str())
             .collect();
         println!(
@@ -331,26 +263,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     }
 
     // Every (scenario, variant, path, IMU, draw) is an independent run.
-    let mut cases: Vec<Case> = Vec::new();
-    for &s in &scenarios {
-        if s.uses_network() {
-            cases.push((s, Some(Variant::Paper)));
-            cases.push((s, Some(Variant::Ours)));
-        } else {
-            cases.push((s, None));
-        }
-    }
-    let mut tasks = Vec::new();
-    for &c in &cases {
-        let draws = if c.0.uses_gnss() { a.draws } else { 1 };
-        for (pi, p) in paths.iter().enumerate() {
-            for ii in 0..p.imus.len() {
-                for d in 0..draws {
-                    tasks.push((c, pi, ii, d));
-                }
-            }
-        }
-    }
+    let cases = plan::cases(&scenarios);
+    let tasks = plan::tasks(&cases, &paths, a.draws);
     let bar = ProgressBar::new(tasks.len() as u64).with_style(
         ProgressStyle::with_template(
             "{spinner} eval [{bar:40}] {pos}/{len} runs  {elapsed} (eta {eta})",
@@ -362,85 +276,31 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let outputs: Vec<_> = tasks
         .par_iter()
-        .map(|&(c, pi, ii, d)| {
-            let p = &paths[pi];
-            let imu = &p.imus[ii];
+        .map(|t| {
+            let p = &paths[t.path];
+            let imu = &p.imus[t.imu_index];
             let ctx = RunContext {
                 estimator,
                 navigator,
-                model: model_for(p).map(|(_, m)| m.clone()),
+                model: models.for_path(p).map(|m| m.model.clone()),
             };
             // Tracks are kept for the plots: first IMU, draw 0.
-            let keep = plot_dir.is_some() && ii == 0 && d == 0;
-            let out = eval::run(c.0, c.1.unwrap_or(Variant::Ours), p, imu, d, &ctx, keep);
+            let keep = plot_dir.is_some() && t.imu_index == 0 && t.draw == 0;
+            let c = t.case;
+            let variant = c.variant.unwrap_or(Variant::Ours);
+            let out = eval::run(c.scenario, variant, p, imu, t.draw, &ctx, keep);
             bar.inc(1);
-            (c, pi, imu.id, d, out)
+            (c, t.path, imu.id, t.draw, out)
         })
         .collect();
     bar.finish_and_clear();
 
     // Distance regression on the test windows, per model.
-    let mut distance = Vec::new();
-    let mut models_used: Vec<(String, SharedModel)> = by_platform
-        .values()
-        .map(|(l, m)| (l.clone(), m.clone()))
-        .collect();
-    models_used.extend(extra.iter().cloned());
-    if needs_net {
-        let mut datasets: Vec<(String, Platform)> = paths
-            .iter()
-            .map(|p| (p.dataset.clone(), p.platform))
-            .collect();
-        datasets.dedup();
-        for (ds, pl) in &datasets {
-            for (label, m) in &models_used {
-                if m.0.meta.platform.replace('-', "") != format!("{pl:?}").to_lowercase()
-                    && a.model.is_empty()
-                {
-                    continue;
-                }
-                let rows: Vec<(bool, Vec<(f64, f64)>)> = paths
-                    .par_iter()
-                    .filter(|p| &p.dataset == ds && p.trajectory == Trajectory::Pts)
-                    .flat_map(|p| (0..p.imus.len()).into_par_iter().map(move |ii| (p, ii)))
-                    .map(|(p, ii)| (held_out(p).unwrap_or(true), eval::distance_errors(m, p, ii)))
-                    .collect();
-                let all: Vec<(f64, f64)> =
-                    rows.iter().flat_map(|(_, e)| e.iter().copied()).collect();
-                let ho: Vec<f64> = rows
-                    .iter()
-                    .filter(|(h, _)| *h)
-                    .flat_map(|(_, e)| e.iter().map(|x| x.0))
-                    .collect();
-                if all.is_empty() {
-                    continue;
-                }
-                let rms = |v: &mut dyn Iterator<Item = f64>| {
-                    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
-                    (s / n.max(1) as f64).sqrt()
-                };
-                distance.push(DistanceRow {
-                    dataset: ds.clone(),
-                    model: format!(
-                        "{} ({})",
-                        m.0.meta.name,
-                        std::path::Path::new(label)
-                            .file_name()
-                            .map_or(label.clone(), |f| f.to_string_lossy().to_string())
-                    ),
-                    parameters: m.0.meta.parameters,
-                    windows: all.len(),
-                    drmse_m: rms(&mut all.iter().map(|x| x.0)),
-                    dmax_m: all.iter().map(|x| x.0.abs()).fold(0.0, f64::max),
-                    dh_rmse_m: rms(&mut all.iter().map(|x| x.1)),
-                    held_out_windows: ho.len(),
-                    held_out_drmse_m: (!ho.is_empty()).then(|| rms(&mut ho.iter().copied())),
-                    held_out_dmax_m: (!ho.is_empty())
-                        .then(|| ho.iter().map(|x| x.abs()).fold(0.0, f64::max)),
-                });
-            }
-        }
-    }
+    let distance = if needs_net {
+        models.distance_rows(&paths)
+    } else {
+        Vec::new()
+    };
     let elapsed = started.elapsed().as_secs_f64();
 
     let mut runs = Vec::new();
@@ -464,7 +324,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             Err(e) => eprintln!("skipped: {e}"),
         }
     }
-    let metas: Vec<PathMeta> = paths.iter().map(|p| PathMeta::of(p, held_out(p))).collect();
+    let metas: Vec<PathMeta> = paths
+        .iter()
+        .map(|p| PathMeta::of(p, models.held_out(p)))
+        .collect();
     let agg = Aggregator {
         paths: &metas,
         runs: &runs,
@@ -476,7 +339,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         draws: a.draws,
         config: estimator,
         navigator,
-        models: models_used.iter().map(|(l, _)| l.clone()).collect(),
+        models: models.all().iter().map(|m| m.label.clone()).collect(),
         scenarios: agg.scenarios(&cases),
         tables: agg.tables(distance),
         paths: metas.clone(),
@@ -498,14 +361,14 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         // The main estimate drawn: the product's own case (S6 ours) when run, else S1, else S2;
         // pure INS beside it for scale.
         let main: Case = [
-            (Scenario::Outage, Some(Variant::Ours)),
-            (Scenario::InsGnss, None),
-            (Scenario::Ins, None),
+            Case::new(Scenario::Outage, Some(Variant::Ours)),
+            Case::new(Scenario::InsGnss, None),
+            Case::new(Scenario::Ins, None),
         ]
         .into_iter()
         .find(|c| cases.contains(c))
         .unwrap_or(cases[0]);
-        let label = match main.0 {
+        let label = match main.scenario {
             Scenario::Outage => "ours (S6: GNSS for 10 s, then outage)",
             Scenario::InsGnss => "INS/GNSS (S1, draw 0)",
             _ => "estimate",
@@ -517,10 +380,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                 .filter(|(_, p)| p.dataset == ds)
                 .filter_map(|(pi, p)| {
                     let o = tracks.get(&(main, pi))?;
-                    let other = (main.0 != Scenario::Ins)
+                    let other = (main.scenario != Scenario::Ins)
                         .then(|| {
                             tracks
-                                .get(&((Scenario::Ins, None), pi))
+                                .get(&(Case::new(Scenario::Ins, None), pi))
                                 .map(|x| ("pure INS (S2)", x.track.as_slice()))
                         })
                         .flatten();

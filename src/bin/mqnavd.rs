@@ -1,13 +1,14 @@
-//! mqnavd: the MAVLink companion daemon. A thin async shell around [`mqnav::companion`]: it opens
+//! mqnavd: the MAVLink companion daemon. A thin async shell around [`mqnav::mavlink::companion`]: it opens
 //! the link, moves frames between it and the core, records them to a tlog, and does the
 //! operating-system chores (signals, systemd notification, periodic health line).
 
 use clap::Parser;
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MavHeader, MavlinkVersion};
-use mqnav::companion::Companion;
-use mqnav::config::{self, DaemonConfig};
-use mqnav::tlog::{FrameVersion, TlogWriter};
+use mqnav::config::Validate as _;
+use mqnav::mavlink::companion::Companion;
+use mqnav::mavlink::config::{self as daemon_config, DaemonConfig};
+use mqnav::mavlink::tlog::{FrameVersion, TlogWriter};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -47,20 +48,20 @@ struct Args {
 /// Everything checked before the link is opened.
 struct Setup {
     cfg: DaemonConfig,
-    regressor: Option<Arc<dyn mqnav::navigator::Regressor>>,
+    regressor: Option<Arc<dyn mqnav::nav::navigator::Regressor>>,
     key: Option<[u8; 32]>,
     tlog: Option<PathBuf>,
 }
 
 fn setup(args: &Args) -> Result<Setup, String> {
-    let mut cfg = config::load_daemon(&args.config).map_err(|e| e.to_string())?;
+    let mut cfg = daemon_config::load_daemon(&args.config).map_err(|e| e.to_string())?;
     if let Some(c) = &args.connection {
         cfg.link.connection = c.clone();
         cfg.validate().map_err(|e| format!("--connection: {e}"))?;
     }
     let regressor = Companion::load_model(&cfg).map_err(|e| e.to_string())?;
     let key = match &cfg.link.signing_key_file {
-        Some(p) => Some(config::signing_key(p).map_err(|e| e.to_string())?),
+        Some(p) => Some(daemon_config::signing_key(p).map_err(|e| e.to_string())?),
         None => None,
     };
     let tlog = match (&args.tlog, &cfg.recording.tlog_dir) {
@@ -472,7 +473,7 @@ async fn session(
             for msg in out {
                 let header = MavHeader {
                     system_id: core.system_id().into(),
-                    component_id: mqnav::link::COMPONENT_ID,
+                    component_id: mqnav::mavlink::encode::COMPONENT_ID,
                     sequence,
                 };
                 sequence = sequence.wrapping_add(1);

@@ -23,24 +23,26 @@
 // `!(x > 0.0)` is used on purpose throughout: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use crate::frames::{ImuSample, RefSample};
+use crate::frames::{ImuSample, RefSample, Vec3};
 use std::path::{Path, PathBuf};
 
 mod align;
 mod quadrotor;
 mod rccar;
 mod resample;
-
 #[cfg(test)]
-mod fixtures;
+mod tests;
+pub mod windows;
 
 pub use align::{lag_from_attitude, lag_from_course_rate, LAG_MAX_S, LAG_STEP_S};
 pub use resample::{MAX_GAP_S, TIME_WRAP_S};
 
-/// IMU sample rate of both datasets, Hz.
-pub const IMU_RATE_HZ: f64 = 120.0;
+/// The loaders resample every IMU onto the networks' rate.
+pub use crate::mqn::window::RATE_HZ as IMU_RATE_HZ;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Platform {
     Quadrotor,
@@ -321,66 +323,25 @@ pub(crate) fn io_err(file: &Path, e: std::io::Error) -> DatasetError {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn c(set: Option<&str>, bare: &str) -> Candidate {
-        Candidate {
-            set: set.map(Into::into),
-            bare: bare.into(),
-        }
+/// Reference position at time t by linear interpolation (None outside the reference span).
+pub fn interpolate_reference(reference: &[RefSample], t: f64) -> Option<Vec3> {
+    let first = reference.first()?;
+    let last = reference.last()?;
+    if t < first.t - 1e-9 || t > last.t + 1e-9 {
+        return None;
     }
-
-    #[test]
-    fn selection_semantics() {
-        let cands = vec![
-            c(Some("Horizontal"), "path_1"),
-            c(Some("Horizontal"), "path_2"),
-            c(Some("Vertical"), "path_1"),
-            c(Some("StraightLine"), "path_3"),
-        ];
-        let s = |p: &[&str]| Selection {
-            paths: p.iter().map(|x| x.to_string()).collect(),
-            imus: vec![],
-        };
-        assert_eq!(select(&cands, &s(&[])).unwrap(), vec![0, 1, 2, 3]);
-        assert_eq!(select(&cands, &s(&["path_1"])).unwrap(), vec![0, 2]);
-        assert_eq!(select(&cands, &s(&["Vertical/path_1"])).unwrap(), vec![2]);
-        assert_eq!(
-            select(&cands, &s(&["\u{200f}\u{200f}Vertical/path_1"])).unwrap(),
-            vec![2]
-        );
-        assert_eq!(
-            select(&cands, &s(&["Horizontal", "path_3"])).unwrap(),
-            vec![0, 1, 3]
-        );
-        match select(&cands, &s(&["path_1", "path_9", "Diagonal"])) {
-            Err(DatasetError::NothingSelected(v)) => assert_eq!(v, vec!["path_9", "Diagonal"]),
-            other => panic!("{other:?}"),
-        }
+    let i = reference.partition_point(|r| r.t <= t);
+    if i == 0 {
+        return Some(first.p_n);
     }
-
-    #[test]
-    fn natural_order_and_median() {
-        let mut v = vec!["path_10", "path_2", "path_1"];
-        v.sort_by_key(|s| natural_key(s));
-        assert_eq!(v, vec!["path_1", "path_2", "path_10"]);
-        assert_eq!(median([3.0, f64::NAN, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median([4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(median([]), None);
-        let est = [
-            Some((0.4, 0.99)),
-            None,
-            Some((3.0, 0.1)),
-            Some((0.42, 0.98)),
-        ];
-        assert!((path_lag(&est, 0.9).unwrap() - 0.41).abs() < 1e-12);
-        assert_eq!(
-            path_lag(&[Some((0.2, 0.1)), Some((0.4, 0.2))], 0.9),
-            Some(0.30000000000000004)
-        );
-        assert_eq!(path_lag(&[None], 0.9), None);
-        assert_eq!(strip_invisible("\u{200f}\u{200f}path_21"), "path_21");
+    if i >= reference.len() {
+        return Some(last.p_n);
     }
+    let (a, b) = (&reference[i - 1], &reference[i]);
+    let w = if b.t > a.t {
+        (t - a.t) / (b.t - a.t)
+    } else {
+        0.0
+    };
+    Some(a.p_n + (b.p_n - a.p_n) * w)
 }

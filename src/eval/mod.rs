@@ -2,20 +2,25 @@
 //! the daemon runs, over dataset paths, IMUs and GNSS noise draws, and scores the result against
 //! the reference.
 
+pub mod ahrs;
+pub mod gnss_sim;
 pub mod metrics;
+pub mod plan;
 pub mod plot;
 pub mod report;
 
-use crate::config::EstimatorConfig;
 use crate::dataset::{FlightPath, ImuStream};
 use crate::earth::Origin;
 use crate::frames::{Euler, Vec3};
-use crate::gnss::{self, GnssFix};
-use crate::ins::{NavState, Strapdown};
 use crate::mqn::dr::{self, DrEquations};
-use crate::mqn::model::{Model, Prediction};
-use crate::mqn::window::{self, WINDOW};
-use crate::navigator::{NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel};
+use crate::mqn::model::Model;
+use crate::mqn::window::WINDOW;
+use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::config::EstimatorConfig;
+use crate::nav::ins::{NavState, Strapdown};
+use crate::nav::navigator::{
+    NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel,
+};
 use metrics::ErrorStats;
 use std::sync::Arc;
 
@@ -111,7 +116,7 @@ pub struct TrackPoint {
 pub struct RunOutput {
     pub errors: ErrorStats,
     pub nav: NavStats,
-    pub filter: crate::ekf::FilterStats,
+    pub filter: crate::nav::ekf::FilterStats,
     /// Kept only when asked for (for plots).
     pub track: Vec<TrackPoint>,
     pub fixes: Vec<GnssFix>,
@@ -123,13 +128,16 @@ pub enum EvalError {
     Unusable { path: String, imu: u32, msg: String },
 }
 
-/// A model shared by all runs.
-#[derive(Clone)]
-pub struct SharedModel(pub Arc<Model>);
+/// A scenario and, for the network scenarios, whose method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Case {
+    pub scenario: Scenario,
+    pub variant: Option<Variant>,
+}
 
-impl Regressor for SharedModel {
-    fn predict(&self, w: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
-        self.0.predict(w, imu)
+impl Case {
+    pub const fn new(scenario: Scenario, variant: Option<Variant>) -> Self {
+        Self { scenario, variant }
     }
 }
 
@@ -172,7 +180,7 @@ pub fn initial_state(
     let att = match r[i0].att {
         Some(e) => e,
         None => {
-            let n = ((0.5 * crate::dataset::IMU_RATE_HZ) as usize).max(1);
+            let n = ((0.5 * crate::mqn::window::RATE_HZ) as usize).max(1);
             let f: Vec3 = imu.samples[k0..]
                 .iter()
                 .take(n)
@@ -207,7 +215,7 @@ pub fn initial_state(
 pub struct RunContext {
     pub estimator: EstimatorConfig,
     pub navigator: NavigatorConfig,
-    pub model: Option<SharedModel>,
+    pub model: Option<Arc<Model>>,
 }
 
 /// Scores estimates at reference sample times, interpolating between the estimator's epochs.
@@ -282,7 +290,7 @@ pub fn run(
     if scenario.uses_network() && scenario != Scenario::Outage && ctx.model.is_none() {
         return Err(unusable("this scenario needs a model (--model)"));
     }
-    let ahrs = dr::calibrated_ahrs_yaw(path, imu);
+    let ahrs = ahrs::calibrated_ahrs_yaw(path, imu);
     if scenario == Scenario::MqnDr {
         return Ok(dead_reckon(
             variant,
@@ -298,7 +306,7 @@ pub fn run(
         ));
     }
     let mut fixes = if scenario.uses_gnss() {
-        gnss::simulate(
+        gnss_sim::simulate(
             &ctx.estimator.gnss.simulation,
             path,
             imu.id,
@@ -330,7 +338,7 @@ pub fn run(
             ncfg.network_use = NetworkUse::Always;
             ncfg.require_periodic = false;
             // Windows end half-way between fixes: they start 119 samples before k + 0.5 s.
-            ncfg.window_phase_s = 0.5 + 1.0 / crate::dataset::IMU_RATE_HZ;
+            ncfg.window_phase_s = 0.5 + 1.0 / crate::mqn::window::RATE_HZ;
         }
         Scenario::Outage => ncfg.network_use = NetworkUse::Outages,
         Scenario::MqnDr => unreachable!("handled above"),
@@ -409,7 +417,7 @@ fn dead_reckon(
     }
     scorer.at(samples[k0].t, p);
     while k + WINDOW <= samples.len() && samples[k + WINDOW - 1].t <= t_end + 1e-9 {
-        let input = window::pack(&samples[k..k + WINDOW]);
+        let input = crate::mqn::window::pack(&samples[k..k + WINDOW]);
         nav.windows += 1;
         let psi = ahrs
             .and_then(|a| a.get(k).copied())
@@ -453,7 +461,7 @@ pub fn distance_errors(
     imu_index: usize,
 ) -> Vec<(f64, f64)> {
     let imu = &path.imus[imu_index];
-    window::windows(path, imu_index, WINDOW)
+    crate::dataset::windows::windows(path, imu_index, WINDOW)
         .iter()
         .filter_map(|w| {
             model

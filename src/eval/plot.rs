@@ -3,7 +3,7 @@
 //! an estimate leaves the truth.
 
 use super::TrackPoint;
-use crate::gnss::GnssFix;
+use crate::nav::aiding::gnss::GnssFix;
 use plotters::prelude::*;
 use std::path::Path;
 

@@ -4,14 +4,14 @@
 use super::metrics::{paired_improvement, ErrorStats, Figure};
 use super::{Scenario, Variant};
 use crate::dataset::{FlightPath, Platform, Trajectory};
-use crate::ekf::FilterStats;
-use crate::navigator::NavStats;
+use crate::nav::ekf::FilterStats;
+use crate::nav::navigator::NavStats;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
 /// A scenario, and for the network scenarios the variant.
-pub type Case = (Scenario, Option<Variant>);
+pub use super::Case;
 
 /// One finished run.
 #[derive(Debug, Clone)]
@@ -204,8 +204,8 @@ pub struct Report {
     pub version: String,
     pub data: Vec<String>,
     pub draws: u32,
-    pub config: crate::config::EstimatorConfig,
-    pub navigator: crate::navigator::NavigatorConfig,
+    pub config: crate::nav::config::EstimatorConfig,
+    pub navigator: crate::nav::navigator::NavigatorConfig,
     pub models: Vec<String>,
     pub paths: Vec<PathMeta>,
     pub scenarios: Vec<ScenarioEntry>,
@@ -368,14 +368,14 @@ impl Aggregator<'_> {
     pub fn scenarios(&self, cases: &[Case]) -> Vec<ScenarioEntry> {
         cases
             .iter()
-            .map(|&(s, v)| ScenarioEntry {
-                id: s.id(),
-                name: s.name(),
-                variant: v.map(Variant::name),
+            .map(|&c| ScenarioEntry {
+                id: c.scenario.id(),
+                name: c.scenario.name(),
+                variant: c.variant.map(Variant::name),
                 datasets: self
                     .datasets()
                     .iter()
-                    .filter_map(|(d, _)| self.dataset_entry((s, v), d))
+                    .filter_map(|(d, _)| self.dataset_entry(c, d))
                     .collect(),
             })
             .collect()
@@ -392,7 +392,7 @@ impl Aggregator<'_> {
                 let ds = ds.clone();
                 move |p: usize, _| self.paths[p].dataset == ds && self.paths[p].trajectory == tr
             };
-            let s1 = (Scenario::InsGnss, None);
+            let s1 = Case::new(Scenario::InsGnss, None);
             let sl = self.per_draw(s1, sel(Trajectory::StraightLine));
             let pts = self.per_draw(s1, sel(Trajectory::Pts));
             if !sl.is_empty() && !pts.is_empty() {
@@ -408,7 +408,7 @@ impl Aggregator<'_> {
                     paper_improvement_pct: pp.improvement,
                 });
             }
-            let s2 = (Scenario::Ins, None);
+            let s2 = Case::new(Scenario::Ins, None);
             let ins_all = self.figure(s2, |p, _| self.paths[p].dataset == ds);
             if ins_all.draws > 0 {
                 t.pure_ins.push(PureInsRow {
@@ -419,7 +419,9 @@ impl Aggregator<'_> {
                 });
             }
             // The network tables are over the PTS paths, as in the paper.
-            let f = |s: Scenario, v: Option<Variant>| self.figure((s, v), sel(Trajectory::Pts));
+            let f = |s: Scenario, v: Option<Variant>| {
+                self.figure(Case::new(s, v), sel(Trajectory::Pts))
+            };
             let (ins, mp, mo, ep, eo) = (
                 f(Scenario::Ins, None),
                 f(Scenario::MqnDr, Some(Variant::Paper)),
@@ -449,11 +451,11 @@ impl Aggregator<'_> {
             }
             let base = self.per_draw(s1, sel(Trajectory::Pts));
             let wp = self.per_draw(
-                (Scenario::MqnInsGnss, Some(Variant::Paper)),
+                Case::new(Scenario::MqnInsGnss, Some(Variant::Paper)),
                 sel(Trajectory::Pts),
             );
             let wo = self.per_draw(
-                (Scenario::MqnInsGnss, Some(Variant::Ours)),
+                Case::new(Scenario::MqnInsGnss, Some(Variant::Ours)),
                 sel(Trajectory::Pts),
             );
             if !base.is_empty() && (!wp.is_empty() || !wo.is_empty()) {

@@ -13,8 +13,7 @@
 
 use super::model::Prediction;
 use super::window::{heading_to_ned, WINDOW};
-use crate::dataset::{FlightPath, ImuStream};
-use crate::frames::{wrap_pi, Vec3};
+use crate::frames::Vec3;
 
 /// Which propagation equations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -37,27 +36,6 @@ pub fn window_displacement(p: &Prediction, psi: f64, eq: DrEquations) -> Vec3 {
 /// Scale from a window's own span (WINDOW − 1 intervals) to the stride between windows.
 pub fn span_to_stride(stride: usize) -> f64 {
     stride as f64 / (WINDOW - 1) as f64
-}
-
-/// The IMU's own yaw output aligned to the reference heading over the first second of the
-/// reference (PROTOCOL.md "AHRS heading"): per IMU sample, wrapped to (−π, π]. None where the
-/// dataset has no orientation output or no reference heading.
-pub fn calibrated_ahrs_yaw(path: &FlightPath, imu: &ImuStream) -> Option<Vec<f64>> {
-    let raw = imu.ahrs_yaw.as_ref()?;
-    let r = &path.reference;
-    let t0 = r.first()?.t.max(imu.samples.first()?.t);
-    let (mut c, mut s) = (0.0, 0.0);
-    for x in r.iter().filter(|x| x.t >= t0 && x.t <= t0 + 1.0) {
-        let k = imu.samples.partition_point(|v| v.t < x.t);
-        let d = wrap_pi(x.att?.yaw - *raw.get(k)?);
-        c += d.cos();
-        s += d.sin();
-    }
-    if c == 0.0 && s == 0.0 {
-        return None;
-    }
-    let offset = s.atan2(c);
-    Some(raw.iter().map(|y| wrap_pi(y + offset)).collect())
 }
 
 #[cfg(test)]

@@ -260,11 +260,11 @@ fn validate(m: &Metadata) -> Result<OutputKind, String> {
             m.format
         ));
     }
-    if (m.sample_rate_hz - crate::dataset::IMU_RATE_HZ).abs() > 1e-9 {
+    if (m.sample_rate_hz - crate::mqn::window::RATE_HZ).abs() > 1e-9 {
         return Err(format!(
             "sample_rate_hz {} (the runtime resamples the IMU to {} Hz)",
             m.sample_rate_hz,
-            crate::dataset::IMU_RATE_HZ
+            crate::mqn::window::RATE_HZ
         ));
     }
     if m.window != WINDOW {

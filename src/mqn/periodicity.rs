@@ -8,6 +8,7 @@
 //! exceeds `threshold` and the weave is strong enough (`min_rate_rms` rad/s of yaw rate, or
 //! `min_accel_rms` m/s² of lateral force).
 
+use crate::config::{Problems, Validate};
 use crate::frames::ImuSample;
 use std::collections::VecDeque;
 
@@ -32,6 +33,17 @@ impl Default for PeriodicityConfig {
             min_rate_rms: 0.05,
             min_accel_rms: 0.3,
         }
+    }
+}
+
+impl Validate for PeriodicityConfig {
+    fn check(&self, p: &mut Problems) {
+        p.positive("horizon_s", self.horizon_s);
+        p.positive("min_period_s", self.min_period_s);
+        p.positive("max_period_s", self.max_period_s);
+        p.non_negative("threshold", self.threshold);
+        p.non_negative("min_rate_rms", self.min_rate_rms);
+        p.non_negative("min_accel_rms", self.min_accel_rms);
     }
 }
 

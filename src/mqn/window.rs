@@ -1,4 +1,5 @@
-//! Windows of IMU data and their labels (PROTOCOL.md, "Windows").
+//! The network's input window (PROTOCOL.md, "Windows") and the heading frame its outputs are
+//! resolved in. The labelled windows of a recording are built in [`crate::dataset::windows`].
 //!
 //! A window is 120 consecutive IMU samples (1 s at 120 Hz) on the reference clock. Labels, from the
 //! time-aligned reference interpolated at the first and last sample times t_a and t_b:
@@ -11,29 +12,16 @@
 //! * `psi_a`: the heading ψ_a used, rad (reference heading where the dataset has one; otherwise
 //!   the reference course over the window, so that for the RC car `disp_h` is course-aligned).
 
-use crate::dataset::FlightPath;
-use crate::frames::{wrap_pi, Vec3};
-use crate::gnss::interpolate_reference;
+use crate::frames::Vec3;
 
-/// Samples per window (1 s at 120 Hz).
+/// The IMU rate the networks run at (every loader resamples onto it, and `mqnavd` resamples the
+/// autopilot's stream onto it), Hz.
+pub const RATE_HZ: f64 = 120.0;
+
+/// Samples per window (1 s at [`RATE_HZ`]).
 pub const WINDOW: usize = 120;
 /// Training stride (half a window); test windows do not overlap (stride = WINDOW).
 pub const TRAIN_STRIDE: usize = 60;
-
-/// One labelled window.
-#[derive(Debug, Clone)]
-pub struct Window {
-    /// Index of the first IMU sample in the stream.
-    pub start: usize,
-    pub t_a: f64,
-    pub t_b: f64,
-    /// Channel-major input: [f_x, f_y, f_z, w_x, w_y, w_z] × WINDOW, FRD, m/s² and rad/s.
-    pub input: [[f32; WINDOW]; 6],
-    pub d: f64,
-    pub dh: f64,
-    pub disp_h: Vec3,
-    pub psi_a: f64,
-}
 
 /// The network's channel-major input [f_x f_y f_z w_x w_y w_z] × WINDOW from consecutive samples
 /// (the first WINDOW of them; missing samples stay zero).
@@ -48,18 +36,6 @@ pub fn pack(samples: &[crate::frames::ImuSample]) -> [[f32; WINDOW]; 6] {
     input
 }
 
-/// Heading of the reference at t (circular interpolation), where the reference has attitude.
-pub fn reference_heading(path: &FlightPath, t: f64) -> Option<f64> {
-    let r = &path.reference;
-    let i = r.partition_point(|s| s.t <= t);
-    if i == 0 || i >= r.len() {
-        return None;
-    }
-    let (a, b) = (r[i - 1].att?, r[i].att?);
-    let w = (t - r[i - 1].t) / (r[i].t - r[i - 1].t);
-    Some(wrap_pi(a.yaw + wrap_pi(b.yaw - a.yaw) * w))
-}
-
 /// Resolve a NED vector in the heading frame of heading ψ.
 pub fn ned_to_heading(v: &Vec3, psi: f64) -> Vec3 {
     let (s, c) = psi.sin_cos();
@@ -70,39 +46,6 @@ pub fn ned_to_heading(v: &Vec3, psi: f64) -> Vec3 {
 pub fn heading_to_ned(v: &Vec3, psi: f64) -> Vec3 {
     let (s, c) = psi.sin_cos();
     Vec3::new(c * v.x - s * v.y, s * v.x + c * v.y, v.z)
-}
-
-/// Build the labelled windows of one IMU of a path with the given stride. Windows whose span is
-/// not covered by the reference are skipped.
-pub fn windows(path: &FlightPath, imu_index: usize, stride: usize) -> Vec<Window> {
-    let imu = &path.imus[imu_index];
-    let s = &imu.samples;
-    let mut out = Vec::new();
-    let mut start = 0;
-    while start + WINDOW <= s.len() {
-        let (t_a, t_b) = (s[start].t, s[start + WINDOW - 1].t);
-        if let (Some(pa), Some(pb)) = (
-            interpolate_reference(&path.reference, t_a),
-            interpolate_reference(&path.reference, t_b),
-        ) {
-            let dp = pb - pa;
-            let course = dp.y.atan2(dp.x);
-            let psi_a = reference_heading(path, t_a).unwrap_or(course);
-            let input = pack(&s[start..start + WINDOW]);
-            out.push(Window {
-                start,
-                t_a,
-                t_b,
-                input,
-                d: dp.xy().norm(),
-                dh: -dp.z,
-                disp_h: ned_to_heading(&dp, psi_a),
-                psi_a,
-            });
-        }
-        start += stride;
-    }
-    out
 }
 
 #[cfg(test)]

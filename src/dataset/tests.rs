@@ -793,3 +793,79 @@ fn truncated_npy_is_an_error() {
     let e = rccar::read_npy_2d(&f, 6).unwrap_err().to_string();
     assert!(e.contains("t.npy") && e.contains("truncated"), "{e}");
 }
+
+/// Path selection and reference interpolation.
+mod paths {
+    #[test]
+    fn interpolation() {
+        let r = |t: f64, x: f64| crate::frames::RefSample {
+            t,
+            p_n: Vec3::new(x, 0.0, 0.0),
+            att: None,
+        };
+        let refs = vec![r(0.0, 0.0), r(0.1, 1.0), r(0.2, 3.0)];
+        assert!((interpolate_reference(&refs, 0.15).unwrap().x - 2.0).abs() < 1e-12);
+        assert_eq!(interpolate_reference(&refs, 0.2).unwrap().x, 3.0);
+        assert!(interpolate_reference(&refs, 0.3).is_none());
+    }
+    use super::*;
+
+    fn c(set: Option<&str>, bare: &str) -> Candidate {
+        Candidate {
+            set: set.map(Into::into),
+            bare: bare.into(),
+        }
+    }
+
+    #[test]
+    fn selection_semantics() {
+        let cands = vec![
+            c(Some("Horizontal"), "path_1"),
+            c(Some("Horizontal"), "path_2"),
+            c(Some("Vertical"), "path_1"),
+            c(Some("StraightLine"), "path_3"),
+        ];
+        let s = |p: &[&str]| Selection {
+            paths: p.iter().map(|x| x.to_string()).collect(),
+            imus: vec![],
+        };
+        assert_eq!(select(&cands, &s(&[])).unwrap(), vec![0, 1, 2, 3]);
+        assert_eq!(select(&cands, &s(&["path_1"])).unwrap(), vec![0, 2]);
+        assert_eq!(select(&cands, &s(&["Vertical/path_1"])).unwrap(), vec![2]);
+        assert_eq!(
+            select(&cands, &s(&["\u{200f}\u{200f}Vertical/path_1"])).unwrap(),
+            vec![2]
+        );
+        assert_eq!(
+            select(&cands, &s(&["Horizontal", "path_3"])).unwrap(),
+            vec![0, 1, 3]
+        );
+        match select(&cands, &s(&["path_1", "path_9", "Diagonal"])) {
+            Err(DatasetError::NothingSelected(v)) => assert_eq!(v, vec!["path_9", "Diagonal"]),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn natural_order_and_median() {
+        let mut v = vec!["path_10", "path_2", "path_1"];
+        v.sort_by_key(|s| natural_key(s));
+        assert_eq!(v, vec!["path_1", "path_2", "path_10"]);
+        assert_eq!(median([3.0, f64::NAN, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median([4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median([]), None);
+        let est = [
+            Some((0.4, 0.99)),
+            None,
+            Some((3.0, 0.1)),
+            Some((0.42, 0.98)),
+        ];
+        assert!((path_lag(&est, 0.9).unwrap() - 0.41).abs() < 1e-12);
+        assert_eq!(
+            path_lag(&[Some((0.2, 0.1)), Some((0.4, 0.2))], 0.9),
+            Some(0.30000000000000004)
+        );
+        assert_eq!(path_lag(&[None], 0.9), None);
+        assert_eq!(strip_invisible("\u{200f}\u{200f}path_21"), "path_21");
+    }
+}

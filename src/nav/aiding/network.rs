@@ -11,10 +11,11 @@
 //!   heading error column ∂y/∂ε_D = (m̂_y, −m̂_x, 0), so that the network's sense of which way the
 //!   body moves also corrects the heading.
 
-use super::model::Prediction;
-use super::window::ned_to_heading;
-use crate::ekf::{Ekf, Measurement, UpdateOutcome, IE, IP, N};
+use crate::config::{Problems, Validate};
 use crate::frames::{Euler, Vec3};
+use crate::mqn::model::Prediction;
+use crate::mqn::window::ned_to_heading;
+use crate::nav::ekf::{Ekf, Measurement, UpdateOutcome, IE, IP, N};
 use nalgebra::{Matrix3, SMatrix};
 
 /// Settings of the network measurement.
@@ -45,6 +46,16 @@ impl Default for NetworkUpdateConfig {
             paper_sigma_v_m: 1.0,
             correct_heading: true,
         }
+    }
+}
+
+impl Validate for NetworkUpdateConfig {
+    fn check(&self, p: &mut Problems) {
+        p.positive("variance_scale", self.variance_scale);
+        p.positive("paper_sigma_h_m", self.paper_sigma_h_m);
+        p.positive("paper_sigma_v_m", self.paper_sigma_v_m);
+        p.non_negative("sigma_floor_m", self.sigma_floor_m);
+        p.non_negative("gate_chi2", self.gate_chi2);
     }
 }
 
@@ -121,9 +132,9 @@ pub fn paper_position_update(
 mod tests {
     use super::*;
     use crate::earth::{self, Geodetic};
-    use crate::ekf::InitialSigma;
     use crate::frames::{ImuSample, Quat};
-    use crate::ins::NavState;
+    use crate::nav::ekf::InitialSigma;
+    use crate::nav::ins::NavState;
 
     fn ekf_moving_east(yaw: f64) -> Ekf {
         let st = NavState {
@@ -146,7 +157,11 @@ mod tests {
             accel_bias: Vec3::repeat(0.05),
             gyro_bias: Vec3::repeat(0.001),
         };
-        Ekf::new(st, &sig, crate::config::ImuSpec::default().process_noise())
+        Ekf::new(
+            st,
+            &sig,
+            crate::nav::config::ImuSpec::default().process_noise(),
+        )
     }
 
     /// Propagate one second of level, unaccelerated flight.

@@ -19,15 +19,16 @@
 //! about it), a good 3-D fix, an ATTITUDE and IMU samples: position from the fix, velocity from
 //! its ground speed and course, attitude from the autopilot's AHRS.
 
-use crate::config::{DaemonConfig, EstimatorConfig};
 use crate::earth::{Geodetic, Origin};
-use crate::ekf::{Ekf, IV};
 use crate::frames::{Euler, ImuSample, Quat, Vec3};
-use crate::gnss::GnssFix;
-use crate::ins::NavState;
-use crate::link::{self, AutopilotKind, GnssReading, ImuSource, Input, InputDecoder};
-use crate::navigator::{Mode, Navigator, Regressor};
-use crate::output::{triangle_index, OutputBuilder, PoseEstimate, Withheld};
+use crate::mavlink::config::DaemonConfig;
+use crate::mavlink::decode::{self, AutopilotKind, GnssReading, ImuSource, Input, InputDecoder};
+use crate::mavlink::pose::{triangle_index, OutputBuilder, PoseEstimate, Withheld};
+use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::config::EstimatorConfig;
+use crate::nav::ekf::{Ekf, IV};
+use crate::nav::ins::NavState;
+use crate::nav::navigator::{Mode, Navigator, Regressor};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MAVLinkMessageRaw, Message, MessageData};
 use std::sync::Arc;
@@ -241,10 +242,10 @@ impl Companion {
     pub fn stats(&self) -> &CompanionStats {
         &self.stats
     }
-    pub fn link_stats(&self) -> &link::LinkStats {
+    pub fn link_stats(&self) -> &decode::LinkStats {
         self.decoder.stats()
     }
-    pub fn imu_stats(&self) -> &crate::imu::ResamplerStats {
+    pub fn imu_stats(&self) -> &crate::mavlink::imu_stream::ResamplerStats {
         self.decoder.imu_stats()
     }
     pub fn navigator(&self) -> Option<&Navigator> {
@@ -683,7 +684,10 @@ impl Companion {
             Ok(pose) => {
                 let usec = (raw_t * 1e6).round().max(0.0) as u64;
                 if self.cfg.output.vision_position_estimate {
-                    self.out.push(link::vision_position_estimate(usec, &pose));
+                    self.out
+                        .push(crate::mavlink::encode::vision_position_estimate(
+                            usec, &pose,
+                        ));
                     self.stats.poses_sent += 1;
                 }
                 if self.cfg.output.odometry {
@@ -741,7 +745,7 @@ impl Companion {
     /// while they are unanswered.
     pub fn on_tick(&mut self, now: f64) {
         if now >= self.next_heartbeat {
-            self.out.push(link::heartbeat());
+            self.out.push(crate::mavlink::encode::heartbeat());
             self.next_heartbeat = now + 1.0;
         }
         if self.next_request.is_some_and(|t| now >= t) {
@@ -911,7 +915,7 @@ mod tests {
             }
             .to_quat();
             let f = q.inverse() * Vec3::new(0.0, 0.0, -g);
-            let mut out = vec![link::raw_imu(time_us, &f, &Vec3::zeros())];
+            let mut out = vec![crate::mavlink::encode::raw_imu(time_us, &f, &Vec3::zeros())];
             if k % 10 == 0 {
                 out.push(MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
                     time_boot_ms: (time_us / 1000) as u32,
@@ -920,7 +924,7 @@ mod tests {
                 }));
             }
             if k % 20 == 0 && self.gnss {
-                out.push(link::gps_raw_int(
+                out.push(crate::mavlink::encode::gps_raw_int(
                     time_us,
                     &GnssReading {
                         pos: self.origin.to_geodetic(&Self::truth(t)),

@@ -19,7 +19,7 @@
 
 use crate::earth::{self, Geodetic};
 use crate::frames::{ImuSample, Quat, Vec3};
-use crate::ins::{NavState, StepInfo, Strapdown};
+use crate::nav::ins::{NavState, StepInfo, Strapdown};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
 /// Error-state dimension.

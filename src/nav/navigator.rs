@@ -9,17 +9,18 @@
 //! Fed with timestamped IMU samples, GNSS fixes and headings; reads no clock and does no I/O. The
 //! offline `eval`, the daemon and the replay harness drive this same type.
 
-use crate::config::EstimatorConfig;
+use crate::config::{Problems, Validate};
 use crate::earth::Origin;
-use crate::ekf::{Ekf, UpdateOutcome};
 use crate::frames::{Euler, ImuSample, Vec3};
-use crate::gnss::{GnssAiding, GnssFix, GnssOutcome};
-use crate::ins::NavState;
 use crate::mqn::dr::{self, DrEquations};
-use crate::mqn::fusion::{self, NetworkUpdateConfig};
 use crate::mqn::model::{Model, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
+use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome};
+use crate::nav::aiding::network::{self, NetworkUpdateConfig};
+use crate::nav::config::EstimatorConfig;
+use crate::nav::ekf::{Ekf, UpdateOutcome};
+use crate::nav::ins::NavState;
 
 /// Anything that turns a window into a prediction: the tract [`Model`], or a stand-in in tests.
 pub trait Regressor: Send + Sync {
@@ -116,6 +117,19 @@ impl Default for NavigatorConfig {
             network: NetworkUpdateConfig::default(),
             periodicity: PeriodicityConfig::default(),
         }
+    }
+}
+
+impl Validate for NavigatorConfig {
+    fn check(&self, p: &mut Problems) {
+        p.positive("gnss_timeout_s", self.gnss_timeout_s);
+        p.positive("max_h_acc_m", self.max_h_acc_m);
+        p.non_negative("heading_sigma_deg", self.heading_sigma_deg);
+        p.non_negative("window_phase_s", self.window_phase_s);
+        p.non_negative("gap_accel_m_s2", self.gap_accel_m_s2);
+        p.non_negative("gap_rate_deg_s", self.gap_rate_deg_s);
+        p.nested("network", &self.network);
+        p.nested("periodicity", &self.periodicity);
     }
 }
 
@@ -318,7 +332,7 @@ impl Navigator {
             let next = *self
                 .next_window_t
                 .get_or_insert_with(|| ((s.t - phase) - 1e-6).ceil() + phase);
-            if s.t < next - 0.5 / crate::dataset::IMU_RATE_HZ {
+            if s.t < next - 0.5 / crate::mqn::window::RATE_HZ {
                 return;
             }
             let Some(ekf) = self.ekf.as_mut() else { return };
@@ -333,7 +347,7 @@ impl Navigator {
                 self.chain = Some(self.origin.to_ned(&ekf.state().pos));
             }
             self.next_window_t = Some(next + 1.0);
-        } else if s.t - self.window[self.window.len() - 1].t > 1.5 / crate::dataset::IMU_RATE_HZ {
+        } else if s.t - self.window[self.window.len() - 1].t > 1.5 / crate::mqn::window::RATE_HZ {
             // A gap inside the window: it no longer is 120 consecutive samples.
             self.window.clear();
             self.next_window_t = None;
@@ -378,7 +392,9 @@ impl Navigator {
         };
         let Some(ekf) = self.ekf.as_mut() else { return };
         let out = match self.cfg.update_model {
-            UpdateModel::Displacement => fusion::displacement_update(ekf, &pred, &self.cfg.network),
+            UpdateModel::Displacement => {
+                network::displacement_update(ekf, &pred, &self.cfg.network)
+            }
             UpdateModel::Paper => {
                 let psi = self
                     .window_heading
@@ -387,7 +403,7 @@ impl Navigator {
                 *chain += dr::window_displacement(&pred, psi, DrEquations::Paper)
                     * dr::span_to_stride(WINDOW);
                 let z = *chain;
-                fusion::paper_position_update(ekf, &self.origin, &z, &self.cfg.network)
+                network::paper_position_update(ekf, &self.origin, &z, &self.cfg.network)
             }
         };
         match out {
@@ -458,7 +474,7 @@ mod tests {
     }
     impl Regressor for Truthful {
         fn predict(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Result<Prediction, String> {
-            let d = self.speed * (WINDOW - 1) as f64 / crate::dataset::IMU_RATE_HZ;
+            let d = self.speed * (WINDOW - 1) as f64 / crate::mqn::window::RATE_HZ;
             Ok(Prediction {
                 d,
                 dh: 0.0,

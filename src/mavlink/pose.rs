@@ -10,9 +10,10 @@
 //! * nothing is sent while the horizontal uncertainty exceeds a bound: a drifting estimate with a
 //!   small covariance is worse for the autopilot than no estimate.
 
+use crate::config::{Problems, Validate};
 use crate::earth::Origin;
-use crate::ekf::{Ekf, IE, IP};
 use crate::frames::{Euler, Quat, Vec3};
+use crate::nav::ekf::{Ekf, IE, IP};
 use nalgebra::{Matrix3, SMatrix};
 
 /// Output settings.
@@ -43,6 +44,20 @@ impl Default for OutputConfig {
             vision_position_estimate: true,
             odometry: false,
         }
+    }
+}
+
+impl Validate for OutputConfig {
+    fn check(&self, p: &mut Problems) {
+        p.positive("rate_hz", self.rate_hz);
+        p.positive("min_position_sigma_m", self.min_position_sigma_m);
+        p.positive("min_angle_sigma_rad", self.min_angle_sigma_rad);
+        p.positive("max_horizontal_sigma_m", self.max_horizontal_sigma_m);
+        p.check(
+            "vision_position_estimate",
+            self.vision_position_estimate || self.odometry,
+            || "and odometry are both disabled: nothing would be sent".into(),
+        );
     }
 }
 
@@ -189,10 +204,10 @@ fn euler_jacobian(q: &Quat) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ekf::InitialSigma;
     use crate::frames::ImuSample;
-    use crate::gnss::{GnssAiding, GnssFix};
-    use crate::ins::NavState;
+    use crate::nav::aiding::gnss::{GnssAiding, GnssFix};
+    use crate::nav::ekf::InitialSigma;
+    use crate::nav::ins::NavState;
 
     fn ekf(yaw: f64) -> (Ekf, Origin) {
         let origin = Origin::protocol_default();
@@ -217,7 +232,11 @@ mod tests {
             gyro_bias: Vec3::repeat(0.01),
         };
         (
-            Ekf::new(st, &sig, crate::config::ImuSpec::default().process_noise()),
+            Ekf::new(
+                st,
+                &sig,
+                crate::nav::config::ImuSpec::default().process_noise(),
+            ),
             origin,
         )
     }

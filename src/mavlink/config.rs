@@ -1,0 +1,347 @@
+//! The daemon's configuration (`mqnavd --config`): one YAML document, every key optional, each
+//! section validated beside its definition ([`Validate`]); the signing key file.
+
+use super::decode::InputConfig;
+use super::pose::OutputConfig;
+use crate::config::{ConfigError, Problems, Validate};
+use crate::mqn::window::RATE_HZ;
+use crate::nav::config::EstimatorConfig;
+use crate::nav::navigator::NavigatorConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The daemon's configuration (`mqnavd --config`): one YAML document, every key optional.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaemonConfig {
+    pub link: LinkSettings,
+    pub autopilot: AutopilotSettings,
+    pub input: InputConfig,
+    pub estimator: EstimatorConfig,
+    pub navigator: NavigatorConfig,
+    pub model: ModelSettings,
+    pub output: OutputConfig,
+    pub recording: RecordingSettings,
+    pub health: HealthSettings,
+}
+
+/// The MAVLink link to the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkSettings {
+    /// Connection string as the MAVLink tools spell it: `udpin:127.0.0.1:14550`,
+    /// `udpout:192.168.1.10:14550`, `tcpin:0.0.0.0:5760`, `tcpout:127.0.0.1:5760`,
+    /// `serial:/dev/ttyAMA0:921600`.
+    pub connection: String,
+    /// Accept MAVLink 1 frames from the autopilot (we always send MAVLink 2).
+    pub accept_mavlink1: bool,
+    /// MAVLink 2 signing key: a file holding 64 hex digits (the 32-byte key) or a passphrase
+    /// (hashed with SHA-256, as MAVProxy's `signing setup` does). The key is never logged.
+    pub signing_key_file: Option<PathBuf>,
+    /// With a key: refuse (and count) unsigned frames. Without a key this has no effect.
+    pub require_signed: bool,
+    /// MAVLink 2 signing link id of this link.
+    pub signing_link_id: u8,
+    /// Nothing heard from the autopilot for this long: the link is reported lost (and a
+    /// TCP or serial link is re-opened), s.
+    pub silence_timeout_s: f64,
+    /// Wait between attempts to (re-)open the link, s.
+    pub reconnect_delay_s: f64,
+}
+
+impl Default for LinkSettings {
+    fn default() -> Self {
+        Self {
+            connection: "udpin:127.0.0.1:14550".into(),
+            accept_mavlink1: false,
+            signing_key_file: None,
+            require_signed: true,
+            signing_link_id: 0,
+            silence_timeout_s: 3.0,
+            reconnect_delay_s: 1.0,
+        }
+    }
+}
+
+impl Validate for LinkSettings {
+    fn check(&self, p: &mut Problems) {
+        if let Err(e) = mavlink::ConnectionAddress::parse_address(&self.connection) {
+            p.check("connection", false, || {
+                format!(
+                    "{:?}: {e} (expected udpin:HOST:PORT, udpout:, tcpin:, tcpout: or serial:DEVICE:BAUD)",
+                    self.connection
+                )
+            });
+        }
+        p.positive("silence_timeout_s", self.silence_timeout_s);
+        p.positive("reconnect_delay_s", self.reconnect_delay_s);
+    }
+}
+
+/// What the daemon asks of the autopilot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotSettings {
+    /// Ask for the streams below with MAV_CMD_SET_MESSAGE_INTERVAL (repeated while a stream
+    /// runs below half its rate), and for the EKF origin with MAV_CMD_REQUEST_MESSAGE.
+    pub request_streams: bool,
+    /// Rate asked for the IMU message, Hz (it is resampled to `input.imu_rate_hz` anyway).
+    pub imu_rate_hz: f64,
+    pub gnss_rate_hz: f64,
+    pub attitude_rate_hz: f64,
+    /// Seconds between stream and origin requests while they are unanswered.
+    pub request_interval_s: f64,
+    /// ArduPilot: switch the EKF source set with MAV_CMD_SET_EKF_SOURCE_SET, to
+    /// `external_nav_source_set` on entering dead reckoning and to `gnss_source_set` on recovery.
+    pub ekf_source_switching: bool,
+    pub gnss_source_set: u8,
+    pub external_nav_source_set: u8,
+    /// Tell the pilot's ground station of mode changes with STATUSTEXT.
+    pub statustext: bool,
+    /// When the autopilot has not reported an EKF origin this long after the first good fix, set
+    /// it to that fix with SET_GPS_GLOBAL_ORIGIN, s (0: never; wait for the autopilot's).
+    pub set_origin_after_s: f64,
+}
+
+impl Default for AutopilotSettings {
+    fn default() -> Self {
+        Self {
+            request_streams: true,
+            imu_rate_hz: 120.0,
+            gnss_rate_hz: 5.0,
+            attitude_rate_hz: 10.0,
+            request_interval_s: 5.0,
+            ekf_source_switching: false,
+            gnss_source_set: 1,
+            external_nav_source_set: 2,
+            statustext: true,
+            set_origin_after_s: 0.0,
+        }
+    }
+}
+
+impl Validate for AutopilotSettings {
+    fn check(&self, p: &mut Problems) {
+        // Bounds a link can have (found by fuzzing: at 10⁻³²⁰ Hz the stream interval asked for
+        // is infinite).
+        for (k, v) in [
+            ("imu_rate_hz", self.imu_rate_hz),
+            ("gnss_rate_hz", self.gnss_rate_hz),
+            ("attitude_rate_hz", self.attitude_rate_hz),
+        ] {
+            p.positive(k, v);
+            p.within(k, v, 1e-3, 1e4);
+        }
+        p.positive("request_interval_s", self.request_interval_s);
+        p.non_negative("set_origin_after_s", self.set_origin_after_s);
+        for (k, v) in [
+            ("gnss_source_set", self.gnss_source_set),
+            ("external_nav_source_set", self.external_nav_source_set),
+        ] {
+            p.check(k, (1..=3).contains(&v), || {
+                format!("must be 1, 2 or 3 (got {v})")
+            });
+        }
+    }
+}
+
+/// The network used during GNSS outages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelSettings {
+    /// ONNX file (its `.json` metadata beside it); none: inertial dead reckoning only.
+    pub path: Option<PathBuf>,
+    /// Which of the model's per-IMU normalisers to use (none: the pooled one).
+    pub imu_id: Option<u32>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingSettings {
+    /// Write every frame exchanged to a tlog in this directory (`mqnavd-<UNIX time>.tlog`).
+    pub tlog_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HealthSettings {
+    /// Seconds between one-line health summaries in the log (0: none).
+    pub interval_s: f64,
+}
+
+impl Default for HealthSettings {
+    fn default() -> Self {
+        Self { interval_s: 10.0 }
+    }
+}
+
+impl Validate for HealthSettings {
+    fn check(&self, p: &mut Problems) {
+        p.non_negative("interval_s", self.interval_s);
+    }
+}
+
+impl Validate for DaemonConfig {
+    fn check(&self, p: &mut Problems) {
+        p.nested("link", &self.link);
+        p.nested("autopilot", &self.autopilot);
+        p.nested("input", &self.input);
+        p.nested("estimator", &self.estimator);
+        p.nested("navigator", &self.navigator);
+        p.nested("output", &self.output);
+        p.nested("health", &self.health);
+        // Across sections.
+        p.check(
+            "input.imu_rate_hz",
+            self.input.imu_rate_hz == RATE_HZ || self.model.path.is_none(),
+            || {
+                format!(
+                    "is {} but the networks take {RATE_HZ} Hz windows",
+                    self.input.imu_rate_hz
+                )
+            },
+        );
+        p.check(
+            "output.rate_hz",
+            !(self.output.rate_hz > self.input.imu_rate_hz),
+            || {
+                format!(
+                    "({}) cannot exceed input.imu_rate_hz ({})",
+                    self.output.rate_hz, self.input.imu_rate_hz
+                )
+            },
+        );
+    }
+}
+
+/// Read and validate the daemon's configuration file.
+pub fn load_daemon(path: &Path) -> Result<DaemonConfig, ConfigError> {
+    crate::config::load(path)
+}
+
+/// The 32-byte MAVLink 2 signing key from a file: 64 hex digits, or a passphrase hashed with
+/// SHA-256 (MAVProxy's convention). Errors name the file, never the content.
+pub fn signing_key(path: &Path) -> Result<[u8; 32], ConfigError> {
+    use sha2::Digest;
+    let io = |e| ConfigError::Io {
+        file: path.display().to_string(),
+        source: e,
+    };
+    let text = std::fs::read_to_string(path).map_err(io)?;
+    let text = text.trim();
+    if text.is_empty() {
+        return Err(ConfigError::invalid(
+            path.display().to_string(),
+            "the signing key file is empty",
+        ));
+    }
+    let mut key = [0u8; 32];
+    if text.len() == 64 && text.bytes().all(|b| b.is_ascii_hexdigit()) {
+        for (i, k) in key.iter_mut().enumerate() {
+            *k = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).expect("checked hex");
+        }
+    } else {
+        key.copy_from_slice(&sha2::Sha256::digest(text.as_bytes()));
+    }
+    Ok(key)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::from_yaml_str;
+
+    #[test]
+    fn absurd_rates_are_refused() {
+        // Regressions (fuzz/regressions/config/): each of these validated, then hung the
+        // daemon (IMU resampled at 2·10⁹ Hz) or made it ask for an infinite stream interval.
+        for (text, key) in [
+            ("input: {imu_rate_hz: 0x7fffffff}", "input.imu_rate_hz"),
+            ("input: {max_imu_gap_s: 1e9}", "input.max_imu_gap_s"),
+            ("autopilot: {imu_rate_hz: 1e-320}", "autopilot.imu_rate_hz"),
+            (
+                "autopilot: {gnss_rate_hz: 1e-300}",
+                "autopilot.gnss_rate_hz",
+            ),
+        ] {
+            let c: DaemonConfig = from_yaml_str(text, "x").unwrap();
+            let e = c.validate().expect_err(text).to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+        DaemonConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn shipped_config_files_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        for f in ["estimator.yaml"] {
+            crate::config::load::<EstimatorConfig>(&dir.join(f))
+                .unwrap_or_else(|e| panic!("{f}: {e}"));
+        }
+        for f in ["default.yaml", "ardupilot.yaml", "px4.yaml"] {
+            load_daemon(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        }
+    }
+
+    #[test]
+    fn daemon_defaults_are_valid_and_errors_name_keys() {
+        let c: DaemonConfig = from_yaml_str("{}", "d.yaml").unwrap();
+        c.validate().unwrap();
+        assert_eq!(
+            c.link.connection, "udpin:127.0.0.1:14550",
+            "loopback by default"
+        );
+        let e = from_yaml_str::<DaemonConfig>("output:\n  rate_hz: 30\n  ratehz: 4\n", "d.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ratehz") && e.contains('3'), "{e}");
+        let c: DaemonConfig = from_yaml_str(
+            "link: {connection: 'udp:1.2.3.4'}\noutput: {rate_hz: 0}\nestimator: {initial: {tilt_deg: -1}}\n",
+            "d.yaml",
+        )
+        .unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        for k in [
+            "link.connection",
+            "output.rate_hz",
+            "estimator.initial.tilt_deg",
+        ] {
+            assert!(e.contains(k), "{k} missing from {e}");
+        }
+    }
+
+    #[test]
+    fn navigator_keys_are_range_checked() {
+        // Fuzz regression (fuzz/regressions/config/nan-gap-rate.bin): a NaN went through.
+        let c: DaemonConfig = from_yaml_str(
+            "navigator: {gap_rate_deg_s: .nan, network: {variance_scale: 0}, periodicity: {horizon_s: -1}}\n",
+            "d.yaml",
+        )
+        .unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        for k in [
+            "navigator.gap_rate_deg_s",
+            "navigator.network.variance_scale",
+            "navigator.periodicity.horizon_s",
+        ] {
+            assert!(e.contains(k), "{k} missing from {e}");
+        }
+    }
+
+    #[test]
+    fn signing_keys_from_hex_or_passphrase() {
+        let dir = tempfile::tempdir().unwrap();
+        let hex = dir.path().join("hex");
+        std::fs::write(&hex, format!("{}\n", "0f".repeat(32))).unwrap();
+        assert_eq!(signing_key(&hex).unwrap(), [0x0f; 32]);
+        let pass = dir.path().join("pass");
+        std::fs::write(&pass, "correct horse").unwrap();
+        // SHA-256("correct horse"), computed independently (Python hashlib).
+        let k = signing_key(&pass).unwrap();
+        assert_eq!(&k[..2], &[0x41, 0x04]);
+        let empty = dir.path().join("empty");
+        std::fs::write(&empty, " \n").unwrap();
+        let e = signing_key(&empty).unwrap_err().to_string();
+        assert!(e.contains("empty") && !e.contains("horse"), "{e}");
+    }
+}

@@ -1,0 +1,211 @@
+//! The estimator's configuration: the IMU's error specification (datasheet units, converted to
+//! SI here), the initial uncertainty, and the aiding sources' settings (each beside its source).
+
+use super::aiding::gnss::{GnssAiding, GnssFusion};
+use super::ekf::{InitialSigma, ProcessNoise};
+use crate::config::{Problems, Validate};
+use crate::frames::Vec3;
+use serde::{Deserialize, Serialize};
+
+/// IMU error specification, as on a datasheet, plus a factor for airframe vibration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuSpec {
+    /// Gyroscope angle random walk, deg/√h.
+    pub gyro_arw_deg_per_sqrt_h: f64,
+    /// Accelerometer velocity random walk, m/s/√h.
+    pub accel_vrw_m_s_per_sqrt_h: f64,
+    /// Gyroscope in-run bias instability, deg/h.
+    pub gyro_bias_instability_deg_per_h: f64,
+    /// Accelerometer in-run bias instability, mg.
+    pub accel_bias_instability_mg: f64,
+    /// Correlation time over which the bias wanders by its instability, s.
+    pub bias_correlation_time_s: f64,
+    /// Multiplies the white-noise densities: the airframe's vibration seen by the sensor.
+    pub vibration_factor: f64,
+    /// 1-σ turn-on gyroscope bias (the initial bias uncertainty), deg/s.
+    pub gyro_turn_on_bias_deg_s: f64,
+    /// 1-σ turn-on accelerometer bias, m/s².
+    pub accel_turn_on_bias_m_s2: f64,
+}
+
+impl Default for ImuSpec {
+    /// Movella DOT (the sensor of both datasets): datasheet noise 0.007 °/s/√Hz (0.42 °/√h) and
+    /// 120 µg/√Hz (0.071 m/s/√h), in-run stability 10 °/h and 0.03 mg; turn-on biases as seen in
+    /// the recordings (about 1 °/s and 0.5 m/s², DATA.md); vibration factor for a small quadrotor.
+    fn default() -> Self {
+        Self {
+            gyro_arw_deg_per_sqrt_h: 0.42,
+            accel_vrw_m_s_per_sqrt_h: 0.071,
+            gyro_bias_instability_deg_per_h: 10.0,
+            accel_bias_instability_mg: 0.03,
+            bias_correlation_time_s: 100.0,
+            vibration_factor: 10.0,
+            gyro_turn_on_bias_deg_s: 1.0,
+            accel_turn_on_bias_m_s2: 0.5,
+        }
+    }
+}
+
+impl ImuSpec {
+    /// Continuous-time noise densities in SI. √h = 60 √s; a bias of instability B over a correlation
+    /// time τ is driven as a random walk of density B·√(2/τ) (the first-order Gauss–Markov
+    /// process with the same steady-state σ, Groves §4.4.3 / §14.2.6).
+    pub fn process_noise(&self) -> ProcessNoise {
+        let vib = self.vibration_factor;
+        let gyro = self.gyro_arw_deg_per_sqrt_h.to_radians() / 60.0 * vib;
+        let accel = self.accel_vrw_m_s_per_sqrt_h / 60.0 * vib;
+        let k = (2.0 / self.bias_correlation_time_s).sqrt();
+        let gyro_bias = (self.gyro_bias_instability_deg_per_h / 3600.0).to_radians() * k;
+        let accel_bias = self.accel_bias_instability_mg * 1e-3 * 9.806_65 * k;
+        ProcessNoise {
+            accel: Vec3::repeat(accel),
+            gyro: Vec3::repeat(gyro),
+            accel_bias: Vec3::repeat(accel_bias),
+            gyro_bias: Vec3::repeat(gyro_bias),
+        }
+    }
+}
+
+impl Validate for ImuSpec {
+    fn check(&self, p: &mut Problems) {
+        p.positive("gyro_arw_deg_per_sqrt_h", self.gyro_arw_deg_per_sqrt_h);
+        p.positive("accel_vrw_m_s_per_sqrt_h", self.accel_vrw_m_s_per_sqrt_h);
+        p.positive(
+            "gyro_bias_instability_deg_per_h",
+            self.gyro_bias_instability_deg_per_h,
+        );
+        p.positive("accel_bias_instability_mg", self.accel_bias_instability_mg);
+        p.positive("bias_correlation_time_s", self.bias_correlation_time_s);
+        p.positive("vibration_factor", self.vibration_factor);
+        p.positive("gyro_turn_on_bias_deg_s", self.gyro_turn_on_bias_deg_s);
+        p.positive("accel_turn_on_bias_m_s2", self.accel_turn_on_bias_m_s2);
+    }
+}
+
+/// Initial uncertainty of the navigation state when it is initialised from a known pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitialUncertainty {
+    pub position_m: f64,
+    pub velocity_m_s: f64,
+    /// Roll and pitch, deg (covers the IMU's mounting misalignment).
+    pub tilt_deg: f64,
+    pub heading_deg: f64,
+}
+
+impl Default for InitialUncertainty {
+    fn default() -> Self {
+        Self {
+            position_m: 0.5,
+            velocity_m_s: 0.3,
+            tilt_deg: 3.0,
+            heading_deg: 5.0,
+        }
+    }
+}
+
+impl Validate for InitialUncertainty {
+    fn check(&self, p: &mut Problems) {
+        p.positive("position_m", self.position_m);
+        p.positive("velocity_m_s", self.velocity_m_s);
+        p.positive("tilt_deg", self.tilt_deg);
+        p.positive("heading_deg", self.heading_deg);
+    }
+}
+
+/// Everything the estimator needs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    pub imu: ImuSpec,
+    pub initial: InitialUncertainty,
+    pub gnss: GnssFusion,
+}
+
+impl EstimatorConfig {
+    pub fn initial_sigma(&self) -> InitialSigma {
+        let i = &self.initial;
+        InitialSigma {
+            pos: Vec3::repeat(i.position_m),
+            vel: Vec3::repeat(i.velocity_m_s),
+            att: Vec3::new(i.tilt_deg, i.tilt_deg, i.heading_deg).map(f64::to_radians),
+            accel_bias: Vec3::repeat(self.imu.accel_turn_on_bias_m_s2),
+            gyro_bias: Vec3::repeat(self.imu.gyro_turn_on_bias_deg_s.to_radians()),
+        }
+    }
+
+    pub fn gate(&self) -> Option<f64> {
+        (self.gnss.gate_chi2 > 0.0).then_some(self.gnss.gate_chi2)
+    }
+
+    pub fn gnss_aiding(&self) -> GnssAiding {
+        GnssAiding::new(self.gate(), self.gnss.reset_after_s)
+    }
+}
+
+impl Validate for EstimatorConfig {
+    fn check(&self, p: &mut Problems) {
+        p.nested("imu", &self.imu);
+        p.nested("initial", &self.initial);
+        p.nested("gnss", &self.gnss);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::from_yaml_str;
+
+    #[test]
+    fn empty_document_gives_defaults() {
+        let c: EstimatorConfig = from_yaml_str("{}", "t.yaml").unwrap();
+        assert_eq!(c, EstimatorConfig::default());
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_line() {
+        let text = "imu:\n  vibration_factor: 3\n  gyro_arw: 1\n";
+        let e = from_yaml_str::<EstimatorConfig>(text, "cfg.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cfg.yaml") && e.contains("gyro_arw"), "{e}");
+        assert!(e.contains('3'), "line number missing: {e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_listed_by_key() {
+        let c: EstimatorConfig = from_yaml_str(
+            "imu: {vibration_factor: -1}\ninitial: {tilt_deg: .nan}\n",
+            "x",
+        )
+        .unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("imu.vibration_factor") && e.contains("initial.tilt_deg"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn datasheet_units_convert_to_si() {
+        let spec = ImuSpec {
+            vibration_factor: 1.0,
+            ..ImuSpec::default()
+        };
+        let q = spec.process_noise();
+        // 0.42 °/√h = 0.007 °/s/√Hz = 1.222e-4 rad/s/√Hz.
+        assert!(
+            (q.gyro.x - 0.007f64.to_radians()).abs() < 1e-7,
+            "{}",
+            q.gyro.x
+        );
+        // 0.071 m/s/√h ≈ 120 µg/√Hz = 1.18e-3 m/s²/√Hz.
+        assert!(
+            (q.accel.x - 120e-6 * 9.806_65).abs() < 2e-5,
+            "{}",
+            q.accel.x
+        );
+    }
+}
