@@ -44,7 +44,20 @@ navigator:
   heading_sigma_deg: 3.0     # ATTITUDE yaw as a heading measurement (0: unused)
   gap_accel_m_s2: 3.0        # motion assumed while the IMU is silent (reboot, link drop): the
   gap_rate_deg_s: 20.0       #   uncertainty added when coasting across the silence
-  # network: and periodicity: tune the network updates (src/mqn/fusion.rs, periodicity.rs)
+  network:                   # the network's update (src/nav/aiding/network.rs)
+    sigma_floor_m: 0.05      # lower bound on the network's 1-sigma per axis
+    variance_scale: 1.0      # multiplies the network's variance
+    gate_chi2: 0.0           # 3-dof chi-square gate (0: none)
+    paper_sigma_h_m: 1.0     # the paper's update: fixed 1-sigma of its dead-reckoned position
+    paper_sigma_v_m: 1.0
+    correct_heading: true    # let the displacement correct the heading
+  periodicity:               # the gate on periodic motion (src/mqn/periodicity.rs)
+    horizon_s: 8.0
+    min_period_s: 0.8
+    max_period_s: 4.0
+    threshold: 0.3
+    min_rate_rms: 0.05
+    min_accel_rms: 0.3
 model:
   path: null                 # e.g. /usr/local/share/mqnav/models/quadrotor-compact.onnx
   imu_id: null               # the model's per-IMU normaliser (null: pooled)

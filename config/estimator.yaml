@@ -1,5 +1,5 @@
 # Estimator configuration: the documented defaults, spelled out. Every key is optional.
-# Units are the datasheet's; mqnav converts to SI once (src/config.rs).
+# Units are the datasheet's; mqnav converts to SI once (src/nav/config.rs).
 imu:
   # Movella DOT datasheet values (the sensor of both bundled datasets).
   gyro_arw_deg_per_sqrt_h: 0.42        # 0.007 deg/s/sqrt(Hz)

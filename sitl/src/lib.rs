@@ -1,24 +1,20 @@
 //! mqnav-sitl: the replay harness that stands in for the autopilot.
 //!
-//! Sans-IO parts, unit-tested on their own: the [`recording`] replayed, the [`scenario`] of
-//! outages and faults, the simulated [`autopilot`], the faulty link ([`impair`]), what is heard
-//! back ([`observe`]) and the scoring ([`score`]). The async shell ([`runner`], [`replay`] for
+//! The sans-IO parts live in the `mqnav-sim` crate (re-exported here): the [`recording`]
+//! replayed, the [`scenario`] of outages and faults, the simulated [`autopilot`], the faulty link
+//! ([`impair`]), what is heard back ([`observe`]) and the scoring ([`score`]). The async shell
+//! ([`runner`], [`replay`] for
 //! tlogs) only moves datagrams and keeps time; [`harness`] runs one replay end to end with the
 //! daemon ([`daemon`]); [`report`] and [`plot`] present the results; [`soak`] flies one daemon
 //! for hours through every fault in turn.
 
-pub mod autopilot;
+pub use mqnav_sim::{autopilot, impair, observe, recording, scenario, score};
 pub mod daemon;
 pub mod harness;
-pub mod impair;
-pub mod observe;
 pub mod plot;
-pub mod recording;
 pub mod replay;
 pub mod report;
 pub mod runner;
-pub mod scenario;
-pub mod score;
 pub mod soak;
 
 /// `udpout:HOST:PORT` (or `udp:HOST:PORT`, or bare `HOST:PORT`): the daemon's address, where it

@@ -935,8 +935,8 @@ pub fn summary(r: &SoakReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::recording::tests::synthetic_path;
     use mqnav::nav::aiding::gnss::GnssModel;
+    use mqnav_sim::flights::synthetic_path;
 
     #[test]
     fn continuous_joins_keep_the_clock_position_and_heading_through_a_bridge() {

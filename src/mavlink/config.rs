@@ -203,7 +203,7 @@ impl Validate for DaemonConfig {
         );
         p.check(
             "output.rate_hz",
-            !(self.output.rate_hz > self.input.imu_rate_hz),
+            self.output.rate_hz <= self.input.imu_rate_hz || self.output.rate_hz.is_nan(),
             || {
                 format!(
                     "({}) cannot exceed input.imu_rate_hz ({})",
@@ -272,12 +272,21 @@ mod tests {
     }
 
     #[test]
+    fn the_documented_defaults_are_the_codes_defaults() {
+        // config/default.yaml and config/estimator.yaml spell out every default: a default
+        // changed in the code without the files (or the other way round) fails here.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let d: DaemonConfig = crate::config::load(&dir.join("default.yaml")).unwrap();
+        assert_eq!(d, DaemonConfig::default());
+        let e: EstimatorConfig = crate::config::load(&dir.join("estimator.yaml")).unwrap();
+        assert_eq!(e, EstimatorConfig::default());
+    }
+
+    #[test]
     fn shipped_config_files_parse() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
-        for f in ["estimator.yaml"] {
-            crate::config::load::<EstimatorConfig>(&dir.join(f))
-                .unwrap_or_else(|e| panic!("{f}: {e}"));
-        }
+        crate::config::load::<EstimatorConfig>(&dir.join("estimator.yaml"))
+            .unwrap_or_else(|e| panic!("estimator.yaml: {e}"));
         for f in ["default.yaml", "ardupilot.yaml", "px4.yaml"] {
             load_daemon(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         }

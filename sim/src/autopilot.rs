@@ -685,7 +685,7 @@ pub fn dataset_time(boots: &[f64], usec: u64, received_t: f64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::recording::tests::synthetic_path;
+    use crate::flights::synthetic_path;
     use mqnav::nav::aiding::gnss::GnssModel;
 
     fn rec() -> Recording {

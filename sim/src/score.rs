@@ -316,8 +316,8 @@ pub fn score(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::flights::synthetic_path;
     use crate::observe::EstimateKind;
-    use crate::recording::tests::synthetic_path;
     use mqnav::nav::aiding::gnss::GnssModel;
 
     fn est(usec: u64, received_t: f64, p: Vec3) -> Estimate {

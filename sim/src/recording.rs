@@ -52,6 +52,23 @@ pub struct Recording {
     pub t_end: f64,
 }
 
+/// Why a path cannot be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("{path}: no IMU at index {index}")]
+    NoImu { path: String, index: usize },
+    #[error("GNSS rate {0} Hz: must be in (0, {IMU_RATE_HZ}]")]
+    GnssRate(f64),
+    #[error(transparent)]
+    Initial(#[from] mqnav::eval::EvalError),
+    #[error("{path} IMU {imu}: fewer than two IMU samples overlap the reference")]
+    TooShort { path: String, imu: u32 },
+    #[error("initial fix accuracy {0} m: must be positive")]
+    InitialSigma(f64),
+    #[error("no reference position at t0")]
+    NoPositionAtT0,
+}
+
 impl Recording {
     /// Prepare IMU `imu_index` of `path` with GNSS draw `draw`.
     pub fn new(
@@ -59,20 +76,19 @@ impl Recording {
         imu_index: usize,
         gnss_model: &GnssModel,
         draw: u32,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, RecordingError> {
         let imu = path
             .imus
             .get(imu_index)
-            .ok_or_else(|| format!("{}: no IMU at index {imu_index}", path.name))?;
+            .ok_or_else(|| RecordingError::NoImu {
+                path: path.name.clone(),
+                index: imu_index,
+            })?;
         if !(gnss_model.rate_hz > 0.0 && gnss_model.rate_hz <= IMU_RATE_HZ) {
-            return Err(format!(
-                "GNSS rate {} Hz: must be in (0, {IMU_RATE_HZ}]",
-                gnss_model.rate_hz
-            ));
+            return Err(RecordingError::GnssRate(gnss_model.rate_hz));
         }
         let origin = Origin::protocol_default();
-        let (k0, init) =
-            mqnav::eval::initial_state(path, imu, &origin).map_err(|e| e.to_string())?;
+        let (k0, init) = mqnav::eval::initial_state(path, imu, &origin)?;
         let t0 = init.t;
         let t_end = imu
             .samples
@@ -85,10 +101,10 @@ impl Recording {
             .copied()
             .collect();
         if samples.len() < 2 {
-            return Err(format!(
-                "{} IMU {}: fewer than two IMU samples overlap the reference",
-                path.name, imu.id
-            ));
+            return Err(RecordingError::TooShort {
+                path: path.name.clone(),
+                imu: imu.id,
+            });
         }
         let has_ref_att = path.reference.iter().all(|r| r.att.is_some());
         let ahrs = mqnav::eval::ahrs::calibrated_ahrs_yaw(path, imu);
@@ -137,15 +153,13 @@ impl Recording {
     /// Add a noise-free fix at t0 with accuracy `sigma_m`, before the receiver's first: the
     /// protocol's initial state (the reference at t0, `mqnav eval`'s position σ), for replays meant
     /// to compare with the offline evaluation rather than with a receiver's first fix.
-    pub fn add_initial_fix(&mut self, sigma_m: f64) -> Result<(), String> {
+    pub fn add_initial_fix(&mut self, sigma_m: f64) -> Result<(), RecordingError> {
         if !(sigma_m > 0.0 && sigma_m.is_finite()) {
-            return Err(format!(
-                "initial fix accuracy {sigma_m} m: must be positive"
-            ));
+            return Err(RecordingError::InitialSigma(sigma_m));
         }
         let p = self
             .position(self.t0)
-            .ok_or("no reference position at t0")?;
+            .ok_or(RecordingError::NoPositionAtT0)?;
         self.fixes.insert(
             0,
             GnssFix {
@@ -231,51 +245,9 @@ fn levelled_gyro_attitude(samples: &[ImuSample], yaw0: f64) -> Vec<Euler> {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-    use mqnav::dataset::{ImuStream, LoadReport, Trajectory};
-
-    /// A synthetic path: 20 s flying north at 2 m/s, level, heading 30°; IMU at rest-like values.
-    pub fn synthetic_path(with_attitude: bool) -> FlightPath {
-        let att = with_attitude.then_some(Euler {
-            roll: 0.0,
-            pitch: 0.0,
-            yaw: 30f64.to_radians(),
-        });
-        let reference = (0..=200)
-            .map(|i| RefSample {
-                t: i as f64 * 0.1,
-                p_n: Vec3::new(2.0 * i as f64 * 0.1, 0.0, 0.0),
-                att,
-            })
-            .collect();
-        let n = 20 * 120 + 1;
-        let samples = (0..n)
-            .map(|k| ImuSample {
-                t: k as f64 / 120.0,
-                f_b: Vec3::new(0.01, -0.02, -9.8),
-                w_b: Vec3::new(0.0, 0.0, 0.01),
-            })
-            .collect();
-        FlightPath {
-            dataset: "synthetic".into(),
-            platform: Platform::Quadrotor,
-            name: "Horizontal/path_0".into(),
-            session: None,
-            trajectory: Trajectory::Pts,
-            reference,
-            imus: vec![ImuStream {
-                id: 1,
-                file: "IMU_1.csv".into(),
-                samples,
-                ahrs_yaw: with_attitude.then(|| vec![0.5; n]),
-                lag_s: 0.0,
-                lag_score: 1.0,
-                report: LoadReport::default(),
-            }],
-            lag_s: 0.0,
-        }
-    }
+    use crate::flights::synthetic_path;
 
     #[test]
     fn recording_starts_at_t0_with_eval_fixes_and_calibrated_yaw() {
