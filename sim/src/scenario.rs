@@ -188,7 +188,11 @@ impl Scenario {
         if r.windows(2).any(|w| w[1] - w[0] < 1.0) {
             return Err("reboots must be at least 1 s apart".into());
         }
-        if self.reboots.iter().any(|x| !(x.downtime_s < 60.0)) {
+        if self
+            .reboots
+            .iter()
+            .any(|x| x.downtime_s.partial_cmp(&60.0) != Some(std::cmp::Ordering::Less))
+        {
             return Err("a reboot's downtime must be under 60 s".into());
         }
         Ok(())

@@ -78,7 +78,7 @@ impl PeriodicityDetector {
     /// history: periodicity across a gap means nothing.
     pub fn push(&mut self, s: &ImuSample) {
         if let Some(t) = self.last_t {
-            if !(s.t > t) || s.t - t > 1.0 {
+            if s.t.partial_cmp(&t) != Some(std::cmp::Ordering::Greater) || s.t - t > 1.0 {
                 self.reset();
             }
         }

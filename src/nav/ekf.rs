@@ -293,7 +293,9 @@ impl Ekf {
         let a = Self::system_matrix(&self.ins.state, &info.f_n) * dt;
         let blk = |r: usize, c: usize| a.fixed_view::<3, 3>(r, c).into_owned();
         // Non-zero blocks of A = F·t_s per block row (p, v, ε), as (column offset, block).
-        let rows: [(usize, [(usize, Matrix3<f64>); 4]); 3] = [
+        // (block row, its non-zero blocks as (column offset, block)).
+        type BlockRow = (usize, [(usize, Matrix3<f64>); 4]);
+        let rows: [BlockRow; 3] = [
             (
                 IP,
                 [
