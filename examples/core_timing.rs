@@ -1,6 +1,6 @@
 //! The sans-IO core's own cost: a simulated ArduPilot stream (RAW_IMU 120 Hz, ATTITUDE 10 Hz,
-//! GPS_RAW_INT 5 Hz) fed as frames to `Companion::on_frame`; the time of each call that produces a
-//! pose. `cargo run --release --example core_timing`.
+//! GPS_RAW_INT 5 Hz) fed as frames to `Companion::handle_frame`, with its timeouts run as the daemon runs them;
+//! the time of each frame that produces a pose, until that pose is framed. `cargo run --release --example core_timing`.
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader};
@@ -24,8 +24,8 @@ fn main() {
         autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
         ..Default::default()
     });
-    c.on_frame(0.0, &frame(0, &hb));
-    c.on_frame(
+    c.handle_frame(0.0, &frame(0, &hb));
+    c.handle_frame(
         0.0,
         &frame(
             1,
@@ -65,16 +65,23 @@ fn main() {
         }
         for m in msgs.iter().rev() {
             let f = frame(k as u8, m);
+            let now = k as f64 / 120.0;
             let t0 = Instant::now();
-            c.on_frame(k as f64 / 120.0, &f);
-            let out = c.take_outgoing();
+            c.handle_frame(now, &f);
+            let mut pose = false;
+            while let Some(t) = c.poll_transmit() {
+                pose |= t.is_pose();
+            }
             let dt = t0.elapsed().as_secs_f64() * 1e6;
-            if out
-                .iter()
-                .any(|m| matches!(m, MavMessage::VISION_POSITION_ESTIMATE(_)))
-            {
+            if pose {
                 times.push(dt);
             }
+            // The deferred network update and the periodic duties, off the pose's path.
+            if c.poll_timeout().is_some_and(|t| t <= now) {
+                c.handle_timeout(now);
+            }
+            while c.poll_transmit().is_some() {}
+            while c.poll_event().is_some() {}
         }
     }
     times.sort_by(|a, b| a.total_cmp(b));

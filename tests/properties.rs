@@ -239,7 +239,7 @@ proptest! {
         let mut sent = 0;
         for s in &steps {
             apply(&mut ekf, &origin, &mut t, s);
-            match out.build(&ekf, &origin) {
+            match out.build(&mqnav::nav::navigator::PoseView::of(&ekf), &origin) {
                 Ok(pose) => {
                     sent += 1;
                     let c = pose.covariance;

@@ -3,29 +3,31 @@
 use crate::engine::{Rng, Target};
 use crate::sim::{self, Flight};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
-use mavlink::{MavHeader, Message};
+use mavlink::MavHeader;
 use mqnav::config::Validate as _;
 use mqnav::earth::Origin;
 use mqnav::frames::{Euler, ImuSample, Vec3};
-use mqnav::mavlink::companion::Companion;
+use mqnav::mavlink::companion::{Companion, Event};
 use mqnav::mavlink::config::DaemonConfig;
 use mqnav::mavlink::decode::ImuSource;
+use mqnav::mavlink::health::Health;
 use mqnav::mavlink::pose::{OutputBuilder, OutputConfig, Withheld};
 use mqnav::mavlink::tlog::{self, FrameError, FrameVersion, TlogReader, TlogWriter};
+use mqnav::mavlink::transmit::Signing;
 use mqnav::mqn::model::Prediction;
 use mqnav::mqn::window::WINDOW;
 use mqnav::nav::aiding::gnss::GnssFix;
 use mqnav::nav::config::EstimatorConfig;
 use mqnav::nav::ekf::Ekf;
 use mqnav::nav::ins::NavState;
-use mqnav::nav::navigator::{NavigatorConfig, NetworkUse, Regressor, UpdateModel};
+use mqnav::nav::navigator::{NavigatorConfig, NetworkUse, PoseView, Regressor, UpdateModel};
 use std::sync::{Arc, Mutex};
 
 pub fn all() -> Vec<Target> {
     vec![
         Target {
             name: "frames",
-            about: "bytes off the link → framing → Companion::on_frame with on_tick, run_deferred, take_outgoing, health",
+            about: "bytes off the link → framing → Companion::handle_frame with poll_timeout/handle_timeout, poll_transmit, poll_event, health",
             run: run_frames,
             seeds: seeds_frames,
             generate: Some(generate_frames),
@@ -94,10 +96,53 @@ fn check_cov21(what: &str, c: &[f32; 21]) -> Result<(), String> {
     Ok(())
 }
 
-/// What the daemon sends must be what the autopilot can use, and serialisable.
-fn check_outgoing(c: &Companion, msgs: &[MavMessage]) -> Result<(), String> {
-    for m in msgs {
-        match m {
+/// The duties due by `now`, as the daemon runs them: one call does all that is due.
+fn run_timers(c: &mut Companion, now: f64) -> Result<(), String> {
+    if let Some(t) = c.poll_timeout().filter(|t| *t <= now) {
+        c.handle_timeout(now);
+        let next = c.poll_timeout();
+        ensure!(
+            next.is_none_or(|n| n > now),
+            "the timeout due at {t} is still due at {next:?} after handle_timeout({now})"
+        );
+    }
+    Ok(())
+}
+
+/// What the daemon sends must be what the autopilot can use: whole MAVLink 2 frames from our
+/// component, numbered in order, that read back; its events must be sound.
+fn check_outgoing(c: &mut Companion, next_seq: &mut u8) -> Result<(), String> {
+    while let Some(ev) = c.poll_event() {
+        match ev {
+            Event::Health(h) => check_health_line(&h)?,
+            Event::LinkSilent { silent_s, .. } => {
+                ensure!(
+                    silent_s.is_finite() && silent_s >= 0.0,
+                    "silent for {silent_s} s"
+                )
+            }
+            _ => {}
+        }
+    }
+    while let Some(t) = c.poll_transmit() {
+        ensure!(
+            t.sequence() == *next_seq,
+            "sequence {} after {}",
+            t.sequence(),
+            next_seq.wrapping_sub(1)
+        );
+        *next_seq = next_seq.wrapping_add(1);
+        let (f, n) =
+            tlog::parse_frame(t.bytes()).map_err(|e| format!("{t:?} does not frame: {e:?}"))?;
+        ensure!(
+            n == t.bytes().len() && f.component_id == mqnav::mavlink::encode::COMPONENT_ID,
+            "{t:?}: frame of {n} bytes from component {}",
+            f.component_id
+        );
+        let m = t
+            .decode()
+            .map_err(|e| format!("{t:?} does not decode: {e}"))?;
+        match &m {
             MavMessage::VISION_POSITION_ESTIMATE(v) => {
                 ensure!(
                     [v.x, v.y, v.z, v.roll, v.pitch, v.yaw]
@@ -127,24 +172,15 @@ fn check_outgoing(c: &Companion, msgs: &[MavMessage]) -> Result<(), String> {
             ),
             _ => {}
         }
-        // Everything we send must serialise and read back.
-        let header = MavHeader {
-            system_id: c.system_id() as u32,
-            component_id: mqnav::mavlink::encode::COMPONENT_ID,
-            sequence: 0,
-        };
-        let f = tlog::Frame::encode(FrameVersion::V2, header, m);
-        ensure!(
-            f.decode().is_ok(),
-            "{} does not decode after encoding",
-            m.message_name()
-        );
     }
     Ok(())
 }
 
 fn check_health(c: &mut Companion, now: f64) -> Result<(), String> {
-    let h = c.health(now);
+    check_health_line(&c.health(now))
+}
+
+fn check_health_line(h: &Health) -> Result<(), String> {
     let line = h.to_string();
     ensure!(
         [h.imu_hz, h.gnss_hz, h.pose_hz]
@@ -192,24 +228,27 @@ pub fn frames_companion(data: &[u8]) -> Result<Option<Companion>, String> {
         return Ok(None);
     };
     let mut c = Companion::new(frames_config(mode), None);
+    if mode & 3 == 3 {
+        // The key the configuration names: what goes out is signed.
+        c = c.with_signing(Signing {
+            key: [0x5a; 32],
+            link_id: 0,
+        });
+    }
     let mut now = 0.0f64;
     let mut fed = 0u64;
-    let (mut next_tick, mut next_health) = (0.0f64, 1.0f64);
+    let mut next_health = 1.0f64;
+    let mut seq = 0u8;
     let mut step = |c: &mut Companion, now: f64, raw: Option<&mavlink::MAVLinkMessageRaw>| {
         if let Some(raw) = raw {
-            c.on_frame(now, raw);
-            c.run_deferred();
+            c.handle_frame(now, raw);
         }
-        if now >= next_tick {
-            c.on_tick(now);
-            next_tick = now + 0.1;
-        }
+        run_timers(c, now)?;
         if now >= next_health {
             check_health(c, now)?;
             next_health = now + 1.0;
         }
-        let out = c.take_outgoing();
-        check_outgoing(c, &out)
+        check_outgoing(c, &mut seq)
     };
     if mode & 4 == 0 {
         let mut i = 0;
@@ -549,16 +588,11 @@ fn run_config(data: &[u8]) -> Result<(), String> {
         ..Flight::default()
     };
     let mut c = Companion::new(cfg, None);
-    let mut k = 0u64;
+    let mut seq = 0u8;
     for (t, m) in sim::messages(&fl) {
-        c.on_message(t, 1, 1, &m);
-        c.run_deferred();
-        k += 1;
-        if k % 10 == 0 {
-            c.on_tick(t);
-        }
-        let out = c.take_outgoing();
-        check_outgoing(&c, &out)?;
+        c.handle_message(t, 1, 1, &m);
+        run_timers(&mut c, t)?;
+        check_outgoing(&mut c, &mut seq)?;
     }
     check_health(&mut c, fl.seconds)
 }
@@ -1288,7 +1322,7 @@ pub fn check_filter(ekf: &Ekf, physical: bool) -> Result<(), String> {
 /// nothing (and never a pose from a non-finite filter).
 pub fn check_output(out: &mut OutputBuilder, ekf: &Ekf, origin: &Origin) -> Result<(), String> {
     let finite = ekf.covariance().iter().all(|x| x.is_finite());
-    match out.build(ekf, origin) {
+    match out.build(&PoseView::of(ekf), origin) {
         Ok(p) => {
             ensure!(finite, "a pose from a non-finite covariance");
             ensure!(

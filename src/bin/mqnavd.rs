@@ -1,18 +1,24 @@
 //! mqnavd: the MAVLink companion daemon. A thin async shell around [`mqnav::mavlink::companion`]: it opens
 //! the link, moves frames between it and the core, records them to a tlog, and does the
-//! operating-system chores (signals, systemd notification, periodic health line).
+//! operating-system chores (signals, systemd notification, periodic health line). It follows the
+//! core's call order: one task waits for a frame, the core's next timeout, the watchdog or a
+//! signal, then sends what the core framed and reacts to its events.
 
 use clap::Parser;
 use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MavHeader, MavlinkVersion};
-use mqnav::config::Validate as _;
-use mqnav::mavlink::companion::Companion;
+use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MavlinkVersion};
+use mqnav::config::{ConfigError, Validate as _};
+use mqnav::mavlink::companion::{Companion, Event};
 use mqnav::mavlink::config::{self as daemon_config, DaemonConfig};
-use mqnav::mavlink::tlog::{FrameVersion, TlogWriter};
+use mqnav::mavlink::tlog::TlogWriter;
+use mqnav::mavlink::transmit::Signing;
+use mqnav::mqn::model::{Model, ModelError};
+use mqnav::nav::navigator::Regressor;
+use std::future::Future;
 use std::path::PathBuf;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-use tokio::sync::mpsc;
 
 /// Exit status for an unusable configuration or model (sysexits EX_CONFIG; the systemd unit
 /// does not restart on it).
@@ -48,20 +54,36 @@ struct Args {
 /// Everything checked before the link is opened.
 struct Setup {
     cfg: DaemonConfig,
-    regressor: Option<Arc<dyn mqnav::nav::navigator::Regressor>>,
+    regressor: Option<Arc<dyn Regressor>>,
     key: Option<[u8; 32]>,
     tlog: Option<PathBuf>,
 }
 
-fn setup(args: &Args) -> Result<Setup, String> {
-    let mut cfg = daemon_config::load_daemon(&args.config).map_err(|e| e.to_string())?;
+/// Why the daemon cannot start (exit status 78).
+#[derive(Debug, thiserror::Error)]
+enum SetupError {
+    /// The configuration file, or the signing key it names.
+    #[error("{0}")]
+    Config(#[from] ConfigError),
+    #[error("--connection: {0}")]
+    Connection(ConfigError),
+    #[error("model: {0}")]
+    Model(#[from] ModelError),
+}
+
+fn setup(args: &Args) -> Result<Setup, SetupError> {
+    let mut cfg = daemon_config::load_daemon(&args.config)?;
     if let Some(c) = &args.connection {
         cfg.link.connection = c.clone();
-        cfg.validate().map_err(|e| format!("--connection: {e}"))?;
+        cfg.validate().map_err(SetupError::Connection)?;
     }
-    let regressor = Companion::load_model(&cfg).map_err(|e| e.to_string())?;
+    // The network, checked against the input it will see before the link is opened.
+    let regressor = match &cfg.model.path {
+        Some(path) => Some(Arc::new(Model::load(path)?) as Arc<dyn Regressor>),
+        None => None,
+    };
     let key = match &cfg.link.signing_key_file {
-        Some(p) => Some(daemon_config::signing_key(p).map_err(|e| e.to_string())?),
+        Some(p) => Some(daemon_config::signing_key(p)?),
         None => None,
     };
     let tlog = match (&args.tlog, &cfg.recording.tlog_dir) {
@@ -240,12 +262,6 @@ impl Recorder {
             self.check(r);
         }
     }
-    fn message(&mut self, header: MavHeader, msg: &MavMessage) {
-        if let Some(t) = self.tlog.as_mut() {
-            let r = t.write_message(Self::unix_us(), FrameVersion::V2, header, msg);
-            self.check(r);
-        }
-    }
     fn check(&mut self, r: std::io::Result<()>) {
         if let Err(e) = r {
             // A full disk must not stop navigation: stop recording, say so once.
@@ -262,65 +278,135 @@ impl Recorder {
     }
 }
 
+/// The host clock the core runs on: seconds since the daemon started.
+#[derive(Clone, Copy)]
+struct Clock {
+    start: Instant,
+}
+
+impl Clock {
+    fn now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+    /// The instant of core time `t` (a past or invalid one: the start; None: beyond any wait).
+    fn instant(&self, t: f64) -> Option<Instant> {
+        let d = Duration::try_from_secs_f64(t.max(0.0)).ok()?;
+        self.start.checked_add(d)
+    }
+}
+
+fn unix_s() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// systemd's watchdog, pinged from the loop that does the work, so that the pings stop when it
+/// does (not from a task of its own, which would prove only that the runtime is alive).
+struct Watchdog {
+    period: Option<Duration>,
+    next: Instant,
+}
+
+impl Watchdog {
+    fn from_env() -> Self {
+        let mut usec = 0u64;
+        let period =
+            sd_notify::watchdog_enabled(false, &mut usec).then(|| Duration::from_micros(usec / 2));
+        Self {
+            period,
+            next: Instant::now(),
+        }
+    }
+    /// Until the next ping is due (never, without a watchdog).
+    async fn due(&self) {
+        match self.period {
+            Some(_) => tokio::time::sleep_until(self.next.into()).await,
+            None => std::future::pending().await,
+        }
+    }
+    fn ping(&mut self) {
+        let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog]);
+        self.next = Instant::now() + self.period.unwrap_or(Duration::MAX / 4);
+    }
+}
+
+type Shutdown = Pin<Box<dyn Future<Output = ()>>>;
+
+/// Await `f` while the watchdog is fed; None: a shutdown signal came first.
+async fn until_done<F: Future>(
+    f: F,
+    dog: &mut Watchdog,
+    shutdown: &mut Shutdown,
+) -> Option<F::Output> {
+    tokio::pin!(f);
+    loop {
+        tokio::select! {
+            biased;
+            _ = &mut *shutdown => return None,
+            _ = dog.due() => dog.ping(),
+            r = &mut f => return Some(r),
+        }
+    }
+}
+
 async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>>>) -> i32 {
-    let start = Instant::now();
-    let now = move || start.elapsed().as_secs_f64();
+    let clock = Clock {
+        start: Instant::now(),
+    };
     let cfg = s.cfg.clone();
     let mut core = Companion::new(s.cfg, s.regressor);
+    if let Some(key) = s.key {
+        core = core.with_signing(Signing {
+            key,
+            link_id: cfg.link.signing_link_id,
+        });
+    }
+    core.set_unix_time(clock.now(), unix_s());
     let mut rec = Recorder {
         tlog,
         failed: false,
     };
     let mut latency = Latency::new();
-    let mut shutdown = Box::pin(shutdown_signal());
+    let mut shutdown: Shutdown = Box::pin(shutdown_signal());
     // Ready once the configuration and the model are loaded: the link may take a while (a
     // TCP server not up yet), which is the reconnect loop's business, not a failed start.
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
-    let mut watchdog_usec = 0u64;
-    if sd_notify::watchdog_enabled(false, &mut watchdog_usec) {
-        // On this single-threaded runtime the pings stop if anything blocks it.
-        let period = Duration::from_micros(watchdog_usec / 2);
-        tokio::spawn(async move {
-            let mut dog = tokio::time::interval(period);
-            loop {
-                dog.tick().await;
-                let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Watchdog]);
-            }
-        });
-    }
+    let mut dog = Watchdog::from_env();
+    let delay = Duration::from_secs_f64(cfg.link.reconnect_delay_s);
     let code = loop {
-        let conn = tokio::select! {
-            c = open(&cfg, s.key) => c,
-            _ = &mut shutdown => break 0,
+        let Some(conn) = until_done(open(&cfg, s.key), &mut dog, &mut shutdown).await else {
+            break 0;
         };
         let conn = match conn {
-            Ok(c) => Arc::new(c),
+            Ok(c) => c,
             Err(e) => {
                 tracing::warn!(connection = %cfg.link.connection, error = %e, "cannot open the link; retrying");
-                tokio::select! {
-                    _ = tokio::time::sleep(Duration::from_secs_f64(cfg.link.reconnect_delay_s)) => continue,
-                    _ = &mut shutdown => break 0,
+                match until_done(tokio::time::sleep(delay), &mut dog, &mut shutdown).await {
+                    Some(()) => continue,
+                    None => break 0,
                 }
             }
         };
         tracing::info!(connection = %cfg.link.connection, "link open");
-        let ended = session(
-            &cfg,
-            &conn,
-            &mut core,
-            &mut rec,
-            &mut latency,
-            &now,
-            &mut shutdown,
-        )
+        let ended = Io {
+            conn: &conn,
+            rec: &mut rec,
+            latency: &mut latency,
+            clock,
+        }
+        .session(&mut core, &mut dog, &mut shutdown)
         .await;
+        rec.flush();
         match ended {
             Ended::Shutdown => break 0,
             Ended::LinkLost(why) => {
                 tracing::warn!(reason = %why, "link lost; re-opening");
-                tokio::select! {
-                    _ = tokio::time::sleep(Duration::from_secs_f64(cfg.link.reconnect_delay_s)) => {}
-                    _ = &mut shutdown => break 0,
+                if until_done(tokio::time::sleep(delay), &mut dog, &mut shutdown)
+                    .await
+                    .is_none()
+                {
+                    break 0;
                 }
             }
         }
@@ -354,11 +440,12 @@ async fn open(cfg: &DaemonConfig, key: Option<[u8; 32]>) -> std::io::Result<Conn
     c.set_protocol_version(MavlinkVersion::V2);
     c.set_allow_recv_any_version(cfg.link.accept_mavlink1);
     if let Some(k) = key {
-        // Unsigned frames pass the crate so that the core can refuse and count them.
+        // The crate checks incoming signatures; unsigned frames pass it so that the core can
+        // refuse and count them. What we send, the core has signed already.
         c.setup_signing(Some(mavlink::SigningConfig::new(
             k,
             cfg.link.signing_link_id,
-            true,
+            false,
             true,
         )));
     }
@@ -383,113 +470,99 @@ async fn shutdown_signal() {
     }
 }
 
-/// One link session: until shutdown or the link is lost.
-async fn session(
-    cfg: &DaemonConfig,
-    conn: &Arc<Conn>,
-    core: &mut Companion,
-    rec: &mut Recorder,
-    latency: &mut Latency,
-    now: &impl Fn() -> f64,
-    shutdown: &mut std::pin::Pin<Box<impl std::future::Future<Output = ()>>>,
-) -> Ended {
-    // The reader owns the receiving half; frames reach the core in arrival order.
-    let (tx, mut rx) = mpsc::channel::<Result<MAVLinkMessageRaw, String>>(1024);
-    let reader = {
-        let conn = conn.clone();
-        tokio::spawn(async move {
-            loop {
-                match conn.recv_raw().await {
-                    Ok(raw) => {
-                        if tx.send(Ok(raw)).await.is_err() {
-                            return;
+/// What a session moves frames between: the link, the tlog, the latency figures.
+struct Io<'a> {
+    conn: &'a Conn,
+    rec: &'a mut Recorder,
+    latency: &'a mut Latency,
+    clock: Clock,
+}
+
+impl Io<'_> {
+    /// One link session, until shutdown or the link is lost: a frame, the core's next timeout,
+    /// the watchdog or a signal; then what the core framed goes out and its events are handled.
+    async fn session(
+        &mut self,
+        core: &mut Companion,
+        dog: &mut Watchdog,
+        shutdown: &mut Shutdown,
+    ) -> Ended {
+        core.handle_reconnected(self.clock.now());
+        let conn = self.conn;
+        // Never dropped while a frame is half read: re-armed after each one.
+        let mut recv = std::pin::pin!(conn.recv_raw());
+        loop {
+            let mut arrived = None;
+            let deadline = core.poll_timeout().and_then(|t| self.clock.instant(t));
+            let timeout = async {
+                match deadline {
+                    Some(d) => tokio::time::sleep_until(d.into()).await,
+                    None => std::future::pending().await,
+                }
+            };
+            // The core's timeout before a frame: the deferred network update must run before
+            // the next frame is handled, as it did right after the last one.
+            tokio::select! {
+                biased;
+                _ = &mut *shutdown => return Ended::Shutdown,
+                _ = dog.due() => dog.ping(),
+                _ = timeout => {
+                    let t = self.clock.now();
+                    core.set_unix_time(t, unix_s());
+                    core.handle_timeout(t);
+                }
+                frame = &mut recv => {
+                    recv.set(conn.recv_raw());
+                    match frame {
+                        Ok(raw) => {
+                            arrived = Some(Instant::now());
+                            self.rec.frame(raw_bytes(&raw));
+                            core.handle_frame(self.clock.now(), &raw);
+                        }
+                        Err(mavlink::error::MessageReadError::Io(e)) => {
+                            return Ended::LinkLost(e.to_string())
+                        }
+                        // Parse errors are skipped by the framing itself; anything else: go on.
+                        Err(e) => tracing::debug!(error = %e, "unreadable frame"),
+                    }
+                }
+            }
+            self.transmit(core, arrived).await;
+            while let Some(ev) = core.poll_event() {
+                match ev {
+                    Event::LinkSilent { silent_s, reopen } => {
+                        tracing::warn!(silent_s, "nothing heard from the autopilot");
+                        if reopen {
+                            return Ended::LinkLost(format!("silent for {silent_s:.1} s"));
                         }
                     }
-                    Err(mavlink::error::MessageReadError::Io(e)) => {
-                        let _ = tx.send(Err(e.to_string())).await;
-                        return;
+                    Event::Health(h) => {
+                        tracing::info!(target: "mqnavd::health", "{h}");
+                        let status = format!("{} {}", h.mode, h.pose_hz.round());
+                        let _ =
+                            sd_notify::notify(false, &[sd_notify::NotifyState::Status(&status)]);
                     }
-                    // Parse errors are skipped by the framing itself; anything else: go on.
-                    Err(e) => tracing::debug!(error = %e, "unreadable frame"),
+                    // The core logs the rest itself.
+                    _ => {}
                 }
-            }
-        })
-    };
-    let reconnect_on_silence = !cfg.link.connection.starts_with("udp");
-    let mut sequence = 0u8;
-    let mut tick = tokio::time::interval(Duration::from_millis(50));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let health_every = cfg.health.interval_s;
-    let mut health = tokio::time::interval(Duration::from_secs_f64(health_every.max(0.1)));
-    health.tick().await;
-    let mut silent_warned = false;
-    let ended = loop {
-        let mut arrived = None;
-        tokio::select! {
-            biased;
-            _ = &mut *shutdown => break Ended::Shutdown,
-            frame = rx.recv() => match frame {
-                Some(Ok(raw)) => {
-                    arrived = Some(Instant::now());
-                    rec.frame(raw_bytes(&raw));
-                    core.on_frame(now(), &raw);
-                    silent_warned = false;
-                }
-                Some(Err(e)) => break Ended::LinkLost(e),
-                None => break Ended::LinkLost("reader stopped".into()),
-            },
-            _ = tick.tick() => {
-                let t = now();
-                core.on_tick(t);
-                if let Some(silent) = core.silent_for(t) {
-                    if silent > cfg.link.silence_timeout_s && !silent_warned {
-                        silent_warned = true;
-                        tracing::warn!(silent_s = silent, "nothing heard from the autopilot");
-                        if reconnect_on_silence {
-                            break Ended::LinkLost(format!("silent for {silent:.1} s"));
-                        }
-                    }
-                }
-            },
-            _ = health.tick(), if health_every > 0.0 => {
-                let h = core.health(now());
-                tracing::info!(target: "mqnavd::health", "{h}");
-                let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Status(&format!("{} {}", h.mode, h.pose_hz.round()))]);
-            },
-        }
-        // Whatever the core wants sent goes now, in order; then the work it deferred (the
-        // network), whose own messages go out too.
-        for deferred in [false, true] {
-            if deferred {
-                core.run_deferred();
-            }
-            let out = core.take_outgoing();
-            let pose = out.iter().any(|m| {
-                matches!(
-                    m,
-                    MavMessage::VISION_POSITION_ESTIMATE(_) | MavMessage::ODOMETRY(_)
-                )
-            });
-            for msg in out {
-                let header = MavHeader {
-                    system_id: core.system_id().into(),
-                    component_id: mqnav::mavlink::encode::COMPONENT_ID,
-                    sequence,
-                };
-                sequence = sequence.wrapping_add(1);
-                rec.message(header, &msg);
-                if let Err(e) = conn.send(&header, &msg).await {
-                    tracing::debug!(error = %e, "send failed");
-                }
-            }
-            if let (Some(t), true, false) = (arrived, pose, deferred) {
-                latency.add(t.elapsed());
             }
         }
-    };
-    reader.abort();
-    rec.flush();
-    ended
+    }
+
+    /// Send (and record) what the core framed, in order; a frame's pose latency when it made one.
+    async fn transmit(&mut self, core: &mut Companion, arrived: Option<Instant>) {
+        let mut pose = false;
+        while let Some(t) = core.poll_transmit() {
+            pose |= t.is_pose();
+            self.rec.frame(t.bytes());
+            if let Err(e) = self.conn.send_raw(&MAVLinkMessageRaw::V2(*t.frame())).await {
+                tracing::debug!(error = %e, "send failed");
+            }
+        }
+        if let (Some(t), true) = (arrived, pose) {
+            self.latency.add(t.elapsed());
+        }
+    }
 }
 
 fn raw_bytes(raw: &MAVLinkMessageRaw) -> &[u8] {

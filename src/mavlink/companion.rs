@@ -1,41 +1,49 @@
-//! The companion's core, sans-IO: everything `mqnavd` does between the bytes off the link and
-//! the bytes it sends, as a plain value driven by the caller (quinn-proto's style).
+//! The companion's core, sans-IO (quinn-proto's shape): everything `mqnavd` does between the
+//! bytes off the link and the bytes it sends, as a plain value driven by the caller. The core
+//! reads no clock and does no I/O; every call takes `now`, the host's monotonic clock in seconds.
 //!
-//! * In: raw MAVLink frames ([`Companion::on_frame`]: signing policy, lost-frame counting, decode)
-//!   or decoded messages ([`Companion::on_message`]), and a periodic [`Companion::on_tick`]. Each
-//!   call takes `now`, the host's monotonic clock in seconds; the core reads no clock itself.
-//! * Out: messages to send, drained with [`Companion::take_outgoing`], always from our
-//!   component (197) of the autopilot's system.
+//! The call order, for every driver (the daemon, the fuzzer, the tests, the benches):
 //!
-//! Time. The navigator runs on the autopilot's IMU clock (`time_usec`, µs since it booted) plus
-//! an offset that only changes when that clock restarts (an autopilot reboot), so the estimator's
-//! time never goes backwards and its state survives the reboot. Poses go out at `output.rate_hz`
-//! of IMU time, each stamped with the autopilot's own IMU timestamp of the sample it refers to:
-//! PX4 maps it through TIMESYNC (answered here with the same clock), ArduPilot through its jitter
-//! correction, and the capture time is exact in both. A TIMESYNC request is answered after every
-//! message received before it, which is what the replay harness's lockstep relies on.
+//! 1. Feed what arrived: [`Companion::handle_frame`] (a raw frame: signing policy, lost-frame
+//!    counting, decode) or [`Companion::handle_message`] (a decoded message).
+//! 2. Drain [`Companion::poll_transmit`] (finished MAVLink 2 frames: header, sequence number and
+//!    signature are the core's) and send them in order, then drain [`Companion::poll_event`]
+//!    (mode changes, the autopilot found, the link silent or heard again, ...).
+//! 3. Wait for the next frame or until [`Companion::poll_timeout`], whichever comes first; at the
+//!    timeout call [`Companion::handle_timeout`] and go to 2. A deadline already past (the
+//!    network's deferred work after a frame, the first HEARTBEAT) means "now".
+//! 4. After re-opening the link, call [`Companion::handle_reconnected`] so that the silence that
+//!    made it re-open is not counted again.
+//!
+//! Time. The navigator runs on the autopilot's IMU clock, mapped by [`super::clock`]. Poses go
+//! out at `output.rate_hz` of IMU time, each stamped with the autopilot's own IMU timestamp of
+//! the sample it refers to: PX4 maps it through TIMESYNC (answered here with the same clock),
+//! ArduPilot through its jitter correction, and the capture time is exact in both. A TIMESYNC
+//! request is answered after every message received before it, which is what the replay
+//! harness's lockstep relies on.
 //!
 //! Initialisation waits for the autopilot's EKF origin (GPS_GLOBAL_ORIGIN; the poses are NED
 //! about it), a good 3-D fix, an ATTITUDE and IMU samples: position from the fix, velocity from
 //! its ground speed and course, attitude from the autopilot's AHRS.
 
 use crate::earth::{Geodetic, Origin};
-use crate::frames::{Euler, ImuSample, Quat, Vec3};
+use crate::frames::{Euler, ImuSample, Vec3};
+use crate::mavlink::clock::ImuClock;
 use crate::mavlink::config::DaemonConfig;
-use crate::mavlink::decode::{self, AutopilotKind, GnssReading, ImuSource, Input, InputDecoder};
+use crate::mavlink::decode::{self, AutopilotKind, GnssReading, Input, InputDecoder};
+use crate::mavlink::health::{Counts, Health, HealthWindow};
 use crate::mavlink::pose::{triangle_index, OutputBuilder, PoseEstimate, Withheld};
+use crate::mavlink::streams::StreamRequests;
+use crate::mavlink::timer::{Timer, TimerTable};
+use crate::mavlink::transmit::{Framer, Signing, Transmit};
 use crate::nav::aiding::gnss::GnssFix;
 use crate::nav::config::EstimatorConfig;
-use crate::nav::ekf::{Ekf, IV};
 use crate::nav::ins::NavState;
-use crate::nav::navigator::{Mode, Navigator, Regressor};
+use crate::nav::navigator::{Mode, Navigator, PoseView, Regressor};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
-use mavlink::{MAVLinkMessageRaw, Message, MessageData};
+use mavlink::{MAVLinkMessageRaw, Message};
+use std::collections::VecDeque;
 use std::sync::Arc;
-
-/// How far the autopilot's IMU clock may run ahead of the host's between two messages, s,
-/// before it is taken as re-based rather than as a silence to bridge.
-const MAX_CLOCK_LEAD_S: f64 = 10.0;
 
 /// Counters for the health line and the tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -65,63 +73,117 @@ pub struct CompanionStats {
     pub origin_changes: u64,
 }
 
-/// A snapshot for the periodic health line.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Health {
-    pub mode: &'static str,
-    pub autopilot: Option<AutopilotKind>,
-    pub imu_hz: f64,
-    pub gnss_hz: f64,
-    pub pose_hz: f64,
-    pub horizontal_sigma_m: Option<f64>,
-    /// Mean normalised innovation squared of the filter's accepted updates since the last line
-    /// (about the measurement dimension, 3, when the filter is consistent).
-    pub nis: Option<f64>,
-    pub gnss_rejected: u64,
-    pub frames_lost: u64,
-    pub imu_gaps: u64,
-    pub withheld: u64,
-    pub silent_s: f64,
+/// What the caller may react to (drained with [`Companion::poll_event`]).
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// The first HEARTBEAT of the autopilot served.
+    AutopilotFound {
+        system_id: u8,
+        component_id: u8,
+        kind: AutopilotKind,
+    },
+    /// The navigator changed mode (the first one: initialised).
+    ModeChanged {
+        from: Mode,
+        to: Mode,
+        reason: String,
+    },
+    /// Nothing heard from the autopilot for `link.silence_timeout_s`. `reopen`: the link is one
+    /// that breaks under us (TCP, serial), which the caller should re-open.
+    LinkSilent { silent_s: f64, reopen: bool },
+    /// The autopilot is heard again after [`Event::LinkSilent`].
+    LinkHeard,
+    /// The estimator's state stopped being finite: dropped, to start again from GNSS.
+    EstimatorRestarted,
+    /// The autopilot's EKF origin: the first one (`moved_m` None), or moved.
+    OriginChanged { moved_m: Option<f64> },
+    /// The autopilot's IMU clock restarted (a reboot), bridged over `gap_s`.
+    ClockRestarted { gap_s: f64 },
+    /// The autopilot's IMU clock jumped `jump_s` ahead of real time and was re-based.
+    ClockRebased { jump_s: f64 },
+    /// The periodic health snapshot (every `health.interval_s`).
+    Health(Health),
 }
 
-impl std::fmt::Display for Health {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let opt = |x: Option<f64>, d: usize| x.map_or("-".into(), |v| format!("{v:.d$}"));
-        write!(
-            f,
-            "mode={} ap={} imu={:.0}Hz gnss={:.1}Hz pose={:.1}Hz sigma_h={}m nis={} rejected={} lost_frames={} imu_gaps={} withheld={} silent={:.1}s",
-            self.mode.replace(' ', "-"),
-            self.autopilot
-                .map_or("none".into(), |k| format!("{k:?}").to_lowercase()),
-            self.imu_hz,
-            self.gnss_hz,
-            self.pose_hz,
-            opt(self.horizontal_sigma_m, 1),
-            opt(self.nis, 2),
-            self.gnss_rejected,
-            self.frames_lost,
-            self.imu_gaps,
-            self.withheld,
-            self.silent_s,
-        )
+/// The autopilot served, from its first HEARTBEAT.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Autopilot {
+    system_id: u8,
+    component_id: u8,
+    kind: AutopilotKind,
+}
+
+/// A reading with the navigator time it arrived at.
+#[derive(Debug, Clone, Copy)]
+struct Stamped<T> {
+    t: f64,
+    value: T,
+}
+
+/// The last sequence number of each sender, to count what the link lost.
+#[derive(Debug, Clone, Default)]
+struct Sequences {
+    senders: Vec<SenderSequence>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SenderSequence {
+    system_id: u32,
+    component_id: u8,
+    last: u8,
+}
+
+/// What a frame's sequence number says.
+enum Sequence {
+    /// In order, after this many missing frames.
+    Next {
+        lost: u8,
+    },
+    OutOfOrder,
+}
+
+impl Sequences {
+    /// A bounded table: a flood of forged sender ids cannot grow it.
+    const MAX_SENDERS: usize = 64;
+
+    fn track(&mut self, system_id: u32, component_id: u8, seq: u8) -> Sequence {
+        let known = self.senders.len();
+        let sender = self
+            .senders
+            .iter_mut()
+            .find(|s| s.system_id == system_id && s.component_id == component_id);
+        match sender {
+            Some(s) => {
+                let ahead = seq.wrapping_sub(s.last.wrapping_add(1));
+                if ahead < 128 {
+                    s.last = seq;
+                    Sequence::Next { lost: ahead }
+                } else {
+                    Sequence::OutOfOrder
+                }
+            }
+            None => {
+                if known < Self::MAX_SENDERS {
+                    self.senders.push(SenderSequence {
+                        system_id,
+                        component_id,
+                        last: seq,
+                    });
+                }
+                Sequence::Next { lost: 0 }
+            }
+        }
     }
 }
 
-/// Why a configuration and model cannot run.
-#[derive(Debug, thiserror::Error)]
-pub enum SetupError {
-    #[error("{0}")]
-    Config(#[from] crate::config::ConfigError),
-    #[error("model: {0}")]
-    Model(String),
-}
-
-/// Streams asked of the autopilot, with the counts seen since the last check.
-#[derive(Debug, Clone)]
-struct Stream {
-    id: u32,
-    hz: f64,
-    seen: u64,
+/// Whether the autopilot is heard: the silence clock and what was said about it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Silence {
+    /// Host time the autopilot was last heard.
+    last_heard: Option<f64>,
+    /// Host time the silence counts from: the last heard, or the link re-opened since.
+    since: Option<f64>,
+    reported: bool,
 }
 
 pub struct Companion {
@@ -134,68 +196,42 @@ pub struct Companion {
     /// The autopilot's EKF origin, which the poses are relative to.
     ap_origin: Option<Origin>,
     output: OutputBuilder,
-    autopilot: Option<(u8, u8, AutopilotKind)>,
-    last_fix: Option<(f64, GnssReading)>,
+    autopilot: Option<Autopilot>,
+    last_fix: Option<Stamped<GnssReading>>,
     first_fix_host_t: Option<f64>,
-    last_attitude: Option<(f64, Euler)>,
-    /// nav time = autopilot IMU time + offset.
-    offset: f64,
-    last_nav_t: Option<f64>,
+    last_attitude: Option<Stamped<Euler>>,
+    clock: ImuClock,
     last_sample: Option<ImuSample>,
-    /// Host times of the last two IMU messages (the previous one measures a reboot's gap).
-    host_at_last_imu: f64,
-    host_at_prev_imu: f64,
     next_output_t: Option<f64>,
     next_heading_t: f64,
     seen_transitions: usize,
     withholding: bool,
-    next_heartbeat: f64,
-    next_request: Option<f64>,
-    last_request_host_t: f64,
-    /// Ask for every stream and the origin at the next request (start, autopilot reboot).
-    request_all: bool,
-    imu_since_heartbeat: u64,
     /// The IMU was silent: take the next ATTITUDE as our attitude.
     attitude_after_gap: bool,
-    streams: Vec<Stream>,
-    last_heard: Option<f64>,
-    sequences: Vec<((u32, u8), u8)>,
-    health_window: Option<(f64, CompanionStats, u64, u64, f64, u64)>,
+    streams: StreamRequests,
+    silence: Silence,
+    sequences: Sequences,
+    health_window: Option<HealthWindow>,
     stats: CompanionStats,
-    out: Vec<MavMessage>,
+    timers: TimerTable,
+    /// The `now` of the call being handled (what is sent is framed and signed at it).
+    now: f64,
+    started: bool,
+    framer: Framer,
+    transmits: VecDeque<Transmit>,
+    events: VecDeque<Event>,
 }
 
 impl Companion {
     /// A core for a validated configuration and an optional network.
     pub fn new(cfg: DaemonConfig, regressor: Option<Arc<dyn Regressor>>) -> Self {
-        let imu_id = match cfg.input.imu_source {
-            ImuSource::RawImu => ap::RAW_IMU_DATA::ID,
-            ImuSource::ScaledImu => ap::SCALED_IMU_DATA::ID,
-            ImuSource::ScaledImu2 => ap::SCALED_IMU2_DATA::ID,
-            ImuSource::ScaledImu3 => ap::SCALED_IMU3_DATA::ID,
-            ImuSource::HighresImu => ap::HIGHRES_IMU_DATA::ID,
-        };
-        let a = cfg.autopilot;
-        let streams = vec![
-            Stream {
-                id: imu_id,
-                hz: a.imu_rate_hz,
-                seen: 0,
-            },
-            Stream {
-                id: ap::GPS_RAW_INT_DATA::ID,
-                hz: a.gnss_rate_hz,
-                seen: 0,
-            },
-            Stream {
-                id: ap::ATTITUDE_DATA::ID,
-                hz: a.attitude_rate_hz,
-                seen: 0,
-            },
-        ];
+        let mut timers = TimerTable::default();
+        // Our first HEARTBEAT goes at the first call.
+        timers.set(Timer::Heartbeat, f64::NEG_INFINITY);
         Self {
             decoder: InputDecoder::new(cfg.input),
             output: OutputBuilder::new(cfg.output),
+            streams: StreamRequests::new(cfg.input.imu_source, &cfg.autopilot),
             cfg,
             regressor,
             nav: None,
@@ -205,38 +241,30 @@ impl Companion {
             last_fix: None,
             first_fix_host_t: None,
             last_attitude: None,
-            offset: 0.0,
-            last_nav_t: None,
+            clock: ImuClock::default(),
             last_sample: None,
-            host_at_last_imu: 0.0,
-            host_at_prev_imu: 0.0,
             next_output_t: None,
             next_heading_t: f64::NEG_INFINITY,
             seen_transitions: 0,
             withholding: false,
-            next_heartbeat: f64::NEG_INFINITY,
-            next_request: None,
-            last_request_host_t: 0.0,
-            request_all: true,
-            imu_since_heartbeat: 0,
             attitude_after_gap: false,
-            streams,
-            last_heard: None,
-            sequences: Vec::new(),
+            silence: Silence::default(),
+            sequences: Sequences::default(),
             health_window: None,
             stats: CompanionStats::default(),
-            out: Vec::new(),
+            timers,
+            now: 0.0,
+            started: false,
+            framer: Framer::new(None),
+            transmits: VecDeque::new(),
+            events: VecDeque::new(),
         }
     }
 
-    /// Load the network named by the configuration (checked against the input it will see).
-    pub fn load_model(cfg: &DaemonConfig) -> Result<Option<Arc<dyn Regressor>>, SetupError> {
-        let Some(path) = &cfg.model.path else {
-            return Ok(None);
-        };
-        let m = crate::mqn::model::Model::load(path)
-            .map_err(|e| SetupError::Model(format!("{}: {e}", path.display())))?;
-        Ok(Some(Arc::new(m)))
+    /// Sign what is sent with this key (MAVLink 2 signing).
+    pub fn with_signing(mut self, signing: Signing) -> Self {
+        self.framer = Framer::new(Some(signing));
+        self
     }
 
     pub fn stats(&self) -> &CompanionStats {
@@ -255,27 +283,74 @@ impl Companion {
         self.nav.as_ref().map_or(Mode::Initialising, |n| n.mode())
     }
     pub fn autopilot(&self) -> Option<AutopilotKind> {
-        self.autopilot.map(|a| a.2)
+        self.autopilot.map(|a| a.kind)
     }
     /// Our system id: the autopilot's once heard (else the configured one, else 1).
     pub fn system_id(&self) -> u8 {
         self.autopilot
-            .map(|a| a.0)
+            .map(|a| a.system_id)
             .or(self.decoder.system_id())
             .unwrap_or(1)
     }
     /// Seconds since anything was heard from the autopilot (None: never).
     pub fn silent_for(&self, now: f64) -> Option<f64> {
-        self.last_heard.map(|t| now - t)
+        self.silence.last_heard.map(|t| now - t)
     }
 
-    /// Messages to send, in order.
-    pub fn take_outgoing(&mut self) -> Vec<MavMessage> {
-        std::mem::take(&mut self.out)
+    /// The next finished frame to send, in order.
+    pub fn poll_transmit(&mut self) -> Option<Transmit> {
+        self.transmits.pop_front()
+    }
+
+    /// The next event, in order.
+    pub fn poll_event(&mut self) -> Option<Event> {
+        self.events.pop_front()
+    }
+
+    /// When [`Companion::handle_timeout`] is due, s of host time (a past one: now).
+    pub fn poll_timeout(&self) -> Option<f64> {
+        self.timers.next()
+    }
+
+    /// The wall clock reads `unix_s` at `now` (signing timestamps follow it; without signing it
+    /// is not needed).
+    pub fn set_unix_time(&mut self, now: f64, unix_s: f64) {
+        self.framer.set_unix_time(now, unix_s);
+    }
+
+    /// The link was re-opened at `now`: a silence counts from here, not from the last frame
+    /// heard on the old one (else the new link would be found silent at once, for ever).
+    pub fn handle_reconnected(&mut self, now: f64) {
+        self.enter(now);
+        if self.silence.since.is_some() {
+            self.silence.since = Some(now);
+            self.silence.reported = false;
+            self.timers
+                .set(Timer::Silence, now + self.cfg.link.silence_timeout_s);
+        }
+    }
+
+    /// Every call's first step: the time of what it sends, and the timers' start.
+    fn enter(&mut self, now: f64) {
+        self.now = now;
+        if !self.started {
+            self.started = true;
+            if self.cfg.health.interval_s > 0.0 {
+                self.timers
+                    .set(Timer::Health, now + self.cfg.health.interval_s);
+            }
+        }
+    }
+
+    /// Frame `msg` for sending now.
+    fn send(&mut self, msg: MavMessage) {
+        let t = self.framer.frame(self.now, self.system_id(), &msg);
+        self.transmits.push_back(t);
     }
 
     /// One frame off the link.
-    pub fn on_frame(&mut self, now: f64, raw: &MAVLinkMessageRaw) {
+    pub fn handle_frame(&mut self, now: f64, raw: &MAVLinkMessageRaw) {
+        self.enter(now);
         self.stats.frames += 1;
         let signed = match raw {
             MAVLinkMessageRaw::V1(_) => false,
@@ -283,7 +358,13 @@ impl Companion {
         };
         // Sequence numbers of every frame received, refused or not: what is missing was lost
         // on the link.
-        self.track_sequence(raw.system_id(), raw.component_id(), raw.sequence());
+        match self
+            .sequences
+            .track(raw.system_id(), raw.component_id(), raw.sequence())
+        {
+            Sequence::Next { lost } => self.stats.frames_lost += lost as u64,
+            Sequence::OutOfOrder => self.stats.frames_out_of_order += 1,
+        }
         if self.cfg.link.signing_key_file.is_some() && self.cfg.link.require_signed && !signed {
             self.stats.unsigned_rejected += 1;
             if self.stats.unsigned_rejected.is_power_of_two() {
@@ -299,7 +380,7 @@ impl Companion {
         match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
             Ok(msg) => {
                 let sysid = u8::try_from(raw.system_id()).unwrap_or(0);
-                self.on_message(now, sysid, raw.component_id(), &msg);
+                self.handle_message(now, sysid, raw.component_id(), &msg);
             }
             Err(e) => {
                 self.stats.undecodable += 1;
@@ -308,35 +389,19 @@ impl Companion {
         }
     }
 
-    fn track_sequence(&mut self, sysid: u32, compid: u8, seq: u8) {
-        let key = (sysid, compid);
-        let known = self.sequences.len();
-        match self.sequences.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, last)) => {
-                let ahead = seq.wrapping_sub(last.wrapping_add(1));
-                if ahead < 128 {
-                    self.stats.frames_lost += ahead as u64;
-                    *last = seq;
-                } else {
-                    self.stats.frames_out_of_order += 1;
-                }
-            }
-            // A bounded table: a flood of forged sender ids cannot grow it.
-            None if known < 64 => self.sequences.push((key, seq)),
-            None => {}
-        }
-    }
-
     /// One decoded message from system `sysid`, component `compid`.
-    pub fn on_message(&mut self, now: f64, sysid: u8, compid: u8, msg: &MavMessage) {
+    pub fn handle_message(&mut self, now: f64, sysid: u8, compid: u8, msg: &MavMessage) {
+        self.enter(now);
         if self.decoder.system_id().is_none_or(|s| s == sysid) {
-            self.last_heard = Some(now);
+            self.heard(now);
         }
         match msg {
             MavMessage::TIMESYNC(m) if m.tc1 == 0 => {
-                let tc1 = (self.autopilot_clock_s(now) * 1e9) as i64;
-                self.out.push(MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
-                    tc1,
+                let clock = self
+                    .clock
+                    .autopilot_clock_s(now, self.decoder.last_imu_time());
+                self.send(MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
+                    tc1: (clock * 1e9) as i64,
                     ts1: m.ts1,
                     target_system: sysid,
                     target_component: compid,
@@ -355,50 +420,106 @@ impl Companion {
             }
             _ => {}
         }
-        for s in &mut self.streams {
-            if s.id == msg.message_id() {
-                s.seen += 1;
-            }
-        }
+        self.streams.seen(msg.message_id());
         let before = self.decoder.last_imu_time();
         let inputs = self.decoder.on_message(sysid, compid, msg);
         if self.decoder.last_imu_time() != before {
-            self.host_at_prev_imu = self.host_at_last_imu;
-            self.host_at_last_imu = now;
+            self.clock.imu_message(now);
         }
         for input in inputs {
             self.on_input(now, sysid, compid, input);
+        }
+        // The network's update on a window that just completed (~0.2 ms) waits until what this
+        // frame produced has been sent, so that it does not delay that window's pose.
+        if self.nav.as_ref().is_some_and(|n| n.has_pending_window()) {
+            self.timers.set(Timer::Deferred, now);
+        }
+    }
+
+    fn heard(&mut self, now: f64) {
+        self.silence.last_heard = Some(now);
+        self.silence.since = Some(now);
+        self.timers
+            .set(Timer::Silence, now + self.cfg.link.silence_timeout_s);
+        if std::mem::take(&mut self.silence.reported) {
+            self.events.push_back(Event::LinkHeard);
+        }
+    }
+
+    /// The duties due at `now`: the deferred network update, our HEARTBEAT at 1 Hz, stream and
+    /// origin requests while they are unanswered, the silence check, the health snapshot.
+    pub fn handle_timeout(&mut self, now: f64) {
+        self.enter(now);
+        if self.timers.expire(Timer::Deferred, now) {
+            if let Some(nav) = self.nav.as_mut() {
+                nav.run_network();
+                self.report_transitions();
+            }
+        }
+        if self.timers.expire(Timer::Heartbeat, now) {
+            self.send(crate::mavlink::encode::heartbeat());
+            self.timers.set(Timer::Heartbeat, now + 1.0);
+        }
+        if self.timers.expire(Timer::Request, now) {
+            self.request(now);
+        }
+        if self.timers.expire(Timer::Silence, now) {
+            let silent_s = now - self.silence.since.unwrap_or(now);
+            self.silence.reported = true;
+            self.events.push_back(Event::LinkSilent {
+                silent_s,
+                reopen: self.cfg.link.reopens_on_silence(),
+            });
+        }
+        if let Some(at) = self.timers.get(Timer::Health) {
+            if self.timers.expire(Timer::Health, now) {
+                let h = self.health(now);
+                self.events.push_back(Event::Health(h));
+                let every = self.cfg.health.interval_s;
+                // On the grid, but never catching up after a stall.
+                let next = if at + every > now {
+                    at + every
+                } else {
+                    now + every
+                };
+                self.timers.set(Timer::Health, next);
+            }
         }
     }
 
     fn on_input(&mut self, now: f64, sysid: u8, compid: u8, input: Input) {
         match input {
             Input::Heartbeat(kind) => {
+                let silent_imu = self.streams.heartbeat();
                 if self.autopilot.is_none() {
                     tracing::info!(sysid, compid, autopilot = ?kind, "autopilot found");
-                    self.autopilot = Some((sysid, compid, kind));
+                    self.autopilot = Some(Autopilot {
+                        system_id: sysid,
+                        component_id: compid,
+                        kind,
+                    });
+                    self.events.push_back(Event::AutopilotFound {
+                        system_id: sysid,
+                        component_id: compid,
+                        kind,
+                    });
                     self.request(now);
-                } else if self.imu_since_heartbeat == 0 {
-                    // A whole heartbeat period of the autopilot without IMU (it rebooted and
-                    // forgot the intervals, or never started them): ask again now, on its
-                    // clock rather than ours.
-                    self.request_all = true;
+                } else if silent_imu {
+                    // A whole heartbeat period of the autopilot without IMU: ask again now, on
+                    // its clock rather than ours.
                     self.request(now);
                 }
-                self.imu_since_heartbeat = 0;
             }
             Input::Imu(samples) => {
-                self.imu_since_heartbeat += 1;
+                self.streams.imu_seen();
                 for s in samples {
                     self.on_sample(now, s);
                 }
             }
-            // The clock restart itself is detected from the sample times (see `on_sample`).
-            Input::ImuRestarted => {}
             Input::Gnss(g) => {
                 self.first_fix_host_t.get_or_insert(now);
-                let Some(t) = self.last_nav_t else { return };
-                self.last_fix = Some((t, g));
+                let Some(t) = self.clock.last() else { return };
+                self.last_fix = Some(Stamped { t, value: g });
                 if let (Some(nav), Some(o)) = (self.nav.as_mut(), self.nav_origin) {
                     nav.on_gnss(&GnssFix {
                         t,
@@ -411,7 +532,7 @@ impl Companion {
             }
             Input::Heading(psi) => {
                 // Offered once a second: the AHRS's errors are correlated in time.
-                let Some(t) = self.last_nav_t else { return };
+                let Some(t) = self.clock.last() else { return };
                 if let Some(nav) = self.nav.as_mut() {
                     if t >= self.next_heading_t {
                         nav.on_heading(psi);
@@ -421,8 +542,8 @@ impl Companion {
             }
             Input::Attitude { roll, pitch, yaw } => {
                 let att = Euler { roll, pitch, yaw };
-                if let Some(t) = self.last_nav_t {
-                    self.last_attitude = Some((t, att));
+                if let Some(t) = self.clock.last() {
+                    self.last_attitude = Some(Stamped { t, value: att });
                 }
                 // The first attitude after an IMU silence: the autopilot kept (or, after a
                 // reboot, re-established) its own; ours only coasted.
@@ -438,16 +559,17 @@ impl Companion {
     fn on_origin(&mut self, g: Geodetic) {
         let o = Origin::new(g);
         if let Some(old) = self.ap_origin {
-            if old.to_ned(&g).norm() < 0.01 {
+            let moved_m = old.to_ned(&g).norm();
+            if moved_m < 0.01 {
                 return;
             }
             // The autopilot moved its frame: our poses move with it, and it must be told.
             self.stats.origin_changes += 1;
             self.output.frame_changed();
-            tracing::warn!(
-                moved_m = old.to_ned(&g).norm(),
-                "the autopilot's EKF origin changed"
-            );
+            tracing::warn!(moved_m, "the autopilot's EKF origin changed");
+            self.events.push_back(Event::OriginChanged {
+                moved_m: Some(moved_m),
+            });
         } else {
             tracing::info!(
                 lat = g.lat.to_degrees(),
@@ -455,68 +577,45 @@ impl Companion {
                 alt = g.h,
                 "EKF origin"
             );
+            self.events
+                .push_back(Event::OriginChanged { moved_m: None });
         }
         self.ap_origin = Some(o);
     }
 
-    /// The autopilot's clock as we track it, s: its last IMU time plus the host time since.
-    fn autopilot_clock_s(&self, now: f64) -> f64 {
-        match self.decoder.last_imu_time() {
-            Some(t) => t + (now - self.host_at_last_imu).max(0.0),
-            None => now,
-        }
-    }
-
     fn on_sample(&mut self, now: f64, mut s: ImuSample) {
         let raw_t = s.t;
-        s.t += self.offset;
-        if let Some(last) = self.last_nav_t {
-            if s.t <= last {
-                if last - s.t > 1.0 {
-                    // The autopilot's clock restarted: carry on from where we were, across the
-                    // host time that passed. Its EKF origin may have changed: ask again.
-                    // At least the new clock's own reading has passed since the reboot (a
-                    // replay in lockstep has no host time to measure).
-                    let gap = (now - self.host_at_prev_imu)
-                        .max(raw_t)
-                        .max(1.0 / self.cfg.input.imu_rate_hz);
-                    self.offset = last + gap - raw_t;
-                    s.t = raw_t + self.offset;
-                    self.stats.clock_restarts += 1;
-                    self.request_all = true;
-                    self.request(now);
-                    tracing::warn!(gap_s = gap, "autopilot clock restarted (reboot?)");
-                } else {
-                    self.stats.imu_out_of_order += 1;
-                    return;
-                }
-            }
+        let Some(m) = self.clock.map(now, raw_t, self.cfg.input.imu_rate_hz) else {
+            self.stats.imu_out_of_order += 1;
+            return;
+        };
+        if let Some(gap_s) = m.restarted_gap_s {
+            // Its EKF origin may have changed too: ask again.
+            self.stats.clock_restarts += 1;
+            self.streams.request_all();
+            self.request(now);
+            tracing::warn!(gap_s, "autopilot clock restarted (reboot?)");
+            self.events.push_back(Event::ClockRestarted { gap_s });
         }
-        // A clock that ran ahead of real time (a corrupt or re-based timestamp): bridge only what
-        // the host saw pass, never years of "gap".
-        if let Some(last) = self.last_nav_t {
-            let host_gap = (now - self.host_at_prev_imu).max(1.0 / self.cfg.input.imu_rate_hz);
-            if s.t - last > host_gap + MAX_CLOCK_LEAD_S {
-                self.offset = last + host_gap - raw_t;
-                s.t = raw_t + self.offset;
-                self.stats.clock_restarts += 1;
-                tracing::warn!(
-                    jumped_s = s.t - last,
-                    "autopilot IMU clock jumped ahead of real time: re-based"
-                );
-            }
+        if let Some(jump_s) = m.rebased_jump_s {
+            self.stats.clock_restarts += 1;
+            tracing::warn!(
+                jumped_s = jump_s,
+                "autopilot IMU clock jumped ahead of real time: re-based"
+            );
+            self.events.push_back(Event::ClockRebased { jump_s });
         }
-        if let (Some(last), Some(nav)) = (self.last_nav_t, self.nav.as_mut()) {
+        s.t = m.t;
+        if let (Some(last), Some(nav)) = (m.prev, self.nav.as_mut()) {
             if s.t - last > self.cfg.input.max_imu_gap_s {
                 nav.bridge_gap(s.t);
                 self.attitude_after_gap = true;
             }
         }
-        self.last_nav_t = Some(s.t);
         self.last_sample = Some(s);
         match self.nav.as_mut() {
             Some(nav) => {
-                // A window left queued by a caller that did not call `run_deferred`.
+                // A window left queued by a caller that did not call `handle_timeout`.
                 nav.run_network();
                 nav.on_imu_deferred(&s);
                 self.report_transitions();
@@ -535,9 +634,10 @@ impl Companion {
         if self.ap_origin.is_none() {
             let after = self.cfg.autopilot.set_origin_after_s;
             match (self.last_fix, self.first_fix_host_t) {
-                (Some((_, g)), Some(t0)) if after > 0.0 && now - t0 >= after => {
+                (Some(fix), Some(t0)) if after > 0.0 && now - t0 >= after => {
+                    let g = fix.value;
                     tracing::warn!("no EKF origin from the autopilot: setting it to the first fix");
-                    self.out.push(MavMessage::SET_GPS_GLOBAL_ORIGIN(
+                    self.send(MavMessage::SET_GPS_GLOBAL_ORIGIN(
                         ap::SET_GPS_GLOBAL_ORIGIN_DATA {
                             latitude: (g.pos.lat.to_degrees() * 1e7).round() as i32,
                             longitude: (g.pos.lon.to_degrees() * 1e7).round() as i32,
@@ -551,11 +651,12 @@ impl Companion {
                 _ => return,
             }
         }
-        let (Some((tf, fix)), Some((ta, att)), Some(origin)) =
+        let (Some(fix), Some(att), Some(origin)) =
             (self.last_fix, self.last_attitude, self.ap_origin)
         else {
             return;
         };
+        let (tf, fix, ta, att) = (fix.t, fix.value, att.t, att.value);
         if t - tf > 1.0 || t - ta > 1.0 || fix.h_acc > self.cfg.navigator.max_h_acc_m {
             return;
         }
@@ -597,12 +698,17 @@ impl Companion {
         self.report_transitions();
     }
 
-    /// STATUSTEXT and EKF source switching for every new mode transition.
+    /// An event, STATUSTEXT and EKF source switching for every new mode transition.
     fn report_transitions(&mut self) {
         let Some(nav) = self.nav.as_ref() else { return };
         let new: Vec<_> = nav.transitions()[self.seen_transitions..].to_vec();
         self.seen_transitions = nav.transitions().len();
         for tr in new {
+            self.events.push_back(Event::ModeChanged {
+                from: tr.from,
+                to: tr.to,
+                reason: tr.reason.clone(),
+            });
             let (severity, text) = match (tr.from, tr.to) {
                 (_, Mode::DeadReckoning) => (
                     ap::MavSeverity::MAV_SEVERITY_WARNING,
@@ -637,7 +743,7 @@ impl Companion {
             return;
         }
         self.stats.statustexts += 1;
-        self.out.push(MavMessage::STATUSTEXT(ap::STATUSTEXT_DATA {
+        self.send(MavMessage::STATUSTEXT(ap::STATUSTEXT_DATA {
             severity,
             text: text.into(),
             id: 0,
@@ -648,17 +754,16 @@ impl Companion {
     fn command(&mut self, command: ap::MavCmd, params: [f32; 2]) {
         let (target_system, target_component) = self
             .autopilot
-            .map_or((self.system_id(), 1), |(s, c, _)| (s, c));
+            .map_or((self.system_id(), 1), |a| (a.system_id, a.component_id));
         self.stats.commands_sent += 1;
-        self.out
-            .push(MavMessage::COMMAND_LONG(ap::COMMAND_LONG_DATA {
-                param1: params[0],
-                param2: params[1],
-                command,
-                target_system,
-                target_component,
-                ..Default::default()
-            }));
+        self.send(MavMessage::COMMAND_LONG(ap::COMMAND_LONG_DATA {
+            param1: params[0],
+            param2: params[1],
+            command,
+            target_system,
+            target_component,
+            ..Default::default()
+        }));
     }
 
     fn maybe_output(&mut self, t: f64, raw_t: f64) {
@@ -676,25 +781,29 @@ impl Companion {
         } else {
             next + period
         });
-        let (Some(nav), Some(origin)) = (self.nav.as_ref(), self.ap_origin) else {
+        let (Some(view), Some(origin)) = (self.nav.as_ref().and_then(|n| n.pose()), self.ap_origin)
+        else {
             return;
         };
-        let Some(ekf) = nav.ekf() else { return };
-        match self.output.build(ekf, &origin) {
+        match self.output.build(&view, &origin) {
             Ok(pose) => {
                 let usec = (raw_t * 1e6).round().max(0.0) as u64;
                 if self.cfg.output.vision_position_estimate {
-                    self.out
-                        .push(crate::mavlink::encode::vision_position_estimate(
-                            usec, &pose,
-                        ));
+                    self.send(crate::mavlink::encode::vision_position_estimate(
+                        usec, &pose,
+                    ));
                     self.stats.poses_sent += 1;
                 }
                 if self.cfg.output.odometry {
                     let w = self.last_sample.map_or(Vec3::zeros(), |s| s.w_b);
-                    let odo =
-                        odometry(usec, &pose, ekf, &w, self.cfg.output.max_horizontal_sigma_m);
-                    self.out.push(odo);
+                    let odo = odometry(
+                        usec,
+                        &pose,
+                        &view,
+                        &w,
+                        self.cfg.output.max_horizontal_sigma_m,
+                    );
+                    self.send(odo);
                     self.stats.odometry_sent += 1;
                 }
                 if self.withholding {
@@ -715,6 +824,8 @@ impl Companion {
                     self.nav = None;
                     self.next_output_t = None;
                     self.last_fix = None;
+                    self.timers.stop(Timer::Deferred);
+                    self.events.push_back(Event::EstimatorRestarted);
                 }
                 if !self.withholding {
                     self.withholding = true;
@@ -732,114 +843,64 @@ impl Companion {
         }
     }
 
-    /// Work that may wait until what `on_frame` produced has been sent: the network's update on
-    /// a window that just completed (~0.2 ms), so that it does not delay that window's pose.
-    pub fn run_deferred(&mut self) {
-        if let Some(nav) = self.nav.as_mut() {
-            nav.run_network();
-            self.report_transitions();
-        }
-    }
-
-    /// Periodic duties (call at ≥ 10 Hz): our HEARTBEAT at 1 Hz, stream and origin requests
-    /// while they are unanswered.
-    pub fn on_tick(&mut self, now: f64) {
-        if now >= self.next_heartbeat {
-            self.out.push(crate::mavlink::encode::heartbeat());
-            self.next_heartbeat = now + 1.0;
-        }
-        if self.next_request.is_some_and(|t| now >= t) {
-            self.request(now);
-        }
-    }
-
-    /// MAV_CMD_SET_MESSAGE_INTERVAL for the streams running below half their rate since the
-    /// last request (all of them after a start or reboot), and the origin while unknown.
+    /// The stream and origin requests due (see [`StreamRequests::requests`]), and the next one.
     fn request(&mut self, now: f64) {
         if !self.cfg.autopilot.request_streams || self.autopilot.is_none() {
             return;
         }
-        let elapsed = (now - self.last_request_host_t).max(1e-3);
-        let all = std::mem::take(&mut self.request_all);
-        let mut wanted = Vec::new();
-        for s in &mut self.streams {
-            if all || (s.seen as f64) < 0.5 * s.hz * elapsed {
-                wanted.push((s.id, s.hz));
-            }
-            s.seen = 0;
+        let (requests, next) = self.streams.requests(now, self.ap_origin.is_some());
+        for (command, params) in requests {
+            self.command(command, params);
         }
-        for (id, hz) in wanted {
-            self.command(
-                ap::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [id as f32, (1e6 / hz) as f32],
-            );
-        }
-        if self.ap_origin.is_none() || all {
-            self.command(
-                ap::MavCmd::MAV_CMD_REQUEST_MESSAGE,
-                [ap::GPS_GLOBAL_ORIGIN_DATA::ID as f32, 0.0],
-            );
-        }
-        self.last_request_host_t = now;
-        self.next_request = Some(now + self.cfg.autopilot.request_interval_s);
+        self.timers.set(Timer::Request, next);
     }
 
     /// The health line's numbers since the previous call.
     pub fn health(&mut self, now: f64) -> Health {
         let link = *self.decoder.stats();
+        let view = self.nav.as_ref().and_then(|n| n.pose());
         let filter = self.nav.as_ref().and_then(|n| n.ekf()).map(|e| *e.stats());
         let nav = self.nav.as_ref().map(|n| *n.stats()).unwrap_or_default();
-        let (nis_sum, nis_n) = filter.map_or((0.0, 0), |f| (f.nis_sum, f.updates));
-        let (t0, s0, imu0, gnss0, nis0, nisn0) = self.health_window.unwrap_or((
-            now,
-            self.stats,
-            link.imu_messages,
-            link.gnss_messages,
-            nis_sum,
-            nis_n,
-        ));
-        let dt = (now - t0).max(1e-9);
-        let h = Health {
+        let counts = Counts {
+            imu_messages: link.imu_messages,
+            gnss_messages: link.gnss_messages,
+            poses: self.stats.poses_sent + self.stats.odometry_sent,
+            nis_sum: filter.map_or(0.0, |f| f.nis_sum),
+            nis_updates: filter.map_or(0, |f| f.updates),
+        };
+        let (rates, window) = HealthWindow::rates(self.health_window, now, counts);
+        self.health_window = Some(window);
+        Health {
             mode: self.mode().describe(),
             autopilot: self.autopilot(),
-            imu_hz: (link.imu_messages - imu0) as f64 / dt,
-            gnss_hz: (link.gnss_messages - gnss0) as f64 / dt,
-            pose_hz: (self.stats.poses_sent + self.stats.odometry_sent
-                - s0.poses_sent
-                - s0.odometry_sent) as f64
-                / dt,
-            horizontal_sigma_m: self.nav.as_ref().and_then(|n| n.ekf()).map(|e| {
-                let p = e.covariance();
-                (p[(0, 0)] + p[(1, 1)]).max(0.0).sqrt()
-            }),
-            nis: (nis_n > nisn0).then(|| (nis_sum - nis0) / (nis_n - nisn0) as f64),
+            imu_hz: rates.imu_hz,
+            gnss_hz: rates.gnss_hz,
+            pose_hz: rates.pose_hz,
+            horizontal_sigma_m: view.map(|v| v.horizontal_sigma_m()),
+            nis: rates.nis,
             gnss_rejected: nav.gnss_rejected,
             frames_lost: self.stats.frames_lost,
             imu_gaps: self.decoder.imu_stats().gaps,
             withheld: self.stats.poses_withheld,
             silent_s: self.silent_for(now).unwrap_or(f64::INFINITY),
-        };
-        self.health_window = Some((
-            now,
-            self.stats,
-            link.imu_messages,
-            link.gnss_messages,
-            nis_sum,
-            nis_n,
-        ));
-        h
+        }
     }
 }
 
 /// ODOMETRY as ArduPilot accepts it (frame LOCAL_FRD, child BODY_FRD) and PX4 reads it: pose
 /// from the pose estimate, velocity in the body frame with its covariance rotated there.
-fn odometry(usec: u64, pose: &PoseEstimate, ekf: &Ekf, w_b: &Vec3, max_sigma: f64) -> MavMessage {
-    let st = ekf.state();
-    let q: Quat = st.q;
+fn odometry(
+    usec: u64,
+    pose: &PoseEstimate,
+    view: &PoseView,
+    w_b: &Vec3,
+    max_sigma: f64,
+) -> MavMessage {
+    let st = &view.state;
+    let q = st.q;
     let c = q.to_rotation_matrix().into_inner();
     let v_b = c.transpose() * st.v_n;
-    let pvv = ekf.covariance().fixed_view::<3, 3>(IV, IV).into_owned();
-    let pv_b = c.transpose() * pvv * c;
+    let pv_b = c.transpose() * view.p_vel * c;
     let mut vel_cov = [0f32; 21];
     for i in 0..3 {
         for k in i..3 {
@@ -875,7 +936,6 @@ fn odometry(usec: u64, pose: &PoseEstimate, ekf: &Ekf, w_b: &Vec3, max_sigma: f6
         quality,
     })
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -960,7 +1020,7 @@ mod tests {
     fn with_origin() -> (Autopilot, Companion) {
         let ap = Autopilot::default_flight();
         let mut c = Companion::new(config(), None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        c.handle_message(0.0, 1, 1, &ap.origin_msg());
         (ap, c)
     }
 
@@ -970,21 +1030,43 @@ mod tests {
         c
     }
 
+    /// Everything the companion has to send, decoded.
+    fn sent(c: &mut Companion) -> Vec<MavMessage> {
+        std::iter::from_fn(|| c.poll_transmit())
+            .map(|t| t.decode().expect("a frame we sent decodes"))
+            .collect()
+    }
+
+    /// The duties due by `now`, as a driver runs them.
+    fn run_timers(c: &mut Companion, now: f64) {
+        while c.poll_timeout().is_some_and(|t| t <= now) {
+            c.handle_timeout(now);
+            assert!(
+                c.poll_timeout().is_none_or(|t| t > now),
+                "a timer stayed due"
+            );
+        }
+    }
+
+    fn events(c: &mut Companion) -> Vec<Event> {
+        std::iter::from_fn(|| c.poll_event()).collect()
+    }
+
     /// Fly ticks `from..to` (host time = flight time), returning what the companion sent.
     fn fly(c: &mut Companion, ap: &Autopilot, from: u64, to: u64, boot_us: i64) -> Vec<MavMessage> {
-        let mut sent = Vec::new();
+        let mut out = Vec::new();
         for k in from..to {
             let now = k as f64 / 100.0;
             for m in ap.at(k, (boot_us + k as i64 * 10_000) as u64) {
-                c.on_message(now, 1, 1, &m);
+                c.handle_message(now, 1, 1, &m);
             }
             if k % 10 == 0 {
-                c.on_message(now, 1, 1, &Autopilot::heartbeat());
-                c.on_tick(now);
+                c.handle_message(now, 1, 1, &Autopilot::heartbeat());
             }
-            sent.extend(c.take_outgoing());
+            run_timers(c, now);
+            out.extend(sent(c));
         }
-        sent
+        out
     }
 
     fn poses(sent: &[MavMessage]) -> Vec<&ap::VISION_POSITION_ESTIMATE_DATA> {
@@ -1034,10 +1116,33 @@ mod tests {
             .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
             .count();
         assert_eq!(hb, 1, "one HEARTBEAT a second");
-        c.on_message(1.0, 1, 1, &ap.origin_msg());
+        c.handle_message(1.0, 1, 1, &ap.origin_msg());
         let sent = fly(&mut c, &ap, 100, 1100, BOOT_US);
         assert_eq!(c.stats().initialisations, 1);
         assert_eq!(texts(&sent), vec!["mqnav: initialised, GNSS-aided"]);
+        let ev = events(&mut c);
+        assert!(
+            matches!(
+                ev[0],
+                Event::AutopilotFound {
+                    system_id: 1,
+                    component_id: 1,
+                    kind: AutopilotKind::ArduPilot
+                }
+            ),
+            "{ev:?}"
+        );
+        assert!(
+            ev.iter().any(|e| matches!(
+                e,
+                Event::ModeChanged {
+                    from: Mode::Initialising,
+                    to: Mode::GnssAided,
+                    ..
+                }
+            )),
+            "{ev:?}"
+        );
         let p = poses(&sent);
         // 10 s at 30 Hz (the first pose comes with the first IMU sample after initialisation).
         assert!((p.len() as i64 - 300).abs() <= 2, "{} poses", p.len());
@@ -1071,6 +1176,17 @@ mod tests {
             vec!["mqnav: GNSS lost: inertial dead reckoning"]
         );
         assert!(commands(&lost).contains(&(ap::MavCmd::MAV_CMD_SET_EKF_SOURCE_SET, 2.0)));
+        let modes: Vec<_> = events(&mut c)
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::ModeChanged { from, to, reason } => Some((from, to, reason)),
+                _ => None,
+            })
+            .collect();
+        match &modes[..] {
+            [.., (Mode::GnssAided, Mode::DeadReckoning, reason)] => assert!(!reason.is_empty()),
+            other => panic!("{other:?}"),
+        }
         assert!(
             !poses(&lost).is_empty(),
             "poses keep coming in dead reckoning"
@@ -1090,6 +1206,17 @@ mod tests {
         let after = fly(&mut c, &ap, 1200, 1500, 100_000 - 1200 * 10_000);
         assert_eq!(c.stats().clock_restarts, 1);
         assert_eq!(c.stats().initialisations, 1, "no re-initialisation");
+        let restarts: Vec<f64> = events(&mut c)
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::ClockRestarted { gap_s } => Some(gap_s),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            restarts.len() == 1 && (restarts[0] - 2.0).abs() < 0.02,
+            "{restarts:?}"
+        );
         let p = poses(&after);
         assert!(p.len() > 80, "{}", p.len());
         assert!(
@@ -1115,7 +1242,7 @@ mod tests {
         let mut cfg = config();
         cfg.output.odometry = true;
         let mut c = Companion::new(cfg, None);
-        c.on_message(0.0, 1, 1, &ap.origin_msg());
+        c.handle_message(0.0, 1, 1, &ap.origin_msg());
         let sent = fly(&mut c, &ap, 0, 600, BOOT_US);
         let odo: Vec<_> = sent
             .iter()
@@ -1159,10 +1286,10 @@ mod tests {
         fly(&mut c, &ap, 0, 300, BOOT_US);
         // The autopilot keeps its heartbeat but streams nothing (rebooted, intervals forgotten):
         // the second heartbeat without IMU brings the requests, without waiting for our clock.
-        c.on_message(3.0, 1, 1, &Autopilot::heartbeat());
-        assert!(commands(&c.take_outgoing()).is_empty());
-        c.on_message(3.001, 1, 1, &Autopilot::heartbeat());
-        let cmds = commands(&c.take_outgoing());
+        c.handle_message(3.0, 1, 1, &Autopilot::heartbeat());
+        assert!(commands(&sent(&mut c)).is_empty());
+        c.handle_message(3.001, 1, 1, &Autopilot::heartbeat());
+        let cmds = commands(&sent(&mut c));
         assert!(
             cmds.contains(&(ap::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 27.0)),
             "{cmds:?}"
@@ -1179,7 +1306,7 @@ mod tests {
             zacc: -999,
             ..Default::default()
         });
-        c.on_message(5.0, 1, 1, &jump);
+        c.handle_message(5.0, 1, 1, &jump);
         assert_eq!(c.stats().clock_restarts, 1);
         let sigma = c.health(5.0).horizontal_sigma_m.unwrap();
         assert!(
@@ -1194,7 +1321,7 @@ mod tests {
         let ap = Autopilot::default_flight();
         let mut c = Companion::new(config(), None);
         fly(&mut c, &ap, 0, 50, BOOT_US);
-        c.on_message(
+        c.handle_message(
             0.495,
             1,
             1,
@@ -1204,7 +1331,7 @@ mod tests {
                 ..Default::default()
             }),
         );
-        match &c.take_outgoing()[..] {
+        match &sent(&mut c)[..] {
             [MavMessage::TIMESYNC(t)] => {
                 assert_eq!(t.ts1, 42);
                 // Last IMU at 10.49 s of its clock, received 5 ms ago.
@@ -1213,7 +1340,7 @@ mod tests {
             other => panic!("{other:?}"),
         }
         // A reply to somebody else's request (tc1 ≠ 0) is not answered.
-        c.on_message(
+        c.handle_message(
             0.5,
             1,
             1,
@@ -1223,7 +1350,7 @@ mod tests {
                 ..Default::default()
             }),
         );
-        assert!(c.take_outgoing().is_empty());
+        assert!(sent(&mut c).is_empty());
     }
 
     fn v2_frame(seq: u8, msg: &MavMessage) -> MAVLinkMessageRaw {
@@ -1242,7 +1369,7 @@ mod tests {
         let mut c = Companion::new(config(), None);
         let hb = Autopilot::heartbeat();
         for seq in [250u8, 251, 255, 0, 3, 2] {
-            c.on_frame(0.0, &v2_frame(seq, &hb));
+            c.handle_frame(0.0, &v2_frame(seq, &hb));
         }
         let s = c.stats();
         // 252–254 and 1–2 missing; 2 then arrives late.
@@ -1255,10 +1382,10 @@ mod tests {
         let mut cfg = config();
         cfg.link.signing_key_file = Some("/etc/mqnav/key".into());
         let mut c = Companion::new(cfg, None);
-        c.on_frame(0.0, &v2_frame(0, &Autopilot::heartbeat()));
+        c.handle_frame(0.0, &v2_frame(0, &Autopilot::heartbeat()));
         let mut v1 = MAVLinkV1MessageRaw::new();
         v1.serialize_message(MavHeader::default(), &Autopilot::heartbeat());
-        c.on_frame(0.0, &MAVLinkMessageRaw::V1(v1));
+        c.handle_frame(0.0, &MAVLinkMessageRaw::V1(v1));
         assert_eq!(c.stats().unsigned_rejected, 2);
         assert_eq!(c.autopilot(), None, "nothing of them was used");
     }
@@ -1271,7 +1398,7 @@ mod tests {
             origin: Origin::new(earth::displace(&ap.origin.geo, &Vec3::new(10.0, 0.0, 0.0))),
             gnss: true,
         };
-        c.on_message(3.0, 1, 1, &moved.origin_msg());
+        c.handle_message(3.0, 1, 1, &moved.origin_msg());
         let after = fly(&mut c, &ap, 300, 400, BOOT_US);
         let (b, a) = (poses(&before), poses(&after));
         assert_eq!(b.last().unwrap().reset_counter + 1, a[0].reset_counter);
@@ -1302,5 +1429,136 @@ mod tests {
             line.starts_with("mode=GNSS-aided ap=ardupilot imu=100Hz"),
             "{line}"
         );
+    }
+
+    fn tcp_config() -> DaemonConfig {
+        let mut c = config();
+        c.link.connection = "tcpout:127.0.0.1:5760".into();
+        c
+    }
+
+    fn silences(ev: &[Event]) -> Vec<(f64, bool)> {
+        ev.iter()
+            .filter_map(|e| match e {
+                Event::LinkSilent { silent_s, reopen } => Some((*silent_s, *reopen)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Issue 13, defect 1: after a TCP link was re-opened for a silence, the old last-heard time
+    /// made the new link silent at once, and it was dropped again within a millisecond, for ever.
+    #[test]
+    fn a_reopened_link_counts_its_silence_from_the_reconnect() {
+        let ap = Autopilot::default_flight();
+        let mut c = Companion::new(tcp_config(), None);
+        fly(&mut c, &ap, 0, 100, BOOT_US);
+        assert!(silences(&events(&mut c)).is_empty());
+        // Silent from 0.99 s: due at 3.99 s (silence_timeout_s 3).
+        assert_eq!(c.poll_timeout().map(|t| t <= 3.99), Some(true));
+        run_timers(&mut c, 3.98);
+        assert!(silences(&events(&mut c)).is_empty(), "not silent yet");
+        run_timers(&mut c, 4.0);
+        let s = silences(&events(&mut c));
+        assert!(
+            s.len() == 1 && s[0].1 && (s[0].0 - 3.01).abs() < 1e-6,
+            "{s:?}"
+        );
+        // The shell re-opens the link 1 s later; the autopilot (rebooting) is still quiet.
+        c.handle_reconnected(5.0);
+        run_timers(&mut c, 5.001);
+        run_timers(&mut c, 7.9);
+        assert!(
+            silences(&events(&mut c)).is_empty(),
+            "the new link is not silent at once"
+        );
+        run_timers(&mut c, 8.0);
+        assert_eq!(
+            silences(&events(&mut c)).len(),
+            1,
+            "silent again after a timeout"
+        );
+        // Heard again.
+        c.handle_message(8.5, 1, 1, &Autopilot::heartbeat());
+        assert!(matches!(events(&mut c)[..], [Event::LinkHeard]));
+    }
+
+    #[test]
+    fn a_udp_link_is_reported_silent_but_not_reopened() {
+        let ap = Autopilot::default_flight();
+        let mut c = Companion::new(config(), None);
+        fly(&mut c, &ap, 0, 10, BOOT_US);
+        run_timers(&mut c, 10.0);
+        assert_eq!(silences(&events(&mut c)), vec![(10.0 - 0.09, false)]);
+        run_timers(&mut c, 20.0);
+        assert!(silences(&events(&mut c)).is_empty(), "reported once");
+    }
+
+    #[test]
+    fn timeouts_drive_heartbeat_requests_and_health() {
+        let mut cfg = config();
+        cfg.health.interval_s = 2.0;
+        let mut c = Companion::new(cfg, None);
+        assert!(
+            c.poll_timeout().is_some_and(|t| t <= 0.0),
+            "a HEARTBEAT at once"
+        );
+        run_timers(&mut c, 0.0);
+        assert!(matches!(sent(&mut c)[..], [MavMessage::HEARTBEAT(_)]));
+        assert_eq!(c.poll_timeout(), Some(1.0));
+        c.handle_message(0.5, 1, 1, &Autopilot::heartbeat());
+        let first = commands(&sent(&mut c));
+        assert_eq!(first.len(), 4, "three streams and the origin: {first:?}");
+        // Nothing streams: asked again after request_interval_s (5 s), one HEARTBEAT a second,
+        // a health snapshot every 2 s.
+        let mut hb = 0;
+        let mut health = 0;
+        let mut asked = Vec::new();
+        for k in 1..=60 {
+            let now = 0.5 + k as f64 * 0.1;
+            run_timers(&mut c, now);
+            for m in sent(&mut c) {
+                match m {
+                    MavMessage::HEARTBEAT(_) => hb += 1,
+                    MavMessage::COMMAND_LONG(_) => asked.push(now),
+                    _ => {}
+                }
+            }
+            health += events(&mut c)
+                .iter()
+                .filter(|e| matches!(e, Event::Health(_)))
+                .count();
+        }
+        assert_eq!(hb, 6, "HEARTBEATs from 1 s to 6.5 s");
+        assert_eq!(health, 3, "health at 2, 4, 6 s");
+        assert!(
+            asked.len() == 4 && asked.iter().all(|t| (t - 5.5).abs() < 1e-9),
+            "{asked:?}"
+        );
+    }
+
+    #[test]
+    fn what_is_sent_is_framed_numbered_and_signed_by_the_core() {
+        use mavlink::{SigningConfig, SigningData};
+        let key = [3u8; 32];
+        let mut c = Companion::new(config(), None).with_signing(Signing { key, link_id: 1 });
+        // A receiver refuses a new stream stamped over a minute before its own clock.
+        let unix = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64();
+        c.set_unix_time(0.0, unix);
+        c.handle_message(0.0, 7, 1, &Autopilot::heartbeat());
+        run_timers(&mut c, 0.0);
+        let frames: Vec<Transmit> = std::iter::from_fn(|| c.poll_transmit()).collect();
+        assert!(frames.len() >= 2, "{frames:?}");
+        let verify = SigningData::from_config(SigningConfig::new(key, 0, false, false));
+        for (i, f) in frames.iter().enumerate() {
+            assert_eq!(f.sequence() as usize, i);
+            assert_eq!((f.frame().system_id(), f.frame().component_id()), (7, 197));
+            assert!(f.signed() && verify.verify_signature(f.frame()), "{f:?}");
+        }
+        let stamp = frames[0].frame().signature_timestamp() as f64 * 1e-5 + 1_420_070_400.0;
+        assert!((stamp - unix).abs() < 1e-3, "{stamp}");
     }
 }

@@ -63,6 +63,14 @@ impl Default for LinkSettings {
     }
 }
 
+impl LinkSettings {
+    /// Whether a silent autopilot means a dead link to re-open: a TCP or serial link can break
+    /// under us; a UDP socket cannot (it just waits for datagrams).
+    pub fn reopens_on_silence(&self) -> bool {
+        !self.connection.starts_with("udp")
+    }
+}
+
 impl Validate for LinkSettings {
     fn check(&self, p: &mut Problems) {
         if let Err(e) = mavlink::ConnectionAddress::parse_address(&self.connection) {

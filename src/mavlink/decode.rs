@@ -39,8 +39,6 @@ pub enum AutopilotKind {
 pub enum Input {
     /// Resampled IMU samples (body FRD, SI, seconds since the autopilot booted).
     Imu(Vec<ImuSample>),
-    /// The IMU stream restarted (reboot or long gap): integration must not span it.
-    ImuRestarted,
     Gnss(GnssReading),
     /// Heading from the autopilot's AHRS, rad clockwise from north.
     Heading(f64),
@@ -193,9 +191,8 @@ impl InputDecoder {
                 me.last_imu_t = Some(t);
             }
             let mut samples = Vec::new();
-            if me.resampler.push(t, f, w, &mut samples) {
-                out.push(Input::ImuRestarted);
-            }
+            // A restart only resets the resampling here; the companion's clock maps it.
+            me.resampler.push(t, f, w, &mut samples);
             if !samples.is_empty() {
                 out.push(Input::Imu(samples));
             }
@@ -440,8 +437,7 @@ mod tests {
         let mut d = InputDecoder::new(InputConfig::default());
         d.on_message(1, 1, &raw_imu(90_000_000, -1000));
         d.on_message(1, 1, &raw_imu(90_010_000, -1000));
-        let after = d.on_message(1, 1, &raw_imu(100_000, -1000));
-        assert!(after.contains(&Input::ImuRestarted), "{after:?}");
+        d.on_message(1, 1, &raw_imu(100_000, -1000));
         assert_eq!(d.imu_stats().clock_restarts, 1);
     }
 }

@@ -1,14 +1,22 @@
-//! The daemon's core over MAVLink, sans-IO: [`companion`] (the core `mqnavd` drives), [`decode`]
+//! The daemon's core over MAVLink, sans-IO: [`companion`] (the core `mqnavd` drives, and its
+//! call order), split along its seams into [`clock`] (the autopilot's IMU time mapped onto the
+//! navigator's), [`streams`] (stream and origin requests), [`health`] (the health snapshot),
+//! [`timer`] (its deadlines) and [`transmit`] (finished, numbered, signed frames); [`decode`]
 //! (autopilot messages → navigator inputs), [`imu_stream`] (IMU scalings, mounting rotation,
 //! streaming resampling), [`pose`] (the pose and its covariance as the autopilots read them),
 //! [`encode`] (navigator → MAVLink messages), [`config`] (the daemon's configuration) and
 //! [`tlog`] (recordings). Built on [`crate::nav`] and [`crate::mqn`]; the async shell is
 //! `src/bin/mqnavd.rs`.
 
+pub mod clock;
 pub mod companion;
 pub mod config;
 pub mod decode;
 pub mod encode;
+pub mod health;
 pub mod imu_stream;
 pub mod pose;
+pub mod streams;
+pub mod timer;
 pub mod tlog;
+pub mod transmit;

@@ -13,7 +13,7 @@
 use crate::config::{Problems, Validate};
 use crate::earth::Origin;
 use crate::frames::{Euler, Quat, Vec3};
-use crate::nav::ekf::{Ekf, IE, IP};
+use crate::nav::navigator::PoseView;
 use nalgebra::{Matrix3, SMatrix};
 
 /// Output settings.
@@ -111,29 +111,27 @@ impl OutputBuilder {
     }
 
     /// The pose to send now, or why not.
-    pub fn build(&mut self, ekf: &Ekf, origin: &Origin) -> Result<PoseEstimate, Withheld> {
-        let r = self.pose(ekf, origin);
+    pub fn build(&mut self, view: &PoseView, origin: &Origin) -> Result<PoseEstimate, Withheld> {
+        let r = self.pose(view, origin);
         if r.is_err() {
             self.withheld += 1;
         }
         r
     }
 
-    fn pose(&mut self, ekf: &Ekf, origin: &Origin) -> Result<PoseEstimate, Withheld> {
-        let st = ekf.state();
-        let p = ekf.covariance();
+    fn pose(&mut self, view: &PoseView, origin: &Origin) -> Result<PoseEstimate, Withheld> {
+        let st = &view.state;
         // A deliberate re-anchoring since the last output: tell the autopilot it is one.
-        let resets = ekf.stats().position_resets;
-        if resets != self.seen_resets {
-            self.seen_resets = resets;
+        if view.position_resets != self.seen_resets {
+            self.seen_resets = view.position_resets;
             self.reset_counter = self.reset_counter.wrapping_add(1);
         }
         let position = origin.to_ned(&st.pos);
         let attitude = Euler::from_quat(&st.q);
-        if !(position.iter().all(|x| x.is_finite()) && p.iter().all(|x| x.is_finite())) {
+        if !(position.iter().all(|x| x.is_finite()) && view.covariance_finite) {
             return Err(Withheld::NotFinite);
         }
-        let h = (p[(IP, IP)] + p[(IP + 1, IP + 1)]).max(0.0).sqrt();
+        let h = view.horizontal_sigma_m();
         if h > self.cfg.max_horizontal_sigma_m {
             return Err(Withheld::TooUncertain {
                 horizontal_sigma_m: h,
@@ -143,9 +141,7 @@ impl OutputBuilder {
         // with respect to the filter's attitude error ε (evaluated numerically, exact to O(h²)).
         let j = euler_jacobian(&st.q);
         let mut full = SMatrix::<f64, 6, 6>::zeros();
-        let ppp = p.fixed_view::<3, 3>(IP, IP).into_owned();
-        let ppe = p.fixed_view::<3, 3>(IP, IE).into_owned();
-        let pee = p.fixed_view::<3, 3>(IE, IE).into_owned();
+        let (ppp, ppe, pee) = (view.p_pos, view.p_pos_att, view.p_att);
         full.fixed_view_mut::<3, 3>(0, 0).copy_from(&ppp);
         full.fixed_view_mut::<3, 3>(0, 3)
             .copy_from(&(ppe * j.transpose()));
@@ -206,7 +202,7 @@ mod tests {
     use super::*;
     use crate::frames::ImuSample;
     use crate::nav::aiding::gnss::{GnssAiding, GnssFix};
-    use crate::nav::ekf::InitialSigma;
+    use crate::nav::ekf::{Ekf, InitialSigma};
     use crate::nav::ins::NavState;
 
     fn ekf(yaw: f64) -> (Ekf, Origin) {
@@ -255,7 +251,7 @@ mod tests {
     fn covariance_comes_from_the_filter() {
         let (e, o) = ekf(0.0);
         let pose = OutputBuilder::new(OutputConfig::default())
-            .build(&e, &o)
+            .build(&PoseView::of(&e), &o)
             .unwrap();
         assert!((pose.position - Vec3::new(10.0, -5.0, -2.0)).norm() < 1e-6);
         let c = pose.covariance;
@@ -278,7 +274,7 @@ mod tests {
         // Nose east: roll is about the east axis (ε_E), pitch about north (−ε_N).
         let (e, o) = ekf(std::f64::consts::FRAC_PI_2);
         let c = OutputBuilder::new(OutputConfig::default())
-            .build(&e, &o)
+            .build(&PoseView::of(&e), &o)
             .unwrap()
             .covariance;
         assert!(
@@ -294,7 +290,7 @@ mod tests {
             max_horizontal_sigma_m: 20.0,
             ..Default::default()
         });
-        assert!(out.build(&e, &o).is_ok());
+        assert!(out.build(&PoseView::of(&e), &o).is_ok());
         let g = crate::earth::gravity(o.geo.lat, 2.0);
         for k in 1..=(120 * 120) {
             e.propagate(&ImuSample {
@@ -304,7 +300,7 @@ mod tests {
             })
             .unwrap();
         }
-        match out.build(&e, &o) {
+        match out.build(&PoseView::of(&e), &o) {
             Err(Withheld::TooUncertain { horizontal_sigma_m }) => {
                 assert!(horizontal_sigma_m > 20.0)
             }
@@ -326,7 +322,7 @@ mod tests {
         for k in 0..5 {
             let z = o.to_geodetic(&Vec3::new(k as f64, 0.0, 0.0));
             e.update_position(&z, &r, None);
-            if let Ok(p) = out.build(&e, &o) {
+            if let Ok(p) = out.build(&PoseView::of(&e), &o) {
                 let mut m = SMatrix::<f64, 6, 6>::zeros();
                 for i in 0..6 {
                     for j in i..6 {
@@ -343,7 +339,7 @@ mod tests {
     fn reset_counter_changes_only_on_re_anchoring() {
         let (mut e, o) = ekf(0.0);
         let mut out = OutputBuilder::new(OutputConfig::default());
-        let first = out.build(&e, &o).unwrap().reset_counter;
+        let first = out.build(&PoseView::of(&e), &o).unwrap().reset_counter;
         let mut aiding = GnssAiding::new(Some(16.27), 3.0);
         let g = crate::earth::gravity(o.geo.lat, 2.0);
         let mut t = 0.0;
@@ -372,7 +368,10 @@ mod tests {
                     v_acc: 2.0,
                 },
             );
-            assert_eq!(out.build(&e, &o).unwrap().reset_counter, first);
+            assert_eq!(
+                out.build(&PoseView::of(&e), &o).unwrap().reset_counter,
+                first
+            );
         }
         // The truth jumps 200 m (a re-survey): rejected at first, then re-anchored deliberately.
         let mut counters = Vec::new();
@@ -388,7 +387,7 @@ mod tests {
                     v_acc: 2.0,
                 },
             );
-            counters.push(out.build(&e, &o).unwrap().reset_counter);
+            counters.push(out.build(&PoseView::of(&e), &o).unwrap().reset_counter);
         }
         assert_eq!(
             counters.iter().filter(|c| **c != first).count(),

@@ -652,3 +652,53 @@ mod tests {
         assert_eq!(nav.stats().imu_refused, 2);
     }
 }
+
+/// What the output and the health line read of the filter: the nominal state and the
+/// covariance blocks of position, velocity and attitude error, without the filter's layout.
+#[derive(Debug, Clone, Copy)]
+pub struct PoseView {
+    pub state: NavState,
+    /// Position (NED, m²), position × attitude error, attitude error (rad²), velocity (m²/s²).
+    pub p_pos: nalgebra::Matrix3<f64>,
+    pub p_pos_att: nalgebra::Matrix3<f64>,
+    pub p_att: nalgebra::Matrix3<f64>,
+    pub p_vel: nalgebra::Matrix3<f64>,
+    /// Every entry of the whole covariance is finite.
+    pub covariance_finite: bool,
+    /// Deliberate re-anchorings of the position so far.
+    pub position_resets: u64,
+}
+
+impl PoseView {
+    pub fn of(ekf: &Ekf) -> Self {
+        use crate::nav::ekf::{IE, IP, IV};
+        let p = ekf.covariance();
+        let block = |i: usize, k: usize| p.fixed_view::<3, 3>(i, k).into_owned();
+        Self {
+            state: *ekf.state(),
+            p_pos: block(IP, IP),
+            p_pos_att: block(IP, IE),
+            p_att: block(IE, IE),
+            p_vel: block(IV, IV),
+            covariance_finite: p.iter().all(|x| x.is_finite()),
+            position_resets: ekf.stats().position_resets,
+        }
+    }
+
+    /// √(σ_N² + σ_E²), m.
+    pub fn horizontal_sigma_m(&self) -> f64 {
+        (self.p_pos[(0, 0)] + self.p_pos[(1, 1)]).max(0.0).sqrt()
+    }
+}
+
+impl Navigator {
+    /// The pose view of the filter, once initialised.
+    pub fn pose(&self) -> Option<PoseView> {
+        self.ekf.as_ref().map(PoseView::of)
+    }
+
+    /// A completed window waits for the network ([`Navigator::run_network`]).
+    pub fn has_pending_window(&self) -> bool {
+        self.pending.is_some()
+    }
+}
