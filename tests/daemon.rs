@@ -521,9 +521,12 @@ fn the_signing_key_is_not_logged() {
         "{summary}"
     );
     // A run with debug logs, an unsigned autopilot talking to it, and SIGTERM.
+    let tlog = dir.path().join("signed.tlog");
     let child = Command::new(DAEMON)
         .arg("--config")
         .arg(&cfg)
+        .arg("--tlog")
+        .arg(&tlog)
         .env("RUST_LOG", "trace")
         .env("NO_COLOR", "1")
         .stdout(Stdio::null())
@@ -557,4 +560,25 @@ fn the_signing_key_is_not_logged() {
             "{leak:?} in the output"
         );
     }
+    // What the daemon sent is signed with the key, and the tlog holds those very bytes.
+    let key: [u8; 32] = sha2::Sha256::digest(secret.as_bytes()).into();
+    let verify =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, false, false));
+    let reader = mqnav::mavlink::tlog::TlogReader::new(std::fs::File::open(&tlog).unwrap());
+    let mut ours = 0;
+    for rec in reader.flatten() {
+        if rec.frame.header().component_id != 197 {
+            continue;
+        }
+        ours += 1;
+        match rec.frame.raw() {
+            mavlink::MAVLinkMessageRaw::V2(raw) => assert!(
+                raw.incompatibility_flags() & 1 == 1 && verify.verify_signature(&raw),
+                "an unsigned or badly signed frame: {:?}",
+                rec.frame
+            ),
+            mavlink::MAVLinkMessageRaw::V1(_) => panic!("MAVLink 1 sent: {:?}", rec.frame),
+        }
+    }
+    assert!(ours >= 1, "nothing of ours in the tlog");
 }

@@ -209,7 +209,15 @@ type Conn = mavlink::AsyncConnection<MavMessage>;
 /// Why a link session ended.
 enum Ended {
     Shutdown,
-    LinkLost(String),
+    LinkLost(LinkLost),
+}
+
+#[derive(Debug, thiserror::Error)]
+enum LinkLost {
+    #[error("{0}")]
+    Io(std::io::Error),
+    #[error("silent for {silent_s:.1} s")]
+    Silent { silent_s: f64 },
 }
 
 /// Time from a frame's arrival to the last send of the poses it produced, 10-µs bins to 20 ms:
@@ -520,7 +528,7 @@ impl Io<'_> {
                             core.handle_frame(self.clock.now(), &raw);
                         }
                         Err(mavlink::error::MessageReadError::Io(e)) => {
-                            return Ended::LinkLost(e.to_string())
+                            return Ended::LinkLost(LinkLost::Io(e))
                         }
                         // Parse errors are skipped by the framing itself; anything else: go on.
                         Err(e) => tracing::debug!(error = %e, "unreadable frame"),
@@ -533,7 +541,7 @@ impl Io<'_> {
                     Event::LinkSilent { silent_s, reopen } => {
                         tracing::warn!(silent_s, "nothing heard from the autopilot");
                         if reopen {
-                            return Ended::LinkLost(format!("silent for {silent_s:.1} s"));
+                            return Ended::LinkLost(LinkLost::Silent { silent_s });
                         }
                     }
                     Event::Health(h) => {

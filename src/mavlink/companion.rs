@@ -32,14 +32,14 @@ use crate::mavlink::clock::ImuClock;
 use crate::mavlink::config::DaemonConfig;
 use crate::mavlink::decode::{self, AutopilotKind, GnssReading, Input, InputDecoder};
 use crate::mavlink::health::{Counts, Health, HealthWindow};
-use crate::mavlink::pose::{triangle_index, OutputBuilder, PoseEstimate, Withheld};
+use crate::mavlink::pose::{OutputBuilder, Withheld};
 use crate::mavlink::streams::StreamRequests;
 use crate::mavlink::timer::{Timer, TimerTable};
 use crate::mavlink::transmit::{Framer, Signing, Transmit};
 use crate::nav::aiding::gnss::GnssFix;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::NavState;
-use crate::nav::navigator::{Mode, Navigator, PoseView, Regressor};
+use crate::nav::navigator::{Mode, Navigator, Regressor};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MAVLinkMessageRaw, Message};
 use std::collections::VecDeque;
@@ -796,7 +796,7 @@ impl Companion {
                 }
                 if self.cfg.output.odometry {
                     let w = self.last_sample.map_or(Vec3::zeros(), |s| s.w_b);
-                    let odo = odometry(
+                    let odo = crate::mavlink::encode::odometry(
                         usec,
                         &pose,
                         &view,
@@ -887,55 +887,6 @@ impl Companion {
     }
 }
 
-/// ODOMETRY as ArduPilot accepts it (frame LOCAL_FRD, child BODY_FRD) and PX4 reads it: pose
-/// from the pose estimate, velocity in the body frame with its covariance rotated there.
-fn odometry(
-    usec: u64,
-    pose: &PoseEstimate,
-    view: &PoseView,
-    w_b: &Vec3,
-    max_sigma: f64,
-) -> MavMessage {
-    let st = &view.state;
-    let q = st.q;
-    let c = q.to_rotation_matrix().into_inner();
-    let v_b = c.transpose() * st.v_n;
-    let pv_b = c.transpose() * view.p_vel * c;
-    let mut vel_cov = [0f32; 21];
-    for i in 0..3 {
-        for k in i..3 {
-            // Kept inside f32 (a variance of 1e12 m²/s² already says "do not use").
-            vel_cov[triangle_index(i, k)] = pv_b[(i, k)].clamp(-1e12, 1e12) as f32;
-        }
-    }
-    // Angular rates: the gyro's noise, finite so no autopilot reads it as "unknown".
-    for i in 3..6 {
-        vel_cov[triangle_index(i, i)] = 1e-4;
-    }
-    let rate = w_b - st.b_g;
-    let sigma_h = ((pose.covariance[0] + pose.covariance[6]) as f64).sqrt();
-    let quality = (100.0 * (1.0 - sigma_h / max_sigma)).clamp(1.0, 100.0) as i8;
-    MavMessage::ODOMETRY(ap::ODOMETRY_DATA {
-        time_usec: usec,
-        x: pose.position.x as f32,
-        y: pose.position.y as f32,
-        z: pose.position.z as f32,
-        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-        vx: v_b.x as f32,
-        vy: v_b.y as f32,
-        vz: v_b.z as f32,
-        rollspeed: rate.x as f32,
-        pitchspeed: rate.y as f32,
-        yawspeed: rate.z as f32,
-        pose_covariance: pose.covariance,
-        velocity_covariance: vel_cov,
-        frame_id: ap::MavFrame::MAV_FRAME_LOCAL_FRD,
-        child_frame_id: ap::MavFrame::MAV_FRAME_BODY_FRD,
-        reset_counter: pose.reset_counter,
-        estimator_type: ap::MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
-        quality,
-    })
-}
 #[cfg(test)]
 mod tests {
     use super::*;

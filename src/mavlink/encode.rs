@@ -1,9 +1,10 @@
-//! Navigator → MAVLink: the pose as VISION_POSITION_ESTIMATE, the daemon's HEARTBEAT; and the
+//! Navigator → MAVLink: the pose as VISION_POSITION_ESTIMATE or ODOMETRY, the daemon's HEARTBEAT; and the
 //! autopilot's side of the decoder's scalings (RAW_IMU, GPS_RAW_INT) for the simulated autopilots.
 
 use super::decode::GnssReading;
-use super::pose::PoseEstimate;
+use super::pose::{triangle_index, PoseEstimate};
 use crate::frames::Vec3;
+use crate::nav::navigator::PoseView;
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 
 /// The autopilot's side of the scaling, for simulated autopilots (the replay harness, the tests,
@@ -77,6 +78,55 @@ pub fn vision_position_estimate(usec: u64, p: &PoseEstimate) -> MavMessage {
     })
 }
 
+/// ODOMETRY as ArduPilot accepts it (frame LOCAL_FRD, child BODY_FRD) and PX4 reads it: pose
+/// from the pose estimate, velocity in the body frame with its covariance rotated there.
+pub fn odometry(
+    usec: u64,
+    pose: &PoseEstimate,
+    view: &PoseView,
+    w_b: &Vec3,
+    max_sigma: f64,
+) -> MavMessage {
+    let st = &view.state;
+    let q = st.q;
+    let c = q.to_rotation_matrix().into_inner();
+    let v_b = c.transpose() * st.v_n;
+    let pv_b = c.transpose() * view.p_vel * c;
+    let mut vel_cov = [0f32; 21];
+    for i in 0..3 {
+        for k in i..3 {
+            // Kept inside f32 (a variance of 1e12 m²/s² already says "do not use").
+            vel_cov[triangle_index(i, k)] = pv_b[(i, k)].clamp(-1e12, 1e12) as f32;
+        }
+    }
+    // Angular rates: the gyro's noise, finite so no autopilot reads it as "unknown".
+    for i in 3..6 {
+        vel_cov[triangle_index(i, i)] = 1e-4;
+    }
+    let rate = w_b - st.b_g;
+    let sigma_h = ((pose.covariance[0] + pose.covariance[6]) as f64).sqrt();
+    let quality = (100.0 * (1.0 - sigma_h / max_sigma)).clamp(1.0, 100.0) as i8;
+    MavMessage::ODOMETRY(ap::ODOMETRY_DATA {
+        time_usec: usec,
+        x: pose.position.x as f32,
+        y: pose.position.y as f32,
+        z: pose.position.z as f32,
+        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        vx: v_b.x as f32,
+        vy: v_b.y as f32,
+        vz: v_b.z as f32,
+        rollspeed: rate.x as f32,
+        pitchspeed: rate.y as f32,
+        yawspeed: rate.z as f32,
+        pose_covariance: pose.covariance,
+        velocity_covariance: vel_cov,
+        frame_id: ap::MavFrame::MAV_FRAME_LOCAL_FRD,
+        child_frame_id: ap::MavFrame::MAV_FRAME_BODY_FRD,
+        reset_counter: pose.reset_counter,
+        estimator_type: ap::MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
+        quality,
+    })
+}
 /// The daemon's own HEARTBEAT: an onboard controller (sent from component 197).
 pub fn heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
