@@ -33,6 +33,7 @@ use crate::mavlink::config::DaemonConfig;
 use crate::mavlink::decode::{self, AutopilotKind, GnssReading, Input, InputDecoder};
 use crate::mavlink::health::{Counts, Health, HealthWindow};
 use crate::mavlink::pose::{OutputBuilder, Withheld};
+use crate::mavlink::sequences::{Sequence, Sequences};
 use crate::mavlink::streams::StreamRequests;
 use crate::mavlink::timer::{Timer, TimerTable};
 use crate::mavlink::transmit::{Framer, Signing, Transmit};
@@ -118,62 +119,6 @@ struct Autopilot {
 struct Stamped<T> {
     t: f64,
     value: T,
-}
-
-/// The last sequence number of each sender, to count what the link lost.
-#[derive(Debug, Clone, Default)]
-struct Sequences {
-    senders: Vec<SenderSequence>,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct SenderSequence {
-    system_id: u32,
-    component_id: u8,
-    last: u8,
-}
-
-/// What a frame's sequence number says.
-enum Sequence {
-    /// In order, after this many missing frames.
-    Next {
-        lost: u8,
-    },
-    OutOfOrder,
-}
-
-impl Sequences {
-    /// A bounded table: a flood of forged sender ids cannot grow it.
-    const MAX_SENDERS: usize = 64;
-
-    fn track(&mut self, system_id: u32, component_id: u8, seq: u8) -> Sequence {
-        let known = self.senders.len();
-        let sender = self
-            .senders
-            .iter_mut()
-            .find(|s| s.system_id == system_id && s.component_id == component_id);
-        match sender {
-            Some(s) => {
-                let ahead = seq.wrapping_sub(s.last.wrapping_add(1));
-                if ahead < 128 {
-                    s.last = seq;
-                    Sequence::Next { lost: ahead }
-                } else {
-                    Sequence::OutOfOrder
-                }
-            }
-            None => {
-                if known < Self::MAX_SENDERS {
-                    self.senders.push(SenderSequence {
-                        system_id,
-                        component_id,
-                        last: seq,
-                    });
-                }
-                Sequence::Next { lost: 0 }
-            }
-        }
-    }
 }
 
 /// Whether the autopilot is heard: the silence clock and what was said about it.
