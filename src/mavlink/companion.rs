@@ -872,14 +872,14 @@ mod tests {
             .to_quat();
             let f = q.inverse() * Vec3::new(0.0, 0.0, -g);
             let mut out = vec![crate::mavlink::encode::raw_imu(time_us, &f, &Vec3::zeros())];
-            if k % 10 == 0 {
+            if k.is_multiple_of(10) {
                 out.push(MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
                     time_boot_ms: (time_us / 1000) as u32,
                     yaw: YAW as f32,
                     ..Default::default()
                 }));
             }
-            if k % 20 == 0 && self.gnss {
+            if k.is_multiple_of(20) && self.gnss {
                 out.push(crate::mavlink::encode::gps_raw_int(
                     time_us,
                     &GnssReading {
@@ -956,7 +956,7 @@ mod tests {
             for m in ap.at(k, (boot_us + k as i64 * 10_000) as u64) {
                 c.handle_message(now, 1, 1, &m);
             }
-            if k % 10 == 0 {
+            if k.is_multiple_of(10) {
                 c.handle_message(now, 1, 1, &Autopilot::heartbeat());
             }
             run_timers(c, now);

@@ -211,7 +211,9 @@ impl Validate for DaemonConfig {
         );
         p.check(
             "output.rate_hz",
-            !(self.output.rate_hz > self.input.imu_rate_hz),
+            // Only "greater" is this check's (a NaN rate is refused by its own).
+            self.output.rate_hz.partial_cmp(&self.input.imu_rate_hz)
+                != Some(std::cmp::Ordering::Greater),
             || {
                 format!(
                     "({}) cannot exceed input.imu_rate_hz ({})",
@@ -282,10 +284,8 @@ mod tests {
     #[test]
     fn shipped_config_files_parse() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
-        for f in ["estimator.yaml"] {
-            crate::config::load::<EstimatorConfig>(&dir.join(f))
-                .unwrap_or_else(|e| panic!("{f}: {e}"));
-        }
+        crate::config::load::<EstimatorConfig>(&dir.join("estimator.yaml"))
+            .unwrap_or_else(|e| panic!("estimator.yaml: {e}"));
         for f in ["default.yaml", "ardupilot.yaml", "px4.yaml"] {
             load_daemon(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         }
