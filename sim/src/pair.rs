@@ -4,21 +4,20 @@
 //! directions as real MAVLink 2 frames, and records what the companion sent. Host time is the
 //! replay time, so a flight is deterministic and runs as fast as the estimator does.
 //!
-//! What travels: autopilot → companion as frames (header and sequence numbers from the
-//! autopilot, through [`Companion::on_frame`], signing policy and lost-frame counting included);
-//! companion → autopilot as the messages it queued, seen by the autopilot (commands answered)
-//! and by [`Observed`] (estimates, status texts). The faulty link of [`crate::impair`] is the
-//! harness's business; tests that need it drive the pieces themselves.
+//! What travels, both ways as the bytes a link would carry: autopilot → companion as frames
+//! (header and sequence numbers from the autopilot) into [`Companion::handle_frame`] (signing
+//! policy and lost-frame counting included); companion → autopilot as the finished frames of
+//! [`Companion::poll_transmit`], parsed back and seen by the autopilot (commands answered) and by
+//! [`Observed`] (estimates, status texts). The companion's typed events are kept in order. The
+//! faulty link of [`crate::impair`] is the harness's business; tests that need it drive the
+//! pieces themselves.
 
 use crate::autopilot::{Autopilot, Emitted};
 use crate::observe::Observed;
-use mavlink::MavHeader;
-use mqnav::mavlink::companion::Companion;
-use mqnav::mavlink::encode::COMPONENT_ID;
-use mqnav::mavlink::tlog::{Frame, FrameVersion};
-
-/// The companion's timers (heartbeat, requests) are served at this period, s.
-const TIMER_PERIOD_S: f64 = 0.1;
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{MavHeader, Message};
+use mqnav::mavlink::companion::{Companion, Event};
+use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
 /// Preroll rounds (one HEARTBEAT each) before the flight starts without an IMU request.
 const MAX_PREROLL: usize = 10;
 
@@ -26,7 +25,9 @@ const MAX_PREROLL: usize = 10;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PairStats {
     pub frames_to_companion: u64,
-    pub messages_to_autopilot: u64,
+    pub frames_to_autopilot: u64,
+    /// Frames of the companion that did not parse or decode (a defect of the core).
+    pub bad_frames: u64,
     pub steps: u64,
 }
 
@@ -34,11 +35,11 @@ pub struct Pair<'a> {
     pub autopilot: Autopilot<'a>,
     pub companion: Companion,
     pub observed: Observed,
+    /// The companion's events with the replay time they were drained at.
+    pub events: Vec<(f64, Event)>,
     stats: PairStats,
     /// The autopilot's replies to the companion, delivered at the next step.
     replies: Vec<Emitted>,
-    next_timer: f64,
-    seq: u8,
     now: f64,
     started: bool,
 }
@@ -50,10 +51,9 @@ impl<'a> Pair<'a> {
             autopilot,
             companion,
             observed: Observed::default(),
+            events: Vec::new(),
             stats: PairStats::default(),
             replies: Vec::new(),
-            next_timer: now,
-            seq: 0,
             now,
             started: false,
         }
@@ -76,7 +76,7 @@ impl<'a> Pair<'a> {
             let mut out = Vec::new();
             self.autopilot.preroll(&mut out);
             self.deliver(out);
-            self.serve_timers(self.now, true);
+            self.serve_timers(self.now);
             self.exchange(self.now);
             self.deliver_replies();
             if self.autopilot.imu_streaming() {
@@ -86,7 +86,8 @@ impl<'a> Pair<'a> {
         self.started = true;
     }
 
-    /// One step; false once the recording has been played to its end.
+    /// One step, to min(next autopilot tick, the companion's poll_timeout()); false once the
+    /// recording has been played to its end.
     pub fn step(&mut self) -> bool {
         if !self.started {
             self.preroll();
@@ -94,12 +95,14 @@ impl<'a> Pair<'a> {
         let Some(tick) = self.autopilot.next_tick() else {
             return false;
         };
-        let t = tick.min(self.next_timer.max(self.now));
+        let timeout = self.companion.poll_timeout().unwrap_or(f64::INFINITY);
+        let t = tick.min(timeout.max(self.now));
         self.deliver_replies();
         let mut out = Vec::new();
         self.autopilot.advance(t, &mut out);
         self.deliver(out);
-        self.serve_timers(t, false);
+        self.exchange(t);
+        self.serve_timers(t);
         self.exchange(t);
         self.now = t;
         self.stats.steps += 1;
@@ -119,7 +122,7 @@ impl<'a> Pair<'a> {
     fn deliver(&mut self, msgs: Vec<Emitted>) {
         for e in msgs {
             let frame = Frame::encode(FrameVersion::V2, self.autopilot.next_header(), &e.msg);
-            self.companion.on_frame(e.t, &frame.raw());
+            self.companion.handle_frame(e.t, &frame.raw());
             self.stats.frames_to_companion += 1;
         }
     }
@@ -129,32 +132,37 @@ impl<'a> Pair<'a> {
         self.deliver(replies);
     }
 
-    fn serve_timers(&mut self, t: f64, force: bool) {
-        if force || t >= self.next_timer {
-            self.companion.on_tick(t);
-            self.next_timer = t + TIMER_PERIOD_S;
+    /// Serve the companion's timers that are due at `t` (the network's deferred work among them).
+    fn serve_timers(&mut self, t: f64) {
+        while self.companion.poll_timeout().is_some_and(|d| d <= t) {
+            self.companion.handle_timeout(t);
+            self.exchange(t);
         }
     }
 
-    /// What the companion queued goes to the autopilot (and to the observer); the network's
-    /// deferred work runs after it, as in the daemon.
+    /// The companion's frames go to the autopilot (and to the observer); its events are kept.
     fn exchange(&mut self, t: f64) {
-        self.send_companion_output(t);
-        self.companion.run_deferred();
-        self.send_companion_output(t);
-    }
-
-    fn send_companion_output(&mut self, t: f64) {
-        for msg in self.companion.take_outgoing() {
-            let h = MavHeader {
-                system_id: self.companion.system_id() as u32,
-                component_id: COMPONENT_ID,
-                sequence: self.seq,
+        while let Some(tx) = self.companion.poll_transmit() {
+            self.stats.frames_to_autopilot += 1;
+            let Ok((frame, _)) = parse_frame(tx.bytes()) else {
+                self.stats.bad_frames += 1;
+                continue;
             };
-            self.seq = self.seq.wrapping_add(1);
+            let raw = frame.raw();
+            let Ok(msg) = MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) else {
+                self.stats.bad_frames += 1;
+                continue;
+            };
+            let h = MavHeader {
+                system_id: frame.system_id,
+                component_id: frame.component_id,
+                sequence: frame.sequence,
+            };
             self.observed.on_message(t, h, &msg);
             self.autopilot.on_message(t, h, &msg, &mut self.replies);
-            self.stats.messages_to_autopilot += 1;
+        }
+        while let Some(e) = self.companion.poll_event() {
+            self.events.push((t, e));
         }
     }
 

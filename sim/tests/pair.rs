@@ -68,6 +68,28 @@ fn an_outage_is_announced_and_dead_reckoned_through() {
         "{:?}",
         pair.texts()
     );
+    // The same, as the typed event a shell reacts to.
+    use mqnav::mavlink::companion::Event;
+    use mqnav::nav::navigator::Mode;
+    let lost: Vec<f64> = pair
+        .events
+        .iter()
+        .filter(|(_, e)| {
+            matches!(
+                e,
+                Event::ModeChanged {
+                    to: Mode::DeadReckoning,
+                    ..
+                }
+            )
+        })
+        .map(|(t, _)| *t)
+        .collect();
+    // GNSS_TIMEOUT after the last fix at 10 s.
+    assert!(
+        lost.len() == 1 && (12.0..13.5).contains(&lost[0]),
+        "dead reckoning entered at {lost:?}"
+    );
     // Dead reckoning from 12.5 s (GNSS timeout) until the uncertainty passes the output bound.
     let dr = pair
         .estimates()
