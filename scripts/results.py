@@ -1,0 +1,413 @@
+#!/usr/bin/env python3
+"""Regenerates the figures of docs/RESULTS.md from the project's own commands.
+
+Each reproducible figure in docs/RESULTS.md sits between markers
+
+    <!-- results:NAME -->
+    ...table...
+    <!-- /results:NAME -->
+
+and NAME is a renderer below. A renderer reads the JSON reports that the project's binaries write
+(`mqnav eval --json`, `mqnav-sitl fly --json`, `mqnav-sitl soak`, training/reports/*.json) and
+returns the block's text. The commands run first (their reports go to out/results/), then every
+block is re-rendered and either written back (--write) or compared (--check: a diff and exit 1 when
+a committed figure differs). Timings are not reproducible and stay outside the markers.
+
+Usage: scripts/results [--write | --check] [--subset sample|full] [--reuse]
+
+  --subset sample  only the figures of the bundled sample (a few seconds; scripts/test runs this)
+  --subset full    every figure (default; minutes: both shared datasets, the soak)
+  --reuse          render from the reports already in out/results/ instead of running the commands
+  MQNAV_BIN        folder of the binaries (default: $CARGO_TARGET_DIR/debug, or target/debug)
+
+Python 3 standard library only.
+"""
+import argparse
+import difflib
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS_MD = ROOT / "docs" / "RESULTS.md"
+OUT = Path("out/results")  # relative to ROOT, as the commands are written in RESULTS.md
+SHARED = "../shared/data"
+QUAD = f"{SHARED}/ansfl-quadrotor"
+RCCAR = f"{SHARED}/morpinet-rccar"
+SAMPLE = "data/ansfl-quadrotor-sample"
+HELD_OUT_QUAD = ",".join(f"Horizontal/path_{i}" for i in range(16, 21))
+
+
+def bin_dir():
+    if "MQNAV_BIN" in os.environ:
+        return Path(os.environ["MQNAV_BIN"])
+    return Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "debug"
+
+
+# Every command whose report a figure is rendered from: name -> (subset, argv after the binary,
+# report path). `{bin}` is the binary folder. The same lines are quoted in docs/RESULTS.md.
+EVAL = ["--plots", "none", "--threads", "1"]
+RUNS = {
+    "eval-sample": ("sample", ["mqnav", "eval", "--data", SAMPLE, "--json",
+                               f"{OUT}/eval-sample.json", *EVAL], f"{OUT}/eval-sample.json"),
+    "fly-sample": ("sample", ["mqnav-sitl", "fly", "--data", SAMPLE, "--daemon", "{bin}/mqnavd",
+                              "--jobs", "1", "--plot", "none", "--out", f"{OUT}/fly-sample"],
+                   f"{OUT}/fly-sample/report.json"),
+    "fly-unsigned": ("sample", ["mqnav-sitl", "fly", "--data", SAMPLE, "--paths", "path_6",
+                                "--signing-key", f"{OUT}/signing.key", "--unsigned", "--daemon",
+                                "{bin}/mqnavd", "--no-offline", "--plot", "none", "--out",
+                                f"{OUT}/fly-unsigned"], f"{OUT}/fly-unsigned/report.json"),
+    "eval-quadrotor": ("full", ["mqnav", "eval", "--data", QUAD, "--paths",
+                                "Horizontal,StraightLine", "--scenario", "S1,S2", "--json",
+                                f"{OUT}/eval-quadrotor.json", *EVAL], f"{OUT}/eval-quadrotor.json"),
+    "eval-rccar": ("full", ["mqnav", "eval", "--data", RCCAR, "--scenario", "S1,S2", "--json",
+                            f"{OUT}/eval-rccar.json", *EVAL], f"{OUT}/eval-rccar.json"),
+    "val-quadrotor": ("full", ["mqnav", "eval", "--data", QUAD, "--paths", HELD_OUT_QUAD,
+                               "--json", f"{OUT}/val-quadrotor.json", *EVAL],
+                      f"{OUT}/val-quadrotor.json"),
+    "val-rccar": ("full", ["mqnav", "eval", "--data", RCCAR, "--paths", "i,o,b,c", "--json",
+                           f"{OUT}/val-rccar.json", *EVAL], f"{OUT}/val-rccar.json"),
+    "fly-quadrotor": ("full", ["mqnav-sitl", "fly", "--data", QUAD, "--daemon", "{bin}/mqnavd",
+                               "--jobs", "1", "--plot", "none", "--out", f"{OUT}/fly-quadrotor"],
+                      f"{OUT}/fly-quadrotor/report.json"),
+    "fly-quadrotor-fix": ("full", ["mqnav-sitl", "fly", "--data", QUAD, "--initial-fix", "0.5",
+                                   "--daemon", "{bin}/mqnavd", "--jobs", "1", "--plot", "none",
+                                   "--out", f"{OUT}/fly-quadrotor-fix"],
+                          f"{OUT}/fly-quadrotor-fix/report.json"),
+    "fly-rccar": ("full", ["mqnav-sitl", "fly", "--data", RCCAR, "--daemon", "{bin}/mqnavd",
+                           "--jobs", "1", "--plot", "none", "--out", f"{OUT}/fly-rccar"],
+                  f"{OUT}/fly-rccar/report.json"),
+    "soak": ("full", ["mqnav-sitl", "soak", "--hours", "1", "--daemon", "{bin}/mqnavd", "--out",
+                      f"{OUT}/soak"], f"{OUT}/soak/soak.json"),
+}
+
+
+def run_all(names, log):
+    b = bin_dir()
+    # A passphrase key for the signing check (hashed with SHA-256 as MAVProxy does).
+    (ROOT / OUT / "signing.key").write_text("mqnav results\n")
+    for name in names:
+        _, argv, _ = RUNS[name]
+        argv = [str(b / argv[0])] + [a.replace("{bin}", str(b)) for a in argv[1:]]
+        start = time.monotonic()
+        with open(ROOT / OUT / f"{name}.log", "w") as f:
+            rc = subprocess.run(argv, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT).returncode
+        print(f"{name}: exit {rc}, {time.monotonic() - start:.1f} s", file=log, flush=True)
+        if rc != 0:
+            sys.exit(f"results: `{' '.join(argv)}` failed (exit {rc}); see {OUT}/{name}.log")
+
+
+# ---------------------------------------------------------------------------------------------
+# Formatting: the precision a figure is quoted with is part of the check, so it is fixed here.
+
+
+def m(x):
+    """A distance in metres with three significant figures (1,034; 151; 16.3; 4.80)."""
+    if x is None:
+        return "–"
+    if abs(x) >= 1e5:
+        e = len(str(int(abs(x)))) - 1
+        sup = str(e).translate(str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻"))
+        return f"{x / 10**e:.1f} × 10{sup}"
+    if abs(x) >= 100:
+        return f"{x:,.0f}"
+    if abs(x) >= 10:
+        return f"{x:.1f}"
+    return f"{x:.2f}"
+
+
+def fig(f):
+    """A FIGURE of the eval report: mean ± sd over draws, the sd only where there are draws."""
+    return m(f["rmse_m"]) + (f" ± {m(f['rmse_sd_m'])}" if f["draws"] > 1 else "")
+
+
+def paper(x):
+    """A figure quoted from the paper, as printed there."""
+    return f"{x:,g}"
+
+
+def pct(x, sd=None):
+    s = (f"{x:+,.0f} %" if abs(x) >= 100 else f"{x:+.1f} %").replace("-", "−")
+    return s if sd is None else f"{s[:-2]} ± {sd:.1f} %"
+
+
+def n(x):
+    return f"{x:,}"
+
+
+def table(header, rows):
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading the reports.
+
+
+def report(name):
+    path = ROOT / RUNS[name][2]
+    if not path.exists():
+        sys.exit(f"results: {path} is missing: run without --reuse (or `scripts/results`)")
+    with open(path) as f:
+        return json.load(f)
+
+
+def tables(name, key):
+    (row,) = report(name)["tables"][key]
+    return row
+
+
+def scenario(name, sid, variant=None, trajectory=None):
+    for s in report(name)["scenarios"]:
+        if s["id"] == sid and s["variant"] == variant:
+            (ds,) = s["datasets"]
+            return ds["by_trajectory"][trajectory] if trajectory else ds
+    sys.exit(f"results: {name} has no scenario {sid} {variant or ''}")
+
+
+# ---------------------------------------------------------------------------------------------
+# The blocks: name -> (subset, renderer). Each renderer returns the text between its markers.
+
+
+def sample_eval():
+    rows = []
+    for sid, variant, what in [("S1", None, "INS/GNSS, GNSS at 1 Hz"), ("S2", None, "pure INS"),
+                               ("S3", "paper", "network dead reckoning, paper's method"),
+                               ("S3", "ours", "network dead reckoning, ours"),
+                               ("S4", "paper", "INS + network, no GNSS, paper's method"),
+                               ("S4", "ours", "INS + network, no GNSS, ours"),
+                               ("S5", "paper", "INS/GNSS + network at +0.5 s, paper's method"),
+                               ("S5", "ours", "INS/GNSS + network at +0.5 s, ours"),
+                               ("S6", "paper", "outage after 10 s (outage part), paper's method"),
+                               ("S6", "ours", "outage after 10 s (outage part), ours")]:
+        f = scenario("eval-sample", sid, variant)
+        rows.append([sid, what, fig(f), m(f["hrmse_m"]), m(f["max_m"]), n(f["samples"])])
+    s1 = tables("eval-sample", "ins_gnss")
+    return table(["", "scenario", "RMSE [m]", "horizontal RMSE [m]", "max [m]", "samples"],
+                 rows) + (f"\n\nS1 by trajectory: straight lines {fig(s1['straight_line'])} m, "
+                          f"PTS {fig(s1['pts'])} m, improvement "
+                          f"{pct(s1['improvement_pct'], s1['improvement_sd_pct'])}.")
+
+
+def replay_row(label, name):
+    p = report(name)["pooled"]
+    return [label, f"{p['aided']['rmse_m']:.2f}", f"{p['outage']['rmse_m']:.2f}",
+            f"{p['offline_outage_rmse_m']:.2f}", f"{p['outage_vs_offline_pct']:+.0f} %".replace("-", "−"),
+            f"{n(p['produced'])} / {n(p['expected'])}", n(p["safety"]["unjustified"])]
+
+
+REPLAY_HEADER = ["", "aided RMSE [m]", "outage RMSE [m]", "offline S6 [m]", "Δ", "estimates",
+                 "unjustified jumps"]
+
+
+def sample_replay():
+    return table(REPLAY_HEADER, [replay_row("bundled sample, 3 paths (the main job)", "fly-sample")])
+
+
+def sample_unsigned():
+    (f,) = report("fly-unsigned")["flights"]
+    return (f"{n(int(f['daemon_final']['unsigned_rejected']))} of {n(f['shell']['frames_unsigned'])} "
+            f"unsigned frames refused, {n(f['coverage']['produced'])} poses sent")
+
+
+def replay():
+    rows = [replay_row("all 56 shared quadrotor paths, IMU 1", "fly-quadrotor"),
+            replay_row("the same, starting like `eval` (`--initial-fix 0.5`)", "fly-quadrotor-fix"),
+            replay_row("RC car, 12 missions, IMU 1", "fly-rccar")]
+    whole = report("fly-quadrotor")["pooled"]["offline_outage_rmse_all_m"]
+    return table(REPLAY_HEADER, rows) + (
+        f"\n\nOffline S6 of the 56 quadrotor paths over the whole outage, including the samples "
+        f"where the daemon withheld its estimate: {m(whole)} m.")
+
+
+def s1():
+    q, r = tables("eval-quadrotor", "ins_gnss"), tables("eval-rccar", "ins_gnss")
+    rows = [["Straight line RMSE [m]", fig(q["straight_line"]), paper(q["paper_straight_line_m"]),
+             fig(r["straight_line"]), paper(r["paper_straight_line_m"])],
+            ["PTS RMSE [m]", fig(q["pts"]), paper(q["paper_pts_m"]), fig(r["pts"]),
+             paper(r["paper_pts_m"])],
+            ["Improvement, PTS over straight line", pct(q["improvement_pct"], q["improvement_sd_pct"]),
+             f"{paper(q['paper_improvement_pct'])} %",
+             pct(r["improvement_pct"], r["improvement_sd_pct"]),
+             f"{paper(r['paper_improvement_pct'])} %"]]
+    nis_q = scenario("eval-quadrotor", "S1")["mean_nis"]
+    nis_r = scenario("eval-rccar", "S1")["mean_nis"]
+    return table(["", "quadrotor: mqnav", "paper", "RC car: mqnav", "paper"], rows) + (
+        f"\n\nMean normalised innovation squared of the GNSS updates: {nis_q:.2f} (quadrotor) and "
+        f"{nis_r:.2f} (RC car), against 3 for a consistent 3-D update.")
+
+
+def s2():
+    q, r = tables("eval-quadrotor", "pure_ins"), tables("eval-rccar", "pure_ins")
+    return table(["", "mqnav", "paper"], [
+        ["quadrotor straight lines, RMSE [m]", m(q["straight_line"]["rmse_m"]), paper(q["paper_m"])],
+        ["quadrotor Horizontal and StraightLine paths, RMSE [m]", m(q["all"]["rmse_m"]), "–"],
+        ["RC car straight lines b, c, RMSE [m]", m(r["straight_line"]["rmse_m"]), "–"],
+        ["RC car, all missions, RMSE [m]", m(r["all"]["rmse_m"]), paper(r["paper_m"])]])
+
+
+def distance():
+    q = json.load(open(ROOT / "training/reports/quadrotor.json"))
+    r = json.load(open(ROOT / "training/reports/rc-car.json"))
+
+    def cell(rep, model):
+        v = rep["models"][model]["validation"]
+        return f"{v['drmse_m']:.3f} (max {v['dmax_m']:.2f})"
+
+    def params(model):
+        p = q["models"][model]["parameters"]
+        return f"{p / 1e6:.{0 if p >= 1e8 else 1}f} M" if p >= 1e6 else f"{p / 1e3:.0f} k"
+
+    rows = [[f"trivial (training-mean distance)", f"{q['trivial']['drmse_m']:.3f}",
+             f"{r['trivial']['drmse_m']:.3f}", "–"],
+            ["QuadNet (paper's architecture, reduced recipe)", cell(q, "quadnet"), cell(r, "quadnet"),
+             params("quadnet")],
+            ["MQN (paper's architecture, reduced recipe)", cell(q, "mqn"), cell(r, "mqn"),
+             params("mqn")],
+            ["**ours, compact**", cell(q, "compact"), cell(r, "compact"),
+             f"{params('compact')} ({q['models']['compact']['onnx_bytes'] / 1e3:.0f} kB)"],
+            ["paper: QuadNet / MQN", "0.70 / 0.56", "–", "272 M / 32 M"]]
+    folds = [f["drmse_m"] for f in q["models"]["compact"]["cv"]["folds"]]
+    return table(["", f"quadrotor ({n(q['validation_windows'])} windows)",
+                  f"RC car ({n(r['validation_windows'])} windows)", "parameters"], rows) + (
+        f"\n\nQuadrotor leave-one-session-out cross-validation of the compact model "
+        f"({len(folds)} folds): DRMSE {min(folds):.2f}–{max(folds):.2f} m.")
+
+
+def held_out():
+    cols = []
+    for name in ("val-quadrotor", "val-rccar"):
+        dr, s5 = (tables(name, k) for k in ("dead_reckoning", "mqn_ins_gnss"))
+        s1 = scenario(name, "S1", trajectory="pts")
+        s6p, s6o = (scenario(name, "S6", v, trajectory="pts") for v in ("paper", "ours"))
+        cols.append([
+            (fig(s1), "", paper(s5["paper"][0])),
+            (m(dr["ins_m"]), "", paper(dr["paper"][0])),
+            (m(dr["mqn_paper_m"]), m(dr["mqn_ours_m"]), paper(dr["paper"][1])),
+            (m(dr["mqn_ekf_paper_m"]), m(dr["mqn_ekf_ours_m"]), paper(dr["paper"][2])),
+            (fig(s5["with_mqn_paper"]), fig(s5["with_mqn_ours"]), paper(s5["paper"][1])),
+            (pct(s5["improvement_paper_pct"]), pct(s5["improvement_ours_pct"],
+                                                   s5["improvement_ours_sd_pct"]),
+             f"{paper(s5['paper'][2])} %"),
+            (fig(s6p), fig(s6o), "–")])
+    labels = ["S1 INS/GNSS", "S2 INS", "S3 MQN dead reckoning", "S4 MQN-EKF (no GNSS)",
+              "S5 INS/GNSS + MQN at +0.5 s", "improvement S1 → S5",
+              "S6 outage after 10 s (outage part)"]
+    rows = [[label, *q, *r] for label, q, r in zip(labels, *cols)]
+    text = table(["scenario", "quadrotor: paper's method", "ours", "paper",
+                  "RC car: paper's method", "ours", "paper"], rows)
+    facts = []
+    for name, what in (("val-quadrotor", "quadrotor"), ("val-rccar", "RC car")):
+        dr = tables(name, "dead_reckoning")
+        net = scenario(name, "S6", "ours")["network"]
+        facts.append(f"{what}: mean held-out path length {m(dr['length_m'])} m, ours S4 "
+                     f"{dr['mqn_ekf_ours_pct_of_length']:.0f} % of it; the periodicity gate let "
+                     f"the network in for {100 * net['periodic_fired'] / net['periodic_checks']:.0f} %"
+                     f" of the outage windows")
+    return text + "\n\n" + "; ".join(facts) + "."
+
+
+def soak():
+    r = report("soak")["report"]
+    sc = r["score"]
+    return table(["", ""], [
+        ["flight time", f"{r['flight_h']:.2f} h ({r['paths']} paths × {r['loops']:.2f} loops)"],
+        ["faults survived", f"**{r['faults_survived']} / {r['faults_injected']}** (daemon alive, "
+                            "poses back within 5 s of each fault's end)"],
+        ["estimates received / expected", f"{n(r['produced'])} / {n(r['expected'])} "
+                                          f"({100 * r['produced'] / r['expected']:.1f} %)"],
+        ["longest output gap outside deliberate outages",
+         f"{r['longest_gap_outside_outages_s']:.2f} s ({r['longest_gap_s']:.1f} s overall)"],
+        ["GNSS fixes refused / recoveries from dead reckoning / re-anchorings",
+         f"{r['gnss_rejected']} / {r['gnss_recoveries']} / {r['resets']}"],
+        ["jumps beyond the reported uncertainty without a `reset_counter` change",
+         f"**{sc['safety']['unjustified']}** in {n(sc['safety']['pairs'])} pose pairs"],
+        ["accuracy under all that", f"aided RMSE {sc['aided']['rmse_m']:.1f} m (max "
+                                    f"{sc['aided']['max_m']:.0f} m), outage "
+                                    f"{sc['outage']['rmse_m']:.1f} m (max {sc['outage']['max_m']:.0f} m)"]])
+
+
+BLOCKS = {
+    "sample-eval": ("sample", sample_eval),
+    "sample-replay": ("sample", sample_replay),
+    "sample-unsigned": ("sample", sample_unsigned),
+    "s1": ("full", s1),
+    "s2": ("full", s2),
+    "distance": ("sample", distance),
+    "held-out": ("full", held_out),
+    "replay": ("full", replay),
+    "soak": ("full", soak),
+}
+
+
+MARKER = re.compile(r"(<!-- results:([a-z0-9-]+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
+
+
+def render(text, subset):
+    """RESULTS.md with every block of the subset re-rendered; the names of the blocks found."""
+    found = []
+
+    def block(match):
+        name = match.group(2)
+        if name not in BLOCKS:
+            sys.exit(f"results: docs/RESULTS.md names an unknown block `{name}`")
+        found.append(name)
+        if subset == "sample" and BLOCKS[name][0] != "sample":
+            return match.group(0)
+        return match.group(1) + BLOCKS[name][1]() + "\n" + match.group(4)
+
+    new = MARKER.sub(block, text)
+    missing = sorted(set(BLOCKS) - set(found))
+    if missing:
+        sys.exit(f"results: docs/RESULTS.md lacks the blocks {', '.join(missing)}")
+    return new
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--write", action="store_true", help="rewrite docs/RESULTS.md")
+    mode.add_argument("--check", action="store_true", help="exit 1 with a diff if a figure differs")
+    ap.add_argument("--subset", choices=["sample", "full"], default="full")
+    ap.add_argument("--reuse", action="store_true", help="render the reports in out/results/")
+    ap.add_argument("--list", action="store_true", help="print the commands and exit")
+    args = ap.parse_args()
+    names = [k for k, v in RUNS.items() if args.subset == "full" or v[0] == "sample"]
+    if args.list:
+        for k in names:
+            print(k + ":", " ".join(RUNS[k][1]))
+        return
+    if not (args.write or args.check):
+        ap.error("say --write or --check (or --list)")
+    if not args.reuse:
+        (ROOT / OUT).mkdir(parents=True, exist_ok=True)
+        run_all(names, sys.stderr)
+    old = RESULTS_MD.read_text()
+    new = render(old, args.subset)
+    if args.write:
+        if new != old:
+            RESULTS_MD.write_text(new)
+        print(f"results: docs/RESULTS.md {'rewritten' if new != old else 'unchanged'}")
+    elif new != old:
+        sys.stdout.writelines(difflib.unified_diff(
+            old.splitlines(True), new.splitlines(True), "docs/RESULTS.md (committed)",
+            "docs/RESULTS.md (the commands now)"))
+        sys.exit(f"results: figures in docs/RESULTS.md differ from what the commands give now "
+                 f"(subset {args.subset}); if the change is intended, run "
+                 f"`scripts/results --write{' --subset sample' if args.subset == 'sample' else ''}`"
+                 " and say why in the commit")
+    else:
+        print(f"results: docs/RESULTS.md agrees with the commands (subset {args.subset})")
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--run-only"]:  # for long runs in the background: scripts/results --run-only NAME...
+        (ROOT / OUT).mkdir(parents=True, exist_ok=True)
+        run_all(sys.argv[2:] or list(RUNS), sys.stdout)
+    else:
+        main()
