@@ -197,7 +197,8 @@ def sample_eval():
 def replay_row(label, name):
     p = report(name)["pooled"]
     return [label, f"{p['aided']['rmse_m']:.2f}", f"{p['outage']['rmse_m']:.2f}",
-            f"{p['offline_outage_rmse_m']:.2f}", f"{p['outage_vs_offline_pct']:+.0f} %".replace("-", "−"),
+            f"{p['offline_outage_rmse_m']:.2f}",
+            f"{p['outage_vs_offline_pct']:+.0f} %".replace("-", "−"),
             f"{n(p['produced'])} / {n(p['expected'])}", n(p["safety"]["unjustified"])]
 
 
@@ -206,12 +207,14 @@ REPLAY_HEADER = ["", "aided RMSE [m]", "outage RMSE [m]", "offline S6 [m]", "Δ"
 
 
 def sample_replay():
-    return table(REPLAY_HEADER, [replay_row("bundled sample, 3 paths (the main job)", "fly-sample")])
+    row = replay_row("bundled sample, 3 paths (the main job)", "fly-sample")
+    return table(REPLAY_HEADER, [row])
 
 
 def sample_unsigned():
     (f,) = report("fly-unsigned")["flights"]
-    return (f"{n(int(f['daemon_final']['unsigned_rejected']))} of {n(f['shell']['frames_unsigned'])} "
+    refused = int(f["daemon_final"]["unsigned_rejected"])
+    return (f"{n(refused)} of {n(f['shell']['frames_unsigned'])} "
             f"unsigned frames refused, {n(f['coverage']['produced'])} poses sent")
 
 
@@ -222,7 +225,7 @@ def replay():
     whole = report("fly-quadrotor")["pooled"]["offline_outage_rmse_all_m"]
     return table(REPLAY_HEADER, rows) + (
         f"\n\nOffline S6 of the 56 quadrotor paths over the whole outage, including the samples "
-        f"where the daemon withheld its estimate: {m(whole)} m.")
+        f"where the daemon withheld its estimate: {whole:.1f} m.")
 
 
 def s1():
@@ -231,7 +234,8 @@ def s1():
              fig(r["straight_line"]), paper(r["paper_straight_line_m"])],
             ["PTS RMSE [m]", fig(q["pts"]), paper(q["paper_pts_m"]), fig(r["pts"]),
              paper(r["paper_pts_m"])],
-            ["Improvement, PTS over straight line", pct(q["improvement_pct"], q["improvement_sd_pct"]),
+            ["Improvement, PTS over straight line",
+             pct(q["improvement_pct"], q["improvement_sd_pct"]),
              f"{paper(q['paper_improvement_pct'])} %",
              pct(r["improvement_pct"], r["improvement_sd_pct"]),
              f"{paper(r['paper_improvement_pct'])} %"]]
@@ -245,7 +249,8 @@ def s1():
 def s2():
     q, r = tables("eval-quadrotor", "pure_ins"), tables("eval-rccar", "pure_ins")
     return table(["", "mqnav", "paper"], [
-        ["quadrotor straight lines, RMSE [m]", m(q["straight_line"]["rmse_m"]), paper(q["paper_m"])],
+        ["quadrotor straight lines, RMSE [m]", m(q["straight_line"]["rmse_m"]),
+         paper(q["paper_m"])],
         ["quadrotor Horizontal and StraightLine paths, RMSE [m]", m(q["all"]["rmse_m"]), "–"],
         ["RC car straight lines b, c, RMSE [m]", m(r["straight_line"]["rmse_m"]), "–"],
         ["RC car, all missions, RMSE [m]", m(r["all"]["rmse_m"]), paper(r["paper_m"])]])
@@ -265,8 +270,8 @@ def distance():
 
     rows = [[f"trivial (training-mean distance)", f"{q['trivial']['drmse_m']:.3f}",
              f"{r['trivial']['drmse_m']:.3f}", "–"],
-            ["QuadNet (paper's architecture, reduced recipe)", cell(q, "quadnet"), cell(r, "quadnet"),
-             params("quadnet")],
+            ["QuadNet (paper's architecture, reduced recipe)", cell(q, "quadnet"),
+             cell(r, "quadnet"), params("quadnet")],
             ["MQN (paper's architecture, reduced recipe)", cell(q, "mqn"), cell(r, "mqn"),
              params("mqn")],
             ["**ours, compact**", cell(q, "compact"), cell(r, "compact"),
@@ -283,10 +288,9 @@ def held_out():
     cols = []
     for name in ("val-quadrotor", "val-rccar"):
         dr, s5 = (tables(name, k) for k in ("dead_reckoning", "mqn_ins_gnss"))
-        s1 = scenario(name, "S1", trajectory="pts")
         s6p, s6o = (scenario(name, "S6", v, trajectory="pts") for v in ("paper", "ours"))
         cols.append([
-            (fig(s1), "", paper(s5["paper"][0])),
+            (fig(s5["ins_gnss"]), "", paper(s5["paper"][0])),
             (m(dr["ins_m"]), "", paper(dr["paper"][0])),
             (m(dr["mqn_paper_m"]), m(dr["mqn_ours_m"]), paper(dr["paper"][1])),
             (m(dr["mqn_ekf_paper_m"]), m(dr["mqn_ekf_ours_m"]), paper(dr["paper"][2])),
@@ -305,10 +309,10 @@ def held_out():
     for name, what in (("val-quadrotor", "quadrotor"), ("val-rccar", "RC car")):
         dr = tables(name, "dead_reckoning")
         net = scenario(name, "S6", "ours")["network"]
+        gate = 100 * net["periodic_fired"] / net["periodic_checks"]
         facts.append(f"{what}: mean held-out path length {m(dr['length_m'])} m, ours S4 "
                      f"{dr['mqn_ekf_ours_pct_of_length']:.0f} % of it; the periodicity gate let "
-                     f"the network in for {100 * net['periodic_fired'] / net['periodic_checks']:.0f} %"
-                     f" of the outage windows")
+                     f"the network in for {gate:.0f} % of the outage windows")
     return text + "\n\n" + "; ".join(facts) + "."
 
 
@@ -327,9 +331,9 @@ def soak():
          f"{r['gnss_rejected']} / {r['gnss_recoveries']} / {r['resets']}"],
         ["jumps beyond the reported uncertainty without a `reset_counter` change",
          f"**{sc['safety']['unjustified']}** in {n(sc['safety']['pairs'])} pose pairs"],
-        ["accuracy under all that", f"aided RMSE {sc['aided']['rmse_m']:.1f} m (max "
-                                    f"{sc['aided']['max_m']:.0f} m), outage "
-                                    f"{sc['outage']['rmse_m']:.1f} m (max {sc['outage']['max_m']:.0f} m)"]])
+        ["accuracy under all that",
+         f"aided RMSE {sc['aided']['rmse_m']:.1f} m (max {sc['aided']['max_m']:.0f} m), "
+         f"outage {sc['outage']['rmse_m']:.1f} m (max {sc['outage']['max_m']:.0f} m)"]])
 
 
 BLOCKS = {
@@ -406,7 +410,8 @@ def main():
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--run-only"]:  # for long runs in the background: scripts/results --run-only NAME...
+    # Only the commands, for long runs in the background: scripts/results --run-only NAME...
+    if sys.argv[1:2] == ["--run-only"]:
         (ROOT / OUT).mkdir(parents=True, exist_ok=True)
         run_all(sys.argv[2:] or list(RUNS), sys.stdout)
     else:
