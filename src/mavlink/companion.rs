@@ -46,6 +46,14 @@ use mavlink::{MAVLinkMessageRaw, Message};
 use std::collections::VecDeque;
 use std::sync::Arc;
 
+/// The shortest health interval, s (as the shell's interval had; a configured 10⁻³²⁰ s would
+/// spin the loop — a fuzz finding).
+const MIN_HEALTH_INTERVAL_S: f64 = 0.1;
+
+/// The shortest request interval and silence timeout honoured, s: the shell's old 50-ms tick,
+/// which kept a tiny configured value from flooding the link with requests.
+const MIN_PERIOD_S: f64 = 0.05;
+
 /// Counters for the health line and the tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct CompanionStats {
@@ -271,8 +279,16 @@ impl Companion {
             self.silence.since = Some(now);
             self.silence.reported = false;
             self.timers
-                .set(Timer::Silence, now + self.cfg.link.silence_timeout_s);
+                .set_after(Timer::Silence, now, self.silence_timeout());
         }
+    }
+
+    fn silence_timeout(&self) -> f64 {
+        self.cfg.link.silence_timeout_s.max(MIN_PERIOD_S)
+    }
+
+    fn health_interval(&self) -> f64 {
+        self.cfg.health.interval_s.max(MIN_HEALTH_INTERVAL_S)
     }
 
     /// Every call's first step: the time of what it sends, and the timers' start.
@@ -282,7 +298,7 @@ impl Companion {
             self.started = true;
             if self.cfg.health.interval_s > 0.0 {
                 self.timers
-                    .set(Timer::Health, now + self.cfg.health.interval_s);
+                    .set_after(Timer::Health, now, self.health_interval());
             }
         }
     }
@@ -385,7 +401,7 @@ impl Companion {
         self.silence.last_heard = Some(now);
         self.silence.since = Some(now);
         self.timers
-            .set(Timer::Silence, now + self.cfg.link.silence_timeout_s);
+            .set_after(Timer::Silence, now, self.silence_timeout());
         if std::mem::take(&mut self.silence.reported) {
             self.events.push_back(Event::LinkHeard);
         }
@@ -403,7 +419,7 @@ impl Companion {
         }
         if self.timers.expire(Timer::Heartbeat, now) {
             self.send(crate::mavlink::encode::heartbeat());
-            self.timers.set(Timer::Heartbeat, now + 1.0);
+            self.timers.set_after(Timer::Heartbeat, now, 1.0);
         }
         if self.timers.expire(Timer::Request, now) {
             self.request(now);
@@ -420,14 +436,13 @@ impl Companion {
             if self.timers.expire(Timer::Health, now) {
                 let h = self.health(now);
                 self.events.push_back(Event::Health(h));
-                let every = self.cfg.health.interval_s;
+                let every = self.health_interval();
                 // On the grid, but never catching up after a stall.
-                let next = if at + every > now {
-                    at + every
+                if at + every > now {
+                    self.timers.set(Timer::Health, at + every);
                 } else {
-                    now + every
-                };
-                self.timers.set(Timer::Health, next);
+                    self.timers.set_after(Timer::Health, now, every);
+                }
             }
         }
     }
@@ -797,7 +812,8 @@ impl Companion {
         for (command, params) in requests {
             self.command(command, params);
         }
-        self.timers.set(Timer::Request, next);
+        self.timers
+            .set_after(Timer::Request, now, (next - now).max(MIN_PERIOD_S));
     }
 
     /// The health line's numbers since the previous call.

@@ -37,6 +37,11 @@ impl TimerTable {
     pub fn set(&mut self, timer: Timer, at: f64) {
         self.at[timer as usize] = Some(at);
     }
+    /// Arm `timer` `delay` after `now`, and never at `now` itself (a delay lost in rounding
+    /// would leave it due for ever).
+    pub fn set_after(&mut self, timer: Timer, now: f64, delay: f64) {
+        self.set(timer, (now + delay).max(now.next_up()));
+    }
     pub fn stop(&mut self, timer: Timer) {
         self.at[timer as usize] = None;
     }
@@ -74,5 +79,7 @@ mod tests {
         assert_eq!(t.next(), Some(10.0));
         t.stop(Timer::Health);
         assert_eq!(t.next(), None);
+        t.set_after(Timer::Health, 0.01, 1e-320);
+        assert!(t.next().is_some_and(|n| n > 0.01), "a fuzz finding");
     }
 }
