@@ -131,7 +131,7 @@ pub fn run_cli(a: TlogArgs) -> Result<()> {
             a.file.display()
         );
     }
-    if !(a.speed > 0.0) {
+    if a.speed.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         bail!("--speed must be positive");
     }
     let mut daemon = match (&a.daemon, &a.daemon_config) {

@@ -443,7 +443,7 @@ impl<'a, 'b> Shell<'a, 'b> {
                 );
             }
             self.stats.epochs += 1;
-            if k % 30 == 0 {
+            if k.is_multiple_of(30) {
                 progress((t - t0).min(t_end - t0), t_end - t0);
             }
             if self.ap.done() && !self.link.pending() {

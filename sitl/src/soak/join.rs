@@ -240,7 +240,11 @@ mod tests {
         assert!((t.position(r.t_end + dt).unwrap()).norm() < 1e-6);
         // The windows: one fault per segment, cycling.
         let sp = vec![(0.0, 20.0), (20.0, 20.0), (40.0, 20.0)];
-        let (sc, link, w) = schedule(&sp, &[FaultKind::Loss, FaultKind::GnssOutage]);
+        let Schedule {
+            scenario: sc,
+            link,
+            windows: w,
+        } = schedule(&sp, &[FaultKind::Loss, FaultKind::GnssOutage]);
         assert_eq!(link.len(), 3);
         assert_eq!(link[0].1.loss_pct, 20.0);
         assert_eq!(link[1].1, LinkFaults::default());

@@ -250,5 +250,5 @@ mod summary;
 
 pub use join::{concat, BRIDGE_S};
 pub use run::run;
-pub use schedule::schedule;
+pub use schedule::{schedule, Schedule};
 pub use summary::summary;

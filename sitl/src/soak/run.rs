@@ -42,7 +42,7 @@ pub fn run(
             .push(Recording::new(p, i, &o.flight.gnss, o.flight.draw).map_err(anyhow::Error::msg)?);
     }
     let loop_s: f64 = one_loop.iter().map(|r| r.t_end - r.t0).sum();
-    if !(loop_s > 1.0) {
+    if loop_s.partial_cmp(&1.0) != Some(std::cmp::Ordering::Greater) {
         bail!("the selected paths hold no flight");
     }
     let mut parts = Vec::new();
@@ -60,7 +60,11 @@ pub fn run(
     let (rec, sp) = concat(&parts, o.joins);
     let rec = Arc::new(rec);
     drop(parts);
-    let (mut sc, link_schedule, windows) = schedule(&sp, &o.faults);
+    let Schedule {
+        scenario: mut sc,
+        link: link_schedule,
+        windows,
+    } = schedule(&sp, &o.faults);
     sc.seed = o.flight.scenario.seed;
     sc.validate().map_err(anyhow::Error::msg)?;
 

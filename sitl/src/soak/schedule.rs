@@ -2,12 +2,16 @@
 
 use super::*;
 
-/// The schedule: the scenario (windows), the link's fault schedule, and each segment's fault
-/// window.
-pub fn schedule(
-    spans: &[(f64, f64)],
-    kinds: &[FaultKind],
-) -> (Scenario, Vec<(f64, LinkFaults)>, Vec<(FaultKind, f64, f64)>) {
+/// The whole flight's faults: the scenario's windows, the link's faults from each time on, and
+/// each segment's fault with its window (start, end).
+pub struct Schedule {
+    pub scenario: Scenario,
+    pub link: Vec<(f64, LinkFaults)>,
+    pub windows: Vec<(FaultKind, f64, f64)>,
+}
+
+/// The schedule of one fault per segment, in turns.
+pub fn schedule(spans: &[(f64, f64)], kinds: &[FaultKind]) -> Schedule {
     let mut sc = Scenario {
         outages: vec![],
         ..Default::default()
@@ -83,5 +87,9 @@ pub fn schedule(
         link.push((start, lf));
         windows.push((kind, from, to));
     }
-    (sc, link, windows)
+    Schedule {
+        scenario: sc,
+        link,
+        windows,
+    }
 }
