@@ -4,6 +4,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use mqnav::earth::{Geodetic, Origin};
 use mqnav::frames::{Euler, ImuSample, Vec3};
+use mqnav::nav::aiding::{fuse, gnss::Position};
 use mqnav::nav::ekf::{Ekf, InitialSigma};
 use mqnav::nav::ins::NavState;
 use std::hint::black_box;
@@ -57,7 +58,12 @@ fn bench(c: &mut Criterion) {
         let r = nalgebra::Matrix3::from_diagonal(&Vec3::new(9.0, 9.0, 25.0));
         b.iter(|| {
             let z = o.to_geodetic(&Vec3::new(1.0, -1.0, 0.5));
-            black_box(ekf.update_position(black_box(&z), &r, Some(16.27)));
+            let m = Position {
+                z: black_box(z),
+                r,
+                gate: Some(16.27),
+            };
+            black_box(fuse(&mut ekf, &m));
         })
     });
 }

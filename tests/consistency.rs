@@ -9,6 +9,7 @@
 use mqnav::earth::{self, Geodetic};
 use mqnav::eval::gnss_sim::NoiseStream;
 use mqnav::frames::{Euler, ImuSample, Vec3};
+use mqnav::nav::aiding::{fuse, gnss::Position};
 use mqnav::nav::ekf::{Ekf, InitialSigma, ProcessNoise, IBA, IBG, IE, IP, IV, N};
 use mqnav::nav::ins::{NavState, Strapdown};
 use nalgebra::{Matrix3, SVector};
@@ -146,7 +147,7 @@ fn monte_carlo(runs: usize, seconds: f64, gnss: bool, aggressive: bool) -> Outco
                     &truth.state.pos,
                     &Vec3::new(3.0 * rng.normal(), 3.0 * rng.normal(), 5.0 * rng.normal()),
                 );
-                ekf.update_position(&z, &r, None);
+                fuse(&mut ekf, &Position { z, r, gate: None });
             }
             if ci < checkpoints.len() && k == checkpoints[ci] {
                 let tr = NavState {

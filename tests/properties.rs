@@ -8,6 +8,10 @@
 use mqnav::earth::Origin;
 use mqnav::frames::{Euler, ImuSample, Vec3};
 use mqnav::mavlink::pose::{OutputBuilder, OutputConfig, Withheld};
+use mqnav::nav::aiding::gnss::Position;
+use mqnav::nav::aiding::heading::Heading;
+use mqnav::nav::aiding::network::Displacement;
+use mqnav::nav::aiding::{fuse, MeasurementModel, Nominal};
 use mqnav::nav::ekf::{Cov, Ekf, InitialSigma};
 use mqnav::nav::ins::NavState;
 use nalgebra::Matrix3;
@@ -131,16 +135,33 @@ fn apply(ekf: &mut Ekf, origin: &Origin, t: &mut f64, s: &Step) {
         } => {
             let z = mqnav::earth::displace(&ekf.state().pos, &Vec3::from(*offset));
             let r = Matrix3::<f64>::identity() * (sigma * sigma);
-            ekf.update_position(&z, &r, gated.then_some(16.27));
+            let gate = gated.then_some(16.27);
+            fuse(ekf, &Position { z, r, gate });
         }
         Step::Heading { psi, sigma } => {
-            ekf.update_heading(*psi, *sigma, Some(16.0));
+            let (psi, sigma) = (*psi, *sigma);
+            fuse(
+                ekf,
+                &Heading {
+                    psi,
+                    sigma,
+                    gate: Some(16.0),
+                },
+            );
         }
         Step::Clone => ekf.clone_position(),
         Step::Displacement { error, sigma } => {
-            if let Some(d) = ekf.predicted_displacement() {
-                let r = Matrix3::<f64>::identity() * (sigma * sigma);
-                ekf.update_displacement(&(d + Vec3::from(*error)), &r, None);
+            // Without the heading column: a plain displacement in the clone's heading frame.
+            let r = Matrix3::<f64>::identity() * (sigma * sigma);
+            let mut d = Displacement {
+                m: Vec3::zeros(),
+                r,
+                gate: None,
+                correct_heading: false,
+            };
+            if let Some(m) = d.predict(&Nominal::of(ekf)) {
+                d.m = m + Vec3::from(*error);
+                fuse(ekf, &d);
             }
         }
         Step::Reset { offset, sigma } => {

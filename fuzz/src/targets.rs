@@ -1194,7 +1194,7 @@ fn run_navigator(data: &[u8]) -> Result<(), String> {
                 }
                 nav.on_gnss(&fix);
             }
-            Op::Heading(psi) => nav.on_heading(psi),
+            Op::Heading(psi) => nav.on_heading(last.t, psi),
             Op::Gap(s) => {
                 // An IMU silence of `s` seconds: bridged up to the next sample, which follows.
                 // The daemon bridges only real gaps; a huge one is no physical input.

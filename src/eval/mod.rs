@@ -16,6 +16,7 @@ use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Model;
 use crate::mqn::window::WINDOW;
 use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::{NavState, Strapdown};
 use crate::nav::navigator::{
@@ -348,10 +349,10 @@ pub fn run(
     } else {
         None
     };
-    let mut nav = Navigator::new(ncfg, ctx.estimator, origin, regressor, Some(imu.id));
+    let mut nav = Navigator::new(ncfg, ctx.estimator, origin, regressor, Some(imu.id))
+        .with_heading_rate(HeadingRate::WholeSeconds);
     nav.initialise(init);
     let feed_heading = scenario.uses_network() && ahrs.is_some();
-    let mut next_heading_t = init.t.floor() + 1.0;
     let mut next_fix = 0;
     let mut scorer = Scorer::new(&path.reference, init.t, score_from, keep_track);
     for (j, s) in samples.iter().enumerate() {
@@ -363,12 +364,10 @@ pub fn run(
             nav.on_gnss(&fixes[next_fix]);
             next_fix += 1;
         }
-        // The AHRS heading is offered once a second (its errors are correlated in time).
-        if feed_heading && s.t >= next_heading_t - 1e-9 {
+        if feed_heading {
             if let Some(psi) = ahrs.as_ref().and_then(|a| a.get(k0 + j)) {
-                nav.on_heading(*psi);
+                nav.on_heading(s.t, *psi);
             }
-            next_heading_t += 1.0;
         }
         if let Some(p) = nav.position_ned() {
             scorer.at(s.t, p);

@@ -25,6 +25,7 @@ use crate::mavlink::config::DaemonConfig;
 use crate::mavlink::decode::{self, AutopilotKind, GnssReading, ImuSource, Input, InputDecoder};
 use crate::mavlink::pose::{triangle_index, OutputBuilder, PoseEstimate, Withheld};
 use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, IV};
 use crate::nav::ins::NavState;
@@ -146,7 +147,6 @@ pub struct Companion {
     host_at_last_imu: f64,
     host_at_prev_imu: f64,
     next_output_t: Option<f64>,
-    next_heading_t: f64,
     seen_transitions: usize,
     withholding: bool,
     next_heartbeat: f64,
@@ -211,7 +211,6 @@ impl Companion {
             host_at_last_imu: 0.0,
             host_at_prev_imu: 0.0,
             next_output_t: None,
-            next_heading_t: f64::NEG_INFINITY,
             seen_transitions: 0,
             withholding: false,
             next_heartbeat: f64::NEG_INFINITY,
@@ -410,13 +409,9 @@ impl Companion {
                 }
             }
             Input::Heading(psi) => {
-                // Offered once a second: the AHRS's errors are correlated in time.
                 let Some(t) = self.last_nav_t else { return };
                 if let Some(nav) = self.nav.as_mut() {
-                    if t >= self.next_heading_t {
-                        nav.on_heading(psi);
-                        self.next_heading_t = t + 1.0 - 0.5 / self.cfg.input.imu_rate_hz;
-                    }
+                    nav.on_heading(t, psi);
                 }
             }
             Input::Attitude { roll, pitch, yaw } => {
@@ -581,7 +576,10 @@ impl Companion {
                 .clone()
                 .map(|r| Box::new(r) as Box<dyn Regressor>),
             self.cfg.model.imu_id,
-        );
+        )
+        .with_heading_rate(HeadingRate::MinInterval {
+            min_interval_s: 1.0 - 0.5 / self.cfg.input.imu_rate_hz,
+        });
         nav.initialise(state);
         self.nav = Some(nav);
         self.nav_origin = Some(origin);

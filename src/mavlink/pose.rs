@@ -205,7 +205,8 @@ fn euler_jacobian(q: &Quat) -> Matrix3<f64> {
 mod tests {
     use super::*;
     use crate::frames::ImuSample;
-    use crate::nav::aiding::gnss::{GnssAiding, GnssFix};
+    use crate::nav::aiding::fuse;
+    use crate::nav::aiding::gnss::{GnssAiding, GnssFix, Position};
     use crate::nav::ekf::InitialSigma;
     use crate::nav::ins::NavState;
 
@@ -325,7 +326,7 @@ mod tests {
         let r = nalgebra::Matrix3::identity();
         for k in 0..5 {
             let z = o.to_geodetic(&Vec3::new(k as f64, 0.0, 0.0));
-            e.update_position(&z, &r, None);
+            fuse(&mut e, &Position { z, r, gate: None });
             if let Ok(p) = out.build(&e, &o) {
                 let mut m = SMatrix::<f64, 6, 6>::zeros();
                 for i in 0..6 {

@@ -379,82 +379,6 @@ impl Ekf {
         self.clone.as_ref().map(|c| (c.t, c.pos, c.q))
     }
 
-    /// Residual of a position measurement z (geodetic) against the current estimate, as NED metres.
-    pub fn position_residual(&self, z: &Geodetic) -> Vec3 {
-        earth::local_delta_ned(z, &self.ins.state.pos)
-    }
-
-    /// Displacement current − clone predicted by the filter, NED metres (None without a clone).
-    pub fn predicted_displacement(&self) -> Option<Vec3> {
-        self.clone
-            .as_ref()
-            .map(|c| earth::local_delta_ned(&self.ins.state.pos, &c.pos))
-    }
-
-    /// The paper's position update: H = [I 0 0 0 0].
-    pub fn update_position(
-        &mut self,
-        z: &Geodetic,
-        r: &Matrix3<f64>,
-        gate: Option<f64>,
-    ) -> UpdateOutcome {
-        let mut h = SMatrix::<f64, 3, N>::zeros();
-        h.fixed_view_mut::<3, 3>(0, IP)
-            .copy_from(&Matrix3::identity());
-        self.update(&Measurement {
-            residual: self.position_residual(z),
-            h,
-            h_clone: None,
-            r: *r,
-            gate,
-        })
-    }
-
-    /// Heading measurement (an AHRS, compass or the autopilot's yaw), rad, clockwise from north.
-    /// With C(true) = (I + [ε×]) C(est), yaw changes by δψ = ε_D + tan θ (cos ψ ε_N + sin ψ ε_E).
-    pub fn update_heading(&mut self, psi: f64, sigma: f64, gate: Option<f64>) -> UpdateOutcome {
-        let e = crate::frames::Euler::from_quat(&self.ins.state.q);
-        if !(psi.is_finite() && sigma.is_finite() && sigma > 0.0) || e.pitch.cos().abs() < 0.1 {
-            return UpdateOutcome::Invalid;
-        }
-        let tp = e.pitch.tan();
-        let mut h = SMatrix::<f64, 1, N>::zeros();
-        h[(0, IE)] = tp * e.yaw.cos();
-        h[(0, IE + 1)] = tp * e.yaw.sin();
-        h[(0, IE + 2)] = 1.0;
-        let residual = SVector::<f64, 1>::new(crate::frames::wrap_pi(psi - e.yaw));
-        self.update(&Measurement {
-            residual,
-            h,
-            h_clone: None,
-            r: SMatrix::<f64, 1, 1>::new(sigma * sigma),
-            gate,
-        })
-    }
-
-    /// Displacement update: z = p(now) − p(clone) in NED metres, H = [I 0 0 0 0 | −I].
-    pub fn update_displacement(
-        &mut self,
-        z: &Vec3,
-        r: &Matrix3<f64>,
-        gate: Option<f64>,
-    ) -> UpdateOutcome {
-        let Some(pred) = self.predicted_displacement() else {
-            return UpdateOutcome::Invalid;
-        };
-        let mut h = SMatrix::<f64, 3, N>::zeros();
-        h.fixed_view_mut::<3, 3>(0, IP)
-            .copy_from(&Matrix3::identity());
-        let m = Measurement {
-            residual: z - pred,
-            h,
-            h_clone: Some(-Matrix3::identity()),
-            r: *r,
-            gate,
-        };
-        self.update(&m)
-    }
-
     /// Generic update (the paper's eqs. for K, δx⁺ and P⁺, in Joseph form), closed-loop correction
     /// of the INS and reset of the error state.
     pub fn update<const M: usize>(&mut self, m: &Measurement<M>) -> UpdateOutcome {
@@ -607,12 +531,27 @@ impl Ekf {
     }
 }
 
+/// The truth a given error state stands for: truth = estimate + δx in this file's convention
+/// (δp in local-level metres, ε applied on the navigation side, biases added). Shared by the test
+/// of F here and the test of every aiding source's H ([`crate::nav::aiding`]).
 #[cfg(test)]
-mod tests {
+pub(crate) fn perturbed(est: &NavState, dx: &SVector<f64, N>) -> NavState {
+    NavState {
+        t: est.t,
+        pos: earth::displace(&est.pos, &dx.fixed_rows::<3>(IP).into_owned()),
+        v_n: est.v_n + dx.fixed_rows::<3>(IV),
+        q: Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned()) * est.q,
+        b_a: est.b_a + dx.fixed_rows::<3>(IBA),
+        b_g: est.b_g + dx.fixed_rows::<3>(IBG),
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
     use super::*;
     use crate::frames::Euler;
 
-    fn noise() -> ProcessNoise {
+    pub(crate) fn noise() -> ProcessNoise {
         ProcessNoise {
             accel: Vec3::repeat(0.01),
             gyro: Vec3::repeat(1e-3),
@@ -621,7 +560,7 @@ mod tests {
         }
     }
 
-    fn sigma() -> InitialSigma {
+    pub(crate) fn sigma() -> InitialSigma {
         InitialSigma {
             pos: Vec3::repeat(1.0),
             vel: Vec3::repeat(0.1),
@@ -631,7 +570,7 @@ mod tests {
         }
     }
 
-    fn moving_state() -> NavState {
+    pub(crate) fn moving_state() -> NavState {
         NavState {
             t: 0.0,
             pos: Geodetic::from_degrees(32.77, 35.02, 100.0),
@@ -710,15 +649,8 @@ mod tests {
                 3 => 1e-2,
                 _ => 1e-3,
             };
-            // "Truth" = estimate + δ; the sensors read truth + bias, so a bias error δb means the
-            // truth has bias b + δb, i.e. a truth IMU with bias b̂+δb produces the same readings.
-            let mut tr = st;
-            tr.pos = earth::displace(&st.pos, &dx.fixed_rows::<3>(IP).into_owned());
-            tr.v_n += dx.fixed_rows::<3>(IV);
-            tr.q = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned()) * st.q;
-            let f_true = f_b - dx.fixed_rows::<3>(IBA);
-            let w_true = w_b - dx.fixed_rows::<3>(IBG);
-            let (tr1, _) = step(tr, f_true, w_true);
+            // The truth has bias b̂ + δb and reads the same sensors.
+            let (tr1, _) = step(perturbed(&st, &dx), f_b, w_b);
             let mut got = SVector::<f64, N>::zeros();
             got.fixed_rows_mut::<3>(IP)
                 .copy_from(&earth::local_delta_ned(&tr1.pos, &est1.pos));
@@ -735,139 +667,6 @@ mod tests {
             // First-order Φ over 1 ms: the mismatch must be O(dt²) relative to the perturbation.
             assert!(err < 2e-5, "state {k}: got {got:.3e} want {want:.3e}");
         }
-    }
-
-    #[test]
-    fn position_update_pulls_towards_fix_and_shrinks_covariance() {
-        let st = moving_state();
-        let mut ekf = Ekf::new(st, &sigma(), noise());
-        let z = earth::displace(&st.pos, &Vec3::new(2.0, 0.0, 0.0));
-        let before = ekf.p[(0, 0)];
-        let r = Matrix3::identity();
-        let out = ekf.update_position(&z, &r, None);
-        assert!(matches!(out, UpdateOutcome::Accepted { .. }));
-        // σ² = 1 prior, 1 measurement: posterior moves half-way with half the variance.
-        let moved = earth::local_delta_ned(&ekf.state().pos, &st.pos);
-        assert!((moved.x - 1.0).abs() < 1e-6, "{moved}");
-        assert!((ekf.p[(0, 0)] - before / 2.0).abs() < 1e-9);
-    }
-
-    #[test]
-    fn gate_rejects_a_jump_and_counts_it() {
-        let st = moving_state();
-        let mut ekf = Ekf::new(st, &sigma(), noise());
-        let z = earth::displace(&st.pos, &Vec3::new(50.0, 0.0, 0.0));
-        let out = ekf.update_position(&z, &Matrix3::identity(), Some(16.27));
-        assert!(matches!(out, UpdateOutcome::Rejected { nis } if nis > 1000.0));
-        assert_eq!(ekf.stats().rejected_updates, 1);
-        assert_eq!(ekf.state().pos, st.pos);
-    }
-
-    #[test]
-    fn nan_measurement_is_invalid_not_fused() {
-        let st = moving_state();
-        let mut ekf = Ekf::new(st, &sigma(), noise());
-        let mut z = st.pos;
-        z.lat = f64::NAN;
-        assert_eq!(
-            ekf.update_position(&z, &Matrix3::identity(), None),
-            UpdateOutcome::Invalid
-        );
-        assert!(ekf.p.iter().all(|x| x.is_finite()));
-    }
-
-    #[test]
-    fn displacement_update_needs_a_clone_and_uses_it() {
-        let st = moving_state();
-        let mut ekf = Ekf::new(st, &sigma(), noise());
-        assert_eq!(
-            ekf.update_displacement(&Vec3::zeros(), &Matrix3::identity(), None),
-            UpdateOutcome::Invalid
-        );
-        ekf.clone_position();
-        // Right after cloning the displacement is known exactly (clone and state fully
-        // correlated): a zero-displacement measurement changes nothing and keeps P.
-        let p0 = ekf.p;
-        let out = ekf.update_displacement(&Vec3::zeros(), &(Matrix3::identity() * 0.01), None);
-        assert!(matches!(out, UpdateOutcome::Accepted { nis } if nis.abs() < 1e-12));
-        assert!((ekf.p - p0).abs().max() < 1e-12);
-    }
-
-    #[test]
-    fn heading_jacobian_matches_a_numerical_derivative() {
-        let st = moving_state();
-        let e0 = Euler::from_quat(&st.q);
-        let ekf = Ekf::new(st, &sigma(), noise());
-        for k in 0..3 {
-            let mut eps = Vec3::zeros();
-            eps[k] = 1e-6;
-            let e1 = Euler::from_quat(&(Quat::from_scaled_axis(eps) * st.q));
-            let num = crate::frames::wrap_pi(e1.yaw - e0.yaw) / 1e-6;
-            let tp = e0.pitch.tan();
-            let ana = [tp * e0.yaw.cos(), tp * e0.yaw.sin(), 1.0][k];
-            assert!((num - ana).abs() < 1e-4, "axis {k}: {num} vs {ana}");
-        }
-        let mut ekf = ekf;
-        let out = ekf.update_heading(e0.yaw + 0.02, 0.01, None);
-        assert!(matches!(out, UpdateOutcome::Accepted { .. }));
-        let after = Euler::from_quat(&ekf.state().q).yaw;
-        assert!(after > e0.yaw && after < e0.yaw + 0.02);
-    }
-
-    #[test]
-    fn coasting_carries_the_clone_cross_covariance() {
-        // Regression (tests/properties.rs): clone, coast across a silence, then fuse a
-        // displacement: with the clone's cross-covariance left behind, P lost definiteness.
-        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
-        ekf.propagate(&ImuSample {
-            t: 0.0,
-            f_b: Vec3::new(0.0, 0.0, -9.8),
-            w_b: Vec3::zeros(),
-        })
-        .unwrap();
-        // A velocity error correlated with the position one (coasting makes it), then the clone.
-        ekf.reset_position(ekf.state().pos, &Vec3::repeat(0.1), 1.0);
-        ekf.coast(0.05);
-        ekf.clone_position();
-        ekf.coast(8.6);
-        let d = ekf.predicted_displacement().unwrap();
-        let out = ekf.update_displacement(&d, &(Matrix3::identity() * 1e-4), None);
-        assert!(matches!(out, UpdateOutcome::Accepted { .. }), "{out:?}");
-        let p = ekf.covariance();
-        assert!(p.diagonal().iter().all(|x| *x > 0.0), "{:?}", p.diagonal());
-        assert!(p.cholesky().is_some(), "{p}");
-    }
-
-    #[test]
-    fn an_attitude_reset_drops_the_clone_correlation_too() {
-        // Regression (tests/properties.rs): clone, reset the attitude, fuse a displacement.
-        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
-        let g = Vec3::new(0.0, 0.0, -9.8);
-        for k in 0..240 {
-            let t = k as f64 / 120.0;
-            ekf.propagate(&ImuSample {
-                t,
-                f_b: ekf.state().q.inverse() * g,
-                w_b: Vec3::new(0.0, 0.0, 0.3),
-            })
-            .unwrap();
-        }
-        ekf.clone_position();
-        ekf.widen(0.0, 0.0, 0.3);
-        for k in 240..480 {
-            let t = k as f64 / 120.0;
-            ekf.propagate(&ImuSample {
-                t,
-                f_b: ekf.state().q.inverse() * g + Vec3::new(1.0, 0.0, 0.0),
-                w_b: Vec3::new(0.0, 0.0, 0.3),
-            })
-            .unwrap();
-        }
-        ekf.reset_attitude(moving_state().q, &Vec3::new(0.001, 0.001, 0.001));
-        let d = ekf.predicted_displacement().unwrap();
-        ekf.update_displacement(&d, &(Matrix3::identity() * 1e-4), None);
-        let p = ekf.covariance();
-        assert!(p.diagonal().iter().all(|x| *x > 0.0), "{:?}", p.diagonal());
     }
 
     #[test]

@@ -12,12 +12,13 @@
 use crate::config::{Problems, Validate};
 use crate::earth::Origin;
 use crate::frames::{Euler, ImuSample, Vec3};
-use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::{Model, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
 use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome};
-use crate::nav::aiding::network::{self, NetworkUpdateConfig};
+use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
+pub use crate::nav::aiding::network::UpdateModel;
+use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, UpdateOutcome};
 use crate::nav::ins::NavState;
@@ -67,16 +68,6 @@ pub enum NetworkUse {
     Outages,
     /// Also between GNSS fixes.
     Always,
-}
-
-/// Which measurement model turns a window into an update.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum UpdateModel {
-    /// The paper's: dead-reckoned position (x += d cos ψ, …) as an absolute position.
-    Paper,
-    /// Ours: displacement over the window against a position clone, with the network's variance.
-    Displacement,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -168,13 +159,13 @@ pub struct Navigator {
     ekf: Option<Ekf>,
     mode: Mode,
     gnss: GnssAiding,
+    heading: HeadingAiding,
+    network: NetworkAiding,
     periodic: PeriodicityDetector,
     window: Vec<ImuSample>,
     next_window_t: Option<f64>,
-    /// The paper's dead-reckoning chain (NED about the origin) and the heading it uses.
-    chain: Option<Vec3>,
+    /// The last heading taken (what the paper's dead reckoning uses).
     last_heading: Option<f64>,
-    window_heading: Option<f64>,
     /// A complete window waiting for the network.
     pending: Option<Box<[[f32; WINDOW]; 6]>>,
     last_good_fix_t: f64,
@@ -192,6 +183,8 @@ impl Navigator {
     ) -> Self {
         Self {
             gnss: est.gnss_aiding(),
+            heading: HeadingAiding::new(cfg.heading_sigma_deg, HeadingRate::default()),
+            network: NetworkAiding::new(cfg.network, cfg.update_model),
             periodic: PeriodicityDetector::new(cfg.periodicity),
             cfg,
             est,
@@ -202,14 +195,19 @@ impl Navigator {
             mode: Mode::Initialising,
             window: Vec::with_capacity(WINDOW),
             next_window_t: None,
-            chain: None,
             last_heading: None,
-            window_heading: None,
             pending: None,
             last_good_fix_t: f64::NEG_INFINITY,
             stats: NavStats::default(),
             transitions: Vec::new(),
         }
+    }
+
+    /// Which headings [`Navigator::on_heading`] takes (before [`Navigator::initialise`]; the
+    /// default is the daemon's rule at the network's IMU rate).
+    pub fn with_heading_rate(mut self, rate: HeadingRate) -> Self {
+        self.heading = HeadingAiding::new(self.cfg.heading_sigma_deg, rate);
+        self
     }
 
     /// Start from a known state (as aided as a GNSS fix).
@@ -220,7 +218,8 @@ impl Navigator {
             self.est.imu.process_noise(),
         ));
         self.last_good_fix_t = state.t;
-        self.chain = Some(self.origin.to_ned(&state.pos));
+        self.heading.reset(state.t);
+        self.network.reset(self.origin.to_ned(&state.pos));
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
     }
 
@@ -336,16 +335,9 @@ impl Navigator {
                 return;
             }
             let Some(ekf) = self.ekf.as_mut() else { return };
-            ekf.clone_position();
-            // The paper's dead reckoning uses the AHRS heading at the window start, else the INS's.
-            self.window_heading = Some(
-                self.last_heading
-                    .unwrap_or_else(|| Euler::from_quat(&ekf.state().q).yaw),
-            );
-            if self.mode == Mode::GnssAided {
-                // The paper's chain restarts from the filter wherever GNSS anchors it.
-                self.chain = Some(self.origin.to_ned(&ekf.state().pos));
-            }
+            let anchored = self.mode == Mode::GnssAided;
+            self.network
+                .start_window(ekf, &self.origin, self.last_heading, anchored);
             self.next_window_t = Some(next + 1.0);
         } else if s.t - self.window[self.window.len() - 1].t > 1.5 / crate::mqn::window::RATE_HZ {
             // A gap inside the window: it no longer is 120 consecutive samples.
@@ -391,22 +383,7 @@ impl Navigator {
             }
         };
         let Some(ekf) = self.ekf.as_mut() else { return };
-        let out = match self.cfg.update_model {
-            UpdateModel::Displacement => {
-                network::displacement_update(ekf, &pred, &self.cfg.network)
-            }
-            UpdateModel::Paper => {
-                let psi = self
-                    .window_heading
-                    .unwrap_or_else(|| Euler::from_quat(&ekf.state().q).yaw);
-                let chain = self.chain.get_or_insert_with(Vec3::zeros);
-                *chain += dr::window_displacement(&pred, psi, DrEquations::Paper)
-                    * dr::span_to_stride(WINDOW);
-                let z = *chain;
-                network::paper_position_update(ekf, &self.origin, &z, &self.cfg.network)
-            }
-        };
-        match out {
+        match self.network.update(ekf, &self.origin, &pred) {
             UpdateOutcome::Accepted { .. } => self.stats.network_updates += 1,
             UpdateOutcome::Rejected { .. } => self.stats.network_rejected += 1,
             UpdateOutcome::Invalid => self.stats.network_errors += 1,
@@ -446,15 +423,20 @@ impl Navigator {
         }
     }
 
-    /// Feed a heading (AHRS or the autopilot's yaw), rad clockwise from north.
-    pub fn on_heading(&mut self, psi: f64) {
+    /// Feed every heading (AHRS or the autopilot's yaw), rad clockwise from north, at time `t`
+    /// (the clock of the IMU samples): the heading source's [`HeadingRate`] decides which are
+    /// taken. The paper's update model only dead-reckons with them; ours fuses them.
+    pub fn on_heading(&mut self, t: f64, psi: f64) {
+        if !self.heading.take(t) {
+            return;
+        }
         self.last_heading = Some(psi);
-        if self.cfg.heading_sigma_deg <= 0.0 || self.cfg.update_model == UpdateModel::Paper {
+        if !self.heading.fuses() || self.cfg.update_model == UpdateModel::Paper {
             return;
         }
         if let Some(ekf) = self.ekf.as_mut() {
             if matches!(
-                ekf.update_heading(psi, self.cfg.heading_sigma_deg.to_radians(), Some(16.0)),
+                self.heading.update(ekf, psi),
                 UpdateOutcome::Accepted { .. }
             ) {
                 self.stats.heading_updates += 1;
@@ -495,7 +477,12 @@ mod tests {
             None
         };
         let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, reg, Some(1));
-        nav.initialise(NavState {
+        nav.initialise(initial_state(&origin));
+        (nav, origin)
+    }
+
+    fn initial_state(origin: &Origin) -> NavState {
+        NavState {
             t: 0.0,
             pos: origin.geo,
             v_n: Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0),
@@ -507,8 +494,25 @@ mod tests {
             .to_quat(),
             b_a: Vec3::zeros(),
             b_g: Vec3::zeros(),
-        });
-        (nav, origin)
+        }
+    }
+
+    #[test]
+    fn headings_are_taken_once_a_second_however_often_they_come() {
+        // eval's grid takes t = 1, 2, …, 10 s; the daemon's rule also the first one, at 0 s.
+        for (rate, want) in [(HeadingRate::WholeSeconds, 10), (HeadingRate::default(), 11)] {
+            let origin = Origin::protocol_default();
+            let cfg = NavigatorConfig::default();
+            let est = EstimatorConfig::default();
+            let mut nav = Navigator::new(cfg, est, origin, None, None).with_heading_rate(rate);
+            nav.initialise(initial_state(&origin));
+            for k in 0..=1200 {
+                let t = k as f64 / 120.0;
+                nav.on_imu(&imu(t, false));
+                nav.on_heading(t, YAW);
+            }
+            assert_eq!(nav.stats().heading_updates, want, "{rate:?}");
+        }
     }
 
     /// Level flight at constant velocity along the nose, seen by an IMU with a constant

@@ -1,11 +1,44 @@
-//! GNSS position aiding: the fix type the filter consumes, its measurement covariance, the gate
-//! and the re-anchoring rule. The receiver noise model ([`GnssModel`]) is the configuration of the
+//! GNSS position aiding: the fix type the filter consumes, the position measurement (also the
+//! paper's network update), its covariance, the gate and the re-anchoring rule. The receiver noise model ([`GnssModel`]) is the configuration of the
 //! simulated receiver in [`crate::eval::gnss_sim`].
 use crate::config::{Problems, Validate};
-use crate::earth::Origin;
+use crate::earth::{self, Geodetic, Origin};
 use crate::frames::Vec3;
-use crate::nav::ekf::{Ekf, UpdateOutcome};
-use nalgebra::Matrix3;
+use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
+use crate::nav::ekf::{Ekf, UpdateOutcome, IP, N};
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// An absolute position measurement z (geodetic): h(x) = the position, H = [I 0 0 0 0].
+#[derive(Debug, Clone, Copy)]
+pub struct Position {
+    pub z: Geodetic,
+    pub r: Matrix3<f64>,
+    pub gate: Option<f64>,
+}
+
+impl MeasurementModel<3> for Position {
+    /// Latitude, longitude (rad) and height (m).
+    fn predict(&self, x: &Nominal) -> Option<SVector<f64, 3>> {
+        let p = x.state.pos;
+        Some(SVector::<f64, 3>::new(p.lat, p.lon, p.h))
+    }
+    /// z ⊖ h(x) in NED metres at the estimate.
+    fn residual(&self, x: &Nominal) -> Option<SVector<f64, 3>> {
+        Some(earth::local_delta_ned(&self.z, &x.state.pos))
+    }
+    fn jacobian(&self, _: &Nominal) -> (SMatrix<f64, 3, N>, Option<SMatrix<f64, 3, 3>>) {
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(0, IP)
+            .copy_from(&Matrix3::identity());
+        (h, None)
+    }
+    fn noise(&self) -> Matrix3<f64> {
+        self.r
+    }
+    fn gate(&self) -> Option<f64> {
+        self.gate
+    }
+}
 
 /// One GNSS position fix in the local NED tangent plane of the flight's origin.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,7 +111,7 @@ impl GnssAiding {
     /// re-anchored on (the trade-off between a drifted filter and a long spoof).
     pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, fix: &GnssFix) -> GnssOutcome {
         let z = origin.to_geodetic(&fix.p_n);
-        let residual = ekf.position_residual(&z);
+        let residual = earth::local_delta_ned(&z, &ekf.state().pos);
         let same_offset = self.rejected_residual.is_some_and(|r| {
             let d = residual - r;
             let s2 = 2.0 * fix.h_acc * fix.h_acc;
@@ -86,7 +119,12 @@ impl GnssAiding {
         });
         // A gate of 0 rejects any innovation and still reports its NIS.
         let gate = if same_offset { Some(0.0) } else { self.gate };
-        match ekf.update_position(&z, &fix.covariance(), gate) {
+        let position = Position {
+            z,
+            r: fix.covariance(),
+            gate,
+        };
+        match fuse(ekf, &position) {
             UpdateOutcome::Accepted { nis } => {
                 self.rejecting_since = None;
                 self.rejected_residual = None;
@@ -171,6 +209,47 @@ impl Validate for GnssModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nav::ekf::tests::{moving_state, noise, sigma};
+
+    fn fuse_at(ekf: &mut Ekf, z: Geodetic, gate: Option<f64>) -> UpdateOutcome {
+        let r = Matrix3::identity();
+        fuse(ekf, &Position { z, r, gate })
+    }
+
+    #[test]
+    fn position_update_pulls_towards_fix_and_shrinks_covariance() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let z = earth::displace(&st.pos, &Vec3::new(2.0, 0.0, 0.0));
+        let before = ekf.covariance()[(0, 0)];
+        let out = fuse_at(&mut ekf, z, None);
+        assert!(matches!(out, UpdateOutcome::Accepted { .. }));
+        // σ² = 1 prior, 1 measurement: posterior moves half-way with half the variance.
+        let moved = earth::local_delta_ned(&ekf.state().pos, &st.pos);
+        assert!((moved.x - 1.0).abs() < 1e-6, "{moved}");
+        assert!((ekf.covariance()[(0, 0)] - before / 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn gate_rejects_a_jump_and_counts_it() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let z = earth::displace(&st.pos, &Vec3::new(50.0, 0.0, 0.0));
+        let out = fuse_at(&mut ekf, z, Some(16.27));
+        assert!(matches!(out, UpdateOutcome::Rejected { nis } if nis > 1000.0));
+        assert_eq!(ekf.stats().rejected_updates, 1);
+        assert_eq!(ekf.state().pos, st.pos);
+    }
+
+    #[test]
+    fn nan_measurement_is_invalid_not_fused() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let mut z = st.pos;
+        z.lat = f64::NAN;
+        assert_eq!(fuse_at(&mut ekf, z, None), UpdateOutcome::Invalid);
+        assert!(ekf.covariance().iter().all(|x| x.is_finite()));
+    }
 
     /// A stationary filter with a vibrating airframe's process noise (its uncertainty grows
     /// fast between fixes), fed fixes at the truth except where `offset` says.

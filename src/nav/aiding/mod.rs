@@ -1,8 +1,201 @@
 //! Aiding sources: each file holds one source's settings and their validation, its measurement
-//! builder, its gating and rate policy, and its counters (PX4 EKF2's `aid_sources/`).
+//! model, its gating and rate policy (PX4 EKF2's `aid_sources/`):
 //!
 //! * [`gnss`]: GNSS position fixes;
+//! * [`heading`]: the AHRS's or the autopilot's heading;
 //! * [`network`]: the network's window (the paper's position update and our displacement update).
+//!
+//! Every measurement is a [`MeasurementModel`]: h(x) on the nominal state, the residual
+//! z ⊖ h(x), its Jacobian H and its covariance R. All of them end in the one generic
+//! [`Ekf::update`] (as OpenVINS's updaters end in one `EKFUpdate`), through [`fuse`]. The test at
+//! the end of this file checks every model's H against finite differences of its residual, so a
+//! new source is checked by adding it to that list.
 
 pub mod gnss;
+pub mod heading;
 pub mod network;
+
+use crate::earth::Geodetic;
+use crate::frames::Quat;
+use crate::nav::ekf::{Ekf, Measurement, UpdateOutcome, N};
+use crate::nav::ins::NavState;
+use nalgebra::{SMatrix, SVector};
+
+/// The nominal state a measurement is predicted from: the INS state and, for measurements
+/// relative to an earlier epoch, the position clone (its position and attitude).
+#[derive(Debug, Clone, Copy)]
+pub struct Nominal {
+    pub state: NavState,
+    pub clone: Option<(Geodetic, Quat)>,
+}
+
+impl Nominal {
+    pub fn of(ekf: &Ekf) -> Self {
+        Self {
+            state: *ekf.state(),
+            clone: ekf.clone_epoch().map(|(_, pos, q)| (pos, q)),
+        }
+    }
+}
+
+/// One measurement of an aiding source, z, with what the filter needs to fuse it.
+pub trait MeasurementModel<const M: usize> {
+    /// h(x): what the source would measure were the nominal state the truth; None where the
+    /// state cannot predict it (a relative measurement without a clone, a singular attitude).
+    fn predict(&self, x: &Nominal) -> Option<SVector<f64, M>>;
+
+    /// The residual y = z ⊖ h(x). Plain subtraction unless the measurement lives on a manifold
+    /// (a geodetic position, a wrapped angle), where the source overrides it.
+    fn residual(&self, x: &Nominal) -> Option<SVector<f64, M>>;
+
+    /// H and, for relative measurements, the Jacobian with respect to the clone's position
+    /// error: y(truth) − y(x) ≈ −(H δx + H_c δp_c) for truth = x + δx ([`crate::nav::ekf`]'s
+    /// convention), i.e. h(truth) − h(x) ≈ H δx + H_c δp_c.
+    fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, M, N>, Option<SMatrix<f64, M, 3>>);
+
+    /// The measurement noise covariance R.
+    fn noise(&self) -> SMatrix<f64, M, M>;
+
+    /// χ² threshold on the normalised innovation squared (M dof); None: no gate.
+    fn gate(&self) -> Option<f64>;
+
+    /// The linearised measurement at the nominal state, None where h(x) cannot be predicted.
+    fn linearise(&self, x: &Nominal) -> Option<Measurement<M>> {
+        let residual = self.residual(x)?;
+        let (h, h_clone) = self.jacobian(x);
+        Some(Measurement {
+            residual,
+            h,
+            h_clone,
+            r: self.noise(),
+            gate: self.gate(),
+        })
+    }
+}
+
+/// Fuse one measurement into the filter: [`UpdateOutcome::Invalid`], with the filter untouched,
+/// where the state cannot predict it.
+pub fn fuse<const M: usize>(ekf: &mut Ekf, model: &impl MeasurementModel<M>) -> UpdateOutcome {
+    match model.linearise(&Nominal::of(ekf)) {
+        Some(m) => ekf.update(&m),
+        None => UpdateOutcome::Invalid,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::earth;
+    use crate::frames::{Euler, Vec3};
+    use crate::nav::ekf::{perturbed, tests::moving_state, IE};
+    use nalgebra::{DMatrix, DVector, Matrix3};
+
+    /// A measurement model seen with a run-time dimension, so that one list holds them all.
+    trait Checked {
+        fn name(&self) -> String;
+        /// (y(x), [H | H_c]) with H_c zero for absolute measurements.
+        fn at(&self, x: &Nominal) -> (DVector<f64>, DMatrix<f64>);
+    }
+
+    /// A model with its dimension in the type, so that the const parameter is constrained.
+    struct Model<const M: usize, T>(T);
+
+    impl<const M: usize, T: MeasurementModel<M> + std::fmt::Debug> Checked for Model<M, T> {
+        fn name(&self) -> String {
+            format!("{:?}", self.0)
+        }
+        fn at(&self, x: &Nominal) -> (DVector<f64>, DMatrix<f64>) {
+            let m = self
+                .0
+                .linearise(x)
+                .expect("the test state predicts every measurement");
+            let mut h = DMatrix::zeros(M, N + 3);
+            h.view_mut((0, 0), (M, N)).copy_from(&m.h);
+            if let Some(hc) = m.h_clone {
+                h.view_mut((0, N), (M, 3)).copy_from(&hc);
+            }
+            (DVector::from_column_slice(m.residual.as_slice()), h)
+        }
+    }
+
+    /// Every source's measurement, at an arbitrary z (the residual's derivative does not
+    /// depend on it). Add a new source here.
+    fn every_source() -> Vec<Box<dyn Checked>> {
+        let z = earth::displace(&moving_state().pos, &Vec3::new(3.0, -2.0, 1.0));
+        let r = Matrix3::from_diagonal(&Vec3::new(4.0, 4.0, 9.0));
+        vec![
+            Box::new(Model::<3, _>(gnss::Position { z, r, gate: None })),
+            Box::new(Model::<1, _>(heading::Heading {
+                psi: 1.1,
+                sigma: 0.05,
+                gate: None,
+            })),
+            // Not `correct_heading: false`: it leaves out the heading column on purpose (for a
+            // course-aligned network), and this test finds that column missing.
+            Box::new(Model::<3, _>(network::Displacement {
+                m: Vec3::new(4.0, 0.5, -0.2),
+                r,
+                gate: None,
+                correct_heading: true,
+            })),
+        ]
+    }
+
+    /// A pitched state (so that every column of the heading's H is non-zero) 5 m from its clone,
+    /// taken at another heading. The clone is level: the displacement's heading column neglects
+    /// the tilt's share of the heading error.
+    fn nominal() -> Nominal {
+        let state = moving_state();
+        let q_a = Euler {
+            roll: 0.05,
+            pitch: 0.0,
+            yaw: 0.7,
+        }
+        .to_quat();
+        let pos_a = earth::displace(&state.pos, &Vec3::new(-4.0, 3.0, 0.3));
+        Nominal {
+            state,
+            clone: Some((pos_a, q_a)),
+        }
+    }
+
+    #[test]
+    fn every_jacobian_matches_finite_differences_of_its_residual() {
+        let x = nominal();
+        for source in every_source() {
+            let (y0, h) = source.at(&x);
+            for k in 0..N + 3 {
+                // Central differences, each block with a step fitting its unit.
+                let step = [1e-3, 1e-4, 1e-6, 1e-4, 1e-6, 1e-3][k / 3];
+                let y_at = |sign: f64| {
+                    let mut dx = SVector::<f64, N>::zeros();
+                    let mut xt = x;
+                    if k < N {
+                        dx[k] = sign * step;
+                        xt.state = perturbed(&x.state, &dx);
+                        // The clone has no attitude error of its own: it shares the current one.
+                        xt.clone = x.clone.map(|(pos_a, q_a)| {
+                            let e = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned());
+                            (pos_a, e * q_a)
+                        });
+                    } else {
+                        let (pos_a, q_a) = x.clone.unwrap();
+                        let mut dc = Vec3::zeros();
+                        dc[k - N] = sign * step;
+                        xt.clone = Some((earth::displace(&pos_a, &dc), q_a));
+                    }
+                    source.at(&xt).0
+                };
+                // y(x) − y(x + δ) ≈ H δ.
+                let num = (y_at(-1.0) - y_at(1.0)) / (2.0 * step);
+                let ana = h.column(k);
+                let scale = 1.0 + ana.amax();
+                assert!(
+                    (&num - ana).amax() < 1e-5 * scale,
+                    "{}: column {k}: numerical {num:.6e} analytic {ana:.6e} (y = {y0:.3e})",
+                    source.name()
+                );
+            }
+        }
+    }
+}

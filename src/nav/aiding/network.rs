@@ -12,10 +12,14 @@
 //!   body moves also corrects the heading.
 
 use crate::config::{Problems, Validate};
+use crate::earth::{self, Origin};
 use crate::frames::{Euler, Vec3};
+use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Prediction;
-use crate::mqn::window::ned_to_heading;
-use crate::nav::ekf::{Ekf, Measurement, UpdateOutcome, IE, IP, N};
+use crate::mqn::window::{ned_to_heading, WINDOW};
+use crate::nav::aiding::gnss::Position;
+use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
+use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP, N};
 use nalgebra::{Matrix3, SMatrix};
 
 /// Settings of the network measurement.
@@ -75,57 +79,156 @@ impl NetworkUpdateConfig {
     }
 }
 
-/// Ours: fuse the window's displacement against the clone taken at the window start.
-pub fn displacement_update(
-    ekf: &mut Ekf,
-    p: &Prediction,
-    cfg: &NetworkUpdateConfig,
-) -> UpdateOutcome {
-    let (Some(m), Some((_, _, q_a)), Some(dp)) =
-        (p.disp_h, ekf.clone_epoch(), ekf.predicted_displacement())
-    else {
-        return UpdateOutcome::Invalid;
-    };
-    let psi_a = Euler::from_quat(&q_a).yaw;
-    let (s, c) = psi_a.sin_cos();
-    // R_z(ψ)ᵀ: NED → heading frame.
+/// Which measurement model turns a window into an update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpdateModel {
+    /// The paper's: dead-reckoned position (x += d cos ψ, …) as an absolute position.
+    Paper,
+    /// Ours: displacement over the window against a position clone, with the network's variance.
+    Displacement,
+}
+
+/// Ours: the window's displacement m in the heading frame of the clone taken at the window start,
+/// h(x) = R_z(ψ_a)ᵀ (p_b − p_a).
+#[derive(Debug, Clone, Copy)]
+pub struct Displacement {
+    pub m: Vec3,
+    pub r: Matrix3<f64>,
+    pub gate: Option<f64>,
+    /// Include the heading column of H ([`NetworkUpdateConfig::correct_heading`]).
+    pub correct_heading: bool,
+}
+
+/// R_z(ψ)ᵀ: NED → heading frame.
+fn ned_to_heading_matrix(psi: f64) -> Matrix3<f64> {
+    let (s, c) = psi.sin_cos();
     #[rustfmt::skip]
     let rt = Matrix3::new(
          c,   s,  0.0,
         -s,   c,  0.0,
         0.0, 0.0, 1.0,
     );
-    let m_hat = ned_to_heading(&dp, psi_a);
-    let mut h = SMatrix::<f64, 3, N>::zeros();
-    h.fixed_view_mut::<3, 3>(0, IP).copy_from(&rt);
-    if cfg.correct_heading {
-        h[(0, IE + 2)] = m_hat.y;
-        h[(1, IE + 2)] = -m_hat.x;
-    }
-    let meas = Measurement {
-        residual: m - m_hat,
-        h,
-        h_clone: Some(-rt),
-        r: cfg.covariance(p),
-        gate: cfg.gate(),
-    };
-    ekf.update(&meas)
+    rt
 }
 
-/// The paper's: fuse a dead-reckoned position z (NED tangent-plane metres about `origin`) as an
-/// absolute position with the fixed R of the configuration.
-pub fn paper_position_update(
-    ekf: &mut Ekf,
-    origin: &crate::earth::Origin,
-    z_ned: &Vec3,
-    cfg: &NetworkUpdateConfig,
-) -> UpdateOutcome {
-    let r = Matrix3::from_diagonal(&Vec3::new(
-        cfg.paper_sigma_h_m.powi(2),
-        cfg.paper_sigma_h_m.powi(2),
-        cfg.paper_sigma_v_m.powi(2),
-    ));
-    ekf.update_position(&origin.to_geodetic(z_ned), &r, cfg.gate())
+impl Displacement {
+    /// The clone's heading ψ_a and h(x); None without a clone.
+    fn at(&self, x: &Nominal) -> Option<(f64, Vec3)> {
+        let (pos_a, q_a) = x.clone?;
+        let psi_a = Euler::from_quat(&q_a).yaw;
+        let dp = earth::local_delta_ned(&x.state.pos, &pos_a);
+        Some((psi_a, ned_to_heading(&dp, psi_a)))
+    }
+}
+
+impl MeasurementModel<3> for Displacement {
+    fn predict(&self, x: &Nominal) -> Option<Vec3> {
+        self.at(x).map(|(_, m_hat)| m_hat)
+    }
+    fn residual(&self, x: &Nominal) -> Option<Vec3> {
+        self.predict(x).map(|m_hat| self.m - m_hat)
+    }
+    /// R_z(ψ̂_a)ᵀ at δp, −R_z(ψ̂_a)ᵀ at the clone's δp_a and, with `correct_heading`,
+    /// ∂h/∂ψ_a = (m̂_y, −m̂_x, 0) at ε_D: the clone has no attitude error of its own, so its heading
+    /// error is taken to be the current one (a window lasts 1 s), and the share of the tilt
+    /// errors in the heading error (tan θ, small for a level clone) is neglected.
+    fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, 3, N>, Option<Matrix3<f64>>) {
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        let Some((psi_a, m_hat)) = self.at(x) else {
+            return (h, Some(Matrix3::zeros()));
+        };
+        let rt = ned_to_heading_matrix(psi_a);
+        h.fixed_view_mut::<3, 3>(0, IP).copy_from(&rt);
+        if self.correct_heading {
+            h[(0, IE + 2)] = m_hat.y;
+            h[(1, IE + 2)] = -m_hat.x;
+        }
+        (h, Some(-rt))
+    }
+    fn noise(&self) -> Matrix3<f64> {
+        self.r
+    }
+    fn gate(&self) -> Option<f64> {
+        self.gate
+    }
+}
+
+/// The network as an aiding source: turns each window's prediction into an update of the chosen
+/// [`UpdateModel`], and keeps the paper's dead-reckoning chain.
+#[derive(Debug, Clone)]
+pub struct NetworkAiding {
+    cfg: NetworkUpdateConfig,
+    model: UpdateModel,
+    /// The paper's dead-reckoning chain (NED about the origin) and the heading it uses.
+    chain: Option<Vec3>,
+    window_heading: Option<f64>,
+}
+
+impl NetworkAiding {
+    pub fn new(cfg: NetworkUpdateConfig, model: UpdateModel) -> Self {
+        Self {
+            cfg,
+            model,
+            chain: None,
+            window_heading: None,
+        }
+    }
+
+    /// The filter started at `pos` (NED about the origin): the paper's chain starts there.
+    pub fn reset(&mut self, pos: Vec3) {
+        self.chain = Some(pos);
+    }
+
+    /// A window starts: clone the position (ours), and take the heading the paper's dead
+    /// reckoning uses: `heading` (the AHRS's) if any, else the INS's. `anchored`: GNSS anchors
+    /// the filter, and the paper's chain restarts from it.
+    pub fn start_window(
+        &mut self,
+        ekf: &mut Ekf,
+        origin: &Origin,
+        heading: Option<f64>,
+        anchored: bool,
+    ) {
+        ekf.clone_position();
+        self.window_heading = Some(heading.unwrap_or_else(|| Euler::from_quat(&ekf.state().q).yaw));
+        if anchored {
+            self.chain = Some(origin.to_ned(&ekf.state().pos));
+        }
+    }
+
+    /// Fuse the network's prediction for the window that just ended.
+    pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, p: &Prediction) -> UpdateOutcome {
+        match self.model {
+            UpdateModel::Displacement => {
+                let Some(m) = p.disp_h else {
+                    return UpdateOutcome::Invalid;
+                };
+                let d = Displacement {
+                    m,
+                    r: self.cfg.covariance(p),
+                    gate: self.cfg.gate(),
+                    correct_heading: self.cfg.correct_heading,
+                };
+                fuse(ekf, &d)
+            }
+            UpdateModel::Paper => {
+                let psi = self
+                    .window_heading
+                    .unwrap_or_else(|| Euler::from_quat(&ekf.state().q).yaw);
+                let chain = self.chain.get_or_insert_with(Vec3::zeros);
+                *chain += dr::window_displacement(p, psi, DrEquations::Paper)
+                    * dr::span_to_stride(WINDOW);
+                let (h, v) = (self.cfg.paper_sigma_h_m, self.cfg.paper_sigma_v_m);
+                let position = Position {
+                    z: origin.to_geodetic(chain),
+                    r: Matrix3::from_diagonal(&Vec3::new(h.powi(2), h.powi(2), v.powi(2))),
+                    gate: self.cfg.gate(),
+                };
+                fuse(ekf, &position)
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -133,8 +236,34 @@ mod tests {
     use super::*;
     use crate::earth::{self, Geodetic};
     use crate::frames::{ImuSample, Quat};
+    use crate::nav::ekf::tests::{moving_state, noise, sigma};
     use crate::nav::ekf::InitialSigma;
     use crate::nav::ins::NavState;
+
+    fn displacement_update(
+        ekf: &mut Ekf,
+        p: &Prediction,
+        cfg: &NetworkUpdateConfig,
+    ) -> UpdateOutcome {
+        let origin = Origin::protocol_default();
+        NetworkAiding::new(*cfg, UpdateModel::Displacement).update(ekf, &origin, p)
+    }
+
+    /// A displacement in the clone's heading frame, without the heading column (as a plain
+    /// NED displacement: the regressions below were found with one).
+    fn plain(m: Vec3, var: f64) -> Displacement {
+        Displacement {
+            m,
+            r: Matrix3::identity() * var,
+            gate: None,
+            correct_heading: false,
+        }
+    }
+
+    /// What the filter predicts for the window (heading frame of the clone).
+    fn predicted(ekf: &Ekf) -> Option<Vec3> {
+        plain(Vec3::zeros(), 1.0).predict(&Nominal::of(ekf))
+    }
 
     fn ekf_moving_east(yaw: f64) -> Ekf {
         let st = NavState {
@@ -186,9 +315,8 @@ mod tests {
     fn consistent_displacement_changes_nothing_much() {
         let mut ekf = ekf_moving_east(std::f64::consts::FRAC_PI_2);
         fly_one_second(&mut ekf);
-        let dp = ekf.predicted_displacement().unwrap();
         // The network says exactly what the INS did (about 2.975 m straight ahead, nose east).
-        let m = ned_to_heading(&dp, std::f64::consts::FRAC_PI_2);
+        let m = predicted(&ekf).unwrap();
         assert!(
             (m.x - 3.0 * 119.0 / 120.0).abs() < 1e-3 && m.y.abs() < 1e-3,
             "{m}"
@@ -236,7 +364,7 @@ mod tests {
         // toward 90°.
         let mut ekf = ekf_moving_east(45f64.to_radians());
         fly_one_second(&mut ekf);
-        let dp = ekf.predicted_displacement().unwrap();
+        let dp = predicted(&ekf).unwrap();
         let p = Prediction {
             d: dp.norm(),
             dh: 0.0,
@@ -265,5 +393,77 @@ mod tests {
             displacement_update(&mut ekf, &p, &NetworkUpdateConfig::default()),
             UpdateOutcome::Invalid
         );
+    }
+
+    #[test]
+    fn displacement_update_needs_a_clone_and_uses_it() {
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        assert_eq!(
+            fuse(&mut ekf, &plain(Vec3::zeros(), 1.0)),
+            UpdateOutcome::Invalid
+        );
+        ekf.clone_position();
+        // Right after cloning the displacement is known exactly (clone and state fully
+        // correlated): a zero-displacement measurement changes nothing and keeps P.
+        let p0 = *ekf.covariance();
+        let out = fuse(&mut ekf, &plain(Vec3::zeros(), 0.01));
+        assert!(matches!(out, UpdateOutcome::Accepted { nis } if nis.abs() < 1e-12));
+        assert!((ekf.covariance() - p0).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn coasting_carries_the_clone_cross_covariance() {
+        // Regression (tests/properties.rs): clone, coast across a silence, then fuse a
+        // displacement: with the clone's cross-covariance left behind, P lost definiteness.
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        ekf.propagate(&ImuSample {
+            t: 0.0,
+            f_b: Vec3::new(0.0, 0.0, -9.8),
+            w_b: Vec3::zeros(),
+        })
+        .unwrap();
+        // A velocity error correlated with the position one (coasting makes it), then the clone.
+        ekf.reset_position(ekf.state().pos, &Vec3::repeat(0.1), 1.0);
+        ekf.coast(0.05);
+        ekf.clone_position();
+        ekf.coast(8.6);
+        let d = predicted(&ekf).unwrap();
+        let out = fuse(&mut ekf, &plain(d, 1e-4));
+        assert!(matches!(out, UpdateOutcome::Accepted { .. }), "{out:?}");
+        let p = ekf.covariance();
+        assert!(p.diagonal().iter().all(|x| *x > 0.0), "{:?}", p.diagonal());
+        assert!(p.cholesky().is_some(), "{p}");
+    }
+
+    #[test]
+    fn an_attitude_reset_drops_the_clone_correlation_too() {
+        // Regression (tests/properties.rs): clone, reset the attitude, fuse a displacement.
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        let g = Vec3::new(0.0, 0.0, -9.8);
+        for k in 0..240 {
+            let t = k as f64 / 120.0;
+            ekf.propagate(&ImuSample {
+                t,
+                f_b: ekf.state().q.inverse() * g,
+                w_b: Vec3::new(0.0, 0.0, 0.3),
+            })
+            .unwrap();
+        }
+        ekf.clone_position();
+        ekf.widen(0.0, 0.0, 0.3);
+        for k in 240..480 {
+            let t = k as f64 / 120.0;
+            ekf.propagate(&ImuSample {
+                t,
+                f_b: ekf.state().q.inverse() * g + Vec3::new(1.0, 0.0, 0.0),
+                w_b: Vec3::new(0.0, 0.0, 0.3),
+            })
+            .unwrap();
+        }
+        ekf.reset_attitude(moving_state().q, &Vec3::new(0.001, 0.001, 0.001));
+        let d = predicted(&ekf).unwrap();
+        fuse(&mut ekf, &plain(d, 1e-4));
+        let p = ekf.covariance();
+        assert!(p.diagonal().iter().all(|x| *x > 0.0), "{:?}", p.diagonal());
     }
 }
