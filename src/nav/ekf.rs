@@ -35,6 +35,8 @@ const NA: usize = N + 3;
 
 pub type Cov = SMatrix<f64, N, N>;
 type CovAug = SMatrix<f64, NA, NA>;
+/// A block row of F·t_s: its row offset and its non-zero blocks as (column offset, block).
+type BlockRow = (usize, [(usize, Matrix3<f64>); 4]);
 
 /// Continuous-time noise densities of the IMU error model (the paper's δw), SI, per FRD axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -293,7 +295,7 @@ impl Ekf {
         let a = Self::system_matrix(&self.ins.state, &info.f_n) * dt;
         let blk = |r: usize, c: usize| a.fixed_view::<3, 3>(r, c).into_owned();
         // Non-zero blocks of A = F·t_s per block row (p, v, ε), as (column offset, block).
-        let rows: [(usize, [(usize, Matrix3<f64>); 4]); 3] = [
+        let rows: [BlockRow; 3] = [
             (
                 IP,
                 [
