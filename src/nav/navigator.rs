@@ -500,7 +500,10 @@ mod tests {
     #[test]
     fn headings_are_taken_once_a_second_however_often_they_come() {
         // eval's grid takes t = 1, 2, …, 10 s; the daemon's rule also the first one, at 0 s.
-        for (rate, want) in [(HeadingRate::WholeSeconds, 10), (HeadingRate::default(), 11)] {
+        for (rate, want) in [
+            (HeadingRate::WholeSeconds, 10),
+            (HeadingRate::default(), 11),
+        ] {
             let origin = Origin::protocol_default();
             let cfg = NavigatorConfig::default();
             let est = EstimatorConfig::default();

@@ -8,7 +8,7 @@
 //!   INS's motion *over the window* only, and is fused with the network's own variance; nothing is
 //!   counted twice. The residual is taken in the heading frame of the clone:
 //!   y = Δp_h(network) − R_z(ψ̂_a)ᵀ (p̂_b − p̂_a), H = R_z(ψ̂_a)ᵀ [I at δp_b, −I at δp_a] plus the
-//!   heading error column ∂y/∂ε_D = (m̂_y, −m̂_x, 0), so that the network's sense of which way the
+//!   heading error column ∂h/∂ε_D = (m̂_y, −m̂_x, 0), so that the network's sense of which way the
 //!   body moves also corrects the heading.
 
 use crate::config::{Problems, Validate};
@@ -35,7 +35,7 @@ pub struct NetworkUpdateConfig {
     /// The paper's update: fixed 1-σ of the dead-reckoned position, m (horizontal, vertical).
     pub paper_sigma_h_m: f64,
     pub paper_sigma_v_m: f64,
-    /// Let the displacement correct the heading (the ∂y/∂ε_D column). Right when the network's
+    /// Let the displacement correct the heading (the ∂h/∂ε_D column). Right when the network's
     /// frame is the body heading; wrong for a course-aligned network on a slipping vehicle.
     pub correct_heading: bool,
 }
