@@ -38,6 +38,7 @@ use crate::mavlink::streams::StreamRequests;
 use crate::mavlink::timer::{Timer, TimerTable};
 use crate::mavlink::transmit::{Framer, Signing, Transmit};
 use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::NavState;
 use crate::nav::navigator::{Mode, Navigator, Regressor};
@@ -156,7 +157,6 @@ pub struct Companion {
     clock: ImuClock,
     last_sample: Option<ImuSample>,
     next_output_t: Option<f64>,
-    next_heading_t: f64,
     seen_transitions: usize,
     withholding: bool,
     /// The IMU was silent: take the next ATTITUDE as our attitude.
@@ -197,7 +197,6 @@ impl Companion {
             clock: ImuClock::default(),
             last_sample: None,
             next_output_t: None,
-            next_heading_t: f64::NEG_INFINITY,
             seen_transitions: 0,
             withholding: false,
             attitude_after_gap: false,
@@ -491,13 +490,9 @@ impl Companion {
                 }
             }
             Input::Heading(psi) => {
-                // Offered once a second: the AHRS's errors are correlated in time.
                 let Some(t) = self.clock.last() else { return };
                 if let Some(nav) = self.nav.as_mut() {
-                    if t >= self.next_heading_t {
-                        nav.on_heading(psi);
-                        self.next_heading_t = t + 1.0 - 0.5 / self.cfg.input.imu_rate_hz;
-                    }
+                    nav.on_heading(t, psi);
                 }
             }
             Input::Attitude { roll, pitch, yaw } => {
@@ -642,7 +637,10 @@ impl Companion {
                 .clone()
                 .map(|r| Box::new(r) as Box<dyn Regressor>),
             self.cfg.model.imu_id,
-        );
+        )
+        .with_heading_rate(HeadingRate::MinInterval {
+            min_interval_s: 1.0 - 0.5 / self.cfg.input.imu_rate_hz,
+        });
         nav.initialise(state);
         self.nav = Some(nav);
         self.nav_origin = Some(origin);
