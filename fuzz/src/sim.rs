@@ -98,10 +98,7 @@ pub fn messages(f: &Flight) -> Vec<(f64, MavMessage)> {
                 }),
             ));
         } else {
-            out.push((
-                t,
-                mqnav::mavlink::encode::raw_imu(time_us, &sf, &Vec3::zeros()),
-            ));
+            out.push((t, mqnav_sim::encode::raw_imu(time_us, &sf, &Vec3::zeros())));
         }
         if k % 10 == 0 {
             out.push((
@@ -120,7 +117,7 @@ pub fn messages(f: &Flight) -> Vec<(f64, MavMessage)> {
                 v_acc: 2.0,
                 vel_n: Some(Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0)),
             };
-            out.push((t, mqnav::mavlink::encode::gps_raw_int(time_us, &fix)));
+            out.push((t, mqnav_sim::encode::gps_raw_int(time_us, &fix)));
         }
         if k % 100 == 50 {
             out.push((t, heartbeat(f.px4)));

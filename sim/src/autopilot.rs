@@ -570,10 +570,10 @@ impl<'a> Autopilot<'a> {
         let time_usec = self.clock_us(s.t);
         let w = s.w_b;
         match id {
-            ap::RAW_IMU_DATA::ID => mqnav::mavlink::encode::raw_imu(time_usec, &s.f_b, &w),
+            ap::RAW_IMU_DATA::ID => crate::encode::raw_imu(time_usec, &s.f_b, &w),
             ap::SCALED_IMU_DATA::ID => {
                 let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) =
-                    mqnav::mavlink::encode::to_scaled_imu(&s.f_b, &w);
+                    crate::encode::to_scaled_imu(&s.f_b, &w);
                 MavMessage::SCALED_IMU(ap::SCALED_IMU_DATA {
                     time_boot_ms: (time_usec / 1000) as u32,
                     xacc,
@@ -636,7 +636,7 @@ impl<'a> Autopilot<'a> {
             jumped: jump.is_some(),
         });
         self.stats.first_fix_t.get_or_insert(t);
-        let mut msg = mqnav::mavlink::encode::gps_raw_int(
+        let mut msg = crate::encode::gps_raw_int(
             time_usec,
             &mqnav::mavlink::decode::GnssReading {
                 pos: g,

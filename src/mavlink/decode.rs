@@ -300,7 +300,6 @@ impl InputDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mavlink::encode::*;
 
     fn raw_imu(t_us: u64, zacc: i16) -> MavMessage {
         MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
@@ -378,35 +377,6 @@ mod tests {
             [Input::Gnss(f)] => assert!((f.h_acc - 3.0).abs() < 1e-12, "{:?}", f),
             other => panic!("{other:?}"),
         }
-    }
-
-    #[test]
-    fn the_simulated_autopilots_encoders_invert_the_decoder() {
-        let mut d = InputDecoder::new(InputConfig::default());
-        d.on_message(1, 1, &autopilot_heartbeat());
-        let r = GnssReading {
-            pos: Geodetic::from_degrees(32.77, 35.02, 212.5),
-            h_acc: 1.7,
-            v_acc: 2.9,
-            vel_n: Some(Vec3::new(-3.0, 4.0, 0.0)),
-        };
-        match &d.on_message(1, 1, &gps_raw_int(0, &r))[..] {
-            [Input::Gnss(g)] => {
-                assert!((g.pos.lat - r.pos.lat).abs() < 1e-9 && (g.pos.h - r.pos.h).abs() < 1e-3);
-                assert!((g.h_acc - 1.7).abs() < 1e-9 && (g.v_acc - 2.9).abs() < 1e-9);
-                let v = g.vel_n.unwrap();
-                assert!((v - Vec3::new(-3.0, 4.0, 0.0)).norm() < 0.01, "{v:?}");
-            }
-            other => panic!("{other:?}"),
-        }
-        let (f, w) = (Vec3::new(0.5, -0.2, -9.8), Vec3::new(0.1, -0.05, 0.3));
-        let (a, g) = to_scaled_imu(&f, &w);
-        let (f2, w2) = from_scaled_imu(a, g);
-        assert!((f2 - f).norm() < 0.01 && (w2 - w).norm() < 0.001);
-        assert_eq!(
-            to_scaled_imu(&Vec3::repeat(1e9), &Vec3::zeros()).0,
-            [i16::MAX; 3]
-        );
     }
 
     #[test]

@@ -1,0 +1,63 @@
+//! The autopilot's side of the decoder's scalings (RAW_IMU, SCALED_IMU, GPS_RAW_INT): what the
+//! simulated autopilot sends, the inverse of [`mqnav::mavlink::decode`] and
+//! [`mqnav::mavlink::imu_stream::from_scaled_imu`].
+
+use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
+use mqnav::frames::Vec3;
+use mqnav::mavlink::decode::GnssReading;
+use mqnav::mavlink::imu_stream::G0;
+
+/// The inverse of [`mqnav::mavlink::imu_stream::from_scaled_imu`], rounded and saturated to i16
+/// (milli-g, milli-rad/s).
+pub fn to_scaled_imu(f_b: &Vec3, w_b: &Vec3) -> ([i16; 3], [i16; 3]) {
+    let q = |v: f64| (v * 1000.0).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16;
+    let a = f_b / G0;
+    ([q(a.x), q(a.y), q(a.z)], [q(w_b.x), q(w_b.y), q(w_b.z)])
+}
+
+/// RAW_IMU as ArduPilot sends it (body FRD, SI in), the inverse of the decoder's scaling.
+pub fn raw_imu(time_usec: u64, f_b: &Vec3, w_b: &Vec3) -> MavMessage {
+    let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) = to_scaled_imu(f_b, w_b);
+    MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
+        time_usec,
+        xacc,
+        yacc,
+        zacc,
+        xgyro,
+        ygyro,
+        zgyro,
+        ..Default::default()
+    })
+}
+
+/// GPS_RAW_INT for a 3-D fix as a receiver reports it, the inverse of the decoder: h_acc/v_acc
+/// in mm, eph/epv as the 1-σ in cm (what decoders without h_acc fall back to), ground speed and
+/// course from the velocity (unknown: UINT16_MAX).
+pub fn gps_raw_int(time_usec: u64, r: &GnssReading) -> MavMessage {
+    let cm16 = |m: f64| (m * 100.0).round().clamp(0.0, u16::MAX as f64 - 1.0) as u16;
+    let (vel, cog) = match r.vel_n {
+        Some(v) => (
+            cm16(v.xy().norm()),
+            ((v.y.atan2(v.x).to_degrees().rem_euclid(360.0) * 100.0).round() as u32 % 36000) as u16,
+        ),
+        None => (u16::MAX, u16::MAX),
+    };
+    let mm = |m: f64| (m * 1000.0).round().clamp(0.0, u32::MAX as f64) as u32;
+    let alt = (r.pos.h * 1e3).round() as i32;
+    MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
+        time_usec,
+        lat: (r.pos.lat.to_degrees() * 1e7).round() as i32,
+        lon: (r.pos.lon.to_degrees() * 1e7).round() as i32,
+        alt,
+        eph: cm16(r.h_acc),
+        epv: cm16(r.v_acc),
+        vel,
+        cog,
+        fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
+        satellites_visible: 12,
+        alt_ellipsoid: alt,
+        h_acc: mm(r.h_acc),
+        v_acc: mm(r.v_acc),
+        ..Default::default()
+    })
+}
