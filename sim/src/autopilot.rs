@@ -2,7 +2,8 @@
 //!
 //! It behaves as ArduPilot or PX4 does towards a companion computer (`shared/AUTOPILOTS.md`):
 //! * HEARTBEAT at 1 Hz (MAV_AUTOPILOT_ARDUPILOTMEGA or _PX4, MAV_TYPE_QUADROTOR or
-//!   _GROUND_ROVER), GPS_GLOBAL_ORIGIN once after boot;
+//!   _GROUND_ROVER), GPS_GLOBAL_ORIGIN once after boot (once its EKF has an origin) and again
+//!   when the origin moves;
 //! * sensor streams only at the rates asked for with MAV_CMD_SET_MESSAGE_INTERVAL (or
 //!   REQUEST_DATA_STREAM), unless configured to stream at boot (ArduPilot's SRx_ parameters):
 //!   IMU messages at min(requested, recording rate) by decimation, GPS_RAW_INT at the receiver's
@@ -75,6 +76,9 @@ pub struct AutopilotConfig {
     pub streams_at_boot: bool,
     /// ATTITUDE rate when a request asks for the default (interval 0) or at boot, Hz.
     pub default_attitude_hz: f64,
+    /// Seconds after the replay start before the EKF has an origin (as an autopilot waiting for
+    /// its GPS lock): until then GPS_GLOBAL_ORIGIN is neither sent nor given when asked for.
+    pub origin_after_s: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -87,6 +91,7 @@ impl Default for AutopilotConfig {
             boot_offset_s: 20.0,
             streams_at_boot: false,
             default_attitude_hz: 10.0,
+            origin_after_s: 0.0,
         }
     }
 }
@@ -221,6 +226,16 @@ impl<'a> Autopilot<'a> {
     pub fn down_at(&self, t: f64) -> bool {
         t < self.up_at
     }
+    /// Whether the EKF has its origin at replay time t.
+    pub fn origin_known(&self, t: f64) -> bool {
+        t - self.rec.t0 >= self.cfg.origin_after_s - 1e-9
+    }
+    /// The EKF origin moves by `offset_n` (NED, m; as when the autopilot's EKF is reset to a new
+    /// origin): GPS_GLOBAL_ORIGIN is sent again at the next tick. The fixes stay where they are.
+    pub fn move_origin(&mut self, offset_n: &Vec3) {
+        self.origin = Origin::new(mqnav::earth::displace(&self.origin.geo, offset_n));
+        self.origin_due = true;
+    }
     /// The time of the next IMU sample (the autopilot's tick), if any.
     pub fn next_tick(&self) -> Option<f64> {
         self.rec.samples.get(self.next_sample).map(|s| s.t)
@@ -270,7 +285,7 @@ impl<'a> Autopilot<'a> {
     pub fn preroll(&mut self, out: &mut Vec<Emitted>) {
         let t = self.rec.t0;
         self.emit(t, self.heartbeat(), out);
-        if std::mem::take(&mut self.origin_due) {
+        if self.origin_known(t) && std::mem::take(&mut self.origin_due) {
             self.emit(t, self.origin_msg(t), out);
         }
         if let Some(s) = self.streams.get_mut(&HEARTBEAT_ID) {
@@ -306,7 +321,9 @@ impl<'a> Autopilot<'a> {
             if self.take_due(HEARTBEAT_ID, t, dt) {
                 self.emit(t, self.heartbeat(), out);
             }
-            if std::mem::take(&mut self.origin_due) || self.take_due(ORIGIN_ID, t, dt) {
+            if self.origin_known(t)
+                && (std::mem::take(&mut self.origin_due) || self.take_due(ORIGIN_ID, t, dt))
+            {
                 self.emit(t, self.origin_msg(t), out);
             }
             let gap = self.sc.in_imu_gap(rel);
@@ -430,7 +447,7 @@ impl<'a> Autopilot<'a> {
                 MavResult::MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_REQUEST_MESSAGE => match c.param1 as u32 {
-                ORIGIN_ID if c.param1.fract() == 0.0 => {
+                ORIGIN_ID if c.param1.fract() == 0.0 && self.origin_known(t) => {
                     follow.push(self.origin_msg(t));
                     MavResult::MAV_RESULT_ACCEPTED
                 }
@@ -533,7 +550,8 @@ impl<'a> Autopilot<'a> {
         out.push(Emitted { t, msg });
     }
 
-    fn heartbeat(&self) -> MavMessage {
+    /// Its HEARTBEAT.
+    pub fn heartbeat(&self) -> MavMessage {
         let mavtype = match self.rec.platform {
             mqnav::dataset::Platform::Quadrotor => ap::MavType::MAV_TYPE_QUADROTOR,
             mqnav::dataset::Platform::RcCar => ap::MavType::MAV_TYPE_GROUND_ROVER,
@@ -1039,6 +1057,49 @@ mod tests {
             &mut out,
         );
         assert_eq!(b.stats().received_while_down, 1);
+    }
+
+    #[test]
+    fn the_origin_waits_for_origin_after_s_and_is_sent_again_when_it_moves() {
+        let r = rec();
+        let sc = Scenario::default();
+        let cfg = AutopilotConfig {
+            origin_after_s: 2.0,
+            ..Default::default()
+        };
+        let mut a = Autopilot::new(cfg, &r, &sc);
+        let mut out = vec![];
+        a.preroll(&mut out);
+        assert_eq!(names(&out), ["HEARTBEAT"], "no origin yet");
+        out.clear();
+        let ask = cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 49.0, 0.0);
+        a.on_message(1.0, hdr(), &ask, &mut out);
+        assert!(
+            matches!(&out[..], [e] if matches!(&e.msg, MavMessage::COMMAND_ACK(k) if k.result == MavResult::MAV_RESULT_FAILED))
+        );
+        out.clear();
+        a.advance(2.5, &mut out);
+        let origins: Vec<f64> = out
+            .iter()
+            .filter(|e| e.msg.message_name() == "GPS_GLOBAL_ORIGIN")
+            .map(|e| e.t)
+            .collect();
+        assert_eq!(origins, [2.0], "sent once, when the EKF has it");
+        out.clear();
+        a.move_origin(&Vec3::new(10.0, 0.0, 0.0));
+        a.advance(3.0, &mut out);
+        let moved: Vec<i32> = out
+            .iter()
+            .filter_map(|e| match &e.msg {
+                MavMessage::GPS_GLOBAL_ORIGIN(o) => Some(o.latitude),
+                _ => None,
+            })
+            .collect();
+        // 10 m north: 9e-5° of latitude, 900 in 1e-7°.
+        assert!(
+            moved.len() == 1 && (moved[0] - 327_700_000 - 902).abs() < 5,
+            "{moved:?}"
+        );
     }
 
     #[test]

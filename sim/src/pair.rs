@@ -8,9 +8,10 @@
 //! (header and sequence numbers from the autopilot) into [`Companion::handle_frame`] (signing
 //! policy and lost-frame counting included); companion → autopilot as the finished frames of
 //! [`Companion::poll_transmit`], parsed back and seen by the autopilot (commands answered) and by
-//! [`Observed`] (estimates, status texts). The companion's typed events are kept in order. The
-//! faulty link of [`crate::impair`] is the harness's business; tests that need it drive the
-//! pieces themselves.
+//! [`Observed`] (estimates, status texts), and, if asked for ([`Pair::keep_sent`]), kept decoded
+//! for the tests. The companion's typed events are kept in order. The faulty link of
+//! [`crate::impair`] is the harness's business; tests that need a particular frame (a sequence
+//! number, a MAVLink 1 frame, a message the autopilot would not send) [`Pair::inject`] it.
 
 use crate::autopilot::{Autopilot, Emitted};
 use crate::observe::Observed;
@@ -18,6 +19,7 @@ use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, Message};
 use mqnav::mavlink::companion::{Companion, Event};
 use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
+
 /// Preroll rounds (one HEARTBEAT each) before the flight starts without an IMU request.
 const MAX_PREROLL: usize = 10;
 
@@ -37,6 +39,10 @@ pub struct Pair<'a> {
     pub observed: Observed,
     /// The companion's events with the replay time they were drained at.
     pub events: Vec<(f64, Event)>,
+    /// What the companion sent, decoded, with the replay time it was sent at (kept only after
+    /// [`Pair::keep_sent`]: a long flight's poses add up).
+    pub sent: Vec<(f64, MavMessage)>,
+    keep_sent: bool,
     stats: PairStats,
     /// The autopilot's replies to the companion, delivered at the next step.
     replies: Vec<Emitted>,
@@ -52,11 +58,19 @@ impl<'a> Pair<'a> {
             companion,
             observed: Observed::default(),
             events: Vec::new(),
+            sent: Vec::new(),
+            keep_sent: false,
             stats: PairStats::default(),
             replies: Vec::new(),
             now,
             started: false,
         }
+    }
+
+    /// Keep every message the companion sends in [`Pair::sent`].
+    pub fn keep_sent(mut self) -> Self {
+        self.keep_sent = true;
+        self
     }
 
     pub fn stats(&self) -> &PairStats {
@@ -119,6 +133,22 @@ impl<'a> Pair<'a> {
         while self.step() {}
     }
 
+    /// A message from the autopilot (its system and component, the next sequence number) that
+    /// it would not send itself, delivered at replay time `t` (not before the time reached, nor
+    /// after the next tick: host time only moves forward), and what the companion answers.
+    pub fn inject(&mut self, t: f64, msg: &MavMessage) {
+        let frame = Frame::encode(FrameVersion::V2, self.autopilot.next_header(), msg);
+        self.inject_frame(t, &frame);
+    }
+
+    /// Any frame (another sender, a chosen sequence number, MAVLink 1), as [`Pair::inject`].
+    pub fn inject_frame(&mut self, t: f64, frame: &Frame) {
+        let t = t.max(self.now);
+        self.companion.handle_frame(t, &frame.raw());
+        self.stats.frames_to_companion += 1;
+        self.exchange(t);
+    }
+
     fn deliver(&mut self, msgs: Vec<Emitted>) {
         for e in msgs {
             let frame = Frame::encode(FrameVersion::V2, self.autopilot.next_header(), &e.msg);
@@ -160,6 +190,9 @@ impl<'a> Pair<'a> {
             };
             self.observed.on_message(t, h, &msg);
             self.autopilot.on_message(t, h, &msg, &mut self.replies);
+            if self.keep_sent {
+                self.sent.push((t, msg));
+            }
         }
         while let Some(e) = self.companion.poll_event() {
             self.events.push((t, e));
