@@ -134,8 +134,8 @@ impl<'a> Pair<'a> {
     }
 
     /// A message from the autopilot (its system and component, the next sequence number) that
-    /// it would not send itself, delivered at replay time `t` (not before the time reached, nor
-    /// after the next tick: host time only moves forward), and what the companion answers.
+    /// it would not send itself, delivered at replay time `t`, and what the companion answers.
+    /// `t` is held between the time reached and the next tick, so host time only moves forward.
     pub fn inject(&mut self, t: f64, msg: &MavMessage) {
         let frame = Frame::encode(FrameVersion::V2, self.autopilot.next_header(), msg);
         self.inject_frame(t, &frame);
@@ -143,10 +143,12 @@ impl<'a> Pair<'a> {
 
     /// Any frame (another sender, a chosen sequence number, MAVLink 1), as [`Pair::inject`].
     pub fn inject_frame(&mut self, t: f64, frame: &Frame) {
-        let t = t.max(self.now);
+        let next_tick = self.autopilot.next_tick().unwrap_or(f64::INFINITY);
+        let t = t.min(next_tick).max(self.now);
         self.companion.handle_frame(t, &frame.raw());
         self.stats.frames_to_companion += 1;
         self.exchange(t);
+        self.now = t;
     }
 
     fn deliver(&mut self, msgs: Vec<Emitted>) {
