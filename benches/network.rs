@@ -11,6 +11,8 @@ use mqnav::mqn::window::WINDOW;
 use std::hint::black_box;
 use std::path::PathBuf;
 
+// One sample index across the six channel arrays.
+#[allow(clippy::needless_range_loop)]
 fn window() -> [[f32; WINDOW]; 6] {
     let mut w = [[0f32; WINDOW]; 6];
     for j in 0..WINDOW {
