@@ -10,7 +10,6 @@
 //! `cargo test -p mqnav-fuzz` replays.
 
 pub mod engine;
-pub mod sim;
 pub mod targets;
 
 pub use engine::{execute, fuzz, RunReport, Target, Verdict};
