@@ -1,10 +1,17 @@
 //! The `mqnavd` process over a real loopback UDP link: identity, stream requests, TIMESYNC,
 //! poses on the autopilot's clock, the tlog, SIGTERM, and refusing bad set-ups before the link
-//! opens. The flight-level end-to-end tests (outages, faults, scores) are the replay harness's
+//! opens. The peer is mqnav-sim's simulated ArduPilot flying a synthetic level flight, as fast
+//! as a TIMESYNC barrier lets it. The flight-level end-to-end tests (outages, faults, scores) are the replay harness's
 //! (`sitl/tests`). pymavlink's independent decoding of what is recorded here: `tests/pymavlink`.
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MavConnection, MavHeader};
+use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
+use mqnav::nav::aiding::gnss::GnssModel;
+use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, Emitted};
+use mqnav_sim::flights::level_flight;
+use mqnav_sim::recording::Recording;
+use mqnav_sim::scenario::Scenario;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -80,15 +87,60 @@ impl Drop for Daemon {
     }
 }
 
-/// The test plays the autopilot: sysid 1, compid 1, over `udpout:` to the daemon.
-struct Autopilot {
-    conn: Arc<mavlink::Connection<MavMessage>>,
-    rx: mpsc::Receiver<(MavHeader, MavMessage)>,
-    seq: u8,
+/// The flight the test's autopilot plays: mqnav-sim's level flight (3 m/s, 2 m up), GNSS
+/// throughout at 5 Hz.
+struct Flight {
+    rec: Recording,
+    sc: Scenario,
 }
 
-impl Autopilot {
-    fn connect(port: u16) -> Self {
+impl Flight {
+    fn new(secs: f64) -> Self {
+        let path = level_flight(3.0, 0.6, secs);
+        let gnss = GnssModel {
+            rate_hz: 5.0,
+            ..GnssModel::default()
+        };
+        Self {
+            rec: Recording::new(&path, 0, &gnss, 0).unwrap(),
+            sc: Scenario {
+                outages: vec![],
+                ..Scenario::default()
+            },
+        }
+    }
+
+    /// ArduPilot (sysid 1, compid 1), `boot_s` s after its boot, streaming what it is asked for.
+    fn autopilot(&self, boot_s: f64) -> Autopilot<'_> {
+        let cfg = AutopilotConfig {
+            boot_offset_s: boot_s,
+            ..AutopilotConfig::default()
+        };
+        Autopilot::new(cfg, &self.rec, &self.sc)
+    }
+}
+
+/// The simulated autopilot's first frame, its HEARTBEAT.
+fn heartbeat_frame(version: FrameVersion) -> Frame {
+    let f = Flight::new(2.0);
+    let mut ap = f.autopilot(20.0);
+    let mut out = Vec::new();
+    ap.preroll(&mut out);
+    Frame::encode(version, ap.next_header(), &out[0].msg)
+}
+
+/// The simulated autopilot on a real link: `udpout:` to the daemon. What it hears from the
+/// daemon reaches the simulation (commands are answered, streams start when asked for).
+struct Peer<'a> {
+    sim: Autopilot<'a>,
+    conn: Arc<mavlink::Connection<MavMessage>>,
+    rx: mpsc::Receiver<(MavHeader, MavMessage)>,
+    /// The simulation's replay time, s.
+    now: f64,
+}
+
+impl<'a> Peer<'a> {
+    fn connect(port: u16, sim: Autopilot<'a>) -> Self {
         let conn =
             Arc::new(mavlink::connect::<MavMessage>(&format!("udpout:127.0.0.1:{port}")).unwrap());
         let (tx, rx) = mpsc::channel();
@@ -100,20 +152,42 @@ impl Autopilot {
                 }
             }
         });
-        Self { conn, rx, seq: 0 }
+        let now = sim.recording().t0;
+        Self { sim, conn, rx, now }
     }
-    fn send(&mut self, msg: &MavMessage) {
-        let h = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: self.seq,
-        };
-        self.seq = self.seq.wrapping_add(1);
-        self.conn.send(&h, msg).unwrap();
+
+    fn send(&mut self, msgs: Vec<Emitted>) {
+        for e in msgs {
+            let h = self.sim.next_header();
+            self.conn.send(&h, &e.msg).unwrap();
+        }
     }
+
+    /// Before the flight: a HEARTBEAT (and the origin, the first time).
+    fn preroll(&mut self) {
+        let mut out = Vec::new();
+        self.sim.preroll(&mut out);
+        self.send(out);
+    }
+
+    /// Play the flight up to its next tick: the IMU time sent, µs on the autopilot's clock, if
+    /// the tick sent an IMU message; None at the end of the flight.
+    fn tick(&mut self) -> Option<Option<u64>> {
+        let t = self.sim.next_tick()?;
+        let mut out = Vec::new();
+        self.sim.advance(t, &mut out);
+        self.now = t;
+        let imu = out
+            .iter()
+            .any(|e| matches!(e.msg, MavMessage::RAW_IMU(_)))
+            .then(|| self.sim.clock_us(t));
+        self.send(out);
+        Some(imu)
+    }
+
     /// Wait until `pred` accepts a message; everything received meanwhile is kept in `log`.
     fn wait_for(
-        &self,
+        &mut self,
         log: &mut Vec<(MavHeader, MavMessage)>,
         timeout: Duration,
         pred: impl Fn(&MavHeader, &MavMessage) -> bool,
@@ -122,6 +196,9 @@ impl Autopilot {
         while let Some(left) = deadline.checked_duration_since(Instant::now()) {
             match self.rx.recv_timeout(left) {
                 Ok((h, m)) => {
+                    let mut replies = Vec::new();
+                    self.sim.on_message(self.now, h, &m, &mut replies);
+                    self.send(replies);
                     let hit = pred(&h, &m);
                     log.push((h, m));
                     if hit {
@@ -135,18 +212,6 @@ impl Autopilot {
     }
 }
 
-fn heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
-        autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        mavtype: ap::MavType::MAV_TYPE_QUADROTOR,
-        ..Default::default()
-    })
-}
-
-/// PROTOCOL.md's origin, WGS-84 degrees.
-const LAT: f64 = 32.77;
-const LON: f64 = 35.02;
-
 #[test]
 fn serves_an_autopilot_over_loopback_udp_and_stops_on_sigterm() {
     let dir = tempfile::tempdir().unwrap();
@@ -154,12 +219,14 @@ fn serves_an_autopilot_over_loopback_udp_and_stops_on_sigterm() {
     let cfg = write_config(dir.path(), port, "");
     let tlog = dir.path().join("run.tlog");
     let daemon = Daemon::start(&cfg, &tlog);
-    let mut ap = Autopilot::connect(port);
+    let flight = Flight::new(6.0);
+    let boot_s = 5.0;
+    let mut ap = Peer::connect(port, flight.autopilot(boot_s));
     let mut log = Vec::new();
     // Heartbeats until the daemon has heard us and answers as an onboard controller, comp 197.
     let mut identified = false;
     for _ in 0..50 {
-        ap.send(&heartbeat());
+        ap.preroll();
         if ap.wait_for(&mut log, Duration::from_millis(100), |h, m| {
             matches!(m, MavMessage::HEARTBEAT(hb) if hb.mavtype == ap::MavType::MAV_TYPE_ONBOARD_CONTROLLER
                 && h.component_id == 197 && h.system_id == 1)
@@ -182,91 +249,74 @@ fn serves_an_autopilot_over_loopback_udp_and_stops_on_sigterm() {
             || ap.wait_for(&mut log, Duration::from_secs(2), imu_request),
         "RAW_IMU stream not requested: {log:?}"
     );
-    ap.send(&MavMessage::GPS_GLOBAL_ORIGIN(ap::GPS_GLOBAL_ORIGIN_DATA {
-        latitude: (LAT * 1e7) as i32,
-        longitude: (LON * 1e7) as i32,
-        altitude: 0,
-        time_usec: 0,
-    }));
-    // 6 s at rest at the origin, 100 Hz RAW_IMU, 10 Hz ATTITUDE, 5 Hz GPS; a TIMESYNC every 4
-    // IMU messages is the lockstep barrier (answered after everything before it).
-    let boot_us = 5_000_000u64;
+    // The other start-up requests (ATTITUDE, GPS_RAW_INT, the origin) are answered as they come.
+    let _ = ap.wait_for(&mut log, Duration::from_millis(300), |_, _| false);
+    assert!(ap.sim.imu_streaming(), "{:?}", ap.sim.stats().commands);
+    // 6 s of level flight as ArduPilot streams it when asked (RAW_IMU 120 Hz, ATTITUDE 10 Hz,
+    // GPS_RAW_INT 5 Hz); a TIMESYNC every 4 IMU messages is the lockstep barrier (answered after
+    // everything before it).
     let mut poses = Vec::new();
-    for k in 0..600u64 {
-        let t_us = boot_us + k * 10_000;
-        ap.send(&MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
-            time_usec: t_us,
-            zacc: -999,
-            ..Default::default()
-        }));
-        if k % 10 == 0 {
-            ap.send(&MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
-                time_boot_ms: (t_us / 1000) as u32,
-                yaw: 0.3,
-                ..Default::default()
-            }));
+    let (mut imus, mut last_imu_us) = (0u64, 0u64);
+    while let Some(imu) = ap.tick() {
+        let Some(t_us) = imu else {
+            continue;
+        };
+        imus += 1;
+        last_imu_us = t_us;
+        if imus % 4 != 0 {
+            continue;
         }
-        if k % 20 == 0 {
-            ap.send(&MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
-                lat: (LAT * 1e7) as i32,
-                lon: (LON * 1e7) as i32,
-                alt: 0,
-                fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                h_acc: 800,
-                v_acc: 1500,
-                vel: 0,
-                cog: 0,
-                eph: u16::MAX,
-                epv: u16::MAX,
-                ..Default::default()
-            }));
-        }
-        if k % 4 == 3 {
-            let ts1 = k as i64;
-            ap.send(&MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
-                tc1: 0,
-                ts1,
-                target_system: 1,
-                target_component: 197,
-            }));
-            let mut got = Vec::new();
-            let answered = ap.wait_for(
-                &mut got,
-                Duration::from_secs(2),
-                |_, m| matches!(m, MavMessage::TIMESYNC(t) if t.ts1 == ts1),
+        let ts1 = imus as i64;
+        let barrier = MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
+            tc1: 0,
+            ts1,
+            target_system: 1,
+            target_component: 197,
+        });
+        ap.send(vec![Emitted {
+            t: ap.now,
+            msg: barrier,
+        }]);
+        let mut got = Vec::new();
+        let answered = ap.wait_for(
+            &mut got,
+            Duration::from_secs(2),
+            |_, m| matches!(m, MavMessage::TIMESYNC(t) if t.ts1 == ts1),
+        );
+        assert!(answered, "TIMESYNC {ts1} not answered");
+        if let Some((_, MavMessage::TIMESYNC(t))) = got.last() {
+            // The daemon's clock is the autopilot's (its last IMU time, plus what elapsed since).
+            let tc1_us = t.tc1 as f64 * 1e-3;
+            assert!(
+                tc1_us >= t_us as f64 && tc1_us < t_us as f64 + 500_000.0,
+                "tc1 {tc1_us} µs vs last IMU {t_us} µs"
             );
-            assert!(answered, "TIMESYNC {ts1} not answered");
-            if let Some((_, MavMessage::TIMESYNC(t))) = got.last() {
-                // The daemon's clock is the autopilot's (its last IMU time, plus what elapsed since).
-                let tc1_us = t.tc1 as f64 * 1e-3;
-                assert!(
-                    tc1_us >= t_us as f64 && tc1_us < t_us as f64 + 500_000.0,
-                    "tc1 {tc1_us} µs vs last IMU {t_us} µs"
-                );
-            }
-            for (_, m) in got {
-                if let MavMessage::VISION_POSITION_ESTIMATE(v) = m {
-                    poses.push(v);
-                }
+        }
+        for (_, m) in got {
+            if let MavMessage::VISION_POSITION_ESTIMATE(v) = m {
+                poses.push(v);
             }
         }
     }
+    assert!(imus > 700, "{imus} IMU messages sent");
     // Initialised within the first second; 30 Hz of IMU time after that.
     assert!(
         poses.len() > 140 && poses.len() < 182,
         "{} poses",
         poses.len()
     );
+    let boot_us = (boot_s * 1e6) as u64;
     for v in &poses {
         assert!(
-            v.usec >= boot_us && v.usec <= boot_us + 6_000_000,
-            "{}",
+            v.usec >= boot_us && v.usec <= last_imu_us,
+            "{} µs outside the flight",
             v.usec
         );
-        assert!(
-            v.x.abs() < 1.0 && v.y.abs() < 1.0,
-            "at rest at the origin: {v:?}"
-        );
+        // On the autopilot's clock: where the flight was at that time, within the fixes' noise.
+        let t = ap.sim.dataset_time(v.usec, ap.now).unwrap();
+        let truth = flight.rec.position(t).unwrap();
+        let err = ((v.x as f64 - truth.x).powi(2) + (v.y as f64 - truth.y).powi(2)).sqrt();
+        assert!(err < 8.0, "{err:.1} m from the flight at {t:.2} s: {v:?}");
         assert!(v.covariance.iter().all(|c| c.is_finite()) && v.covariance[0] > 0.0);
     }
     for w in poses.windows(2) {
@@ -291,7 +341,7 @@ fn serves_an_autopilot_over_loopback_udp_and_stops_on_sigterm() {
             _ => {}
         }
     }
-    assert!(theirs > 600 && ours > 140, "tlog: {theirs} in, {ours} out");
+    assert!(theirs > 700 && ours > 140, "tlog: {theirs} in, {ours} out");
 }
 
 #[test]
@@ -327,7 +377,6 @@ fn refuses_bad_setups_before_opening_the_link() {
 /// A TCP link that the autopilot side closes is re-opened, and the daemon serves the new one.
 #[test]
 fn a_lost_tcp_link_is_reopened() {
-    use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
     use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
     let port = {
@@ -341,15 +390,7 @@ fn a_lost_tcp_link_is_reopened() {
     )
     .unwrap();
     let daemon = Daemon::start(&cfg, &dir.path().join("tcp.tlog"));
-    let hb = Frame::encode(
-        FrameVersion::V2,
-        MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: 0,
-        },
-        &heartbeat(),
-    );
+    let hb = heartbeat_frame(FrameVersion::V2);
     // Connect, say who we are, and read until a frame from component 197 arrives.
     let session = || -> bool {
         let deadline = Instant::now() + Duration::from_secs(5);
@@ -397,16 +438,7 @@ fn a_lost_tcp_link_is_reopened() {
 /// MAVLink 1 from the autopilot is ignored unless `link.accept_mavlink1` is set.
 #[test]
 fn mavlink1_is_accepted_only_when_configured() {
-    use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
-    let v1 = Frame::encode(
-        FrameVersion::V1,
-        MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: 0,
-        },
-        &heartbeat(),
-    );
+    let v1 = heartbeat_frame(FrameVersion::V1);
     let answered = |accept: bool| -> bool {
         let dir = tempfile::tempdir().unwrap();
         let port = free_udp_port();
@@ -534,9 +566,10 @@ fn the_signing_key_is_not_logged() {
         .spawn()
         .unwrap();
     let daemon = Daemon(child);
-    let mut ap = Autopilot::connect(port);
+    let flight = Flight::new(2.0);
+    let mut ap = Peer::connect(port, flight.autopilot(20.0));
     for _ in 0..10 {
-        ap.send(&heartbeat());
+        ap.preroll();
         std::thread::sleep(Duration::from_millis(50));
     }
     let (code, log) = daemon.stop();
