@@ -1,8 +1,9 @@
 //! The `mqnavd` process over a real loopback UDP link: identity, stream requests, TIMESYNC,
 //! poses on the autopilot's clock, the tlog, SIGTERM, and refusing bad set-ups before the link
 //! opens. The peer is mqnav-sim's simulated ArduPilot flying a synthetic level flight, as fast
-//! as a TIMESYNC barrier lets it. The flight-level end-to-end tests (outages, faults, scores) are the replay harness's
-//! (`sitl/tests`). pymavlink's independent decoding of what is recorded here: `tests/pymavlink`.
+//! as a TIMESYNC barrier lets it. The flight-level end-to-end tests (outages, faults, scores) are
+//! the replay harness's (`sitl/tests`). pymavlink's independent decoding of what is recorded
+//! here: `tests/pymavlink`.
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MavConnection, MavHeader};
