@@ -1,6 +1,7 @@
-//! mqnavd under its real load, over loopback UDP: a peer plays ArduPilot in real time (RAW_IMU at
-//! 120 Hz, ATTITUDE at 10 Hz, GPS_RAW_INT at 5 Hz) to the release daemon running the compact
-//! network on every window, and measures
+//! mqnavd under its real load, over loopback UDP: mqnav-sim's simulated ArduPilot flies a level
+//! flight in real time (RAW_IMU at 120 Hz, ATTITUDE at 10 Hz, GPS_RAW_INT at 5 Hz, as the daemon
+//! asks for them; its commands answered) to the release daemon running the compact network on
+//! every window, and measures
 //!
 //! * latency: from sending the IMU message that completes a pose to receiving that pose
 //!   (VISION_POSITION_ESTIMATE at 30 Hz), median / p99 / max;
@@ -11,16 +12,17 @@
 //! `-- --no-network` for the same run without the network.
 //! Targets (issue 4): p99 ≤ 200 µs, CPU ≤ 2 %, RSS ≤ 30 MB.
 
-use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
+use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;
 use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
+use mqnav::nav::aiding::gnss::GnssModel;
+use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, Emitted};
+use mqnav_sim::recording::Recording;
+use mqnav_sim::scenario::Scenario;
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-
-const LAT: f64 = 32.77;
-const LON: f64 = 35.02;
 
 fn proc_field(pid: u32, file: &str, key: &str) -> Option<u64> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/{file}")).ok()?;
@@ -111,7 +113,7 @@ fn main() {
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     sock.connect(("127.0.0.1", port)).unwrap();
     let rx_sock = sock.try_clone().unwrap();
-    let (tx, rx) = mpsc::channel::<(Instant, MavMessage)>();
+    let (tx, rx) = mpsc::channel::<(Instant, MavHeader, MavMessage)>();
     std::thread::spawn(move || {
         let mut buf = [0u8; 512];
         loop {
@@ -126,59 +128,61 @@ fn main() {
             let parsed = parse_frame(&buf[..n]);
             if let Ok((frame, _)) = parsed {
                 if let Ok(m) = frame.decode() {
-                    if tx.send((at, m)).is_err() {
+                    if tx.send((at, frame.header(), m)).is_err() {
                         return;
                     }
                 }
             }
         }
     });
-    let mut seq = 0u8;
-    let mut send = |m: &MavMessage| {
-        let h = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: seq,
-        };
-        seq = seq.wrapping_add(1);
-        let _ = sock.send(&Frame::encode(FrameVersion::V2, h, m).bytes);
+    let path = mqnav_sim::flights::level_flight(3.0, 0.6, seconds);
+    let gnss = GnssModel {
+        rate_hz: 5.0,
+        ..GnssModel::default()
     };
-    let hb = MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
-        autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        mavtype: ap::MavType::MAV_TYPE_QUADROTOR,
-        ..Default::default()
-    });
-    // Until the daemon (model loaded) answers.
-    let t0 = Instant::now();
-    loop {
-        send(&hb);
-        let got: Vec<_> = rx.try_iter().collect();
-        if got
-            .iter()
-            .any(|(_, m)| matches!(m, MavMessage::HEARTBEAT(_)))
-        {
-            break;
+    let rec = Recording::new(&path, 0, &gnss, 0).expect("a level flight is a valid recording");
+    let sc = Scenario {
+        outages: vec![],
+        ..Scenario::default()
+    };
+    let mut ap = Autopilot::new(AutopilotConfig::default(), &rec, &sc);
+    let send = |ap: &mut Autopilot, msgs: Vec<Emitted>| {
+        for e in msgs {
+            let _ = sock.send(&Frame::encode(FrameVersion::V2, ap.next_header(), &e.msg).bytes);
         }
+    };
+    // What the daemon sends reaches the autopilot (its commands answered at once); its poses are
+    // kept with their arrival times.
+    let mut poses = Vec::new();
+    let mut hear = |ap: &mut Autopilot, t: f64| {
+        let mut replies = Vec::new();
+        for (at, h, m) in rx.try_iter() {
+            match m {
+                MavMessage::VISION_POSITION_ESTIMATE(v) => poses.push((at, v)),
+                m => ap.on_message(t, h, &m, &mut replies),
+            }
+        }
+        send(ap, replies);
+    };
+    // Heartbeats (and the origin) until the daemon (model loaded) has asked for the IMU stream.
+    let t0 = Instant::now();
+    while !ap.imu_streaming() {
+        let mut out = Vec::new();
+        ap.preroll(&mut out);
+        send(&mut ap, out);
         std::thread::sleep(Duration::from_millis(200));
+        hear(&mut ap, rec.t0);
         assert!(
             t0.elapsed() < Duration::from_secs(20),
-            "no answer from mqnavd"
+            "no stream request from mqnavd"
         );
     }
-    send(&MavMessage::GPS_GLOBAL_ORIGIN(ap::GPS_GLOBAL_ORIGIN_DATA {
-        latitude: (LAT * 1e7) as i32,
-        longitude: (LON * 1e7) as i32,
-        altitude: 0,
-        time_usec: 0,
-    }));
-    let n = (seconds * 120.0) as u64;
-    let boot_us = 20_000_000u64;
-    let stamp = |k: u64| boot_us + (k as f64 * 1e6 / 120.0).round() as u64;
-    let mut sent_at = Vec::with_capacity(n as usize);
+    let mut sent_at = Vec::with_capacity((seconds * 120.0) as usize);
     let start = Instant::now();
     let (mut cpu0, mut wall0) = (0.0, start);
-    for k in 0..n {
-        let due = start + Duration::from_secs_f64(k as f64 / 120.0);
+    let mut k = 0;
+    while let Some(t) = ap.next_tick() {
+        let due = start + Duration::from_secs_f64(t - rec.t0);
         if let Some(d) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
         }
@@ -187,41 +191,14 @@ fn main() {
             cpu0 = cpu_seconds(pid);
             wall0 = Instant::now();
         }
-        let t_us = stamp(k);
-        let ms = |t: u64| (t / 1000) as u32;
-        // A gentle weave so that the filter and network see motion, not a constant.
-        let w = (k as f64 / 120.0 * std::f64::consts::TAU / 2.0).sin();
-        if k % 12 == 0 {
-            send(&MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
-                time_boot_ms: ms(t_us),
-                yaw: 0.3,
-                ..Default::default()
-            }));
+        k += 1;
+        hear(&mut ap, t);
+        let mut out = Vec::new();
+        ap.advance(t, &mut out);
+        if out.iter().any(|e| matches!(e.msg, MavMessage::RAW_IMU(_))) {
+            sent_at.push((ap.clock_us(t), Instant::now()));
         }
-        if k % 24 == 0 {
-            send(&MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
-                time_usec: t_us,
-                lat: (LAT * 1e7) as i32,
-                lon: (LON * 1e7) as i32,
-                fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                h_acc: 1000,
-                v_acc: 2000,
-                eph: u16::MAX,
-                epv: u16::MAX,
-                vel: 0,
-                cog: 0,
-                ..Default::default()
-            }));
-        }
-        let at = Instant::now();
-        send(&MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
-            time_usec: t_us,
-            yacc: (50.0 * w) as i16,
-            zacc: -999,
-            zgyro: (30.0 * w) as i16,
-            ..Default::default()
-        }));
-        sent_at.push((t_us, at));
+        send(&mut ap, out);
     }
     let wall = wall0.elapsed().as_secs_f64();
     let cpu = cpu_seconds(pid) - cpu0;
@@ -243,15 +220,14 @@ fn main() {
             .and_then(|v| v.parse::<u64>().ok())
     };
     let (own50, own99) = (own("pose_latency_p50_us="), own("pose_latency_p99_us="));
+    hear(&mut ap, rec.t_end);
     // Each pose refers to a grid time; the IMU message that completed it is the first one sent
     // at or after that time.
     let mut lat_us = Vec::new();
-    for (at, m) in rx.try_iter() {
-        if let MavMessage::VISION_POSITION_ESTIMATE(v) = m {
-            let i = sent_at.partition_point(|(t, _)| *t + 1 < v.usec);
-            if let Some((_, sent)) = sent_at.get(i) {
-                lat_us.push(at.saturating_duration_since(*sent).as_secs_f64() * 1e6);
-            }
+    for (at, v) in &poses {
+        let i = sent_at.partition_point(|(t, _)| *t + 1 < v.usec);
+        if let Some((_, sent)) = sent_at.get(i) {
+            lat_us.push(at.saturating_duration_since(*sent).as_secs_f64() * 1e6);
         }
     }
     let poses = lat_us.len();

@@ -1,73 +1,47 @@
-//! The sans-IO core's own cost: a simulated ArduPilot stream (RAW_IMU 120 Hz, ATTITUDE 10 Hz,
-//! GPS_RAW_INT 5 Hz) fed as frames to `Companion::handle_frame`, with its timeouts run as the daemon runs them;
-//! the time of each frame that produces a pose, until that pose is framed. `cargo run --release --example core_timing`.
+//! The sans-IO core's own cost: mqnav-sim's simulated ArduPilot flying 100 s of level flight
+//! (RAW_IMU 120 Hz, ATTITUDE 10 Hz, GPS_RAW_INT 5 Hz, streamed from boot) fed as frames to
+//! `Companion::handle_frame`, stepped as `mqnav_sim::pair::Pair` steps them (to the earlier of
+//! the autopilot's tick and the companion's timeout, the timers run as the daemon runs them);
+//! the time of each frame that produces a pose, until that pose is framed.
+//! `cargo run --release --example core_timing`.
 
-use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
-use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader};
 use mqnav::mavlink::companion::Companion;
+use mqnav::mavlink::tlog::{Frame, FrameVersion};
+use mqnav::nav::aiding::gnss::GnssModel;
+use mqnav_sim::autopilot::{Autopilot, AutopilotConfig};
+use mqnav_sim::recording::Recording;
+use mqnav_sim::scenario::Scenario;
 use std::time::Instant;
-fn frame(seq: u8, m: &MavMessage) -> MAVLinkMessageRaw {
-    let mut r = MAVLinkV2MessageRaw::new();
-    r.serialize_message(
-        MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: seq,
-        },
-        m,
-    );
-    MAVLinkMessageRaw::V2(r)
-}
+
 fn main() {
+    let path = mqnav_sim::flights::level_flight(3.0, 0.6, 100.0);
+    let gnss = GnssModel {
+        rate_hz: 5.0,
+        ..GnssModel::default()
+    };
+    let rec = Recording::new(&path, 0, &gnss, 0).expect("a level flight is a valid recording");
+    let sc = Scenario {
+        outages: vec![],
+        ..Scenario::default()
+    };
+    // Streaming from boot: the companion's requests need no answer, so nothing goes back.
+    let cfg = AutopilotConfig {
+        streams_at_boot: true,
+        ..AutopilotConfig::default()
+    };
+    let mut ap = Autopilot::new(cfg, &rec, &sc);
     let mut c = Companion::new(Default::default(), None);
-    let hb = MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
-        autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        ..Default::default()
-    });
-    c.handle_frame(0.0, &frame(0, &hb));
-    c.handle_frame(
-        0.0,
-        &frame(
-            1,
-            &MavMessage::GPS_GLOBAL_ORIGIN(ap::GPS_GLOBAL_ORIGIN_DATA {
-                latitude: 327700000,
-                longitude: 350200000,
-                altitude: 0,
-                time_usec: 0,
-            }),
-        ),
-    );
+    let mut out = Vec::new();
+    ap.preroll(&mut out);
     let mut times = vec![];
-    for k in 0..12000u64 {
-        let t_us = 1_000_000 + (k as f64 * 1e6 / 120.0).round() as u64;
-        let mut msgs = vec![MavMessage::RAW_IMU(ap::RAW_IMU_DATA {
-            time_usec: t_us,
-            zacc: -999,
-            ..Default::default()
-        })];
-        if k % 12 == 0 {
-            msgs.push(MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
-                time_boot_ms: (t_us / 1000) as u32,
-                ..Default::default()
-            }));
-        }
-        if k % 24 == 0 {
-            msgs.push(MavMessage::GPS_RAW_INT(ap::GPS_RAW_INT_DATA {
-                lat: 327700000,
-                lon: 350200000,
-                fix_type: ap::GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                h_acc: 1000,
-                v_acc: 2000,
-                eph: u16::MAX,
-                epv: u16::MAX,
-                ..Default::default()
-            }));
-        }
-        for m in msgs.iter().rev() {
-            let f = frame(k as u8, m);
-            let now = k as f64 / 120.0;
+    let mut now = rec.t0;
+    while let Some(tick) = ap.next_tick() {
+        now = tick.min(c.poll_timeout().unwrap_or(f64::INFINITY).max(now));
+        ap.advance(now, &mut out);
+        for e in out.drain(..) {
+            let f = Frame::encode(FrameVersion::V2, ap.next_header(), &e.msg).raw();
             let t0 = Instant::now();
-            c.handle_frame(now, &f);
+            c.handle_frame(e.t, &f);
             let mut pose = false;
             while let Some(t) = c.poll_transmit() {
                 pose |= t.is_pose();
@@ -76,13 +50,18 @@ fn main() {
             if pose {
                 times.push(dt);
             }
-            // The deferred network update and the periodic duties, off the pose's path.
-            if c.poll_timeout().is_some_and(|t| t <= now) {
-                c.handle_timeout(now);
-            }
+            while c.poll_event().is_some() {}
+        }
+        // The deferred network update and the periodic duties, off the pose's path.
+        while c.poll_timeout().is_some_and(|t| t <= now) {
+            c.handle_timeout(now);
             while c.poll_transmit().is_some() {}
             while c.poll_event().is_some() {}
         }
+    }
+    if times.is_empty() {
+        eprintln!("no poses: the companion never initialised");
+        std::process::exit(1);
     }
     times.sort_by(|a, b| a.total_cmp(b));
     println!(
