@@ -105,7 +105,7 @@ pub struct Target {
     /// A structured random input (None: random bytes only).
     pub generate: Option<fn(&mut Rng) -> Vec<u8>>,
     /// Makes a mutant well-formed again where a checksum would hide it (re-seals MAVLink CRCs).
-    pub fixup: Option<fn(&mut Vec<u8>)>,
+    pub fixup: Option<fn(&mut [u8])>,
 }
 
 /// Outcome of one execution.

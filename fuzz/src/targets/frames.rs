@@ -292,7 +292,7 @@ pub(super) fn generate(rng: &mut Rng) -> Vec<u8> {
     encode_link(mode, &msgs, if rng.chance(0.1) { 5 } else { 0 })
 }
 
-pub(super) fn fixup(b: &mut Vec<u8>) {
+pub(super) fn fixup(b: &mut [u8]) {
     if b.len() > 1 {
         reseal_crcs(&mut b[1..]);
     }

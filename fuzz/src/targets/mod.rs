@@ -15,11 +15,13 @@ use mqnav_sim::recording::Recording;
 use mqnav_sim::scenario::{Reboot, Scenario, Window};
 
 macro_rules! ensure {
-    ($cond:expr, $($fmt:tt)*) => {
-        if !$cond {
+    ($cond:expr, $($fmt:tt)*) => {{
+        // Bound first: the condition holds or not as written, NaN comparisons included.
+        let holds: bool = $cond;
+        if !holds {
             return Err(format!($($fmt)*));
         }
-    };
+    }};
 }
 
 mod config;

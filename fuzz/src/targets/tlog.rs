@@ -37,7 +37,7 @@ pub(super) fn seeds() -> Vec<Vec<u8>> {
     out
 }
 
-pub(super) fn fixup(b: &mut Vec<u8>) {
+pub(super) fn fixup(b: &mut [u8]) {
     reseal_crcs(b);
 }
 
@@ -61,10 +61,13 @@ impl std::io::Read for Chunked<'_> {
     }
 }
 
+/// A record as read: (offset, timestamp µs, frame bytes).
+type Record = (u64, u64, Vec<u8>);
+
 fn read_all<R: std::io::Read>(
     r: R,
     len: usize,
-) -> Result<(Vec<(u64, u64, Vec<u8>)>, Vec<String>, tlog::TlogStats), String> {
+) -> Result<(Vec<Record>, Vec<String>, tlog::TlogStats), String> {
     let mut reader = TlogReader::new(r);
     let (mut recs, mut errs) = (Vec::new(), Vec::new());
     let mut items = 0usize;
