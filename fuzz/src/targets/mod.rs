@@ -222,7 +222,7 @@ pub struct Flight {
     pub px4: bool,
     /// A TIMESYNC request after every this many IMU messages (0: none).
     pub timesync_every: usize,
-    /// The autopilot reboots (its clock restarts at zero) at this flight time, s.
+    /// The autopilot reboots at this flight time (silent for 0.2 s, its clock restarts at zero), s.
     pub reboot_at: Option<f64>,
 }
 
