@@ -12,7 +12,7 @@
 use crate::config::{Problems, Validate};
 use crate::earth::Origin;
 use crate::frames::{Euler, ImuSample, Vec3};
-use crate::mqn::model::{Model, Prediction};
+use crate::mqn::model::{Model, ModelError, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
 use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome};
@@ -25,19 +25,31 @@ use crate::nav::ins::NavState;
 
 /// Anything that turns a window into a prediction: the tract [`Model`], or a stand-in in tests.
 pub trait Regressor: Send + Sync {
-    fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String>;
+    fn predict(
+        &self,
+        window: &[[f32; WINDOW]; 6],
+        imu: Option<u32>,
+    ) -> Result<Prediction, ModelError>;
 }
 
 /// One network shared by several navigators (the daemon re-creates its navigator after a failure).
 impl<R: Regressor + ?Sized> Regressor for std::sync::Arc<R> {
-    fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
+    fn predict(
+        &self,
+        window: &[[f32; WINDOW]; 6],
+        imu: Option<u32>,
+    ) -> Result<Prediction, ModelError> {
         (**self).predict(window, imu)
     }
 }
 
 impl Regressor for Model {
-    fn predict(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Result<Prediction, String> {
-        self.run(window, imu).map_err(|e| e.to_string())
+    fn predict(
+        &self,
+        window: &[[f32; WINDOW]; 6],
+        imu: Option<u32>,
+    ) -> Result<Prediction, ModelError> {
+        self.run(window, imu)
     }
 }
 
@@ -455,7 +467,11 @@ mod tests {
         speed: f64,
     }
     impl Regressor for Truthful {
-        fn predict(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Result<Prediction, String> {
+        fn predict(
+            &self,
+            _: &[[f32; WINDOW]; 6],
+            _: Option<u32>,
+        ) -> Result<Prediction, ModelError> {
             let d = self.speed * (WINDOW - 1) as f64 / crate::mqn::window::RATE_HZ;
             Ok(Prediction {
                 d,

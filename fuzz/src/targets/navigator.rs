@@ -6,7 +6,7 @@ use crate::engine::Rng;
 use mqnav::earth::Origin;
 use mqnav::frames::{Euler, ImuSample, Vec3};
 use mqnav::mavlink::pose::{OutputBuilder, OutputConfig, Withheld};
-use mqnav::mqn::model::Prediction;
+use mqnav::mqn::model::{ModelError, Prediction};
 use mqnav::mqn::window::WINDOW;
 use mqnav::nav::aiding::gnss::GnssFix;
 use mqnav::nav::config::EstimatorConfig;
@@ -19,10 +19,13 @@ use std::sync::{Arc, Mutex};
 struct Stub(Arc<Mutex<Prediction>>);
 
 impl Regressor for Stub {
-    fn predict(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Result<Prediction, String> {
+    fn predict(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Result<Prediction, ModelError> {
         let p = *self.0.lock().unwrap();
         if p.d == -1.0 {
-            Err("stub: inference failed".into())
+            Err(ModelError::Onnx {
+                file: "stub".into(),
+                msg: "inference failed".into(),
+            })
         } else {
             Ok(p)
         }
