@@ -157,7 +157,6 @@ pub struct Companion {
     clock: ImuClock,
     last_sample: Option<ImuSample>,
     next_output_t: Option<f64>,
-    seen_transitions: usize,
     withholding: bool,
     /// The IMU was silent: take the next ATTITUDE as our attitude.
     attitude_after_gap: bool,
@@ -197,7 +196,6 @@ impl Companion {
             clock: ImuClock::default(),
             last_sample: None,
             next_output_t: None,
-            seen_transitions: 0,
             withholding: false,
             attitude_after_gap: false,
             silence: Silence::default(),
@@ -644,7 +642,6 @@ impl Companion {
         nav.initialise(state);
         self.nav = Some(nav);
         self.nav_origin = Some(origin);
-        self.seen_transitions = 0;
         self.next_output_t = Some(t);
         self.stats.initialisations += 1;
         tracing::info!(
@@ -658,9 +655,8 @@ impl Companion {
 
     /// An event, STATUSTEXT and EKF source switching for every new mode transition.
     fn report_transitions(&mut self) {
-        let Some(nav) = self.nav.as_ref() else { return };
-        let new: Vec<_> = nav.transitions()[self.seen_transitions..].to_vec();
-        self.seen_transitions = nav.transitions().len();
+        let Some(nav) = self.nav.as_mut() else { return };
+        let new: Vec<_> = std::iter::from_fn(|| nav.poll_transition()).collect();
         for tr in new {
             self.events.push_back(Event::ModeChanged {
                 from: tr.from,

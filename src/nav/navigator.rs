@@ -136,6 +136,9 @@ impl Validate for NavigatorConfig {
     }
 }
 
+/// Transitions kept for a caller that does not drain them.
+pub const MAX_QUEUED_TRANSITIONS: usize = 64;
+
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Transition {
     pub t: f64,
@@ -182,7 +185,9 @@ pub struct Navigator {
     pending: Option<Box<[[f32; WINDOW]; 6]>>,
     last_good_fix_t: f64,
     stats: NavStats,
-    transitions: Vec<Transition>,
+    /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
+    /// drains keeps the latest [`MAX_QUEUED_TRANSITIONS`]).
+    transitions: std::collections::VecDeque<Transition>,
 }
 
 impl Navigator {
@@ -211,7 +216,7 @@ impl Navigator {
             pending: None,
             last_good_fix_t: f64::NEG_INFINITY,
             stats: NavStats::default(),
-            transitions: Vec::new(),
+            transitions: std::collections::VecDeque::new(),
         }
     }
 
@@ -244,8 +249,9 @@ impl Navigator {
     pub fn stats(&self) -> &NavStats {
         &self.stats
     }
-    pub fn transitions(&self) -> &[Transition] {
-        &self.transitions
+    /// The oldest mode transition not yet taken (each is also logged when it happens).
+    pub fn poll_transition(&mut self) -> Option<Transition> {
+        self.transitions.pop_front()
     }
     /// Current position in NED metres about the origin.
     pub fn position_ned(&self) -> Option<Vec3> {
@@ -263,7 +269,10 @@ impl Navigator {
                 reason,
                 "navigator mode"
             );
-            self.transitions.push(Transition {
+            if self.transitions.len() >= MAX_QUEUED_TRANSITIONS {
+                self.transitions.pop_front();
+            }
+            self.transitions.push_back(Transition {
                 t,
                 from: self.mode,
                 to,
@@ -586,7 +595,8 @@ mod tests {
         assert_eq!(nav.mode(), Mode::GnssAided);
         fly(&mut nav, 20.0, 10.0, false);
         assert_eq!(nav.mode(), Mode::DeadReckoning);
-        let tr = nav.transitions().last().unwrap();
+        let mut seen: Vec<Transition> = std::iter::from_fn(|| nav.poll_transition()).collect();
+        let tr = seen.last().unwrap().clone();
         assert!(
             tr.t > 12.4 && tr.t < 12.6 && tr.reason.contains("no good GNSS fix"),
             "{tr:?}"
@@ -598,7 +608,9 @@ mod tests {
         assert_eq!(nav.stats().gnss_poor, 1);
         nav.on_gnss(&fix(20.01, 3.0));
         assert_eq!(nav.mode(), Mode::GnssAided);
-        assert_eq!(nav.transitions().len(), 3, "{:?}", nav.transitions());
+        seen.extend(std::iter::from_fn(|| nav.poll_transition()));
+        assert_eq!(seen.len(), 3, "{seen:?}");
+        assert!(nav.poll_transition().is_none(), "drained");
     }
 
     #[test]
