@@ -85,7 +85,7 @@ fn an_outage_is_announced_and_dead_reckoned_through() {
         })
         .map(|(t, _)| *t)
         .collect();
-    // GNSS_TIMEOUT after the last fix at 10 s.
+    // navigator.gnss_timeout_s (2.5 s) after the last fix at 10 s.
     assert!(
         lost.len() == 1 && (12.0..13.5).contains(&lost[0]),
         "dead reckoning entered at {lost:?}"
