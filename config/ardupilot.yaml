@@ -10,8 +10,9 @@
 #   EK3_SRC_OPTIONS  = 0
 #   RCx_OPTION       = 90     optional: a pilot switch for the source set (overrides ours)
 # With ekf_source_switching below, mqnavd selects set 2 when GNSS is lost and set 1 when it is
-# back (MAV_CMD_SET_EKF_SOURCE_SET); while set 1 is active ArduPilot keeps ExternalNav aligned to
-# GPS, so the switch is jump-free.
+# back (MAV_CMD_SET_EKF_SOURCE_SET). With VISO_TYPE = 1 ArduPilot does NOT realign ExternalNav to
+# GPS while set 1 is active: the switch is jump-free only as far as our poses agree with its GPS
+# solution (read in its source and seen in ArduCopter SITL).
 link:
   connection: serial:/dev/ttyAMA0:921600
 autopilot:

@@ -98,3 +98,28 @@ fn an_outage_is_announced_and_dead_reckoned_through() {
         .count();
     assert!(dr > 60, "{dr} estimates in 12.5–15 s");
 }
+
+/// Withholding says why in numbers that read right: the σ shown is above the bound shown.
+#[test]
+fn a_withheld_position_is_announced_with_a_sigma_above_the_bound() {
+    let path = level_flight(3.0, 0.6, 40.0);
+    let rec = Recording::new(&path, 0, &GnssModel::default(), 1).unwrap();
+    let sc = Scenario::default();
+    let ap = Autopilot::new(AutopilotConfig::default(), &rec, &sc);
+    let mut cfg = DaemonConfig::default();
+    cfg.output.max_horizontal_sigma_m = 10.0;
+    let mut pair = Pair::new(ap, Companion::new(cfg, None));
+    pair.run();
+    let text = pair
+        .texts()
+        .into_iter()
+        .find(|t| t.starts_with("mqnav: position withheld"))
+        .expect("withheld in a 30-s outage with a 10-m bound")
+        .to_string();
+    let nums: Vec<f64> = text
+        .split(' ')
+        .filter_map(|w| w.parse::<f64>().ok())
+        .collect();
+    assert_eq!(nums.len(), 2, "{text}");
+    assert!(nums[0] > nums[1] && nums[1] == 10.0, "{text}");
+}

@@ -784,8 +784,11 @@ impl Companion {
                 if !self.withholding {
                     self.withholding = true;
                     let text = match w {
+                        // σ rounded up to 0.1 m, so that it reads larger than the bound it passed
+                        // ("sigma 50 m > 50 m" did not).
                         Withheld::TooUncertain { horizontal_sigma_m } => format!(
-                            "mqnav: position withheld, sigma {horizontal_sigma_m:.0} m > {:.0} m",
+                            "mqnav: position withheld, sigma {:.1} m > {:.1} m",
+                            (horizontal_sigma_m * 10.0).ceil() / 10.0,
                             self.cfg.output.max_horizontal_sigma_m
                         ),
                         Withheld::NotFinite => "mqnav: estimator failed, restarting".into(),

@@ -71,14 +71,46 @@ impl LinkSettings {
     }
 }
 
+/// What the mavlink crate's parser lets through but can never open: a network address without a
+/// port or with one outside 1..=65535, a serial port without a baud rate (`udpin:127.0.0.1`,
+/// `tcpout:host:99999`, `serial:/dev/ttyS0`).
+fn connection_problem(connection: &str) -> Option<String> {
+    let (scheme, rest) = connection.split_once(':')?;
+    match scheme {
+        "udpin" | "udpout" | "udpbcast" | "udp" | "tcpin" | "tcpout" | "tcp" => {
+            let Some((host, port)) = rest.rsplit_once(':') else {
+                return Some("no port (expected HOST:PORT)".into());
+            };
+            if host.is_empty() {
+                return Some("no host (expected HOST:PORT)".into());
+            }
+            match port.parse::<u16>() {
+                Ok(p) if p > 0 => None,
+                _ => Some(format!("port {port:?} is not in 1..=65535")),
+            }
+        }
+        "serial" => {
+            let baud = rest.rsplit_once(':').map(|(_, b)| b);
+            match baud.and_then(|b| b.parse::<u32>().ok()) {
+                Some(b) if b > 0 => None,
+                _ => Some("no baud rate (expected serial:DEVICE:BAUD)".into()),
+            }
+        }
+        _ => None,
+    }
+}
+
 impl Validate for LinkSettings {
     fn check(&self, p: &mut Problems) {
-        if let Err(e) = mavlink::ConnectionAddress::parse_address(&self.connection) {
+        const EXPECTED: &str =
+            "expected udpin:HOST:PORT, udpout:, tcpin:, tcpout: or serial:DEVICE:BAUD";
+        let why = match mavlink::ConnectionAddress::parse_address(&self.connection) {
+            Err(e) => Some(e.to_string()),
+            Ok(_) => connection_problem(&self.connection),
+        };
+        if let Some(why) = why {
             p.check("connection", false, || {
-                format!(
-                    "{:?}: {e} (expected udpin:HOST:PORT, udpout:, tcpin:, tcpout: or serial:DEVICE:BAUD)",
-                    self.connection
-                )
+                format!("{:?}: {why} ({EXPECTED})", self.connection)
             });
         }
         p.positive("silence_timeout_s", self.silence_timeout_s);
@@ -279,6 +311,49 @@ mod tests {
             assert!(e.contains(key), "{text}: {e}");
         }
         DaemonConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn the_documented_defaults_are_the_codes_defaults() {
+        // config/default.yaml and config/estimator.yaml spell out every default: a default
+        // changed in the code without the files (or the other way round) fails here.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let d: DaemonConfig = crate::config::load(&dir.join("default.yaml")).unwrap();
+        assert_eq!(d, DaemonConfig::default());
+        let e: EstimatorConfig = crate::config::load(&dir.join("estimator.yaml")).unwrap();
+        assert_eq!(e, EstimatorConfig::default());
+    }
+
+    #[test]
+    fn connection_strings_that_can_never_open_are_refused() {
+        // Each of these passed --check-config (and the daemon retried it for ever).
+        for bad in [
+            "udpin:127.0.0.1",
+            "udpout:127.0.0.1:99999",
+            "tcpin:0.0.0.0:0",
+            "tcpout::5760",
+            "serial:/dev/ttyS0",
+        ] {
+            let c = LinkSettings {
+                connection: bad.into(),
+                ..LinkSettings::default()
+            };
+            let e = c.validate().expect_err(bad).to_string();
+            assert!(e.contains("connection") && e.contains(bad), "{bad}: {e}");
+        }
+        for good in [
+            "udpin:127.0.0.1:14550",
+            "udpout:192.168.1.10:14550",
+            "tcpin:0.0.0.0:5760",
+            "tcpout:localhost:5760",
+            "serial:/dev/ttyAMA0:921600",
+        ] {
+            let c = LinkSettings {
+                connection: good.into(),
+                ..LinkSettings::default()
+            };
+            c.validate().unwrap_or_else(|e| panic!("{good}: {e}"));
+        }
     }
 
     #[test]
