@@ -371,6 +371,24 @@ fn refuses_bad_setups_before_opening_the_link() {
     let (code, err) = run(&dir.path().join("missing.yaml"));
     assert_eq!(code, Some(78), "{err}");
     assert!(err.contains("missing.yaml"), "{err}");
+    // A tlog folder that is not there: refused, not a daemon that runs unrecorded.
+    let no_tlog_dir = write_config(
+        dir.path(),
+        port,
+        "recording: {tlog_dir: /nonexistent/tlogs}",
+    );
+    let (code, err) = run(&no_tlog_dir);
+    assert_eq!(code, Some(78), "{err}");
+    assert!(err.contains("/nonexistent/tlogs"), "{err}");
+    // An address that can never open (no port): refused at validation.
+    let no_port = dir.path().join("no-port.yaml");
+    std::fs::write(&no_port, "link: {connection: 'udpin:127.0.0.1'}\n").unwrap();
+    let (code, err) = run(&no_port);
+    assert_eq!(code, Some(78), "{err}");
+    assert!(
+        err.contains("link.connection") && err.contains("no port"),
+        "{err}"
+    );
     // Nothing was bound: the port is still free.
     assert!(std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok());
 }

@@ -317,7 +317,19 @@ fn scenario(a: &FlyArgs) -> Result<Scenario> {
     Ok(sc)
 }
 
+/// A model named on the command line must be there: a replay silently without the network would
+/// score something else than what was asked for.
+fn check_model(model: &Option<PathBuf>) -> Result<()> {
+    if let Some(m) = model {
+        if !m.is_file() {
+            bail!("--model {}: no such file", m.display());
+        }
+    }
+    Ok(())
+}
+
 fn fly(a: FlyArgs) -> Result<()> {
+    check_model(&a.model)?;
     let sc = scenario(&a)?;
     if a.realtime && !(a.speed > 0.0 && a.speed <= 1000.0) {
         bail!("--speed must be in (0, 1000]");
@@ -539,6 +551,7 @@ fn fly(a: FlyArgs) -> Result<()> {
 
 fn soak(a: SoakArgs) -> Result<()> {
     use mqnav_sitl::soak::{self, FaultKind, SoakOptions};
+    check_model(&a.model)?;
     if !(a.hours > 0.0 && a.hours <= 100.0) {
         bail!("--hours must be in (0, 100]");
     }

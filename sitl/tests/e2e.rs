@@ -360,3 +360,22 @@ fn a_one_second_imu_silence_keeps_the_aided_error_bounded() {
         );
     }
 }
+
+/// A model named on the command line that is not there is an error at once, not a replay without
+/// the network.
+#[test]
+fn a_missing_model_is_refused_at_once() {
+    for cmd in ["fly", "soak"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav-sitl"))
+            .args([cmd, "--data", "../data/ansfl-quadrotor-sample"])
+            .args(["--model", "models/nope.onnx"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{cmd}: {err}");
+        assert!(
+            err.contains("models/nope.onnx: no such file"),
+            "{cmd}: {err}"
+        );
+    }
+}

@@ -69,6 +69,9 @@ enum SetupError {
     Connection(ConfigError),
     #[error("model: {0}")]
     Model(#[from] ModelError),
+    /// The folder a tlog would be written to is not there (the daemon would run unrecorded).
+    #[error("tlog {}: the folder {} does not exist", file.display(), dir.display())]
+    TlogFolder { file: PathBuf, dir: PathBuf },
 }
 
 fn setup(args: &Args) -> Result<Setup, SetupError> {
@@ -96,6 +99,15 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
         }
         (None, None) => None,
     };
+    if let Some(file) = &tlog {
+        let dir = file.parent().filter(|d| !d.as_os_str().is_empty());
+        if let Some(dir) = dir.filter(|d| !d.is_dir()) {
+            return Err(SetupError::TlogFolder {
+                file: file.clone(),
+                dir: dir.to_path_buf(),
+            });
+        }
+    }
     Ok(Setup {
         cfg,
         regressor,
