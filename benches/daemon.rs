@@ -15,9 +15,7 @@
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::MavHeader;
 use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
-use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, Emitted};
-use mqnav_sim::recording::Recording;
 use mqnav_sim::scenario::Scenario;
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
@@ -135,16 +133,8 @@ fn main() {
             }
         }
     });
-    let path = mqnav_sim::flights::level_flight(3.0, 0.6, seconds);
-    let gnss = GnssModel {
-        rate_hz: 5.0,
-        ..GnssModel::default()
-    };
-    let rec = Recording::new(&path, 0, &gnss, 0).expect("a level flight is a valid recording");
-    let sc = Scenario {
-        outages: vec![],
-        ..Scenario::default()
-    };
+    let rec = mqnav_sim::flights::level_recording(seconds);
+    let sc = Scenario::clean();
     let mut ap = Autopilot::new(AutopilotConfig::default(), &rec, &sc);
     let send = |ap: &mut Autopilot, msgs: Vec<Emitted>| {
         for e in msgs {

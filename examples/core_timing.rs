@@ -7,23 +7,13 @@
 
 use mqnav::mavlink::companion::Companion;
 use mqnav::mavlink::tlog::{Frame, FrameVersion};
-use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav_sim::autopilot::{Autopilot, AutopilotConfig};
-use mqnav_sim::recording::Recording;
 use mqnav_sim::scenario::Scenario;
 use std::time::Instant;
 
 fn main() {
-    let path = mqnav_sim::flights::level_flight(3.0, 0.6, 100.0);
-    let gnss = GnssModel {
-        rate_hz: 5.0,
-        ..GnssModel::default()
-    };
-    let rec = Recording::new(&path, 0, &gnss, 0).expect("a level flight is a valid recording");
-    let sc = Scenario {
-        outages: vec![],
-        ..Scenario::default()
-    };
+    let rec = mqnav_sim::flights::level_recording(100.0);
+    let sc = Scenario::clean();
     // Streaming from boot: the companion's requests need no answer, so nothing goes back.
     let cfg = AutopilotConfig {
         streams_at_boot: true,

@@ -54,10 +54,7 @@ fn tcp_config() -> DaemonConfig {
 
 /// GNSS throughout (the default scenario loses it after 10 s).
 fn gnss_throughout() -> Scenario {
-    Scenario {
-        outages: vec![],
-        ..Scenario::default()
-    }
+    Scenario::clean()
 }
 
 /// An ArduPilot and a companion, keeping what the companion sends.
@@ -274,9 +271,8 @@ fn an_autopilot_reboot_keeps_the_state_and_restamps_on_the_new_clock() {
     let rec = recording(15.0);
     // The autopilot reboots at 10 s and is back 2 s later, streaming as it does from boot.
     let sc = Scenario {
-        outages: vec![],
         reboots: vec!["10+2".parse().unwrap()],
-        ..Scenario::default()
+        ..Scenario::clean()
     };
     let autopilot = AutopilotConfig {
         streams_at_boot: true,
@@ -365,9 +361,8 @@ fn a_silent_imu_stream_is_requested_again() {
     let rec = recording(6.0);
     // The IMU stream stops at 3 s; HEARTBEAT (1 Hz) and ATTITUDE go on.
     let sc = Scenario {
-        outages: vec![],
         imu_gaps: vec!["3".parse().unwrap()],
-        ..Scenario::default()
+        ..Scenario::clean()
     };
     let mut p = pair(&rec, &sc, AutopilotConfig::default(), config());
     p.run();
@@ -556,9 +551,8 @@ fn a_reopened_link_counts_its_silence_from_the_reconnect() {
     let rec = recording(10.0);
     // The autopilot goes quiet at 1 s (a reboot) and is heard again at 8.5 s.
     let sc = Scenario {
-        outages: vec![],
         reboots: vec!["1+7.5".parse().unwrap()],
-        ..Scenario::default()
+        ..Scenario::clean()
     };
     let mut p = pair(&rec, &sc, AutopilotConfig::default(), tcp_config());
     p.run_until(1.5);
@@ -604,9 +598,8 @@ fn a_udp_link_is_reported_silent_but_not_reopened() {
     let rec = recording(20.0);
     // Quiet from 0.1 s to the end of the flight.
     let sc = Scenario {
-        outages: vec![],
         reboots: vec!["0.1+30".parse().unwrap()],
-        ..Scenario::default()
+        ..Scenario::clean()
     };
     let mut p = pair(&rec, &sc, AutopilotConfig::default(), config());
     p.run();

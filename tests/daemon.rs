@@ -8,9 +8,8 @@
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::{MavConnection, MavHeader};
 use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
-use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, Emitted};
-use mqnav_sim::flights::level_flight;
+use mqnav_sim::flights::level_recording;
 use mqnav_sim::recording::Recording;
 use mqnav_sim::scenario::Scenario;
 use std::io::Write;
@@ -97,17 +96,9 @@ struct Flight {
 
 impl Flight {
     fn new(secs: f64) -> Self {
-        let path = level_flight(3.0, 0.6, secs);
-        let gnss = GnssModel {
-            rate_hz: 5.0,
-            ..GnssModel::default()
-        };
         Self {
-            rec: Recording::new(&path, 0, &gnss, 0).unwrap(),
-            sc: Scenario {
-                outages: vec![],
-                ..Scenario::default()
-            },
+            rec: level_recording(secs),
+            sc: Scenario::clean(),
         }
     }
 

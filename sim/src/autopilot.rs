@@ -590,38 +590,9 @@ impl<'a> Autopilot<'a> {
         match id {
             ap::RAW_IMU_DATA::ID => crate::encode::raw_imu(time_usec, &s.f_b, &w),
             ap::SCALED_IMU_DATA::ID => {
-                let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) =
-                    crate::encode::to_scaled_imu(&s.f_b, &w);
-                MavMessage::SCALED_IMU(ap::SCALED_IMU_DATA {
-                    time_boot_ms: (time_usec / 1000) as u32,
-                    xacc,
-                    yacc,
-                    zacc,
-                    xgyro,
-                    ygyro,
-                    zgyro,
-                    ..Default::default()
-                })
+                crate::encode::scaled_imu((time_usec / 1000) as u32, &s.f_b, &w)
             }
-            _ => {
-                use ap::HighresImuUpdatedFlags as F;
-                MavMessage::HIGHRES_IMU(ap::HIGHRES_IMU_DATA {
-                    time_usec,
-                    xacc: s.f_b.x as f32,
-                    yacc: s.f_b.y as f32,
-                    zacc: s.f_b.z as f32,
-                    xgyro: w.x as f32,
-                    ygyro: w.y as f32,
-                    zgyro: w.z as f32,
-                    fields_updated: F::HIGHRES_IMU_UPDATED_XACC
-                        | F::HIGHRES_IMU_UPDATED_YACC
-                        | F::HIGHRES_IMU_UPDATED_ZACC
-                        | F::HIGHRES_IMU_UPDATED_XGYRO
-                        | F::HIGHRES_IMU_UPDATED_YGYRO
-                        | F::HIGHRES_IMU_UPDATED_ZGYRO,
-                    ..Default::default()
-                })
-            }
+            _ => crate::encode::highres_imu(time_usec, &s.f_b, &w),
         }
     }
 
@@ -750,10 +721,7 @@ mod tests {
     #[test]
     fn only_heartbeats_until_streams_are_requested_then_at_the_requested_rates() {
         let r = rec();
-        let sc = Scenario {
-            outages: vec![],
-            ..Default::default()
-        };
+        let sc = Scenario::clean();
         let mut a = Autopilot::new(AutopilotConfig::default(), &r, &sc);
         let mut out = vec![];
         a.preroll(&mut out);

@@ -30,6 +30,42 @@ pub fn raw_imu(time_usec: u64, f_b: &Vec3, w_b: &Vec3) -> MavMessage {
     })
 }
 
+/// SCALED_IMU (ArduPilot's milli-g and milli-rad/s, `time_boot_ms`).
+pub fn scaled_imu(time_boot_ms: u32, f_b: &Vec3, w_b: &Vec3) -> MavMessage {
+    let ([xacc, yacc, zacc], [xgyro, ygyro, zgyro]) = to_scaled_imu(f_b, w_b);
+    MavMessage::SCALED_IMU(ap::SCALED_IMU_DATA {
+        time_boot_ms,
+        xacc,
+        yacc,
+        zacc,
+        xgyro,
+        ygyro,
+        zgyro,
+        ..Default::default()
+    })
+}
+
+/// HIGHRES_IMU as PX4 sends it (SI floats, the updated fields marked).
+pub fn highres_imu(time_usec: u64, f_b: &Vec3, w_b: &Vec3) -> MavMessage {
+    use ap::HighresImuUpdatedFlags as F;
+    MavMessage::HIGHRES_IMU(ap::HIGHRES_IMU_DATA {
+        time_usec,
+        xacc: f_b.x as f32,
+        yacc: f_b.y as f32,
+        zacc: f_b.z as f32,
+        xgyro: w_b.x as f32,
+        ygyro: w_b.y as f32,
+        zgyro: w_b.z as f32,
+        fields_updated: F::HIGHRES_IMU_UPDATED_XACC
+            | F::HIGHRES_IMU_UPDATED_YACC
+            | F::HIGHRES_IMU_UPDATED_ZACC
+            | F::HIGHRES_IMU_UPDATED_XGYRO
+            | F::HIGHRES_IMU_UPDATED_YGYRO
+            | F::HIGHRES_IMU_UPDATED_ZGYRO,
+        ..Default::default()
+    })
+}
+
 /// GPS_RAW_INT for a 3-D fix as a receiver reports it, the inverse of the decoder: h_acc/v_acc
 /// in mm, eph/epv as the 1-σ in cm (what decoders without h_acc fall back to), ground speed and
 /// course from the velocity (unknown: UINT16_MAX).

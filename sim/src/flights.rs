@@ -97,3 +97,14 @@ pub fn level_flight(speed: f64, yaw: f64, secs: f64) -> FlightPath {
         lag_s: 0.0,
     }
 }
+
+/// [`level_flight`] at 3 m/s towards 0.6 rad as a recording with a 5-Hz receiver of PROTOCOL.md's
+/// noise (draw 0): what a flight controller streams to a companion, for the benches and tests.
+pub fn level_recording(secs: f64) -> crate::recording::Recording {
+    let gnss = mqnav::nav::aiding::gnss::GnssModel {
+        rate_hz: 5.0,
+        ..Default::default()
+    };
+    crate::recording::Recording::new(&level_flight(3.0, 0.6, secs), 0, &gnss, 0)
+        .expect("a level flight is a valid recording")
+}

@@ -181,6 +181,14 @@ impl Default for Scenario {
 }
 
 impl Scenario {
+    /// No outage and no fault: GNSS throughout, a clean link (the default is PROTOCOL.md's S6).
+    pub fn clean() -> Self {
+        Self {
+            outages: vec![],
+            ..Self::default()
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         self.link.validate()?;
         let mut r: Vec<f64> = self.reboots.iter().map(|x| x.at).collect();

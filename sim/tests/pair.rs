@@ -14,10 +14,7 @@ use mqnav_sim::scenario::Scenario;
 fn a_gnss_aided_level_flight_gives_poses_at_30_hz_within_the_fix_noise() {
     let path = level_flight(3.0, 0.6, 60.0);
     let rec = Recording::new(&path, 0, &GnssModel::default(), 0).unwrap();
-    let sc = Scenario {
-        outages: vec![],
-        ..Scenario::default()
-    };
+    let sc = Scenario::clean();
     let ap = Autopilot::new(AutopilotConfig::default(), &rec, &sc);
     let mut pair = Pair::new(ap, Companion::new(DaemonConfig::default(), None));
     pair.run();

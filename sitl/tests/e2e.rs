@@ -139,9 +139,8 @@ fn loss_jitter_and_duplication_keep_the_poses_coming_and_are_counted() {
 
 fn reboot_replay() -> FlightReport {
     let sc = Scenario {
-        outages: vec![],
         reboots: vec!["8+1".parse().unwrap()],
-        ..Default::default()
+        ..Scenario::clean()
     };
     // An autopilot that streams from boot (ArduPilot's SRx_ parameters): after the reboot the
     // IMU comes back by itself. (One that streams only on request is asked again by mqnavd once
@@ -177,9 +176,8 @@ fn an_autopilot_reboot_keeps_the_error_bounded() {
 fn a_short_gnss_jump_is_rejected_and_a_long_one_shows_as_accepted() {
     // 30 m north for 2.5 s (three fixes, under the daemon's 3-s re-anchoring time): refused.
     let short = Scenario {
-        outages: vec![],
         jumps: vec!["8+2.5:30".parse().unwrap()],
-        ..Default::default()
+        ..Scenario::clean()
     };
     let r = fly(short, "jump");
     assert_eq!(r.autopilot.fixes.iter().filter(|f| f.jumped).count(), 3);
@@ -194,9 +192,8 @@ fn a_short_gnss_jump_is_rejected_and_a_long_one_shows_as_accepted() {
     // The same offset for 10 s outlasts the re-anchoring time: the daemon follows the fixes,
     // which this scoring must show (so the bound above can fail).
     let long = Scenario {
-        outages: vec![],
         jumps: vec!["8+10:30".parse().unwrap()],
-        ..Default::default()
+        ..Scenario::clean()
     };
     let r = fly(long, "jump-long");
     assert!(r.score.spoofed.max_m > 20.0, "{:?}", r.score.spoofed);
@@ -335,17 +332,15 @@ fn a_one_second_imu_silence_keeps_the_aided_error_bounded() {
         (
             "imu-gap-1s",
             Scenario {
-                outages: vec![],
                 imu_gaps: vec!["12+1".parse().unwrap()],
-                ..Default::default()
+                ..Scenario::clean()
             },
         ),
         (
             "link-drop-1s",
             Scenario {
-                outages: vec![],
                 link_drops: vec!["12+1".parse().unwrap()],
-                ..Default::default()
+                ..Scenario::clean()
             },
         ),
     ] {

@@ -655,15 +655,14 @@ impl Companion {
 
     /// An event, STATUSTEXT and EKF source switching for every new mode transition.
     fn report_transitions(&mut self) {
-        let Some(nav) = self.nav.as_mut() else { return };
-        let new: Vec<_> = std::iter::from_fn(|| nav.poll_transition()).collect();
-        for tr in new {
+        while let Some(tr) = self.nav.as_mut().and_then(|n| n.poll_transition()) {
+            let (from, to) = (tr.from, tr.to);
             self.events.push_back(Event::ModeChanged {
-                from: tr.from,
-                to: tr.to,
-                reason: tr.reason.clone(),
+                from,
+                to,
+                reason: tr.reason,
             });
-            let (severity, text) = match (tr.from, tr.to) {
+            let (severity, text) = match (from, to) {
                 (_, Mode::DeadReckoning) => (
                     ap::MavSeverity::MAV_SEVERITY_WARNING,
                     "mqnav: GNSS lost: inertial dead reckoning",
@@ -681,8 +680,8 @@ impl Companion {
             self.statustext(severity, text);
             let a = self.cfg.autopilot;
             let ardupilot = self.autopilot() == Some(AutopilotKind::ArduPilot);
-            if a.ekf_source_switching && ardupilot && tr.from != Mode::Initialising {
-                let set = if tr.to == Mode::DeadReckoning {
+            if a.ekf_source_switching && ardupilot && from != Mode::Initialising {
+                let set = if to == Mode::DeadReckoning {
                     a.external_nav_source_set
                 } else {
                     a.gnss_source_set

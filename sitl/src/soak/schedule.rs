@@ -12,10 +12,7 @@ pub struct Schedule {
 
 /// The schedule of one fault per segment, in turns.
 pub fn schedule(spans: &[(f64, f64)], kinds: &[FaultKind]) -> Schedule {
-    let mut sc = Scenario {
-        outages: vec![],
-        ..Default::default()
-    };
+    let mut sc = Scenario::clean();
     let mut link = Vec::new();
     let mut windows = Vec::new();
     let mut jumps_done = 0usize;
