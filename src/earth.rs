@@ -164,6 +164,22 @@ pub fn displace(b: &Geodetic, d: &Vec3) -> Geodetic {
     }
 }
 
+/// Sea-level pressure of the International Standard Atmosphere, hPa.
+pub const ISA_P0_HPA: f64 = 1013.25;
+
+/// Pressure altitude, m, of a static pressure in hPa: the ISA troposphere (ICAO Doc 7488,
+/// h = T0/L·(1 − (p/p0)^(R·L/g0)), T0 = 288.15 K, L = 0.0065 K/m, exponent 0.190263), valid below
+/// 11 km. A barometer's altitude differs from the geodetic height by the weather and its own bias,
+/// which the filter estimates.
+pub fn pressure_altitude_m(p_hpa: f64) -> f64 {
+    44_330.77 * (1.0 - (p_hpa / ISA_P0_HPA).powf(0.190_263))
+}
+
+/// The inverse of [`pressure_altitude_m`]: the ISA pressure at an altitude, hPa (for simulation).
+pub fn isa_pressure_hpa(alt_m: f64) -> f64 {
+    ISA_P0_HPA * (1.0 - alt_m / 44_330.77).powf(1.0 / 0.190_263)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,5 +233,24 @@ mod tests {
         let d = Vec3::new(3.0, -7.0, 1.5);
         let a = displace(&b, &d);
         assert!((local_delta_ned(&a, &b) - d).norm() < 1e-9);
+    }
+
+    /// The ICAO standard atmosphere's table (Doc 7488): 898.746 hPa at 1 km, 794.952 hPa at 2 km,
+    /// 701.085 hPa at 3 km, 1013.25 hPa at 0 m; the inverse returns the altitude.
+    #[test]
+    fn pressure_altitude_matches_the_standard_atmosphere_table() {
+        for (p, h) in [
+            (1013.25, 0.0),
+            (898.746, 1000.0),
+            (794.952, 2000.0),
+            (701.085, 3000.0),
+        ] {
+            assert!(
+                (pressure_altitude_m(p) - h).abs() < 0.1,
+                "{p} hPa → {}",
+                pressure_altitude_m(p)
+            );
+            assert!((pressure_altitude_m(isa_pressure_hpa(h)) - h).abs() < 1e-6);
+        }
     }
 }

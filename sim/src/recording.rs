@@ -167,6 +167,7 @@ impl Recording {
                 p_n: p,
                 h_acc: sigma_m,
                 v_acc: sigma_m,
+                vel: None,
             },
         );
         Ok(())

@@ -110,6 +110,7 @@ pub fn simulate(
             p_n: p + noise,
             h_acc: model.sigma_h_m,
             v_acc: model.sigma_v_m,
+            vel: None,
         });
     }
     fixes

@@ -483,6 +483,7 @@ impl Companion {
                         p_n: o.to_ned(&g.pos),
                         h_acc: g.h_acc,
                         v_acc: g.v_acc,
+                        vel: None,
                     });
                     self.report_transitions();
                 }

@@ -367,6 +367,7 @@ mod tests {
                     p_n: Vec3::new(10.0, -5.0, -2.0),
                     h_acc: 1.0,
                     v_acc: 2.0,
+                    vel: None,
                 },
             );
             assert_eq!(
@@ -386,6 +387,7 @@ mod tests {
                     p_n: Vec3::new(210.0, -5.0, -2.0),
                     h_acc: 1.0,
                     v_acc: 2.0,
+                    vel: None,
                 },
             );
             counters.push(out.build(&PoseView::of(&e), &o).unwrap().reset_counter);

@@ -15,6 +15,7 @@ use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mqn::model::{Model, ModelError, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
+use crate::nav::aiding::baro::BaroSample;
 use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome};
 use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
@@ -163,6 +164,8 @@ pub struct NavStats {
     pub periodic_fired: u64,
     pub heading_updates: u64,
     pub imu_refused: u64,
+    /// Barometer samples received.
+    pub baro_samples: u64,
 }
 
 pub struct Navigator {
@@ -444,6 +447,12 @@ impl Navigator {
         }
     }
 
+    /// Feed one barometer sample (the filter must have seen the IMU up to its time).
+    pub fn on_baro(&mut self, s: &BaroSample) {
+        self.stats.baro_samples += 1;
+        tracing::trace!(t = s.t, alt_m = s.alt_m, "barometer");
+    }
+
     /// Feed every heading (AHRS or the autopilot's yaw), rad clockwise from north, at time `t`
     /// (the clock of the IMU samples): the heading source's [`HeadingRate`] decides which are
     /// taken. The paper's update model only dead-reckons with them; ours fuses them.
@@ -574,6 +583,7 @@ mod tests {
             p_n: truth(t),
             h_acc,
             v_acc: 5.0,
+            vel: None,
         }
     }
 

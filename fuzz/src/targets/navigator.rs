@@ -376,6 +376,7 @@ pub(super) fn run(data: &[u8]) -> Result<(), String> {
                     p_n: Vec3::from(p),
                     h_acc: h,
                     v_acc: v,
+                    vel: None,
                 };
                 // Fixes the navigator takes must be somewhere on earth, with a real accuracy.
                 let fused = fix.h_acc.is_finite() && fix.h_acc <= nav_cfg_max_h_acc();

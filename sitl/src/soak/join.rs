@@ -195,6 +195,7 @@ fn bridge(
             p_n: pos(j as f64 / big_t) + noise,
             h_acc,
             v_acc,
+            vel: None,
         });
     }
 }

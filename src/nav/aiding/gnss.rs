@@ -49,6 +49,19 @@ pub struct GnssFix {
     /// 1-σ horizontal (per axis) and vertical accuracy, m.
     pub h_acc: f64,
     pub v_acc: f64,
+    /// The receiver's velocity at the same epoch, where it reports one (S7, GPS_RAW_INT `vel`/`cog`).
+    /// S1–S6 are position-only, as in the paper: `None`.
+    pub vel: Option<GnssVelocity>,
+}
+
+/// A receiver's velocity measurement, NED m/s, with its 1-σ accuracy per axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssVelocity {
+    pub v_n: Vec3,
+    /// 1-σ of v_n's north, east and down components, m/s. `down` is `None` where the receiver
+    /// reports ground speed and course only (GPS_RAW_INT has no vertical velocity).
+    pub sigma_ne: f64,
+    pub sigma_d: Option<f64>,
 }
 
 impl GnssFix {
@@ -299,6 +312,7 @@ mod tests {
                     p_n: Vec3::new(offset(t), 0.0, 0.0),
                     h_acc: 3.0,
                     v_acc: 5.0,
+                    vel: None,
                 };
                 out.push(aiding.update(&mut ekf, &origin, &fix));
             }

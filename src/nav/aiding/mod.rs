@@ -1,6 +1,7 @@
 //! Aiding sources: each file holds one source's settings and their validation, its measurement
 //! model, its gating and rate policy (PX4 EKF2's `aid_sources/`):
 //!
+//! * [`baro`]: barometric altitude;
 //! * [`gnss`]: GNSS position fixes;
 //! * [`heading`]: the AHRS's or the autopilot's heading;
 //! * [`network`]: the network's window (the paper's position update and our displacement update).
@@ -11,6 +12,7 @@
 //! the end of this file checks every model's H against finite differences of its residual, so a
 //! new source is checked by adding it to that list.
 
+pub mod baro;
 pub mod gnss;
 pub mod heading;
 pub mod network;
