@@ -22,8 +22,9 @@ autopilot:
 input:
   imu_source: RAW_IMU          # milli-g, milli-rad/s
 model:
-  path: /usr/local/share/mqnav/models/quadrotor-compact.onnx
+  # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
+  path: ../models/quadrotor-compact.onnx
 output:
   rate_hz: 30.0
 recording:
-  tlog_dir: /var/lib/mqnav
+  tlog_dir: null               # the service records to /var/lib/mqnav (mqnavd.service's --tlog-dir)

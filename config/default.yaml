@@ -1,5 +1,7 @@
 # mqnavd configuration: the documented defaults, spelled out. Every key is optional; unknown keys
 # are refused with their line. Check a file with `mqnavd --config FILE --check-config`.
+# Relative paths (model.path, link.signing_key_file, recording.tlog_dir) are read from this file's
+# folder, not the working directory.
 # Frames and units: NED metres about the autopilot's EKF origin, body FRD, SI (src/frames.rs).
 link:
   # Connection string as the MAVLink tools spell it: udpin:HOST:PORT (listen), udpout:HOST:PORT,
@@ -59,7 +61,7 @@ navigator:
     min_rate_rms: 0.05
     min_accel_rms: 0.3
 model:
-  path: null                 # e.g. /usr/local/share/mqnav/models/quadrotor-compact.onnx
+  path: null                 # e.g. /usr/share/mqnav/models/quadrotor-compact.onnx
   imu_id: null               # the model's per-IMU normaliser (null: pooled)
 output:
   rate_hz: 30.0              # PX4 wants 30-50 Hz, ArduPilot at least 4 Hz

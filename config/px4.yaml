@@ -16,8 +16,9 @@ autopilot:
 input:
   imu_source: HIGHRES_IMU      # SI floats
 model:
-  path: /usr/local/share/mqnav/models/quadrotor-compact.onnx
+  # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
+  path: ../models/quadrotor-compact.onnx
 output:
   rate_hz: 30.0                # PX4 fuses external vision at 30-50 Hz
 recording:
-  tlog_dir: /var/lib/mqnav
+  tlog_dir: null               # the service records to /var/lib/mqnav (mqnavd.service's --tlog-dir)

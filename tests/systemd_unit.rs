@@ -110,7 +110,7 @@ fn notify_service_with_watchdog_and_restart() {
     );
     assert_eq!(
         last(&s, "ExecStart"),
-        Some("/usr/local/bin/mqnavd --config /etc/mqnav/mqnavd.yaml")
+        Some("/usr/bin/mqnavd --config /etc/mqnav/mqnavd.yaml --tlog-dir /var/lib/mqnav")
     );
     assert_eq!(
         last(&s, "StateDirectory"),

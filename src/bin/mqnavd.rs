@@ -33,10 +33,12 @@ const EX_CONFIG: i32 = 78;
 15-state error-state EKF fused with GNSS and, when GNSS is lost, with the Mini-QuadNet network, and \
 sends its position back (VISION_POSITION_ESTIMATE, optionally ODOMETRY) so the autopilot keeps \
 navigating.\n\nConfiguration: one YAML file (see config/default.yaml, config/ardupilot.yaml, \
-config/px4.yaml, which also list the autopilot parameters to set). Logs: RUST_LOG (default info)."
+config/px4.yaml, which also list the autopilot parameters to set; installed: /etc/mqnav). Relative \
+paths in it (model.path, link.signing_key_file, recording.tlog_dir) are read from the config file's \
+own folder, not the working directory; absolute paths as written. Logs: RUST_LOG (default info)."
 )]
 struct Args {
-    /// The YAML configuration.
+    /// The YAML configuration (its relative paths are read from its own folder).
     #[arg(long, short, default_value = "/etc/mqnav/mqnavd.yaml")]
     config: PathBuf,
     /// Override link.connection, e.g. udpin:0.0.0.0:14550, tcpout:127.0.0.1:5760,
@@ -46,6 +48,10 @@ struct Args {
     /// Record every frame exchanged to this tlog file (overrides recording.tlog_dir).
     #[arg(long)]
     tlog: Option<PathBuf>,
+    /// Override recording.tlog_dir (the systemd unit passes its state directory,
+    /// /var/lib/mqnav, which exists only while the service runs).
+    #[arg(long, value_name = "DIR", conflicts_with = "tlog")]
+    tlog_dir: Option<PathBuf>,
     /// Check the configuration, model and signing key, print a summary, and exit.
     #[arg(long)]
     check_config: bool,
@@ -67,8 +73,13 @@ enum SetupError {
     Config(#[from] ConfigError),
     #[error("--connection: {0}")]
     Connection(ConfigError),
-    #[error("model: {0}")]
-    Model(#[from] ModelError),
+    #[error("{}: model.path: {source}", config.display())]
+    Model { config: PathBuf, source: ModelError },
+    #[error("{}: link.signing_key_file: {source}", config.display())]
+    SigningKey {
+        config: PathBuf,
+        source: ConfigError,
+    },
     /// The folder a tlog would be written to is not there (the daemon would run unrecorded).
     #[error("tlog {}: the folder {} does not exist", file.display(), dir.display())]
     TlogFolder { file: PathBuf, dir: PathBuf },
@@ -82,14 +93,35 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
     }
     // The network, checked against the input it will see before the link is opened.
     let regressor = match &cfg.model.path {
-        Some(path) => Some(Arc::new(Model::load(path)?) as Arc<dyn Regressor>),
+        Some(path) => {
+            // The .onnx named first: a missing one is not reported as its metadata's .json.
+            let model = std::fs::metadata(path)
+                .map_err(|e| ModelError::Io {
+                    file: path.clone(),
+                    source: e,
+                })
+                .and_then(|_| Model::load(path))
+                .map_err(|source| SetupError::Model {
+                    config: args.config.clone(),
+                    source,
+                })?;
+            Some(Arc::new(model) as Arc<dyn Regressor>)
+        }
         None => None,
     };
     let key = match &cfg.link.signing_key_file {
-        Some(p) => Some(daemon_config::signing_key(p)?),
+        Some(p) => {
+            Some(
+                daemon_config::signing_key(p).map_err(|source| SetupError::SigningKey {
+                    config: args.config.clone(),
+                    source,
+                })?,
+            )
+        }
         None => None,
     };
-    let tlog = match (&args.tlog, &cfg.recording.tlog_dir) {
+    let tlog_dir = args.tlog_dir.as_ref().or(cfg.recording.tlog_dir.as_ref());
+    let tlog = match (&args.tlog, tlog_dir) {
         (Some(f), _) => Some(f.clone()),
         (None, Some(dir)) => {
             let secs = SystemTime::now()

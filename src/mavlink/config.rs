@@ -256,9 +256,28 @@ impl Validate for DaemonConfig {
     }
 }
 
-/// Read and validate the daemon's configuration file.
+/// Read and validate the daemon's configuration file. Its relative paths (`model.path`,
+/// `link.signing_key_file`, `recording.tlog_dir`) are resolved against the file's own folder,
+/// not the working directory, so that a file finds what ships beside it from anywhere
+/// (`config/ardupilot.yaml` names `../models/quadrotor-compact.onnx`); absolute paths stay.
 pub fn load_daemon(path: &Path) -> Result<DaemonConfig, ConfigError> {
-    crate::config::load(path)
+    let mut cfg: DaemonConfig = crate::config::load(path)?;
+    let dir = path.parent().unwrap_or(Path::new(""));
+    for p in [
+        &mut cfg.model.path,
+        &mut cfg.link.signing_key_file,
+        &mut cfg.recording.tlog_dir,
+    ]
+    .into_iter()
+    .flatten()
+    {
+        if p.is_relative() {
+            let joined = dir.join(&*p);
+            // Without the `..`s where the file exists: the path the logs show.
+            *p = joined.canonicalize().unwrap_or(joined);
+        }
+    }
+    Ok(cfg)
 }
 
 /// The 32-byte MAVLink 2 signing key from a file: 64 hex digits, or a passphrase hashed with
@@ -409,6 +428,33 @@ mod tests {
         ] {
             assert!(e.contains(k), "{k} missing from {e}");
         }
+    }
+
+    #[test]
+    fn relative_paths_are_read_from_the_files_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let etc = dir.path().join("etc");
+        let models = dir.path().join("models");
+        std::fs::create_dir_all(&etc).unwrap();
+        std::fs::create_dir_all(&models).unwrap();
+        std::fs::write(models.join("m.onnx"), b"").unwrap();
+        std::fs::write(etc.join("key"), "k").unwrap();
+        let file = etc.join("d.yaml");
+        std::fs::write(
+            &file,
+            "model: {path: ../models/m.onnx}\nlink: {signing_key_file: key}\n\
+             recording: {tlog_dir: /abs/tlogs}\n",
+        )
+        .unwrap();
+        let c = load_daemon(&file).unwrap();
+        let real = |p: PathBuf| p.canonicalize().unwrap();
+        assert_eq!(c.model.path, Some(real(models.join("m.onnx"))));
+        assert_eq!(c.link.signing_key_file, Some(real(etc.join("key"))));
+        assert_eq!(c.recording.tlog_dir, Some(PathBuf::from("/abs/tlogs")));
+        // One that is not there keeps its `..`: the error names where it was looked for.
+        std::fs::write(&file, "model: {path: ../nope.onnx}\n").unwrap();
+        let c = load_daemon(&file).unwrap();
+        assert_eq!(c.model.path, Some(etc.join("../nope.onnx")));
     }
 
     #[test]
