@@ -84,7 +84,8 @@ struct EvalArgs {
     draws: u32,
     /// Network model(s) (.onnx with its .json metadata beside it). The first drives the network
     /// scenarios; every one gets a distance-regression row. Default: the shipped model of each
-    /// dataset's platform (models/quadrotor-compact.onnx, models/rccar-compact.onnx).
+    /// dataset's platform (models/quadrotor-compact.onnx, models/rccar-compact.onnx; installed:
+    /// /usr/share/mqnav/models).
     #[arg(long, value_delimiter = ',')]
     model: Vec<PathBuf>,
     /// Estimator configuration (YAML); defaults are the documented ones (config/estimator.yaml).

@@ -57,21 +57,23 @@ impl LoadedModel {
     }
 }
 
-/// The shipped model for a platform: `models/<platform>-compact.onnx` under the current folder
-/// or, failing that, under the source tree this crate was built from.
+/// The shipped model for a platform: `models/<platform>-compact.onnx` under the current folder,
+/// the source tree this crate was built from, or where the Debian package installs it (the
+/// first that exists; the source tree's path, to be reported, when none does).
 pub fn default_model(platform: Platform) -> PathBuf {
     let name = match platform {
         Platform::Quadrotor => "quadrotor-compact.onnx",
         Platform::RcCar => "rccar-compact.onnx",
     };
-    let here = PathBuf::from("models").join(name);
-    if here.exists() {
-        here
-    } else {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("models")
-            .join(name)
-    }
+    let tree = Path::new(env!("CARGO_MANIFEST_DIR")).join("models").join(name);
+    [
+        Path::new("models").join(name),
+        tree.clone(),
+        Path::new("/usr/share/mqnav/models").join(name),
+    ]
+    .into_iter()
+    .find(|p| p.exists())
+    .unwrap_or(tree)
 }
 
 /// The networks of a run: one per platform drives the network scenarios; every one gets a
