@@ -65,7 +65,9 @@ pub fn default_model(platform: Platform) -> PathBuf {
         Platform::Quadrotor => "quadrotor-compact.onnx",
         Platform::RcCar => "rccar-compact.onnx",
     };
-    let tree = Path::new(env!("CARGO_MANIFEST_DIR")).join("models").join(name);
+    let tree = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(name);
     [
         Path::new("models").join(name),
         tree.clone(),
