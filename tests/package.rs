@@ -310,6 +310,69 @@ fn the_debian_package_installs_a_daemon_that_finds_its_models() {
         }
     }
 
+    // The scripts run as dpkg runs them, with the tools they call stubbed (logging their
+    // arguments; the service was not enabled before): a fresh install makes the user, reloads
+    // the units and enables or starts nothing; removal and purge go through.
+    let stubs = tempfile::tempdir().unwrap();
+    let log = stubs.path().join("calls.log");
+    for tool in [
+        "adduser",
+        "systemctl",
+        "deb-systemd-helper",
+        "deb-systemd-invoke",
+    ] {
+        let stub = stubs.path().join(tool);
+        std::fs::write(
+            &stub,
+            "#!/bin/sh\necho \"$(basename \"$0\") $*\" >>\"$STUB_LOG\"\n\
+             case \"$*\" in *was-enabled*) exit 1 ;; esac\n",
+        )
+        .unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&stub, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    for (script, arg) in [
+        ("postinst", "configure"),
+        ("prerm", "remove"),
+        ("postrm", "remove"),
+        ("postrm", "purge"),
+    ] {
+        let path = control.path().join(script);
+        let run = Command::new("sh")
+            .arg(&path)
+            .arg(arg)
+            .env("PATH", format!("{}:/usr/bin:/bin", stubs.path().display()))
+            .env("STUB_LOG", &log)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{script} {arg}: {:?}\n{}",
+            run.status,
+            text(&run.stderr)
+        );
+        let calls = std::fs::read_to_string(&log).unwrap_or_default();
+        if script == "postinst" {
+            assert!(
+                calls.contains("adduser --system") && calls.contains(" mqnav\n"),
+                "postinst configure made no system user mqnav: {calls}"
+            );
+        }
+        for line in calls.lines() {
+            let w: Vec<&str> = line.split_whitespace().collect();
+            let verb = w.iter().find(|a| !a.starts_with('-') && **a != w[0]);
+            let acts = matches!(
+                verb,
+                Some(&"enable" | &"start" | &"restart" | &"reload-or-restart")
+            );
+            assert!(
+                !acts,
+                "{script} {arg} enables or starts the service: {line}"
+            );
+        }
+        std::fs::remove_file(&log).ok();
+    }
+
     // The unit: the repository's, its paths present in the tree, its user the one postinst makes.
     let unit_file = root.join("usr/lib/systemd/system/mqnavd.service");
     let unit = std::fs::read_to_string(&unit_file).unwrap();
