@@ -127,18 +127,24 @@ fn tool(args: &[&str], required: bool) -> Option<()> {
     Some(())
 }
 
-fn dpkg_deb(args: &[&str], deb: &Path) -> String {
-    let out = Command::new("dpkg-deb")
-        .args(args)
-        .arg(deb)
+/// Run `cmd`, which must succeed; its stdout.
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd
         .output()
-        .unwrap();
+        .unwrap_or_else(|e| panic!("running {cmd:?}: {e}"));
     assert!(
         out.status.success(),
-        "dpkg-deb {args:?}: {}",
+        "{cmd:?}: {:?}\n{}\n{}",
+        out.status,
+        text(&out.stdout),
         text(&out.stderr)
     );
     text(&out.stdout)
+}
+
+/// `dpkg-deb ARGS… DEB [DIR]`: its stdout.
+fn dpkg_deb(args: &[&str], deb: &Path, dir: Option<&Path>) -> String {
+    run_ok(Command::new("dpkg-deb").args(args).arg(deb).args(dir))
 }
 
 /// The value of `key` in a unit's `[Service]` section (last assignment wins, as in systemd).
@@ -162,17 +168,10 @@ fn the_debian_package_installs_a_daemon_that_finds_its_models() {
     }
     let out_dir = tempfile::tempdir().unwrap();
     // The dev-profile binaries this test run was built with, packed without a build.
-    let out = Command::new(repo().join("scripts/package"))
-        .args(["--dev", "-o"])
-        .arg(out_dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "scripts/package --dev: {:?}\n{}\n{}",
-        out.status,
-        text(&out.stdout),
-        text(&out.stderr)
+    run_ok(
+        Command::new(repo().join("scripts/package"))
+            .args(["--dev", "-o"])
+            .arg(out_dir.path()),
     );
     let debs: Vec<PathBuf> = std::fs::read_dir(out_dir.path())
         .unwrap()
@@ -183,7 +182,7 @@ fn the_debian_package_installs_a_daemon_that_finds_its_models() {
     let deb = &debs[0];
 
     // Files: exactly these places, every model with its metadata, and no data set.
-    let listing = dpkg_deb(&["-c"], deb);
+    let listing = dpkg_deb(&["-c"], deb, None);
     let files: BTreeSet<String> = listing
         .lines()
         .filter(|l| !l.starts_with('d'))
@@ -221,13 +220,7 @@ fn the_debian_package_installs_a_daemon_that_finds_its_models() {
     }
     let root = tempfile::tempdir().unwrap();
     let root = root.path();
-    let x = Command::new("dpkg-deb")
-        .arg("-x")
-        .arg(deb)
-        .arg(root)
-        .output()
-        .unwrap();
-    assert!(x.status.success(), "dpkg-deb -x: {}", text(&x.stderr));
+    dpkg_deb(&["-x"], deb, Some(root));
     for f in files
         .iter()
         .filter(|f| f.starts_with("/usr/share/mqnav/models/"))
@@ -265,20 +258,14 @@ fn the_debian_package_installs_a_daemon_that_finds_its_models() {
     }
 
     // Control: conffiles, the user, maintainer scripts that enable and start nothing.
-    let info = dpkg_deb(&["-I"], deb);
+    let info = dpkg_deb(&["-I"], deb, None);
     assert!(info.contains("Package: mqnav"), "{info}");
     let depends = info
         .lines()
         .find(|l| l.trim_start().starts_with("Depends:"));
     assert!(depends.is_some_and(|d| d.contains("adduser")), "{info}");
     let control = tempfile::tempdir().unwrap();
-    let e = Command::new("dpkg-deb")
-        .arg("-e")
-        .arg(deb)
-        .arg(control.path())
-        .output()
-        .unwrap();
-    assert!(e.status.success(), "dpkg-deb -e: {}", text(&e.stderr));
+    dpkg_deb(&["-e"], deb, Some(control.path()));
     let read = |name: &str| std::fs::read_to_string(control.path().join(name)).unwrap_or_default();
     let conffiles = read("conffiles");
     let conffiles: BTreeSet<&str> = conffiles.lines().collect();
@@ -338,18 +325,12 @@ fn the_debian_package_installs_a_daemon_that_finds_its_models() {
         ("postrm", "purge"),
     ] {
         let path = control.path().join(script);
-        let run = Command::new("sh")
-            .arg(&path)
-            .arg(arg)
-            .env("PATH", format!("{}:/usr/bin:/bin", stubs.path().display()))
-            .env("STUB_LOG", &log)
-            .output()
-            .unwrap();
-        assert!(
-            run.status.success(),
-            "{script} {arg}: {:?}\n{}",
-            run.status,
-            text(&run.stderr)
+        run_ok(
+            Command::new("sh")
+                .arg(&path)
+                .arg(arg)
+                .env("PATH", format!("{}:/usr/bin:/bin", stubs.path().display()))
+                .env("STUB_LOG", &log),
         );
         let calls = std::fs::read_to_string(&log).unwrap_or_default();
         if script == "postinst" {
