@@ -17,12 +17,14 @@ autopilot:
   imu_rate_hz: 120.0
   gnss_rate_hz: 5.0
   attitude_rate_hz: 10.0
+  baro_rate_hz: 10.0         # the barometer message of input.baro_source (PX4: with HIGHRES_IMU)
   request_interval_s: 5.0    # re-ask while a stream runs below half its rate
   ekf_source_switching: false  # ArduPilot: MAV_CMD_SET_EKF_SOURCE_SET on outage / recovery
   gnss_source_set: 1
   external_nav_source_set: 2
   statustext: true           # "mqnav: GNSS lost: inertial dead reckoning" etc. on the GCS
   set_origin_after_s: 0.0    # >0: set the EKF origin to our first fix if the autopilot has none
+  origin_hold_s: 1.0         # no pose until this long after the autopilot reports its origin
 input:
   imu_source: RAW_IMU        # RAW_IMU | SCALED_IMU | SCALED_IMU2 | SCALED_IMU3 | HIGHRES_IMU
   imu_rate_hz: 120.0         # the networks' sample rate: the IMU is resampled to it
@@ -31,6 +33,7 @@ input:
   autopilot_system_id: 0     # 0: the first autopilot heard
   default_h_acc_m: 3.0       # when GPS_RAW_INT reports neither h_acc nor eph
   default_v_acc_m: 5.0
+  baro_source: SCALED_PRESSURE  # NONE | SCALED_PRESSURE | SCALED_PRESSURE2 | SCALED_PRESSURE3 | HIGHRES_IMU
 estimator:                   # see config/estimator.yaml for the sensor model's keys
   gnss:
     gate_chi2: 16.27

@@ -8,6 +8,9 @@
 //!   REQUEST_DATA_STREAM), unless configured to stream at boot (ArduPilot's SRx_ parameters):
 //!   IMU messages at min(requested, recording rate) by decimation, GPS_RAW_INT at the receiver's
 //!   fixes (asking for more than the receiver gives repeats nothing), ATTITUDE at the rate asked;
+//! * where the scenario has the S7 barometer: SCALED_PRESSURE at the barometer's 10 Hz when asked
+//!   (ArduPilot), or its readings in the next HIGHRES_IMU with `fields_updated` marking them (PX4);
+//!   GPS_RAW_INT's velocity is the S7 receiver's with its accuracy where the scenario says so;
 //! * COMMAND_ACK for every COMMAND_LONG addressed to it: SET_MESSAGE_INTERVAL, REQUEST_MESSAGE
 //!   (GPS_GLOBAL_ORIGIN, HEARTBEAT), SET_EKF_SOURCE_SET (recorded), anything else UNSUPPORTED;
 //! * TIMESYNC requests answered with its clock in ns.
@@ -155,6 +158,7 @@ pub struct Autopilot<'a> {
     origin: Origin,
     next_sample: usize,
     next_fix: usize,
+    next_baro: usize,
     /// Replay time of the current boot (its clock's 0), and of every boot so far.
     boot_t: f64,
     boots: Vec<f64>,
@@ -171,6 +175,7 @@ const HEARTBEAT_ID: u32 = ap::HEARTBEAT_DATA::ID;
 const ORIGIN_ID: u32 = ap::GPS_GLOBAL_ORIGIN_DATA::ID;
 const GPS_ID: u32 = ap::GPS_RAW_INT_DATA::ID;
 const ATTITUDE_ID: u32 = ap::ATTITUDE_DATA::ID;
+const BARO_ID: u32 = ap::SCALED_PRESSURE_DATA::ID;
 const IMU_IDS: [u32; 3] = [
     ap::RAW_IMU_DATA::ID,
     ap::SCALED_IMU_DATA::ID,
@@ -187,6 +192,7 @@ impl<'a> Autopilot<'a> {
             origin: Origin::protocol_default(),
             next_sample: 0,
             next_fix: 0,
+            next_baro: 0,
             boot_t,
             boots: vec![boot_t],
             up_at: f64::NEG_INFINITY,
@@ -316,6 +322,7 @@ impl<'a> Autopilot<'a> {
                 {
                     self.next_fix += 1;
                 }
+                self.baro_due(t);
                 continue;
             }
             if self.take_due(HEARTBEAT_ID, t, dt) {
@@ -327,13 +334,24 @@ impl<'a> Autopilot<'a> {
                 self.emit(t, self.origin_msg(t), out);
             }
             let gap = self.sc.in_imu_gap(rel);
+            // The barometer's readings due by now (PX4's ride on its next HIGHRES_IMU).
+            let baro = self.baro_due(t).last().map(|b| (b.t, b.alt_m));
+            let mut baro_sent = false;
             for id in IMU_IDS {
                 if self.take_due(id, t, dt) {
                     if gap {
                         self.stats.imu_samples_withheld += 1;
                     } else {
-                        self.emit(t, self.imu_msg(id, k), out);
+                        let px4_baro = baro.filter(|_| id == ap::HIGHRES_IMU_DATA::ID);
+                        baro_sent |= px4_baro.is_some();
+                        self.emit(t, self.imu_msg(id, k, px4_baro.map(|b| b.1)), out);
                     }
+                }
+            }
+            if let Some((tb, alt)) = baro.filter(|_| !baro_sent) {
+                if self.take_due(BARO_ID, t, dt) {
+                    let ms = (self.clock_us(tb) / 1000) as u32;
+                    self.emit(t, crate::encode::scaled_pressure(ms, alt), out);
                 }
             }
             while self.next_fix < self.rec.fixes.len()
@@ -490,9 +508,23 @@ impl<'a> Autopilot<'a> {
         }
     }
 
+    /// The barometer's readings up to t (none without the scenario's barometer), consumed.
+    fn baro_due(&mut self, t: f64) -> Vec<mqnav::nav::aiding::baro::BaroSample> {
+        let from = self.next_baro;
+        while self.next_baro < self.rec.baro.len() && self.rec.baro[self.next_baro].t <= t + 1e-9 {
+            self.next_baro += 1;
+        }
+        if self.sc.barometer {
+            self.rec.baro[from..self.next_baro].to_vec()
+        } else {
+            Vec::new()
+        }
+    }
+
     fn default_rate_hz(&self, id: u32) -> Option<f64> {
         match id {
             HEARTBEAT_ID | ORIGIN_ID => Some(1.0),
+            BARO_ID => Some(crate::recording::S7_BARO_RATE_HZ),
             GPS_ID => Some(self.rec.gnss.rate_hz),
             ATTITUDE_ID => Some(self.cfg.default_attitude_hz),
             id if IMU_IDS.contains(&id) => Some(self.rec.rate_hz()),
@@ -583,7 +615,8 @@ impl<'a> Autopilot<'a> {
         })
     }
 
-    fn imu_msg(&self, id: u32, k: usize) -> MavMessage {
+    /// IMU message `id` of sample k; HIGHRES_IMU carries the barometer's `alt_m` when given.
+    fn imu_msg(&self, id: u32, k: usize, alt_m: Option<f64>) -> MavMessage {
         let s = &self.rec.samples[k];
         let time_usec = self.clock_us(s.t);
         let w = s.w_b;
@@ -592,7 +625,10 @@ impl<'a> Autopilot<'a> {
             ap::SCALED_IMU_DATA::ID => {
                 crate::encode::scaled_imu((time_usec / 1000) as u32, &s.f_b, &w)
             }
-            _ => crate::encode::highres_imu(time_usec, &s.f_b, &w),
+            _ => match alt_m {
+                Some(a) => crate::encode::highres_imu_with_pressure(time_usec, &s.f_b, &w, a),
+                None => crate::encode::highres_imu(time_usec, &s.f_b, &w),
+            },
         }
     }
 
@@ -618,28 +654,29 @@ impl<'a> Autopilot<'a> {
         let jump = self.sc.jump_at(rel);
         let p = fix.p_n + jump.unwrap_or_else(Vec3::zeros);
         let g = self.origin.to_geodetic(&p);
-        let v = self.rec.velocity(fix.t).unwrap_or_else(Vec3::zeros);
+        // The S7 receiver's velocity with its accuracy, or (S1–S6) the reference velocity
+        // without one, which initialises the daemon as the protocol's initial state but is
+        // never fused.
+        let (v, vel_acc) = match (self.sc.receiver_velocity, fix.vel) {
+            (true, Some(v)) => (v.v_n, Some(v.sigma_ne)),
+            _ => (self.rec.velocity(fix.t).unwrap_or_else(Vec3::zeros), None),
+        };
         self.stats.fixes.push(SentFix {
             t,
             p_n: [p.x, p.y, p.z],
             jumped: jump.is_some(),
         });
         self.stats.first_fix_t.get_or_insert(t);
-        let mut msg = crate::encode::gps_raw_int(
+        Some(crate::encode::gps_raw_int(
             time_usec,
             &mqnav::mavlink::decode::GnssReading {
                 pos: g,
                 h_acc: fix.h_acc,
                 v_acc: fix.v_acc,
                 vel_n: Some(v),
+                vel_acc,
             },
-        );
-        if let MavMessage::GPS_RAW_INT(m) = &mut msg {
-            // The reference velocity is sent without noise (as the protocol's initial state);
-            // its stated accuracy is the estimator's documented initial velocity σ.
-            m.vel_acc = 300;
-        }
-        Some(msg)
+        ))
     }
 
     fn attitude_msg(&self, k: usize, t: f64) -> MavMessage {

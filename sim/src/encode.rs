@@ -1,4 +1,5 @@
-//! The autopilot's side of the decoder's scalings (RAW_IMU, SCALED_IMU, GPS_RAW_INT): what the
+//! The autopilot's side of the decoder's scalings (RAW_IMU, SCALED_IMU, GPS_RAW_INT,
+//! SCALED_PRESSURE): what the
 //! simulated autopilot sends, the inverse of [`mqnav::mavlink::decode`] and
 //! [`mqnav::mavlink::imu_stream::from_scaled_imu`].
 
@@ -68,7 +69,7 @@ pub fn highres_imu(time_usec: u64, f_b: &Vec3, w_b: &Vec3) -> MavMessage {
 
 /// GPS_RAW_INT for a 3-D fix as a receiver reports it, the inverse of the decoder: h_acc/v_acc
 /// in mm, eph/epv as the 1-σ in cm (what decoders without h_acc fall back to), ground speed and
-/// course from the velocity (unknown: UINT16_MAX).
+/// course from the velocity (unknown: UINT16_MAX), its accuracy in mm/s (none: 0).
 pub fn gps_raw_int(time_usec: u64, r: &GnssReading) -> MavMessage {
     let cm16 = |m: f64| (m * 100.0).round().clamp(0.0, u16::MAX as f64 - 1.0) as u16;
     let (vel, cog) = match r.vel_n {
@@ -94,6 +95,30 @@ pub fn gps_raw_int(time_usec: u64, r: &GnssReading) -> MavMessage {
         alt_ellipsoid: alt,
         h_acc: mm(r.h_acc),
         v_acc: mm(r.v_acc),
+        vel_acc: r.vel_acc.map_or(0, mm),
         ..Default::default()
     })
+}
+
+/// SCALED_PRESSURE as ArduPilot sends its primary barometer: the ISA static pressure of a pressure
+/// altitude (m), the inverse of the decoder's [`mqnav::earth::pressure_altitude_m`].
+pub fn scaled_pressure(time_boot_ms: u32, alt_m: f64) -> MavMessage {
+    MavMessage::SCALED_PRESSURE(ap::SCALED_PRESSURE_DATA {
+        time_boot_ms,
+        press_abs: mqnav::earth::isa_pressure_hpa(alt_m) as f32,
+        temperature: 2500,
+        ..Default::default()
+    })
+}
+
+/// HIGHRES_IMU with PX4's barometer: `abs_pressure` and `pressure_alt` marked updated.
+pub fn highres_imu_with_pressure(time_usec: u64, f_b: &Vec3, w_b: &Vec3, alt_m: f64) -> MavMessage {
+    use ap::HighresImuUpdatedFlags as F;
+    let mut msg = highres_imu(time_usec, f_b, w_b);
+    if let MavMessage::HIGHRES_IMU(m) = &mut msg {
+        m.abs_pressure = mqnav::earth::isa_pressure_hpa(alt_m) as f32;
+        m.pressure_alt = alt_m as f32;
+        m.fields_updated |= F::HIGHRES_IMU_UPDATED_ABS_PRESSURE | F::HIGHRES_IMU_UPDATED_PRESSURE_ALT;
+    }
+    msg
 }

@@ -159,6 +159,12 @@ pub struct Scenario {
     pub link: LinkFaults,
     /// Seed of the link faults' random draws.
     pub seed: u64,
+    /// PROTOCOL.md's S7 sensors: the autopilot streams its barometer (SCALED_PRESSURE, or
+    /// HIGHRES_IMU's pressure on PX4) throughout, and the receiver reports its velocity with an
+    /// accuracy. Off (S1–S6, today's runs): no barometer, and GPS_RAW_INT's velocity is the
+    /// reference without an accuracy (the daemon initialises from it but never fuses it).
+    pub barometer: bool,
+    pub receiver_velocity: bool,
 }
 
 impl Default for Scenario {
@@ -176,6 +182,8 @@ impl Default for Scenario {
             link_drops: vec![],
             link: LinkFaults::default(),
             seed: 0,
+            barometer: false,
+            receiver_velocity: false,
         }
     }
 }
@@ -185,6 +193,15 @@ impl Scenario {
     pub fn clean() -> Self {
         Self {
             outages: vec![],
+            ..Self::default()
+        }
+    }
+
+    /// PROTOCOL.md's S7: S6's outage with the barometer and the receiver's velocity.
+    pub fn s7() -> Self {
+        Self {
+            barometer: true,
+            receiver_velocity: true,
             ..Self::default()
         }
     }

@@ -23,6 +23,13 @@
 //! v_ref the largest reference speed within 0.5 s of the pair. A filter's correction is bounded by
 //! its prior uncertainty, and its motion between the two by the vehicle's; anything larger is a
 //! step the autopilot would follow blindly. Counted per phase (that of the later estimate).
+//!
+//! The outage curve ([`OutageCurve`], PROTOCOL.md's S7 figures for the daemon): per outage, the
+//! horizontal error at 5, 10, 20 and 30 s after the loss, the time to 10 m, the outage's
+//! horizontal RMSE and maximum and its mean horizontal NEES; pooled over outages as medians, 90th
+//! percentiles, the count that never reach 10 m and the share under 10 m for their first 30 s.
+//! (`mqnav eval` S7 computes the same figures offline; no shared function existed when this was
+//! written, so the arithmetic lives here, once, for the harness and the soak.)
 
 use crate::autopilot::dataset_time;
 use crate::observe::Estimate;
@@ -223,6 +230,156 @@ pub struct Coverage {
     pub reset_counter_changes: u64,
 }
 
+/// Seconds after the loss at which the horizontal error is reported.
+pub const CURVE_MARKS_S: [f64; 4] = [5.0, 10.0, 20.0, 30.0];
+/// The horizontal error bound of "time to 10 m".
+pub const CURVE_BOUND_M: f64 = 10.0;
+/// The first seconds of an outage that must stay under the bound.
+pub const CURVE_HOLD_S: f64 = 30.0;
+
+/// One outage's curve (module docs).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct OutageCurve {
+    /// The loss, s after t0, and the outage's scored length (to its end or the last estimate).
+    pub start_s: f64,
+    pub length_s: f64,
+    /// Horizontal error at each of [`CURVE_MARKS_S`]: None where the outage (or the output) ends
+    /// before the mark, or no estimate lies within half a second after it (output withheld).
+    pub h_error_at_m: [Option<f64>; 4],
+    /// First time after the loss the horizontal error exceeds 10 m; None: never (the outage
+    /// length counts for the pooled median).
+    pub time_to_bound_s: Option<f64>,
+    /// Horizontal error under 10 m for the first 30 s (or the whole outage, if shorter).
+    pub under_bound_first_30s: bool,
+    pub h_rmse_m: f64,
+    pub h_max_m: f64,
+    pub mean_h_nees: Option<f64>,
+    pub samples: u64,
+}
+
+/// Outage curves pooled (module docs).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct CurveSummary {
+    pub outages: u64,
+    /// Median and 90th percentile of the horizontal error at each mark, with the outages counted.
+    pub h_error_median_m: [Option<f64>; 4],
+    pub h_error_p90_m: [Option<f64>; 4],
+    pub h_error_count: [u64; 4],
+    pub time_to_bound_median_s: Option<f64>,
+    pub never_reach_bound: u64,
+    pub share_under_bound_first_30s: Option<f64>,
+    /// Horizontal RMSE over every outage sample, the largest error, the mean NEES over samples.
+    pub h_rmse_m: Option<f64>,
+    pub h_max_m: Option<f64>,
+    pub mean_h_nees: Option<f64>,
+}
+
+/// The curve of the outage starting `start_s` after t0 and ending `end_s` (∞: the replay's end)
+/// from points sorted by time.
+pub fn outage_curve(rec: &Recording, points: &[ScoredPoint], start_s: f64, end_s: f64) -> OutageCurve {
+    let (a, b) = (rec.t0 + start_s, (rec.t0 + end_s).min(rec.t_end));
+    let pts: Vec<(f64, f64, f64)> = points
+        .iter()
+        .filter(|p| p.t >= a - 1e-9 && p.t < b - 1e-9)
+        .map(|p| {
+            let e = p.estimate - p.reference;
+            let h = e.xy().norm();
+            let nees = (p.var[0] > 0.0 && p.var[1] > 0.0)
+                .then(|| e.x * e.x / p.var[0] + e.y * e.y / p.var[1]);
+            (p.t - a, h, nees.unwrap_or(f64::NAN))
+        })
+        .collect();
+    let mut c = OutageCurve {
+        start_s,
+        length_s: (b - a).max(0.0),
+        ..Default::default()
+    };
+    for (k, m) in CURVE_MARKS_S.iter().enumerate() {
+        if *m > c.length_s + 1e-9 {
+            continue;
+        }
+        c.h_error_at_m[k] = pts
+            .iter()
+            .find(|p| p.0 >= m - 1e-9)
+            .filter(|p| p.0 - m <= 0.5)
+            .map(|p| p.1);
+    }
+    c.time_to_bound_s = pts.iter().find(|p| p.1 > CURVE_BOUND_M).map(|p| p.0);
+    c.under_bound_first_30s = c.time_to_bound_s.is_none_or(|t| t > CURVE_HOLD_S);
+    c.samples = pts.len() as u64;
+    if !pts.is_empty() {
+        let n = pts.len() as f64;
+        c.h_rmse_m = (pts.iter().map(|p| p.1 * p.1).sum::<f64>() / n).sqrt();
+        c.h_max_m = pts.iter().map(|p| p.1).fold(0.0, f64::max);
+        let nees: Vec<f64> = pts.iter().map(|p| p.2).filter(|x| x.is_finite()).collect();
+        c.mean_h_nees = (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64);
+    }
+    c
+}
+
+/// The curves of every outage of the scenario.
+pub fn outage_curves(rec: &Recording, sc: &Scenario, points: &[ScoredPoint]) -> Vec<OutageCurve> {
+    sc.outages
+        .iter()
+        .filter(|w| rec.t0 + w.start < rec.t_end)
+        .map(|w| outage_curve(rec, points, w.start, w.end()))
+        .collect()
+}
+
+/// The q-quantile (0..1) by linear interpolation between order statistics.
+pub fn quantile(v: &[f64], q: f64) -> Option<f64> {
+    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let x = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
+    let (i, f) = (x.floor() as usize, x.fract());
+    Some(v[i] + (v[(i + 1).min(v.len() - 1)] - v[i]) * f)
+}
+
+/// Pool outage curves.
+pub fn summarise_curves<'a>(curves: impl IntoIterator<Item = &'a OutageCurve>) -> CurveSummary {
+    let curves: Vec<&OutageCurve> = curves.into_iter().filter(|c| c.samples > 0).collect();
+    let mut s = CurveSummary {
+        outages: curves.len() as u64,
+        ..Default::default()
+    };
+    for k in 0..CURVE_MARKS_S.len() {
+        let v: Vec<f64> = curves.iter().filter_map(|c| c.h_error_at_m[k]).collect();
+        s.h_error_count[k] = v.len() as u64;
+        s.h_error_median_m[k] = quantile(&v, 0.5);
+        s.h_error_p90_m[k] = quantile(&v, 0.9);
+    }
+    let ttb: Vec<f64> = curves
+        .iter()
+        .map(|c| c.time_to_bound_s.unwrap_or(c.length_s))
+        .collect();
+    s.time_to_bound_median_s = quantile(&ttb, 0.5);
+    s.never_reach_bound = curves.iter().filter(|c| c.time_to_bound_s.is_none()).count() as u64;
+    if !curves.is_empty() {
+        let n = curves.len() as f64;
+        s.share_under_bound_first_30s =
+            Some(curves.iter().filter(|c| c.under_bound_first_30s).count() as f64 / n);
+        let samples: u64 = curves.iter().map(|c| c.samples).sum();
+        let sq: f64 = curves
+            .iter()
+            .map(|c| c.h_rmse_m * c.h_rmse_m * c.samples as f64)
+            .sum();
+        s.h_rmse_m = Some((sq / samples as f64).sqrt());
+        s.h_max_m = Some(curves.iter().map(|c| c.h_max_m).fold(0.0, f64::max));
+        let with: Vec<&&OutageCurve> = curves.iter().filter(|c| c.mean_h_nees.is_some()).collect();
+        let ns: u64 = with.iter().map(|c| c.samples).sum();
+        s.mean_h_nees = (ns > 0).then(|| {
+            with.iter()
+                .map(|c| c.mean_h_nees.unwrap_or(0.0) * c.samples as f64)
+                .sum::<f64>()
+                / ns as f64
+        });
+    }
+    s
+}
+
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct Score {
     pub aided: PhaseScore,
@@ -230,6 +387,8 @@ pub struct Score {
     pub spoofed: PhaseScore,
     pub coverage: Coverage,
     pub safety: Safety,
+    /// The outage curve of each of the scenario's outages.
+    pub curves: Vec<OutageCurve>,
     #[serde(skip)]
     pub points: Vec<ScoredPoint>,
 }
@@ -294,6 +453,7 @@ pub fn score(
     }
     s.points.sort_by(|a, b| a.t.total_cmp(&b.t));
     s.safety = safety(rec, &s.points);
+    s.curves = outage_curves(rec, sc, &s.points);
     times.sort_by(f64::total_cmp);
     let c = &mut s.coverage;
     c.produced = times.len() as u64;
@@ -420,5 +580,65 @@ mod tests {
         );
         let s = score(&rec, &sc, &boots, Some(1.0), &make(true), 30.0);
         assert_eq!((s.safety.unjustified, s.safety.across_resets), (0, 1));
+    }
+
+    #[test]
+    fn the_outage_curve_reads_a_known_error_ramp() {
+        // The 20-s synthetic path, loss at 2 s: the estimate drifts east of the truth by
+        // 1 m/s·(t − 2) with σ_N = σ_E = 2 m, so the error is 5 / 10 m at +5/+10 s (+20 and +30 s
+        // are past the end), 10 m is first exceeded one sample after +10 s, the RMSE over the
+        // 18 s is 18/√3 m and the mean NEES 18²/3/4 = 27.
+        let rec = Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap();
+        let sc = Scenario {
+            outages: vec!["2".parse().unwrap()],
+            ..Default::default()
+        };
+        let v: Vec<Estimate> = (30..=600)
+            .map(|k| {
+                let t = k as f64 / 30.0;
+                let drift = (t - 2.0).max(0.0);
+                let mut e = est(
+                    ((t + 20.0) * 1e6).round() as u64,
+                    t + 0.01,
+                    rec.position(t).unwrap() + Vec3::new(0.0, drift, 0.0),
+                );
+                e.var = [4.0, 4.0, 9.0];
+                e
+            })
+            .collect();
+        let s = score(&rec, &sc, &[-20.0], Some(1.0), &v, 30.0);
+        let [c] = &s.curves[..] else {
+            panic!("{:?}", s.curves)
+        };
+        for k in 0..2 {
+            let want = [5.0, 10.0][k];
+            assert!((c.h_error_at_m[k].unwrap() - want).abs() < 1e-6, "{c:?}");
+        }
+        assert_eq!(c.h_error_at_m[2..], [None, None]);
+        assert!((c.time_to_bound_s.unwrap() - (10.0 + 1.0 / 30.0)).abs() < 1e-6);
+        assert!(!c.under_bound_first_30s);
+        assert!((c.length_s - 18.0).abs() < 1e-6);
+        // Discrete sums over 1/30-s samples of e = t on [0, 18): close to the integrals.
+        assert!((c.h_rmse_m - 18.0 / 3f64.sqrt()).abs() < 0.2, "{}", c.h_rmse_m);
+        assert!((c.mean_h_nees.unwrap() - 27.0).abs() < 0.5, "{c:?}");
+        let sum = summarise_curves(&s.curves);
+        assert_eq!((sum.outages, sum.never_reach_bound), (1, 0));
+        assert_eq!(sum.share_under_bound_first_30s, Some(0.0));
+        assert!((sum.h_error_median_m[1].unwrap() - 10.0).abs() < 1e-6);
+        // A curve that never reaches 10 m counts its length for the median.
+        let calm = OutageCurve {
+            length_s: 16.0,
+            samples: 10,
+            under_bound_first_30s: true,
+            ..c.clone()
+        };
+        let calm = OutageCurve {
+            time_to_bound_s: None,
+            ..calm
+        };
+        let sum = summarise_curves([c, &calm, &calm]);
+        assert_eq!((sum.never_reach_bound, sum.time_to_bound_median_s), (2, Some(16.0)));
+        assert!((sum.share_under_bound_first_30s.unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.9), Some(4.6));
     }
 }

@@ -24,6 +24,7 @@ fn the_simulated_autopilots_encoders_invert_the_decoder() {
         h_acc: 1.7,
         v_acc: 2.9,
         vel_n: Some(Vec3::new(-3.0, 4.0, 0.0)),
+        vel_acc: Some(0.25),
     };
     match &d.on_message(1, 1, &gps_raw_int(0, &r))[..] {
         [Input::Gnss(g)] => {
@@ -31,6 +32,7 @@ fn the_simulated_autopilots_encoders_invert_the_decoder() {
             assert!((g.h_acc - 1.7).abs() < 1e-9 && (g.v_acc - 2.9).abs() < 1e-9);
             let v = g.vel_n.unwrap();
             assert!((v - Vec3::new(-3.0, 4.0, 0.0)).norm() < 0.01, "{v:?}");
+            assert_eq!(g.vel_acc, Some(0.25));
         }
         other => panic!("{other:?}"),
     }

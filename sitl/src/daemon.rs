@@ -106,7 +106,16 @@ impl Default for GeneratedConfig {
 pub fn write_config(file: &Path, g: &GeneratedConfig) -> Result<()> {
     let mut y =
         String::from("# Written by mqnav-sitl for one replay; every other key has its default.\n");
-    y += &format!("input: {{imu_source: {}}}\n", g.imu_source);
+    // PX4's barometer comes in HIGHRES_IMU; ArduPilot's is SCALED_PRESSURE (the default).
+    let baro = if g.imu_source == "HIGHRES_IMU" {
+        "HIGHRES_IMU"
+    } else {
+        "SCALED_PRESSURE"
+    };
+    y += &format!(
+        "input: {{imu_source: {}, baro_source: {baro}}}\n",
+        g.imu_source
+    );
     y += &format!(
         "autopilot: {{ekf_source_switching: {}}}\n",
         g.ekf_source_switching
@@ -195,10 +204,11 @@ impl Daemon {
         }
     }
 
-    /// A replay's error, with the daemon's exit status and log when it died (the likely cause).
+    /// A replay's error; when the daemon died, its exit status and log are the error (what the
+    /// harness saw next, e.g. "did not ask for an IMU stream", is only the consequence).
     pub fn explain(daemon: Option<&mut Daemon>, e: anyhow::Error) -> anyhow::Error {
         match daemon.and_then(|d| d.exited()) {
-            Some(w) => e.context(format!("mqnavd exited: {w}")),
+            Some(w) => anyhow::anyhow!("mqnavd exited: {w}"),
             None => e,
         }
     }

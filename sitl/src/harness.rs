@@ -392,6 +392,8 @@ pub struct Pooled {
     pub offline_outage_rmse_m: Option<f64>,
     pub offline_outage_rmse_all_m: Option<f64>,
     pub outage_vs_offline_pct: Option<f64>,
+    /// The outage curve over every replay's outages.
+    pub curve: score::CurveSummary,
 }
 
 pub fn pool(reports: &[FlightReport]) -> Pooled {
@@ -423,6 +425,7 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
             None => all_offline = false,
         }
     }
+    p.curve = score::summarise_curves(reports.iter().flat_map(|r| &r.score.curves));
     if all_offline && off.n > 0 {
         p.offline_outage_rmse_m = Some(off.rmse());
         p.offline_outage_rmse_all_m = Some(off_all.rmse());

@@ -170,6 +170,16 @@ struct FlyArgs {
     /// In an outage send no GPS_RAW_INT at all (default: fixes with fix_type NO_FIX).
     #[arg(long)]
     outage_silent: bool,
+    /// PROTOCOL.md's S7 sensors: --barometer and --receiver-velocity together.
+    #[arg(long)]
+    s7: bool,
+    /// The autopilot streams the S7 barometer (SCALED_PRESSURE; PX4: in HIGHRES_IMU).
+    #[arg(long)]
+    barometer: bool,
+    /// GPS_RAW_INT carries the S7 receiver's velocity with its accuracy (default: the reference
+    /// velocity without one, which the daemon only initialises from).
+    #[arg(long)]
+    receiver_velocity: bool,
     /// Spoofing-like GNSS jump: START+DURATION:N[/E[/D]] metres, e.g. 15+2.5:30; repeatable.
     #[arg(long)]
     gnss_jump: Vec<Jump>,
@@ -300,6 +310,8 @@ fn scenario(a: &FlyArgs) -> Result<Scenario> {
         }
     }
     sc.outage_silent = a.outage_silent;
+    sc.barometer = a.barometer || a.s7;
+    sc.receiver_velocity = a.receiver_velocity || a.s7;
     sc.jumps = a.gnss_jump.clone();
     sc.imu_gaps = a.imu_gap.clone();
     sc.reboots = a.reboot.clone();
@@ -328,8 +340,19 @@ fn check_model(model: &Option<PathBuf>) -> Result<()> {
     Ok(())
 }
 
+/// A configuration named on the command line is checked at once, as the daemon would: else every
+/// replay's daemon exits 78 and the harness waits for requests that never come.
+fn check_daemon_config(config: &Option<PathBuf>) -> Result<()> {
+    if let Some(c) = config {
+        mqnav::mavlink::config::load_daemon(c)
+            .map_err(|e| anyhow::anyhow!("--daemon-config {}: {e}", c.display()))?;
+    }
+    Ok(())
+}
+
 fn fly(a: FlyArgs) -> Result<()> {
     check_model(&a.model)?;
+    check_daemon_config(&a.daemon_config)?;
     let sc = scenario(&a)?;
     if a.realtime && !(a.speed > 0.0 && a.speed <= 1000.0) {
         bail!("--speed must be in (0, 1000]");

@@ -12,7 +12,10 @@ use std::path::Path;
 
 /// One path's row.
 pub struct PathPlot<'a> {
+    /// The path and IMU (the square track panel's caption: short enough not to be clipped).
     pub title: String,
+    /// The figures, in the wide error panel's caption.
+    pub figures: String,
     /// Reference over the replay: (time after t0, N, E).
     pub reference: Vec<(f64, f64, f64)>,
     pub fixes: &'a [SentFix],
@@ -207,7 +210,7 @@ where
         .fold(1.0f64, f64::max)
         * 1.1;
     let mut chart = ChartBuilder::on(area)
-        .caption(format!("{}: position error", p.title), ("sans-serif", 15))
+        .caption(format!("position error: {}", p.figures), ("sans-serif", 15))
         .margin(8)
         .x_label_area_size(30)
         .y_label_area_size(44)

@@ -166,18 +166,62 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
             p.offline_outage_rmse_all_m.unwrap_or(f64::NAN)
         );
     }
-    let texts: std::collections::BTreeSet<&str> = reports
-        .iter()
-        .flat_map(|r| r.daemon.statustexts.iter().map(|t| t.1.as_str()))
-        .collect();
+    let texts = texts_in_time_order(reports);
     if !texts.is_empty() {
+        let _ = writeln!(s, "daemon said: {}", texts.join(" | "));
+    }
+    let c = &p.curve;
+    if c.outages > 0 {
+        let f = |x: Option<f64>| x.map_or("–".into(), |v| format!("{v:.1}"));
+        let marks: Vec<String> = crate::score::CURVE_MARKS_S
+            .iter()
+            .enumerate()
+            .map(|(k, m)| {
+                format!(
+                    "+{m:.0} s {} / {} m (n {})",
+                    f(c.h_error_median_m[k]),
+                    f(c.h_error_p90_m[k]),
+                    c.h_error_count[k]
+                )
+            })
+            .collect();
         let _ = writeln!(
             s,
-            "daemon said: {}",
-            texts.into_iter().collect::<Vec<_>>().join(" | ")
+            "outage curve ({} outages; horizontal error median / 90th pct): {}; time to {} m median              {} s ({} never reach it); under {} m for the first {} s: {}; outage hRMSE {} m, max              {} m; mean horizontal NEES {}",
+            c.outages,
+            marks.join(", "),
+            crate::score::CURVE_BOUND_M,
+            f(c.time_to_bound_median_s),
+            c.never_reach_bound,
+            crate::score::CURVE_BOUND_M,
+            crate::score::CURVE_HOLD_S,
+            c.share_under_bound_first_30s
+                .map_or("–".into(), |x| format!("{:.0} %", 100.0 * x)),
+            f(c.h_rmse_m),
+            f(c.h_max_m),
+            c.mean_h_nees.map_or("–".into(), |x| format!("{x:.2}")),
         );
     }
     s
+}
+
+/// Every status text the daemons sent, each once, in the order first heard (by replay time).
+fn texts_in_time_order(reports: &[FlightReport]) -> Vec<&str> {
+    let mut all: Vec<(f64, &str)> = reports
+        .iter()
+        .flat_map(|r| {
+            r.daemon
+                .statustexts
+                .iter()
+                .map(move |t| (t.0 - r.t0, t.1.as_str()))
+        })
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut seen = std::collections::HashSet::new();
+    all.into_iter()
+        .filter(|(_, t)| seen.insert(*t))
+        .map(|(_, t)| t)
+        .collect()
 }
 
 /// The JSON report.
@@ -231,19 +275,18 @@ pub fn plot_row<'a>(r: &'a FlightReport, sc: &Scenario) -> PathPlot<'a> {
     let win = |w: &crate::scenario::Window| (w.start, w.end().min(dur));
     let outage = r.score.outage;
     PathPlot {
-        title: format!(
-            "{} IMU {} (draw {}): outage RMSE {}{}",
-            r.path,
-            r.imu,
-            r.draw,
+        title: format!("{} IMU {} (draw {})", r.path, r.imu, r.draw),
+        // The offline figure is the table's: over the samples where mqnavd sent an estimate.
+        figures: format!(
+            "outage RMSE {}{}",
             if outage.samples > 0 {
                 format!("{:.1} m", outage.rmse_m)
             } else {
                 "–".into()
             },
             r.offline_s6.as_ref().map_or(String::new(), |o| format!(
-                " (offline S6 {:.1} m)",
-                o.outage_rmse_m
+                " (offline S6 {:.1} m where mqnavd sent)",
+                o.matched_rmse_m
             ))
         ),
         reference,

@@ -42,6 +42,12 @@ impl ImuClock {
         self.last_nav_t
     }
 
+    /// Navigator time of a stamp on the autopilot's current boot clock, s (another message's,
+    /// e.g. SCALED_PRESSURE's `time_boot_ms`).
+    pub fn nav_time(&self, raw_t: f64) -> f64 {
+        raw_t + self.offset
+    }
+
     /// The autopilot's clock as we track it, s: its last IMU time plus the host time since.
     pub fn autopilot_clock_s(&self, now: f64, last_imu_time: Option<f64>) -> f64 {
         match last_imu_time {

@@ -37,7 +37,8 @@ use crate::mavlink::sequences::{Sequence, Sequences};
 use crate::mavlink::streams::StreamRequests;
 use crate::mavlink::timer::{Timer, TimerTable};
 use crate::mavlink::transmit::{Framer, Signing, Transmit};
-use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::aiding::baro::BaroSample;
+use crate::nav::aiding::gnss::{GnssFix, GnssVelocity};
 use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::NavState;
@@ -81,6 +82,13 @@ pub struct CompanionStats {
     pub commands_refused: u64,
     pub timesync_answered: u64,
     pub origin_changes: u64,
+    /// Poses not sent because the autopilot's EKF origin is not yet confirmed (`origin_hold_s`).
+    pub poses_held: u64,
+    /// Barometer samples fed to the navigator, and those dropped for going back in time.
+    pub baro_samples: u64,
+    pub baro_out_of_order: u64,
+    /// Receiver velocities passed to the navigator with their accuracy.
+    pub gnss_velocities: u64,
 }
 
 /// What the caller may react to (drained with [`Companion::poll_event`]).
@@ -130,6 +138,21 @@ struct Stamped<T> {
     value: T,
 }
 
+/// The oldest a barometer reading may be stamped behind the last IMU sample, s: older stamps
+/// (another boot's clock, a stalled stream) are taken at that bound.
+const MAX_BARO_AGE_S: f64 = 0.5;
+
+/// Whether the autopilot has reported its EKF origin itself (not merely been told one), and when:
+/// poses wait `autopilot.origin_hold_s` after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum OriginEcho {
+    Awaiting,
+    /// Heard before the first IMU sample: the hold counts from that sample.
+    BeforeImu,
+    /// Heard at this navigator time.
+    At(f64),
+}
+
 /// Whether the autopilot is heard: the silence clock and what was said about it.
 #[derive(Debug, Clone, Copy, Default)]
 struct Silence {
@@ -149,6 +172,9 @@ pub struct Companion {
     nav_origin: Option<Origin>,
     /// The autopilot's EKF origin, which the poses are relative to.
     ap_origin: Option<Origin>,
+    origin_echo: OriginEcho,
+    /// Navigator time of the last barometer sample fed.
+    last_baro_t: Option<f64>,
     output: OutputBuilder,
     autopilot: Option<Autopilot>,
     last_fix: Option<Stamped<GnssReading>>,
@@ -183,12 +209,18 @@ impl Companion {
         Self {
             decoder: InputDecoder::new(cfg.input),
             output: OutputBuilder::new(cfg.output),
-            streams: StreamRequests::new(cfg.input.imu_source, &cfg.autopilot),
+            streams: StreamRequests::new(
+                cfg.input.imu_source,
+                cfg.input.baro_source,
+                &cfg.autopilot,
+            ),
             cfg,
             regressor,
             nav: None,
             nav_origin: None,
             ap_origin: None,
+            origin_echo: OriginEcho::Awaiting,
+            last_baro_t: None,
             autopilot: None,
             last_fix: None,
             first_fix_host_t: None,
@@ -478,12 +510,19 @@ impl Companion {
                 let Some(t) = self.clock.last() else { return };
                 self.last_fix = Some(Stamped { t, value: g });
                 if let (Some(nav), Some(o)) = (self.nav.as_mut(), self.nav_origin) {
+                    // GPS_RAW_INT has no vertical velocity.
+                    let vel = g.vel_n.zip(g.vel_acc).map(|(v_n, sigma)| GnssVelocity {
+                        v_n,
+                        sigma_ne: sigma,
+                        sigma_d: None,
+                    });
+                    self.stats.gnss_velocities += vel.is_some() as u64;
                     nav.on_gnss(&GnssFix {
                         t,
                         p_n: o.to_ned(&g.pos),
                         h_acc: g.h_acc,
                         v_acc: g.v_acc,
-                        vel: None,
+                        vel,
                     });
                     self.report_transitions();
                 }
@@ -506,8 +545,40 @@ impl Companion {
                     self.attitude_after_gap = false;
                 }
             }
-            Input::Origin(g) => self.on_origin(g),
+            Input::Origin(g) => {
+                if self.origin_echo == OriginEcho::Awaiting {
+                    self.origin_echo = self.clock.last().map_or(OriginEcho::BeforeImu, OriginEcho::At);
+                }
+                self.on_origin(g);
+            }
+            Input::Baro { raw_t, alt_m } => self.on_baro(raw_t, alt_m),
         }
+    }
+
+    /// A barometer reading stamped on the autopilot's boot clock: onto the navigator's, never
+    /// ahead of the last IMU sample (the filter cannot take a measurement ahead of its state),
+    /// in time order.
+    fn on_baro(&mut self, raw_t: f64, alt_m: f64) {
+        let (Some(last), Some(nav)) = (self.clock.last(), self.nav.as_mut()) else {
+            return;
+        };
+        let t = self
+            .clock
+            .nav_time(raw_t)
+            .clamp(last - MAX_BARO_AGE_S, last);
+        if self.last_baro_t.is_some_and(|p| t <= p) {
+            self.stats.baro_out_of_order += 1;
+            return;
+        }
+        self.last_baro_t = Some(t);
+        self.stats.baro_samples += 1;
+        nav.on_baro(&BaroSample { t, alt_m });
+        self.report_transitions();
+    }
+
+    /// Whether the autopilot's EKF has had its origin long enough for a pose at navigator time t.
+    fn origin_settled(&self, t: f64) -> bool {
+        matches!(self.origin_echo, OriginEcho::At(t0) if t >= t0 + self.cfg.autopilot.origin_hold_s - 1e-9)
     }
 
     fn on_origin(&mut self, g: Geodetic) {
@@ -560,6 +631,12 @@ impl Companion {
             self.events.push_back(Event::ClockRebased { jump_s });
         }
         s.t = m.t;
+        if m.restarted_gap_s.is_some() {
+            // A rebooted EKF sets its origin again: poses wait for it.
+            self.origin_echo = OriginEcho::Awaiting;
+        } else if self.origin_echo == OriginEcho::BeforeImu {
+            self.origin_echo = OriginEcho::At(s.t);
+        }
         if let (Some(last), Some(nav)) = (m.prev, self.nav.as_mut()) {
             if s.t - last > self.cfg.input.max_imu_gap_s {
                 nav.bridge_gap(s.t);
@@ -739,6 +816,16 @@ impl Companion {
         else {
             return;
         };
+        if !self.origin_settled(t) {
+            self.stats.poses_held += 1;
+            if self.stats.poses_held == 1 {
+                tracing::info!(
+                    hold_s = self.cfg.autopilot.origin_hold_s,
+                    "poses held until the autopilot's EKF origin is settled"
+                );
+            }
+            return;
+        }
         match self.output.build(&view, &origin) {
             Ok(pose) => {
                 let usec = (raw_t * 1e6).round().max(0.0) as u64;
@@ -805,7 +892,9 @@ impl Companion {
         if !self.cfg.autopilot.request_streams || self.autopilot.is_none() {
             return;
         }
-        let (requests, next) = self.streams.requests(now, self.ap_origin.is_some());
+        // An origin we set ourselves is asked for until the autopilot reports it.
+        let confirmed = self.origin_echo != OriginEcho::Awaiting;
+        let (requests, next) = self.streams.requests(now, confirmed);
         for (command, params) in requests {
             self.command(command, params);
         }
@@ -822,6 +911,7 @@ impl Companion {
         let counts = Counts {
             imu_messages: link.imu_messages,
             gnss_messages: link.gnss_messages,
+            baro_messages: link.baro_messages,
             poses: self.stats.poses_sent + self.stats.odometry_sent,
             nis_sum: filter.map_or(0.0, |f| f.nis_sum),
             nis_updates: filter.map_or(0, |f| f.updates),
@@ -833,10 +923,13 @@ impl Companion {
             autopilot: self.autopilot(),
             imu_hz: rates.imu_hz,
             gnss_hz: rates.gnss_hz,
+            baro_hz: rates.baro_hz,
             pose_hz: rates.pose_hz,
             horizontal_sigma_m: view.map(|v| v.horizontal_sigma_m()),
             nis: rates.nis,
             gnss_rejected: nav.gnss_rejected,
+            gnss_velocity_refused: link.gnss_velocity_refused,
+            baro_refused: link.baro_refused,
             frames_lost: self.stats.frames_lost,
             imu_gaps: self.decoder.imu_stats().gaps,
             withheld: self.stats.poses_withheld,

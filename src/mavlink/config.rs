@@ -129,6 +129,8 @@ pub struct AutopilotSettings {
     pub imu_rate_hz: f64,
     pub gnss_rate_hz: f64,
     pub attitude_rate_hz: f64,
+    /// Rate asked for the barometer message (`input.baro_source`; PX4's comes with HIGHRES_IMU).
+    pub baro_rate_hz: f64,
     /// Seconds between stream and origin requests while they are unanswered.
     pub request_interval_s: f64,
     /// ArduPilot: switch the EKF source set with MAV_CMD_SET_EKF_SOURCE_SET, to
@@ -141,6 +143,10 @@ pub struct AutopilotSettings {
     /// When the autopilot has not reported an EKF origin this long after the first good fix, set
     /// it to that fix with SET_GPS_GLOBAL_ORIGIN, s (0: never; wait for the autopilot's).
     pub set_origin_after_s: f64,
+    /// No pose goes out until this long (autopilot IMU time) after the autopilot reported its EKF
+    /// origin (GPS_GLOBAL_ORIGIN), at the start and after a reboot: ArduPilot's second EKF core
+    /// sets its origin later, and a pose before that put it thousands of km away (issue 13).
+    pub origin_hold_s: f64,
 }
 
 impl Default for AutopilotSettings {
@@ -150,12 +156,14 @@ impl Default for AutopilotSettings {
             imu_rate_hz: 120.0,
             gnss_rate_hz: 5.0,
             attitude_rate_hz: 10.0,
+            baro_rate_hz: 10.0,
             request_interval_s: 5.0,
             ekf_source_switching: false,
             gnss_source_set: 1,
             external_nav_source_set: 2,
             statustext: true,
             set_origin_after_s: 0.0,
+            origin_hold_s: 1.0,
         }
     }
 }
@@ -168,12 +176,15 @@ impl Validate for AutopilotSettings {
             ("imu_rate_hz", self.imu_rate_hz),
             ("gnss_rate_hz", self.gnss_rate_hz),
             ("attitude_rate_hz", self.attitude_rate_hz),
+            ("baro_rate_hz", self.baro_rate_hz),
         ] {
             p.positive(k, v);
             p.within(k, v, 1e-3, 1e4);
         }
         p.positive("request_interval_s", self.request_interval_s);
         p.non_negative("set_origin_after_s", self.set_origin_after_s);
+        p.non_negative("origin_hold_s", self.origin_hold_s);
+        p.within("origin_hold_s", self.origin_hold_s, 0.0, 60.0);
         for (k, v) in [
             ("gnss_source_set", self.gnss_source_set),
             ("external_nav_source_set", self.external_nav_source_set),

@@ -4,7 +4,9 @@
 //!
 //! Time: the IMU's own timestamps (µs since the autopilot booted) are the clock. GPS_RAW_INT's
 //! `time_usec` may be UNIX time, so the caller ([`super::companion`]) stamps a fix with the latest
-//! IMU time at its arrival, and converts it to NED once the autopilot's EKF origin is known.
+//! IMU time at its arrival, and converts it to NED once the autopilot's EKF origin is known. A
+//! barometer reading keeps its autopilot boot-clock stamp ([`Input::Baro`]): the companion maps it
+//! onto the IMU clock.
 
 use super::imu_stream::{from_scaled_imu, Resampler, ResamplerStats};
 use crate::config::{Problems, Validate};
@@ -25,6 +27,38 @@ pub enum ImuSource {
     /// PX4: SI floats (`time_usec`).
     HighresImu,
 }
+
+/// Which barometer feeds the estimator: one sensor, never a mix (two barometers differ by
+/// metres of their own bias, which a mix would turn into jumps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum BaroSource {
+    /// No barometer.
+    None,
+    /// ArduPilot: SCALED_PRESSURE is its primary barometer (`BARO_PRIMARY`), 2 and 3 the others.
+    ScaledPressure,
+    ScaledPressure2,
+    ScaledPressure3,
+    /// PX4: HIGHRES_IMU's `abs_pressure` (else `pressure_alt`), only when `fields_updated` marks it.
+    HighresImu,
+}
+
+impl BaroSource {
+    /// The message carrying it.
+    pub fn message_id(self) -> Option<u32> {
+        use mavlink::MessageData;
+        match self {
+            BaroSource::None => None,
+            BaroSource::ScaledPressure => Some(ap::SCALED_PRESSURE_DATA::ID),
+            BaroSource::ScaledPressure2 => Some(ap::SCALED_PRESSURE2_DATA::ID),
+            BaroSource::ScaledPressure3 => Some(ap::SCALED_PRESSURE3_DATA::ID),
+            BaroSource::HighresImu => Some(ap::HIGHRES_IMU_DATA::ID),
+        }
+    }
+}
+
+/// The static pressures a barometer on a vehicle can read, hPa (issue 11: outside is a fault).
+pub const BARO_PRESSURE_RANGE_HPA: (f64, f64) = (300.0, 1100.0);
 
 /// What the autopilot's HEARTBEAT says it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -50,6 +84,8 @@ pub enum Input {
     },
     /// The autopilot's EKF origin.
     Origin(Geodetic),
+    /// Pressure altitude (ISA, m up) stamped `raw_t` s on the autopilot's boot clock (the IMU's).
+    Baro { raw_t: f64, alt_m: f64 },
     Heartbeat(AutopilotKind),
 }
 
@@ -62,6 +98,9 @@ pub struct GnssReading {
     pub v_acc: f64,
     /// Ground velocity in NED (vertical unknown: 0), m/s, when the receiver reports it.
     pub vel_n: Option<Vec3>,
+    /// The receiver's 1-σ speed accuracy (GPS_RAW_INT `vel_acc`), m/s; None when it reports
+    /// none: the velocity then only initialises, it is never fused.
+    pub vel_acc: Option<f64>,
 }
 
 /// Counts of everything received, for the health line.
@@ -74,6 +113,11 @@ pub struct LinkStats {
     pub gnss_unusable: u64,
     pub ignored_messages: u64,
     pub from_other_systems: u64,
+    /// Receiver velocities not fused: no (or a zero) accuracy, or an unknown course while moving.
+    pub gnss_velocity_refused: u64,
+    /// Messages of the configured barometer, and those refused (NaN, outside 300–1100 hPa).
+    pub baro_messages: u64,
+    pub baro_refused: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -91,6 +135,7 @@ pub struct InputConfig {
     /// GNSS accuracy assumed when the receiver reports none, m (horizontal, vertical).
     pub default_h_acc_m: f64,
     pub default_v_acc_m: f64,
+    pub baro_source: BaroSource,
 }
 
 impl Default for InputConfig {
@@ -103,6 +148,7 @@ impl Default for InputConfig {
             autopilot_system_id: 0,
             default_h_acc_m: 3.0,
             default_v_acc_m: 5.0,
+            baro_source: BaroSource::ScaledPressure,
         }
     }
 }
@@ -197,6 +243,7 @@ impl InputDecoder {
                 out.push(Input::Imu(samples));
             }
         };
+        let baro = self.baro(msg);
         match (msg, self.cfg.imu_source) {
             (MavMessage::RAW_IMU(m), ImuSource::RawImu) => {
                 let (f, w) = from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
@@ -249,9 +296,67 @@ impl InputDecoder {
                     self.stats.ignored_messages += 1;
                 }
             }
+            // The configured barometer's message, handled below.
+            _ if baro.is_some() => {}
             _ => self.stats.ignored_messages += 1,
         }
+        // After the IMU samples of the same HIGHRES_IMU, so the clock has them.
+        match baro {
+            Some(Ok((raw_t, alt_m))) => out.push(Input::Baro { raw_t, alt_m }),
+            Some(Err(why)) => {
+                self.stats.baro_refused += 1;
+                if self.stats.baro_refused.is_power_of_two() {
+                    tracing::warn!(count = self.stats.baro_refused, "barometer refused: {why}");
+                }
+            }
+            None => {}
+        }
         out
+    }
+
+    /// The configured barometer's reading in `msg` as (boot-clock s, pressure altitude m), an
+    /// error for a reading that no barometer can give, None for any other message (and for a
+    /// HIGHRES_IMU whose pressure fields are not marked updated).
+    fn baro(&mut self, msg: &MavMessage) -> Option<Result<(f64, f64), String>> {
+        use ap::HighresImuUpdatedFlags as F;
+        let (hpa, t_ms) = match (msg, self.cfg.baro_source) {
+            (MavMessage::SCALED_PRESSURE(m), BaroSource::ScaledPressure) => {
+                (m.press_abs, m.time_boot_ms)
+            }
+            (MavMessage::SCALED_PRESSURE2(m), BaroSource::ScaledPressure2) => {
+                (m.press_abs, m.time_boot_ms)
+            }
+            (MavMessage::SCALED_PRESSURE3(m), BaroSource::ScaledPressure3) => {
+                (m.press_abs, m.time_boot_ms)
+            }
+            (MavMessage::HIGHRES_IMU(m), BaroSource::HighresImu) => {
+                let t = m.time_usec as f64 * 1e-6;
+                return if m.fields_updated.contains(F::HIGHRES_IMU_UPDATED_ABS_PRESSURE) {
+                    self.stats.baro_messages += 1;
+                    Some(pressure_altitude(m.abs_pressure).map(|a| (t, a)))
+                } else if m.fields_updated.contains(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT) {
+                    self.stats.baro_messages += 1;
+                    let alt = m.pressure_alt as f64;
+                    // The altitudes of the same pressure range.
+                    let (lo, hi) = (
+                        crate::earth::pressure_altitude_m(BARO_PRESSURE_RANGE_HPA.1),
+                        crate::earth::pressure_altitude_m(BARO_PRESSURE_RANGE_HPA.0),
+                    );
+                    Some(if (lo..=hi).contains(&alt) {
+                        Ok((t, alt))
+                    } else {
+                        Err(format!(
+                            "HIGHRES_IMU pressure_alt {alt} m outside {lo:.0}..{hi:.0} m"
+                        ))
+                    })
+                } else {
+                    None
+                };
+            }
+            _ => return None,
+        };
+        self.stats.baro_messages += 1;
+        Some(pressure_altitude(hpa).map(|a| (t_ms as f64 * 1e-3, a)))
     }
 
     fn fix(&mut self, m: &ap::GPS_RAW_INT_DATA) -> Option<GnssReading> {
@@ -283,17 +388,51 @@ impl InputDecoder {
         } else {
             self.cfg.default_v_acc_m
         };
-        // Ground speed (cm/s) and course over ground (cdeg); UINT16_MAX means unknown.
-        let vel_n = (m.vel != u16::MAX && m.cog != u16::MAX).then(|| {
-            let (v, c) = (m.vel as f64 * 1e-2, (m.cog as f64 * 1e-2).to_radians());
-            Vec3::new(v * c.cos(), v * c.sin(), 0.0)
-        });
+        // Ground speed (cm/s) and course over ground (cdeg); UINT16_MAX means unknown. At a
+        // standstill the course is undefined (receivers send anything, or UINT16_MAX), and the
+        // velocity is zero whatever it says.
+        let vel_n = match (m.vel, m.cog) {
+            (u16::MAX, _) => None,
+            (0, _) => Some(Vec3::zeros()),
+            (_, u16::MAX) => None,
+            (v, c) => {
+                let (v, c) = (v as f64 * 1e-2, (c as f64 * 1e-2).to_radians());
+                Some(Vec3::new(v * c.cos(), v * c.sin(), 0.0))
+            }
+        };
+        // A velocity is fused only with the receiver's own accuracy (mm/s; 0 is "absent"):
+        // a guessed σ could be smaller than the real error.
+        let vel_acc = (m.vel_acc > 0).then(|| m.vel_acc as f64 * 1e-3);
+        let reported = m.vel != u16::MAX;
+        if reported && (vel_n.is_none() || vel_acc.is_none()) {
+            self.stats.gnss_velocity_refused += 1;
+            if self.stats.gnss_velocity_refused.is_power_of_two() {
+                tracing::warn!(
+                    count = self.stats.gnss_velocity_refused,
+                    vel_acc_mm_s = m.vel_acc,
+                    cog_cdeg = m.cog,
+                    "GNSS velocity not fused: no accuracy reported, or no course while moving"
+                );
+            }
+        }
         Some(GnssReading {
             pos: g,
             h_acc,
             v_acc,
             vel_n,
+            vel_acc: vel_n.and(vel_acc),
         })
+    }
+}
+
+/// Pressure altitude of a static pressure, refused outside what a barometer on a vehicle reads.
+fn pressure_altitude(hpa: f32) -> Result<f64, String> {
+    let p = hpa as f64;
+    let (lo, hi) = BARO_PRESSURE_RANGE_HPA;
+    if (lo..=hi).contains(&p) {
+        Ok(crate::earth::pressure_altitude_m(p))
+    } else {
+        Err(format!("pressure {p} hPa outside {lo}..{hi} hPa"))
     }
 }
 

@@ -10,12 +10,16 @@ pub struct Health {
     pub autopilot: Option<AutopilotKind>,
     pub imu_hz: f64,
     pub gnss_hz: f64,
+    pub baro_hz: f64,
     pub pose_hz: f64,
     pub horizontal_sigma_m: Option<f64>,
     /// Mean normalised innovation squared of the filter's accepted updates since the last line
     /// (about the measurement dimension, 3, when the filter is consistent).
     pub nis: Option<f64>,
     pub gnss_rejected: u64,
+    /// Receiver velocities without an accuracy (not fused) and barometer readings refused.
+    pub gnss_velocity_refused: u64,
+    pub baro_refused: u64,
     pub frames_lost: u64,
     pub imu_gaps: u64,
     pub withheld: u64,
@@ -27,16 +31,19 @@ impl std::fmt::Display for Health {
         let opt = |x: Option<f64>, d: usize| x.map_or("-".into(), |v| format!("{v:.d$}"));
         write!(
             f,
-            "mode={} ap={} imu={:.0}Hz gnss={:.1}Hz pose={:.1}Hz sigma_h={}m nis={} rejected={} lost_frames={} imu_gaps={} withheld={} silent={:.1}s",
+            "mode={} ap={} imu={:.0}Hz gnss={:.1}Hz baro={:.1}Hz pose={:.1}Hz sigma_h={}m nis={} rejected={} vel_refused={} baro_refused={} lost_frames={} imu_gaps={} withheld={} silent={:.1}s",
             self.mode.replace(' ', "-"),
             self.autopilot
                 .map_or("none".into(), |k| format!("{k:?}").to_lowercase()),
             self.imu_hz,
             self.gnss_hz,
+            self.baro_hz,
             self.pose_hz,
             opt(self.horizontal_sigma_m, 1),
             opt(self.nis, 2),
             self.gnss_rejected,
+            self.gnss_velocity_refused,
+            self.baro_refused,
             self.frames_lost,
             self.imu_gaps,
             self.withheld,
@@ -50,6 +57,7 @@ impl std::fmt::Display for Health {
 pub struct Counts {
     pub imu_messages: u64,
     pub gnss_messages: u64,
+    pub baro_messages: u64,
     /// Poses and ODOMETRY sent.
     pub poses: u64,
     /// The filter's sum of NIS over its accepted updates, and their number.
@@ -69,6 +77,7 @@ pub struct HealthWindow {
 pub struct Rates {
     pub imu_hz: f64,
     pub gnss_hz: f64,
+    pub baro_hz: f64,
     pub pose_hz: f64,
     pub nis: Option<f64>,
 }
@@ -82,6 +91,7 @@ impl HealthWindow {
         let rates = Rates {
             imu_hz: c.imu_messages.saturating_sub(w.counts.imu_messages) as f64 / dt,
             gnss_hz: c.gnss_messages.saturating_sub(w.counts.gnss_messages) as f64 / dt,
+            baro_hz: c.baro_messages.saturating_sub(w.counts.baro_messages) as f64 / dt,
             pose_hz: c.poses.saturating_sub(w.counts.poses) as f64 / dt,
             nis: (n > 0).then(|| (c.nis_sum - w.counts.nis_sum) / n as f64),
         };

@@ -2,7 +2,7 @@
 //! the EKF origin, at a start, after a reboot, and again while they are unanswered.
 
 use crate::mavlink::config::AutopilotSettings;
-use crate::mavlink::decode::ImuSource;
+use crate::mavlink::decode::{BaroSource, ImuSource};
 use mavlink::dialects::ardupilotmega::{self as ap};
 use mavlink::MessageData;
 
@@ -26,10 +26,15 @@ pub struct StreamRequests {
     /// Ask for every stream and the origin at the next request (start, autopilot reboot).
     request_all: bool,
     imu_since_heartbeat: u64,
+    /// The autopilot's heartbeats since the last request: the "no IMU for a heartbeat period"
+    /// rule waits for one, so that heartbeats queued before the request was answered (a TCP
+    /// link's first read, a sped-up SITL) do not ask again in the same millisecond (issue 13
+    /// defect 6).
+    heartbeats_since_request: u64,
 }
 
 impl StreamRequests {
-    pub fn new(imu_source: ImuSource, a: &AutopilotSettings) -> Self {
+    pub fn new(imu_source: ImuSource, baro_source: BaroSource, a: &AutopilotSettings) -> Self {
         let imu_id = match imu_source {
             ImuSource::RawImu => ap::RAW_IMU_DATA::ID,
             ImuSource::ScaledImu => ap::SCALED_IMU_DATA::ID,
@@ -38,16 +43,23 @@ impl StreamRequests {
             ImuSource::HighresImu => ap::HIGHRES_IMU_DATA::ID,
         };
         let stream = |id, hz| Stream { id, hz, seen: 0 };
+        let mut streams = vec![
+            stream(imu_id, a.imu_rate_hz),
+            stream(ap::GPS_RAW_INT_DATA::ID, a.gnss_rate_hz),
+            stream(ap::ATTITUDE_DATA::ID, a.attitude_rate_hz),
+        ];
+        // PX4's barometer rides on HIGHRES_IMU: asked for once, as the IMU.
+        match baro_source.message_id() {
+            Some(id) if id != imu_id => streams.push(stream(id, a.baro_rate_hz)),
+            _ => {}
+        }
         Self {
-            streams: vec![
-                stream(imu_id, a.imu_rate_hz),
-                stream(ap::GPS_RAW_INT_DATA::ID, a.gnss_rate_hz),
-                stream(ap::ATTITUDE_DATA::ID, a.attitude_rate_hz),
-            ],
+            streams,
             interval_s: a.request_interval_s,
             last_request_host_t: 0.0,
             request_all: true,
             imu_since_heartbeat: 0,
+            heartbeats_since_request: 0,
         }
     }
 
@@ -67,8 +79,9 @@ impl StreamRequests {
     /// A HEARTBEAT of the autopilot: whether a whole heartbeat period passed without IMU (it
     /// rebooted and forgot the intervals, or never started them), which asks for everything.
     pub fn heartbeat(&mut self) -> bool {
-        let silent = self.imu_since_heartbeat == 0;
+        let silent = self.imu_since_heartbeat == 0 && self.heartbeats_since_request > 0;
         self.imu_since_heartbeat = 0;
+        self.heartbeats_since_request += 1;
         if silent {
             self.request_all = true;
         }
@@ -103,6 +116,7 @@ impl StreamRequests {
             ));
         }
         self.last_request_host_t = now;
+        self.heartbeats_since_request = 0;
         (out, now + self.interval_s)
     }
 }
@@ -113,9 +127,13 @@ mod tests {
 
     #[test]
     fn only_streams_below_half_their_rate_are_asked_again() {
-        let mut r = StreamRequests::new(ImuSource::RawImu, &AutopilotSettings::default());
+        let mut r = StreamRequests::new(
+            ImuSource::RawImu,
+            BaroSource::ScaledPressure,
+            &AutopilotSettings::default(),
+        );
         let (first, next) = r.requests(0.0, false);
-        assert_eq!(first.len(), 4, "every stream and the origin: {first:?}");
+        assert_eq!(first.len(), 5, "every stream and the origin: {first:?}");
         assert_eq!(next, 5.0);
         // 5 s: IMU at its 120 Hz, GNSS at 1 Hz of 5, no ATTITUDE; the origin is known.
         for _ in 0..600 {
@@ -124,8 +142,43 @@ mod tests {
         for _ in 0..5 {
             r.seen(ap::GPS_RAW_INT_DATA::ID);
         }
+        for _ in 0..50 {
+            r.seen(ap::SCALED_PRESSURE_DATA::ID);
+        }
         let (again, _) = r.requests(5.0, true);
         let ids: Vec<f32> = again.iter().map(|(_, p)| p[0]).collect();
         assert_eq!(ids, vec![24.0, 30.0]);
+    }
+
+    #[test]
+    fn px4s_barometer_is_asked_for_with_its_imu_and_only_once() {
+        let mut r = StreamRequests::new(
+            ImuSource::HighresImu,
+            BaroSource::HighresImu,
+            &AutopilotSettings::default(),
+        );
+        let (first, _) = r.requests(0.0, true);
+        let ids: Vec<f32> = first.iter().map(|(_, p)| p[0]).collect();
+        assert_eq!(ids, vec![105.0, 24.0, 30.0]);
+    }
+
+    #[test]
+    fn heartbeats_queued_before_a_request_is_answered_do_not_repeat_it() {
+        let mut r = StreamRequests::new(
+            ImuSource::RawImu,
+            BaroSource::None,
+            &AutopilotSettings::default(),
+        );
+        // The first heartbeat asks (the companion's call); a second one read in the same
+        // burst, before any IMU could answer, must not.
+        r.heartbeat();
+        r.requests(0.0, false);
+        assert!(!r.heartbeat(), "the heartbeat right after a request");
+        // A whole heartbeat period after it without IMU: the autopilot forgot or refused.
+        assert!(r.heartbeat());
+        r.requests(1.0, false);
+        r.heartbeat();
+        r.imu_seen();
+        assert!(!r.heartbeat(), "IMU arrived");
     }
 }

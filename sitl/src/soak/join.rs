@@ -122,6 +122,18 @@ pub fn concat(parts: &[Recording], joins: Joins) -> (Recording, Vec<(f64, f64)>)
         cursor = t_a + dt;
     }
     out.t_end = out.samples.last().map_or(out.t0, |s| s.t);
+    // The S7 receiver velocity and barometer, drawn again along the joined flight: the parts'
+    // own are in their frames and clocks (a velocity copied with `..*f` would keep its old
+    // heading), the bridges have none.
+    let seed = format!("mqnav-sitl/soak/{}/{}", parts.len(), parts[0].draw);
+    let reference = std::mem::take(&mut out.reference);
+    crate::recording::s7_receiver_velocity(&mut out.fixes, &seed, |t| {
+        crate::recording::reference_velocity(&reference, t)
+    });
+    out.baro = crate::recording::s7_barometer(&seed, origin.geo.h, out.t0, out.t_end, |t| {
+        mqnav::dataset::interpolate_reference(&reference, t)
+    });
+    out.reference = reference;
     (out, spans)
 }
 

@@ -159,6 +159,22 @@ pub struct Segment {
     pub survived: bool,
     pub unjustified_jumps: u64,
     pub max_error_m: f64,
+    /// After a GNSS outage or a reboot: from the fault's end until the first estimate with a
+    /// horizontal error under [`RECOVERY_BOUND_M`] (None: never in the segment, or no such fault),
+    /// and the worst horizontal error within [`RECOVERY_WINDOW_S`] after the fault's end.
+    pub recovery_s: Option<f64>,
+    pub worst_error_after_m: Option<f64>,
+}
+
+/// The horizontal error an estimate is back under when it has recovered, m.
+pub const RECOVERY_BOUND_M: f64 = 5.0;
+/// The window after an outage or reboot over which the worst error is reported, s (issue 11's
+/// target: ≤ 20 m within 10 s).
+pub const RECOVERY_WINDOW_S: f64 = 10.0;
+
+/// A fault after which the estimate must recover onto GNSS.
+fn needs_recovery(kind: FaultKind) -> bool {
+    matches!(kind, FaultKind::GnssOutage | FaultKind::Reboot)
 }
 
 /// A memory sample of the daemon.
@@ -232,6 +248,10 @@ pub struct SoakReport {
     pub gnss_losses: u64,
     /// reset_counter changes (deliberate re-anchorings) seen in the output.
     pub resets: u64,
+    /// The worst of the segments' recovery times and errors after an outage or a reboot
+    /// (a fault never recovered from counts as its segment's remaining time).
+    pub worst_recovery_s: Option<f64>,
+    pub worst_error_after_recovery_m: Option<f64>,
     pub withheld_statustexts: u64,
     pub statustexts: BTreeMap<String, u64>,
     pub daemon_health: BTreeMap<String, String>,

@@ -207,6 +207,26 @@ pub fn run(
             .fold(0.0, f64::max);
         // Unjustified jumps inside the segment, counted afresh over its points.
         let unjustified_jumps = score::safety(&rec, pts).unjustified;
+        let h_err = |p: &&score::ScoredPoint| (p.estimate - p.reference).xy().norm();
+        let after: Vec<&score::ScoredPoint> = pts
+            .iter()
+            .filter(|p| p.t - rec.t0 >= to - 1e-9)
+            .collect();
+        let (recovery_s, worst_error_after_m) = if needs_recovery(kind) {
+            (
+                after
+                    .iter()
+                    .find(|p| h_err(p) < RECOVERY_BOUND_M)
+                    .map(|p| p.t - rec.t0 - to),
+                after
+                    .iter()
+                    .filter(|p| p.t - rec.t0 <= to + RECOVERY_WINDOW_S)
+                    .map(h_err)
+                    .reduce(f64::max),
+            )
+        } else {
+            (None, None)
+        };
         segments.push(Segment {
             index: k,
             path: names[k].clone(),
@@ -222,6 +242,8 @@ pub fn run(
             survived,
             unjustified_jumps,
             max_error_m,
+            recovery_s,
+            worst_error_after_m,
         });
     }
     let mut by_fault: BTreeMap<FaultKind, KindSummary> = BTreeMap::new();
@@ -267,8 +289,22 @@ pub fn run(
         .filter(|g| !g.deliberate)
         .map(|g| g.dur_s)
         .fold(0.0, f64::max);
+    let recovering: Vec<&Segment> = segments.iter().filter(|s| needs_recovery(s.fault)).collect();
+    let worst_recovery_s = recovering
+        .iter()
+        .map(|s| {
+            s.recovery_s
+                .unwrap_or(s.start_s + s.dur_s - s.fault_to_s)
+        })
+        .reduce(f64::max);
+    let worst_error_after_recovery_m = recovering
+        .iter()
+        .filter_map(|s| s.worst_error_after_m)
+        .reduce(f64::max);
     let a = ap.stats();
     Ok(SoakReport {
+        worst_recovery_s,
+        worst_error_after_recovery_m,
         joins: o.joins,
         flight_s,
         flight_h: flight_s / 3600.0,

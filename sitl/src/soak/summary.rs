@@ -69,6 +69,14 @@ pub fn summary(r: &SoakReport) -> String {
         r.gnss_losses,
         r.resets
     );
+    let _ = writeln!(
+        s,
+        "recovery after a GNSS outage or a reboot: worst {} s until the horizontal error is under {} m, worst error within {} s after {} m",
+        r.worst_recovery_s.map_or("–".into(), |v| format!("{v:.1}")),
+        super::RECOVERY_BOUND_M,
+        super::RECOVERY_WINDOW_S,
+        r.worst_error_after_recovery_m.map_or("–".into(), |v| format!("{v:.1}")),
+    );
     let sf = &r.score.safety;
     let _ = writeln!(
         s,
