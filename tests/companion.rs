@@ -15,7 +15,8 @@ use mqnav::mavlink::tlog::{Frame, FrameVersion};
 use mqnav::mavlink::transmit::{Signing, Transmit};
 use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav::nav::navigator::Mode;
-use mqnav_sim::autopilot::{Autopilot, AutopilotConfig};
+use mqnav::mavlink::decode::{BaroSource, ImuSource};
+use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, ImuMessage};
 use mqnav_sim::flights::level_flight;
 use mqnav_sim::pair::Pair;
 use mqnav_sim::recording::Recording;
@@ -197,8 +198,8 @@ fn asks_for_streams_initialises_and_sends_poses_at_30_hz_on_the_imu_clock() {
         "{ev:?}"
     );
     let ps = poses(&p, (1.0, 11.0));
-    // 10 s at 30 Hz (the first pose comes with the first IMU sample after initialisation).
-    assert!((ps.len() as i64 - 300).abs() <= 2, "{} poses", ps.len());
+    // 9 s at 30 Hz: the first second after the origin is held (`origin_hold_s`, issue 13).
+    assert!((ps.len() as i64 - 270).abs() <= 2, "{} poses", ps.len());
     for w in ps.windows(2) {
         let dt = w[1].usec - w[0].usec;
         assert!((33_000..=34_000).contains(&dt), "{dt} µs between poses");
@@ -294,12 +295,14 @@ fn an_autopilot_reboot_keeps_the_state_and_restamps_on_the_new_clock() {
         restarts.len() == 1 && (restarts[0] - 2.0).abs() < 0.02,
         "{restarts:?}"
     );
+    // Back at 12 s; the rebooted EKF's origin is held for a second: about 2 s of poses at 30 Hz.
     let after = poses(&p, (12.0, f64::INFINITY));
-    assert!(after.len() > 80, "{}", after.len());
-    // The new clock started at the reboot and ran 2 s while the autopilot was down: within
-    // 0.2 s of that (the old clock read 32 s).
+    assert!(after.len() > 55, "{}", after.len());
+    assert!(p.companion.stats().poses_held >= 29, "{:?}", p.companion.stats());
+    // The new clock started at the reboot and ran 2 s while the autopilot was down, then the
+    // rebooted EKF's origin was held 1 s: within 0.2 s of 3 s (the old clock read 33 s).
     assert!(
-        after[0].usec < 2_200_000,
+        (3_000_000..3_200_000).contains(&after[0].usec),
         "stamped with the new clock: {}",
         after[0].usec
     );
@@ -658,7 +661,11 @@ fn timeouts_drive_heartbeat_requests_and_health() {
         .into_iter()
         .filter(|m| matches!(m, MavMessage::COMMAND_LONG(_)))
         .collect();
-    assert_eq!(first.len(), 4, "three streams and the origin: {first:?}");
+    assert_eq!(
+        first.len(),
+        5,
+        "IMU, GNSS, ATTITUDE, barometer and the origin: {first:?}"
+    );
     // Nothing streams: asked again after request_interval_s (5 s), one HEARTBEAT a second,
     // a health snapshot every 2 s.
     let mut hb = 0;
@@ -682,7 +689,7 @@ fn timeouts_drive_heartbeat_requests_and_health() {
     assert_eq!(hb, 6, "HEARTBEATs from 1 s to 6.5 s");
     assert_eq!(health, 3, "health at 2, 4, 6 s");
     assert!(
-        asked.len() == 4 && asked.iter().all(|t| (t - 5.5).abs() < 1e-9),
+        asked.len() == 5 && asked.iter().all(|t| (t - 5.5).abs() < 1e-9),
         "{asked:?}"
     );
 }
@@ -710,4 +717,119 @@ fn what_is_sent_is_framed_numbered_and_signed_by_the_core() {
     }
     let stamp = frames[0].frame().signature_timestamp() as f64 * 1e-5 + 1_420_070_400.0;
     assert!((stamp - unix).abs() < 1e-3, "{stamp}");
+}
+
+/// The SET_MESSAGE_INTERVAL / REQUEST_MESSAGE commands the autopilot received in [from, to), by
+/// parameter 1 (the message id).
+fn request_counts(p: &Pair, span: (f64, f64)) -> std::collections::BTreeMap<(String, u32), usize> {
+    let mut m = std::collections::BTreeMap::new();
+    for (c, id) in commands(p, span) {
+        if c == "MAV_CMD_SET_MESSAGE_INTERVAL" || c == "MAV_CMD_REQUEST_MESSAGE" {
+            *m.entry((c, id as u32)).or_default() += 1;
+        }
+    }
+    m
+}
+
+#[test]
+fn each_stream_is_asked_for_once_even_when_heartbeats_arrive_together() {
+    // Issue 13 defect 6: ArduCopter SITL over TCP delivered its queued heartbeats in one read,
+    // and the second one (no IMU since the first) repeated every request in the same millisecond.
+    let rec = recording(4.0);
+    let sc = gnss_throughout();
+    let autopilot = AutopilotConfig {
+        origin_after_s: 1.0,
+        ..Default::default()
+    };
+    let mut p = pair(&rec, &sc, autopilot, config());
+    let hb = p.autopilot.heartbeat();
+    p.inject(0.0, &hb);
+    p.inject(0.0, &hb);
+    p.run_until(3.0);
+    let counts = request_counts(&p, (0.0, 3.0));
+    let interval = |id: u32| counts[&("MAV_CMD_SET_MESSAGE_INTERVAL".to_string(), id)];
+    // RAW_IMU, GPS_RAW_INT, ATTITUDE, SCALED_PRESSURE: once each.
+    for id in [27, 24, 30, 29] {
+        assert_eq!(interval(id), 1, "message {id}: {counts:?}");
+    }
+    // The origin until the autopilot has one (1 s): asked at the start, answered after it.
+    let origin = counts[&("MAV_CMD_REQUEST_MESSAGE".to_string(), 49)];
+    assert_eq!(origin, 1, "{counts:?}");
+    assert!(!poses(&p, (0.0, 3.0)).is_empty());
+}
+
+#[test]
+fn no_pose_goes_out_before_the_autopilots_origin_has_settled() {
+    // Issue 13 defect 6: a pose within ~0.2 s of GPS_GLOBAL_ORIGIN put ArduPilot's EKF core 0
+    // thousands of km away. The origin arrives at 2 s: nothing is sent before 2 s + the hold.
+    let rec = recording(6.0);
+    let sc = gnss_throughout();
+    let first_pose = |hold: f64| {
+        let autopilot = AutopilotConfig {
+            origin_after_s: 2.0,
+            ..Default::default()
+        };
+        let mut cfg = config();
+        cfg.autopilot.origin_hold_s = hold;
+        let mut p = pair(&rec, &sc, autopilot, cfg);
+        p.run();
+        let (t, v) = p
+            .sent
+            .iter()
+            .find_map(|(t, m)| match m {
+                MavMessage::VISION_POSITION_ESTIMATE(v) => Some((*t, v.clone())),
+                _ => None,
+            })
+            .unwrap();
+        let sample_t = p.autopilot.dataset_time(v.usec, t).unwrap();
+        (sample_t, p.companion.stats().poses_held)
+    };
+    let (t, held) = first_pose(1.0);
+    assert!((3.0 - 1e-6..3.05).contains(&t), "first pose at {t}");
+    assert!((29..=31).contains(&held), "{held} held");
+    // Without a hold the first pose follows the origin at once.
+    let (t, held) = first_pose(0.0);
+    assert!((2.0 - 1e-6..2.05).contains(&t), "first pose at {t}");
+    assert_eq!(held, 0);
+}
+
+#[test]
+fn the_barometer_and_the_receiver_velocity_reach_the_navigator_on_ardupilot_and_px4() {
+    let rec = recording(6.0);
+    let sc = Scenario {
+        barometer: true,
+        receiver_velocity: true,
+        ..Scenario::clean()
+    };
+    for px4 in [false, true] {
+        let mut cfg = config();
+        let mut autopilot = AutopilotConfig::default();
+        if px4 {
+            cfg.input.imu_source = ImuSource::HighresImu;
+            cfg.input.baro_source = BaroSource::HighresImu;
+            autopilot.kind = mqnav_sim::autopilot::AutopilotKind::Px4;
+            autopilot.imu_message = ImuMessage::HighresImu;
+        }
+        let mut p = pair(&rec, &sc, autopilot, cfg);
+        p.run();
+        let (s, link) = (p.companion.stats(), p.companion.link_stats());
+        let nav = p.companion.navigator().unwrap().stats();
+        // 10 Hz from the initialisation at ~0.2 s to 6 s, none refused or out of order.
+        assert!(
+            (55..=59).contains(&s.baro_samples),
+            "px4 {px4}: {s:?} {link:?}"
+        );
+        assert_eq!((link.baro_refused, s.baro_out_of_order), (0, 0));
+        assert_eq!(nav.baro_samples, s.baro_samples);
+        // Every fix after the initialisation carries its velocity with the receiver's accuracy.
+        assert!(s.gnss_velocities >= 28, "px4 {px4}: {s:?}");
+        assert_eq!(link.gnss_velocity_refused, 0);
+    }
+    // S1–S6: neither is sent; the velocity without accuracy is counted, never fused.
+    let clean = gnss_throughout();
+    let mut p = pair(&rec, &clean, AutopilotConfig::default(), config());
+    p.run();
+    let (s, link) = (p.companion.stats(), p.companion.link_stats());
+    assert_eq!((s.baro_samples, s.gnss_velocities), (0, 0));
+    assert_eq!(link.gnss_velocity_refused, link.gnss_messages);
 }

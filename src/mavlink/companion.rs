@@ -173,6 +173,9 @@ pub struct Companion {
     /// The autopilot's EKF origin, which the poses are relative to.
     ap_origin: Option<Origin>,
     origin_echo: OriginEcho,
+    /// A GPS_GLOBAL_ORIGIN arrived since the last IMU sample (after a reboot it comes before the
+    /// new boot's first sample, which is what reveals the reboot).
+    origin_since_imu: bool,
     /// Navigator time of the last barometer sample fed.
     last_baro_t: Option<f64>,
     output: OutputBuilder,
@@ -220,6 +223,7 @@ impl Companion {
             nav_origin: None,
             ap_origin: None,
             origin_echo: OriginEcho::Awaiting,
+            origin_since_imu: false,
             last_baro_t: None,
             autopilot: None,
             last_fix: None,
@@ -479,7 +483,7 @@ impl Companion {
     fn on_input(&mut self, now: f64, sysid: u8, compid: u8, input: Input) {
         match input {
             Input::Heartbeat(kind) => {
-                let silent_imu = self.streams.heartbeat();
+                let silent_imu = self.streams.heartbeat(now);
                 if self.autopilot.is_none() {
                     tracing::info!(sysid, compid, autopilot = ?kind, "autopilot found");
                     self.autopilot = Some(Autopilot {
@@ -546,6 +550,7 @@ impl Companion {
                 }
             }
             Input::Origin(g) => {
+                self.origin_since_imu = true;
                 if self.origin_echo == OriginEcho::Awaiting {
                     self.origin_echo = self.clock.last().map_or(OriginEcho::BeforeImu, OriginEcho::At);
                 }
@@ -632,11 +637,17 @@ impl Companion {
         }
         s.t = m.t;
         if m.restarted_gap_s.is_some() {
-            // A rebooted EKF sets its origin again: poses wait for it.
-            self.origin_echo = OriginEcho::Awaiting;
+            // A rebooted EKF sets its origin again: poses wait for it (or from now, if the new
+            // boot already reported it).
+            self.origin_echo = if self.origin_since_imu {
+                OriginEcho::At(s.t)
+            } else {
+                OriginEcho::Awaiting
+            };
         } else if self.origin_echo == OriginEcho::BeforeImu {
             self.origin_echo = OriginEcho::At(s.t);
         }
+        self.origin_since_imu = false;
         if let (Some(last), Some(nav)) = (m.prev, self.nav.as_mut()) {
             if s.t - last > self.cfg.input.max_imu_gap_s {
                 nav.bridge_gap(s.t);

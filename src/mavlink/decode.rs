@@ -542,6 +542,106 @@ mod tests {
     }
 
     #[test]
+    fn the_configured_barometer_becomes_pressure_altitude_and_bad_readings_are_refused() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &autopilot_heartbeat());
+        let sp = |hpa: f32, ms: u32| {
+            MavMessage::SCALED_PRESSURE(ap::SCALED_PRESSURE_DATA {
+                time_boot_ms: ms,
+                press_abs: hpa,
+                ..Default::default()
+            })
+        };
+        // ISA: 1013.25 hPa at 0 m, 898.76 hPa at 1000 m (ICAO Doc 7488).
+        assert_eq!(
+            d.on_message(1, 1, &sp(1013.25, 1500)),
+            vec![Input::Baro {
+                raw_t: 1.5,
+                alt_m: 0.0
+            }]
+        );
+        match &d.on_message(1, 1, &sp(898.76, 1600))[..] {
+            [Input::Baro { alt_m, .. }] => assert!((alt_m - 1000.0).abs() < 0.5, "{alt_m}"),
+            other => panic!("{other:?}"),
+        }
+        for bad in [f32::NAN, 299.9, 1100.1, f32::INFINITY] {
+            assert!(d.on_message(1, 1, &sp(bad, 1700)).is_empty(), "{bad}");
+        }
+        // The other barometers are not mixed in.
+        let other = MavMessage::SCALED_PRESSURE2(ap::SCALED_PRESSURE2_DATA {
+            press_abs: 1000.0,
+            ..Default::default()
+        });
+        assert!(d.on_message(1, 1, &other).is_empty());
+        let s = d.stats();
+        assert_eq!((s.baro_messages, s.baro_refused, s.ignored_messages), (6, 4, 1));
+    }
+
+    #[test]
+    fn px4s_pressure_is_taken_only_where_fields_updated_marks_it() {
+        use ap::HighresImuUpdatedFlags as F;
+        let mut d = InputDecoder::new(InputConfig {
+            imu_source: ImuSource::HighresImu,
+            baro_source: BaroSource::HighresImu,
+            ..InputConfig::default()
+        });
+        let h = |flags: F, p: f32, alt: f32| {
+            MavMessage::HIGHRES_IMU(ap::HIGHRES_IMU_DATA {
+                time_usec: 2_000_000,
+                zacc: -9.8,
+                abs_pressure: p,
+                pressure_alt: alt,
+                fields_updated: F::HIGHRES_IMU_UPDATED_ZACC | flags,
+                ..Default::default()
+            })
+        };
+        let baro = |v: Vec<Input>| -> Vec<f64> {
+            v.into_iter()
+                .filter_map(|i| match i {
+                    Input::Baro { alt_m, .. } => Some(alt_m),
+                    _ => None,
+                })
+                .collect()
+        };
+        // Not marked: a stale value, ignored.
+        assert!(baro(d.on_message(1, 1, &h(F::empty(), 898.76, 5.0))).is_empty());
+        let a = baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_ABS_PRESSURE, 898.76, 5.0)));
+        assert!(a.len() == 1 && (a[0] - 1000.0).abs() < 0.5, "{a:?}");
+        let a = baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 321.0)));
+        assert_eq!(a, vec![321.0f32 as f64]);
+        assert!(baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 2e4))).is_empty());
+        assert_eq!(d.stats().baro_refused, 1);
+    }
+
+    #[test]
+    fn receiver_velocity_needs_its_accuracy_and_a_standstill_has_no_course() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &autopilot_heartbeat());
+        let fix = |vel: u16, cog: u16, vel_acc: u32| {
+            let mut m = gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 1500);
+            if let MavMessage::GPS_RAW_INT(g) = &mut m {
+                (g.vel, g.cog, g.vel_acc) = (vel, cog, vel_acc);
+            }
+            m
+        };
+        let read = |d: &mut InputDecoder, m| match &d.on_message(1, 1, &m)[..] {
+            [Input::Gnss(g)] => (g.vel_n, g.vel_acc),
+            other => panic!("{other:?}"),
+        };
+        // 3 m/s on 180°, 0.2 m/s accuracy: south.
+        let (v, acc) = read(&mut d, fix(300, 18000, 200));
+        assert!((v.unwrap() - Vec3::new(-3.0, 0.0, 0.0)).norm() < 1e-9 && acc == Some(0.2));
+        // Standing still with an unknown course: zero, with its accuracy.
+        assert_eq!(read(&mut d, fix(0, u16::MAX, 100)), (Some(Vec3::zeros()), Some(0.1)));
+        // No accuracy (0 = absent): initialises, never fused; moving without a course: nothing.
+        assert_eq!(read(&mut d, fix(300, 9000, 0)).1, None);
+        assert_eq!(read(&mut d, fix(300, u16::MAX, 200)), (None, None));
+        // Not reported at all: not a refusal.
+        assert_eq!(read(&mut d, fix(u16::MAX, u16::MAX, 0)), (None, None));
+        assert_eq!(d.stats().gnss_velocity_refused, 2);
+    }
+
+    #[test]
     fn an_autopilot_reboot_restarts_the_imu_stream() {
         let mut d = InputDecoder::new(InputConfig::default());
         d.on_message(1, 1, &raw_imu(90_000_000, -1000));

@@ -26,12 +26,13 @@ pub struct StreamRequests {
     /// Ask for every stream and the origin at the next request (start, autopilot reboot).
     request_all: bool,
     imu_since_heartbeat: u64,
-    /// The autopilot's heartbeats since the last request: the "no IMU for a heartbeat period"
-    /// rule waits for one, so that heartbeats queued before the request was answered (a TCP
-    /// link's first read, a sped-up SITL) do not ask again in the same millisecond (issue 13
-    /// defect 6).
-    heartbeats_since_request: u64,
 }
+
+/// The "no IMU for a heartbeat period" rule asks again only this long (host time) after the
+/// last request: heartbeats that arrive together before the autopilot could answer (a TCP link's
+/// first read, a sped-up SITL, the harness's start) repeated every request in the same
+/// millisecond (issue 13 defect 6).
+pub const MIN_REASK_S: f64 = 0.5;
 
 impl StreamRequests {
     pub fn new(imu_source: ImuSource, baro_source: BaroSource, a: &AutopilotSettings) -> Self {
@@ -59,7 +60,6 @@ impl StreamRequests {
             last_request_host_t: 0.0,
             request_all: true,
             imu_since_heartbeat: 0,
-            heartbeats_since_request: 0,
         }
     }
 
@@ -76,12 +76,13 @@ impl StreamRequests {
         self.imu_since_heartbeat += 1;
     }
 
-    /// A HEARTBEAT of the autopilot: whether a whole heartbeat period passed without IMU (it
-    /// rebooted and forgot the intervals, or never started them), which asks for everything.
-    pub fn heartbeat(&mut self) -> bool {
-        let silent = self.imu_since_heartbeat == 0 && self.heartbeats_since_request > 0;
+    /// A HEARTBEAT of the autopilot at host time `now`: whether a whole heartbeat period passed
+    /// without IMU (it rebooted and forgot the intervals, or never started them) at least
+    /// [`MIN_REASK_S`] after the last request, which asks for everything.
+    pub fn heartbeat(&mut self, now: f64) -> bool {
+        let silent =
+            self.imu_since_heartbeat == 0 && now - self.last_request_host_t >= MIN_REASK_S;
         self.imu_since_heartbeat = 0;
-        self.heartbeats_since_request += 1;
         if silent {
             self.request_all = true;
         }
@@ -116,7 +117,6 @@ impl StreamRequests {
             ));
         }
         self.last_request_host_t = now;
-        self.heartbeats_since_request = 0;
         (out, now + self.interval_s)
     }
 }
@@ -159,7 +159,7 @@ mod tests {
         );
         let (first, _) = r.requests(0.0, true);
         let ids: Vec<f32> = first.iter().map(|(_, p)| p[0]).collect();
-        assert_eq!(ids, vec![105.0, 24.0, 30.0]);
+        assert_eq!(ids, vec![105.0, 24.0, 30.0, 49.0], "HIGHRES_IMU once, then the origin");
     }
 
     #[test]
@@ -169,16 +169,16 @@ mod tests {
             BaroSource::None,
             &AutopilotSettings::default(),
         );
-        // The first heartbeat asks (the companion's call); a second one read in the same
-        // burst, before any IMU could answer, must not.
-        r.heartbeat();
-        r.requests(0.0, false);
-        assert!(!r.heartbeat(), "the heartbeat right after a request");
-        // A whole heartbeat period after it without IMU: the autopilot forgot or refused.
-        assert!(r.heartbeat());
-        r.requests(1.0, false);
-        r.heartbeat();
+        // The first heartbeat asks (the companion's call); more read in the same burst, before
+        // any IMU could answer, must not.
+        r.heartbeat(10.0);
+        r.requests(10.0, false);
+        assert!(!r.heartbeat(10.0), "a heartbeat right after a request");
+        assert!(!r.heartbeat(10.001), "another");
+        // A heartbeat period later without IMU: the autopilot forgot or refused.
+        assert!(r.heartbeat(11.0));
+        r.requests(11.0, false);
         r.imu_seen();
-        assert!(!r.heartbeat(), "IMU arrived");
+        assert!(!r.heartbeat(12.0), "IMU arrived");
     }
 }
