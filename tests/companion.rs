@@ -742,8 +742,8 @@ fn each_stream_is_asked_for_once_even_when_heartbeats_arrive_together() {
         ..Default::default()
     };
     let mut p = pair(&rec, &sc, autopilot, config());
+    // This heartbeat and the harness's first (its preroll) arrive together.
     let hb = p.autopilot.heartbeat();
-    p.inject(0.0, &hb);
     p.inject(0.0, &hb);
     p.run_until(3.0);
     let counts = request_counts(&p, (0.0, 3.0));
@@ -832,4 +832,21 @@ fn the_barometer_and_the_receiver_velocity_reach_the_navigator_on_ardupilot_and_
     let (s, link) = (p.companion.stats(), p.companion.link_stats());
     assert_eq!((s.baro_samples, s.gnss_velocities), (0, 0));
     assert_eq!(link.gnss_velocity_refused, link.gnss_messages);
+}
+
+#[test]
+fn after_a_reboot_of_an_autopilot_that_streams_on_request_poses_resume_within_seconds() {
+    let rec = recording(16.0);
+    let sc = Scenario {
+        reboots: vec!["8+1".parse().unwrap()],
+        ..Scenario::clean()
+    };
+    let mut p = pair(&rec, &sc, AutopilotConfig::default(), config());
+    p.run();
+    let after = poses(&p, (9.0, f64::INFINITY));
+    let first = after
+        .first()
+        .map(|v| p.autopilot.dataset_time(v.usec, 16.0).unwrap());
+    // Up at 9 s; a heartbeat period to notice the silent IMU and ask, the origin hold (1 s).
+    assert!(first.is_some_and(|t| t < 11.5), "first pose after the reboot at {first:?}");
 }

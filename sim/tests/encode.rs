@@ -5,7 +5,7 @@ use mqnav::earth::Geodetic;
 use mqnav::frames::Vec3;
 use mqnav::mavlink::decode::{GnssReading, Input, InputConfig, InputDecoder};
 use mqnav::mavlink::imu_stream::from_scaled_imu;
-use mqnav_sim::encode::{gps_raw_int, to_scaled_imu};
+use mqnav_sim::encode::{gps_raw_int, scaled_pressure, to_scaled_imu};
 
 fn autopilot_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
@@ -44,4 +44,19 @@ fn the_simulated_autopilots_encoders_invert_the_decoder() {
         to_scaled_imu(&Vec3::repeat(1e9), &Vec3::zeros()).0,
         [i16::MAX; 3]
     );
+}
+
+#[test]
+fn the_simulated_barometer_reads_back_as_its_pressure_altitude() {
+    let mut d = InputDecoder::new(InputConfig::default());
+    d.on_message(1, 1, &autopilot_heartbeat());
+    for alt in [-50.0, 0.0, 212.5, 2500.0] {
+        match &d.on_message(1, 1, &scaled_pressure(12_345, alt))[..] {
+            // f32 hPa: 0.1 m at sea level.
+            [Input::Baro { raw_t, alt_m }] => {
+                assert!((raw_t - 12.345).abs() < 1e-9 && (alt_m - alt).abs() < 0.1, "{alt_m}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
 }

@@ -161,8 +161,14 @@ fn an_autopilot_reboot_is_survived_and_scored_on_the_right_clock() {
     let after = s.points.iter().filter(|p| p.t > r.t0 + 10.0).count();
     assert!(after > 300, "{after} poses after the reboot");
     assert_eq!(s.coverage.unmapped, 0);
-    // The reboot costs its downtime, not more than a few samples on top.
-    assert!(s.coverage.longest_gap_s < 1.2, "{:?}", s.coverage);
+    // The reboot costs its downtime and the hold on the rebooted EKF's origin (issue 13), not
+    // more than a few samples on top.
+    let hold = mqnav::mavlink::config::AutopilotSettings::default().origin_hold_s;
+    assert!(
+        s.coverage.longest_gap_s < 1.0 + hold + 0.2,
+        "{:?}",
+        s.coverage
+    );
 }
 
 #[test]
@@ -373,4 +379,55 @@ fn a_missing_model_is_refused_at_once() {
             "{cmd}: {err}"
         );
     }
+}
+
+/// A daemon configuration that does not load is refused at once with its own error (issue 13
+/// item 9: it waited 30 s and blamed the daemon for not asking for an IMU stream).
+#[test]
+fn a_bad_daemon_config_is_refused_at_once_with_its_error() {
+    let dir = std::env::temp_dir().join(format!("mqnav-sitl-e2e-{}-badcfg", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.yaml");
+    std::fs::write(&bad, "input:\n  imu_sauce: RAW_IMU\n").unwrap();
+    let started = std::time::Instant::now();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav-sitl"))
+        .args(["fly", "--data", "../data/ansfl-quadrotor-sample", "--paths", "path_6"])
+        .arg("--daemon-config")
+        .arg(&bad)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(started.elapsed().as_secs_f64() < 10.0, "{err}");
+    assert!(err.contains("--daemon-config") && err.contains("imu_sauce"), "{err}");
+    assert!(!err.contains("did not ask"), "{err}");
+}
+
+/// S7 through the daemon: the barometer (10 Hz) and the receiver's velocity reach the
+/// navigator, and the report carries the outage curve (issue 11 item 5).
+#[test]
+fn an_s7_replay_feeds_the_barometer_and_velocity_and_reports_the_outage_curve() {
+    let r = fly(Scenario::s7(), "s7");
+    let final_value = |k: &str| -> u64 {
+        r.daemon_final
+            .get(k)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{k} in {:?}", r.daemon_final))
+    };
+    // 10 Hz from the initialisation (~1 s) to the end.
+    let expected = (r.duration_s - 1.0) * 10.0;
+    let baro = final_value("baro_samples") as f64;
+    assert!((baro - expected).abs() < 15.0, "{baro} of {expected}");
+    assert_eq!(final_value("baro_refused"), 0);
+    assert_eq!(final_value("gnss_velocity_refused"), 0);
+    let [c] = &r.score.curves[..] else {
+        panic!("{:?}", r.score.curves)
+    };
+    // The 23-s path loses GNSS at 10 s: +5 and +10 s are inside it, +20 and +30 s are not.
+    assert!(c.h_error_at_m[0].is_some_and(|e| e.is_finite() && e < 50.0), "{c:?}");
+    assert_eq!(c.h_error_at_m[2..], [None, None]);
+    assert!(c.samples > 300 && c.mean_h_nees.is_some(), "{c:?}");
+    assert!((c.h_rmse_m - r.score.outage.hrmse_m).abs() < 1e-6, "{c:?}");
 }

@@ -483,7 +483,7 @@ impl Companion {
     fn on_input(&mut self, now: f64, sysid: u8, compid: u8, input: Input) {
         match input {
             Input::Heartbeat(kind) => {
-                let silent_imu = self.streams.heartbeat(now);
+                let silent_imu = self.streams.heartbeat();
                 if self.autopilot.is_none() {
                     tracing::info!(sysid, compid, autopilot = ?kind, "autopilot found");
                     self.autopilot = Some(Autopilot {

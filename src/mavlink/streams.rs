@@ -26,13 +26,13 @@ pub struct StreamRequests {
     /// Ask for every stream and the origin at the next request (start, autopilot reboot).
     request_all: bool,
     imu_since_heartbeat: u64,
+    /// The autopilot's heartbeats since the last request. The "no IMU for a heartbeat period"
+    /// rule asks again only at the second: a heartbeat that arrives with the one that made the
+    /// request, before the autopilot could answer it (a TCP link's first read, a sped-up SITL),
+    /// repeated every request in the same millisecond (issue 13 defect 6). Counted in the
+    /// autopilot's heartbeats, not host time, which an accelerated replay or SITL compresses.
+    heartbeats_since_request: u64,
 }
-
-/// The "no IMU for a heartbeat period" rule asks again only this long (host time) after the
-/// last request: heartbeats that arrive together before the autopilot could answer (a TCP link's
-/// first read, a sped-up SITL, the harness's start) repeated every request in the same
-/// millisecond (issue 13 defect 6).
-pub const MIN_REASK_S: f64 = 0.5;
 
 impl StreamRequests {
     pub fn new(imu_source: ImuSource, baro_source: BaroSource, a: &AutopilotSettings) -> Self {
@@ -60,6 +60,7 @@ impl StreamRequests {
             last_request_host_t: 0.0,
             request_all: true,
             imu_since_heartbeat: 0,
+            heartbeats_since_request: 0,
         }
     }
 
@@ -76,12 +77,12 @@ impl StreamRequests {
         self.imu_since_heartbeat += 1;
     }
 
-    /// A HEARTBEAT of the autopilot at host time `now`: whether a whole heartbeat period passed
-    /// without IMU (it rebooted and forgot the intervals, or never started them) at least
-    /// [`MIN_REASK_S`] after the last request, which asks for everything.
-    pub fn heartbeat(&mut self, now: f64) -> bool {
-        let silent =
-            self.imu_since_heartbeat == 0 && now - self.last_request_host_t >= MIN_REASK_S;
+    /// A HEARTBEAT of the autopilot: whether a whole heartbeat period passed without IMU (it
+    /// rebooted and forgot the intervals, or never started them) since one that followed the
+    /// last request, which asks for everything.
+    pub fn heartbeat(&mut self) -> bool {
+        self.heartbeats_since_request += 1;
+        let silent = self.imu_since_heartbeat == 0 && self.heartbeats_since_request >= 2;
         self.imu_since_heartbeat = 0;
         if silent {
             self.request_all = true;
@@ -117,6 +118,7 @@ impl StreamRequests {
             ));
         }
         self.last_request_host_t = now;
+        self.heartbeats_since_request = 0;
         (out, now + self.interval_s)
     }
 }
@@ -169,16 +171,16 @@ mod tests {
             BaroSource::None,
             &AutopilotSettings::default(),
         );
-        // The first heartbeat asks (the companion's call); more read in the same burst, before
+        // The first heartbeat asks (the companion's call); one read in the same burst, before
         // any IMU could answer, must not.
-        r.heartbeat(10.0);
+        r.heartbeat();
         r.requests(10.0, false);
-        assert!(!r.heartbeat(10.0), "a heartbeat right after a request");
-        assert!(!r.heartbeat(10.001), "another");
+        assert!(!r.heartbeat(), "the heartbeat right after a request");
         // A heartbeat period later without IMU: the autopilot forgot or refused.
-        assert!(r.heartbeat(11.0));
+        assert!(r.heartbeat());
         r.requests(11.0, false);
+        r.heartbeat();
         r.imu_seen();
-        assert!(!r.heartbeat(12.0), "IMU arrived");
+        assert!(!r.heartbeat(), "IMU arrived");
     }
 }
