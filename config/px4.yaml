@@ -15,6 +15,7 @@ autopilot:
   ekf_source_switching: false  # ArduPilot only
 input:
   imu_source: HIGHRES_IMU      # SI floats
+  baro_source: HIGHRES_IMU     # abs_pressure where fields_updated marks it
 model:
   path: /usr/local/share/mqnav/models/quadrotor-compact.onnx
 output:

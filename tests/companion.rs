@@ -10,12 +10,12 @@ use mqnav::frames::Vec3;
 use mqnav::mavlink::companion::{Companion, Event};
 use mqnav::mavlink::config::DaemonConfig;
 use mqnav::mavlink::decode::AutopilotKind;
+use mqnav::mavlink::decode::{BaroSource, ImuSource};
 use mqnav::mavlink::health::Health;
 use mqnav::mavlink::tlog::{Frame, FrameVersion};
 use mqnav::mavlink::transmit::{Signing, Transmit};
 use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav::nav::navigator::Mode;
-use mqnav::mavlink::decode::{BaroSource, ImuSource};
 use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, ImuMessage};
 use mqnav_sim::flights::level_flight;
 use mqnav_sim::pair::Pair;
@@ -298,7 +298,11 @@ fn an_autopilot_reboot_keeps_the_state_and_restamps_on_the_new_clock() {
     // Back at 12 s; the rebooted EKF's origin is held for a second: about 2 s of poses at 30 Hz.
     let after = poses(&p, (12.0, f64::INFINITY));
     assert!(after.len() > 55, "{}", after.len());
-    assert!(p.companion.stats().poses_held >= 29, "{:?}", p.companion.stats());
+    assert!(
+        p.companion.stats().poses_held >= 29,
+        "{:?}",
+        p.companion.stats()
+    );
     // The new clock started at the reboot and ran 2 s while the autopilot was down, then the
     // rebooted EKF's origin was held 1 s: within 0.2 s of 3 s (the old clock read 33 s).
     assert!(
@@ -848,5 +852,8 @@ fn after_a_reboot_of_an_autopilot_that_streams_on_request_poses_resume_within_se
         .first()
         .map(|v| p.autopilot.dataset_time(v.usec, 16.0).unwrap());
     // Up at 9 s; a heartbeat period to notice the silent IMU and ask, the origin hold (1 s).
-    assert!(first.is_some_and(|t| t < 11.5), "first pose after the reboot at {first:?}");
+    assert!(
+        first.is_some_and(|t| t < 11.5),
+        "first pose after the reboot at {first:?}"
+    );
 }

@@ -283,6 +283,8 @@ impl<'a> Autopilot<'a> {
             self.streams.insert(GPS_ID, on(self.rec.gnss.rate_hz));
             self.streams
                 .insert(ATTITUDE_ID, on(self.cfg.default_attitude_hz));
+            self.streams
+                .insert(BARO_ID, on(crate::recording::S7_BARO_RATE_HZ));
         }
     }
 

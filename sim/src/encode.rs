@@ -118,7 +118,8 @@ pub fn highres_imu_with_pressure(time_usec: u64, f_b: &Vec3, w_b: &Vec3, alt_m: 
     if let MavMessage::HIGHRES_IMU(m) = &mut msg {
         m.abs_pressure = mqnav::earth::isa_pressure_hpa(alt_m) as f32;
         m.pressure_alt = alt_m as f32;
-        m.fields_updated |= F::HIGHRES_IMU_UPDATED_ABS_PRESSURE | F::HIGHRES_IMU_UPDATED_PRESSURE_ALT;
+        m.fields_updated |=
+            F::HIGHRES_IMU_UPDATED_ABS_PRESSURE | F::HIGHRES_IMU_UPDATED_PRESSURE_ALT;
     }
     msg
 }

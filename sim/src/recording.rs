@@ -139,7 +139,9 @@ impl Recording {
         };
         let mut fixes = gnss_sim::simulate(gnss_model, path, imu.id, draw, t0, t_end);
         let seed = gnss_sim::seed_string(&path.dataset, &path.name, imu.id, draw);
-        s7_receiver_velocity(&mut fixes, &seed, |t| reference_velocity(&path.reference, t));
+        s7_receiver_velocity(&mut fixes, &seed, |t| {
+            reference_velocity(&path.reference, t)
+        });
         let baro = s7_barometer(&seed, origin.geo.h, t0, t_end, |t| {
             mqnav::dataset::interpolate_reference(&path.reference, t)
         });
@@ -391,7 +393,9 @@ mod tests {
                 n_v += 2;
             }
             // A vehicle 30 m up at an origin 100 m high.
-            let b = s7_barometer(&seed, 100.0, 0.0, 20.0, |_| Some(Vec3::new(0.0, 0.0, -30.0)));
+            let b = s7_barometer(&seed, 100.0, 0.0, 20.0, |_| {
+                Some(Vec3::new(0.0, 0.0, -30.0))
+            });
             assert_eq!(b.len(), 201, "10 Hz over [0, 20] s");
             assert!((b[1].t - 0.1).abs() < 1e-12);
             let e: Vec<f64> = b.iter().map(|s| s.alt_m - 130.0).collect();

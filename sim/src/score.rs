@@ -276,7 +276,12 @@ pub struct CurveSummary {
 
 /// The curve of the outage starting `start_s` after t0 and ending `end_s` (∞: the replay's end)
 /// from points sorted by time.
-pub fn outage_curve(rec: &Recording, points: &[ScoredPoint], start_s: f64, end_s: f64) -> OutageCurve {
+pub fn outage_curve(
+    rec: &Recording,
+    points: &[ScoredPoint],
+    start_s: f64,
+    end_s: f64,
+) -> OutageCurve {
     let (a, b) = (rec.t0 + start_s, (rec.t0 + end_s).min(rec.t_end));
     let pts: Vec<(f64, f64, f64)> = points
         .iter()
@@ -356,7 +361,10 @@ pub fn summarise_curves<'a>(curves: impl IntoIterator<Item = &'a OutageCurve>) -
         .map(|c| c.time_to_bound_s.unwrap_or(c.length_s))
         .collect();
     s.time_to_bound_median_s = quantile(&ttb, 0.5);
-    s.never_reach_bound = curves.iter().filter(|c| c.time_to_bound_s.is_none()).count() as u64;
+    s.never_reach_bound = curves
+        .iter()
+        .filter(|c| c.time_to_bound_s.is_none())
+        .count() as u64;
     if !curves.is_empty() {
         let n = curves.len() as f64;
         s.share_under_bound_first_30s =
@@ -619,7 +627,11 @@ mod tests {
         assert!(!c.under_bound_first_30s);
         assert!((c.length_s - 18.0).abs() < 1e-6);
         // Discrete sums over 1/30-s samples of e = t on [0, 18): close to the integrals.
-        assert!((c.h_rmse_m - 18.0 / 3f64.sqrt()).abs() < 0.2, "{}", c.h_rmse_m);
+        assert!(
+            (c.h_rmse_m - 18.0 / 3f64.sqrt()).abs() < 0.2,
+            "{}",
+            c.h_rmse_m
+        );
         assert!((c.mean_h_nees.unwrap() - 27.0).abs() < 0.5, "{c:?}");
         let sum = summarise_curves(&s.curves);
         assert_eq!((sum.outages, sum.never_reach_bound), (1, 0));
@@ -637,7 +649,10 @@ mod tests {
             ..calm
         };
         let sum = summarise_curves([c, &calm, &calm]);
-        assert_eq!((sum.never_reach_bound, sum.time_to_bound_median_s), (2, Some(16.0)));
+        assert_eq!(
+            (sum.never_reach_bound, sum.time_to_bound_median_s),
+            (2, Some(16.0))
+        );
         assert!((sum.share_under_bound_first_30s.unwrap() - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.9), Some(4.6));
     }

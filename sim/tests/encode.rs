@@ -54,7 +54,10 @@ fn the_simulated_barometer_reads_back_as_its_pressure_altitude() {
         match &d.on_message(1, 1, &scaled_pressure(12_345, alt))[..] {
             // f32 hPa: 0.1 m at sea level.
             [Input::Baro { raw_t, alt_m }] => {
-                assert!((raw_t - 12.345).abs() < 1e-9 && (alt_m - alt).abs() < 0.1, "{alt_m}")
+                assert!(
+                    (raw_t - 12.345).abs() < 1e-9 && (alt_m - alt).abs() < 0.1,
+                    "{alt_m}"
+                )
             }
             other => panic!("{other:?}"),
         }

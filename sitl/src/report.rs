@@ -187,7 +187,9 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
             .collect();
         let _ = writeln!(
             s,
-            "outage curve ({} outages; horizontal error median / 90th pct): {}; time to {} m median              {} s ({} never reach it); under {} m for the first {} s: {}; outage hRMSE {} m, max              {} m; mean horizontal NEES {}",
+            "outage curve ({} outages; horizontal error median / 90th pct): {}; time to {} m \
+             median {} s ({} never reach it); under {} m for the first {} s: {}; outage hRMSE \
+             {} m, max {} m; mean horizontal NEES {}",
             c.outages,
             marks.join(", "),
             crate::score::CURVE_BOUND_M,
@@ -205,7 +207,8 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
     s
 }
 
-/// Every status text the daemons sent, each once, in the order first heard (by replay time).
+/// Every kind of status text the daemons sent, once (the first of "position withheld, sigma …"
+/// stands for all), in the order first heard (by time after each replay's start).
 fn texts_in_time_order(reports: &[FlightReport]) -> Vec<&str> {
     let mut all: Vec<(f64, &str)> = reports
         .iter()
@@ -219,7 +222,7 @@ fn texts_in_time_order(reports: &[FlightReport]) -> Vec<&str> {
     all.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut seen = std::collections::HashSet::new();
     all.into_iter()
-        .filter(|(_, t)| seen.insert(*t))
+        .filter(|(_, t)| seen.insert(t.split(", sigma").next().unwrap_or(t)))
         .map(|(_, t)| t)
         .collect()
 }

@@ -391,7 +391,13 @@ fn a_bad_daemon_config_is_refused_at_once_with_its_error() {
     std::fs::write(&bad, "input:\n  imu_sauce: RAW_IMU\n").unwrap();
     let started = std::time::Instant::now();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav-sitl"))
-        .args(["fly", "--data", "../data/ansfl-quadrotor-sample", "--paths", "path_6"])
+        .args([
+            "fly",
+            "--data",
+            "../data/ansfl-quadrotor-sample",
+            "--paths",
+            "path_6",
+        ])
         .arg("--daemon-config")
         .arg(&bad)
         .arg("--out")
@@ -401,7 +407,10 @@ fn a_bad_daemon_config_is_refused_at_once_with_its_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(started.elapsed().as_secs_f64() < 10.0, "{err}");
-    assert!(err.contains("--daemon-config") && err.contains("imu_sauce"), "{err}");
+    assert!(
+        err.contains("--daemon-config") && err.contains("imu_sauce"),
+        "{err}"
+    );
     assert!(!err.contains("did not ask"), "{err}");
 }
 
@@ -426,7 +435,10 @@ fn an_s7_replay_feeds_the_barometer_and_velocity_and_reports_the_outage_curve() 
         panic!("{:?}", r.score.curves)
     };
     // The 23-s path loses GNSS at 10 s: +5 and +10 s are inside it, +20 and +30 s are not.
-    assert!(c.h_error_at_m[0].is_some_and(|e| e.is_finite() && e < 50.0), "{c:?}");
+    assert!(
+        c.h_error_at_m[0].is_some_and(|e| e.is_finite() && e < 50.0),
+        "{c:?}"
+    );
     assert_eq!(c.h_error_at_m[2..], [None, None]);
     assert!(c.samples > 300 && c.mean_h_nees.is_some(), "{c:?}");
     assert!((c.h_rmse_m - r.score.outage.hrmse_m).abs() < 1e-6, "{c:?}");

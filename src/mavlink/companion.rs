@@ -552,7 +552,10 @@ impl Companion {
             Input::Origin(g) => {
                 self.origin_since_imu = true;
                 if self.origin_echo == OriginEcho::Awaiting {
-                    self.origin_echo = self.clock.last().map_or(OriginEcho::BeforeImu, OriginEcho::At);
+                    self.origin_echo = self
+                        .clock
+                        .last()
+                        .map_or(OriginEcho::BeforeImu, OriginEcho::At);
                 }
                 self.on_origin(g);
             }

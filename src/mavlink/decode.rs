@@ -85,7 +85,10 @@ pub enum Input {
     /// The autopilot's EKF origin.
     Origin(Geodetic),
     /// Pressure altitude (ISA, m up) stamped `raw_t` s on the autopilot's boot clock (the IMU's).
-    Baro { raw_t: f64, alt_m: f64 },
+    Baro {
+        raw_t: f64,
+        alt_m: f64,
+    },
     Heartbeat(AutopilotKind),
 }
 
@@ -331,10 +334,16 @@ impl InputDecoder {
             }
             (MavMessage::HIGHRES_IMU(m), BaroSource::HighresImu) => {
                 let t = m.time_usec as f64 * 1e-6;
-                return if m.fields_updated.contains(F::HIGHRES_IMU_UPDATED_ABS_PRESSURE) {
+                return if m
+                    .fields_updated
+                    .contains(F::HIGHRES_IMU_UPDATED_ABS_PRESSURE)
+                {
                     self.stats.baro_messages += 1;
                     Some(pressure_altitude(m.abs_pressure).map(|a| (t, a)))
-                } else if m.fields_updated.contains(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT) {
+                } else if m
+                    .fields_updated
+                    .contains(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT)
+                {
                     self.stats.baro_messages += 1;
                     let alt = m.pressure_alt as f64;
                     // The altitudes of the same pressure range.
@@ -574,7 +583,10 @@ mod tests {
         });
         assert!(d.on_message(1, 1, &other).is_empty());
         let s = d.stats();
-        assert_eq!((s.baro_messages, s.baro_refused, s.ignored_messages), (6, 4, 1));
+        assert_eq!(
+            (s.baro_messages, s.baro_refused, s.ignored_messages),
+            (6, 4, 1)
+        );
     }
 
     #[test]
@@ -609,7 +621,9 @@ mod tests {
         assert!(a.len() == 1 && (a[0] - 1000.0).abs() < 0.5, "{a:?}");
         let a = baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 321.0)));
         assert_eq!(a, vec![321.0f32 as f64]);
-        assert!(baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 2e4))).is_empty());
+        assert!(
+            baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 2e4))).is_empty()
+        );
         assert_eq!(d.stats().baro_refused, 1);
     }
 
@@ -632,7 +646,10 @@ mod tests {
         let (v, acc) = read(&mut d, fix(300, 18000, 200));
         assert!((v.unwrap() - Vec3::new(-3.0, 0.0, 0.0)).norm() < 1e-9 && acc == Some(0.2));
         // Standing still with an unknown course: zero, with its accuracy.
-        assert_eq!(read(&mut d, fix(0, u16::MAX, 100)), (Some(Vec3::zeros()), Some(0.1)));
+        assert_eq!(
+            read(&mut d, fix(0, u16::MAX, 100)),
+            (Some(Vec3::zeros()), Some(0.1))
+        );
         // No accuracy (0 = absent): initialises, never fused; moving without a course: nothing.
         assert_eq!(read(&mut d, fix(300, 9000, 0)).1, None);
         assert_eq!(read(&mut d, fix(300, u16::MAX, 200)), (None, None));

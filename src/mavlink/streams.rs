@@ -161,7 +161,11 @@ mod tests {
         );
         let (first, _) = r.requests(0.0, true);
         let ids: Vec<f32> = first.iter().map(|(_, p)| p[0]).collect();
-        assert_eq!(ids, vec![105.0, 24.0, 30.0, 49.0], "HIGHRES_IMU once, then the origin");
+        assert_eq!(
+            ids,
+            vec![105.0, 24.0, 30.0, 49.0],
+            "HIGHRES_IMU once, then the origin"
+        );
     }
 
     #[test]

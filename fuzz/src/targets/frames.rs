@@ -232,9 +232,19 @@ fn perturb(rng: &mut Rng, m: &mut MavMessage, last_us: &mut u64) {
                 &mut r.xgyro,
                 &mut r.ygyro,
                 &mut r.zgyro,
+                &mut r.abs_pressure,
+                &mut r.pressure_alt,
             ] {
                 *v = nasty32(rng, *v);
             }
+            if rng.chance(p) {
+                r.fields_updated =
+                    ap::HighresImuUpdatedFlags::from_bits_truncate(rng.below(1 << 13) as u16);
+            }
+        }
+        MavMessage::SCALED_PRESSURE(b) => {
+            b.press_abs = nasty32(rng, b.press_abs);
+            b.time_boot_ms = int(rng, b.time_boot_ms as i64) as u32;
         }
         MavMessage::ATTITUDE(a) => {
             a.roll = nasty32(rng, a.roll);
@@ -249,6 +259,7 @@ fn perturb(rng: &mut Rng, m: &mut MavMessage, last_us: &mut u64) {
             g.v_acc = int(rng, g.v_acc as i64) as u32;
             g.vel = int(rng, g.vel as i64) as u16;
             g.cog = int(rng, g.cog as i64) as u16;
+            g.vel_acc = int(rng, g.vel_acc as i64) as u32;
             if rng.chance(p) {
                 g.fix_type = ap::GpsFixType::GPS_FIX_TYPE_2D_FIX;
             }

@@ -248,8 +248,8 @@ pub struct Sent {
 }
 
 /// Everything the autopilot sends in flight `f`, in order. It streams from boot (nothing here
-/// answers it): IMU at the recording's 120 Hz, ATTITUDE at 10 Hz, GPS_RAW_INT at 5 Hz,
-/// HEARTBEAT at 1 Hz, the origin after each boot.
+/// answers it): IMU at the recording's 120 Hz, ATTITUDE at 10 Hz, GPS_RAW_INT at 5 Hz (with the
+/// receiver's velocity), the barometer at 10 Hz, HEARTBEAT at 1 Hz, the origin after each boot.
 pub fn flight(f: &Flight) -> Vec<Sent> {
     let path = mqnav_sim::flights::level_flight(SPEED, YAW, f.seconds);
     let gnss = GnssModel {
@@ -272,6 +272,9 @@ pub fn flight(f: &Flight) -> Vec<Sent> {
             })
             .into_iter()
             .collect(),
+        // The barometer and the receiver's velocity (S7) too, for their decoding.
+        barometer: true,
+        receiver_velocity: true,
         ..Scenario::default()
     };
     let kind = if f.px4 {

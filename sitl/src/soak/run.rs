@@ -208,10 +208,8 @@ pub fn run(
         // Unjustified jumps inside the segment, counted afresh over its points.
         let unjustified_jumps = score::safety(&rec, pts).unjustified;
         let h_err = |p: &&score::ScoredPoint| (p.estimate - p.reference).xy().norm();
-        let after: Vec<&score::ScoredPoint> = pts
-            .iter()
-            .filter(|p| p.t - rec.t0 >= to - 1e-9)
-            .collect();
+        let after: Vec<&score::ScoredPoint> =
+            pts.iter().filter(|p| p.t - rec.t0 >= to - 1e-9).collect();
         let (recovery_s, worst_error_after_m) = if needs_recovery(kind) {
             (
                 after
@@ -289,13 +287,13 @@ pub fn run(
         .filter(|g| !g.deliberate)
         .map(|g| g.dur_s)
         .fold(0.0, f64::max);
-    let recovering: Vec<&Segment> = segments.iter().filter(|s| needs_recovery(s.fault)).collect();
+    let recovering: Vec<&Segment> = segments
+        .iter()
+        .filter(|s| needs_recovery(s.fault))
+        .collect();
     let worst_recovery_s = recovering
         .iter()
-        .map(|s| {
-            s.recovery_s
-                .unwrap_or(s.start_s + s.dur_s - s.fault_to_s)
-        })
+        .map(|s| s.recovery_s.unwrap_or(s.start_s + s.dur_s - s.fault_to_s))
         .reduce(f64::max);
     let worst_error_after_recovery_m = recovering
         .iter()
