@@ -411,7 +411,7 @@ impl InputDecoder {
         };
         // A velocity is fused only with the receiver's own accuracy (mm/s; 0 is "absent"):
         // a guessed σ could be smaller than the real error.
-        let vel_acc = (m.vel_acc > 0).then(|| m.vel_acc as f64 * 1e-3);
+        let vel_acc = (m.vel_acc > 0).then_some(m.vel_acc as f64 * 1e-3);
         let reported = m.vel != u16::MAX;
         if reported && (vel_n.is_none() || vel_acc.is_none()) {
             self.stats.gnss_velocity_refused += 1;
