@@ -106,6 +106,9 @@ struct SoakArgs {
     /// Stream IMU, GPS and ATTITUDE from boot (and after each reboot) without being asked.
     #[arg(long)]
     streams_at_boot: bool,
+    /// PROTOCOL.md's S7 sensors throughout: the barometer and the receiver's velocity.
+    #[arg(long)]
+    s7: bool,
     /// Lockstep epochs per second of IMU time.
     #[arg(long, default_value_t = 30.0)]
     epoch_hz: f64,
@@ -614,6 +617,8 @@ fn soak(a: SoakArgs) -> Result<()> {
         epoch_hz: a.epoch_hz,
     };
     flight.scenario.seed = a.seed;
+    flight.scenario.barometer = a.s7;
+    flight.scenario.receiver_velocity = a.s7;
     flight.draw = a.draw;
     flight.max_horizontal_sigma_m = a.max_sigma;
     flight.health_interval_s = 1.0;

@@ -66,6 +66,9 @@ pub fn run(
         windows,
     } = schedule(&sp, &o.faults);
     sc.seed = o.flight.scenario.seed;
+    // The S7 sensors as the caller asked (the schedule makes only the faults).
+    sc.barometer = o.flight.scenario.barometer;
+    sc.receiver_velocity = o.flight.scenario.receiver_velocity;
     sc.validate().map_err(anyhow::Error::msg)?;
 
     let mut fo = o.flight.clone();
