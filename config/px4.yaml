@@ -15,6 +15,7 @@ autopilot:
   ekf_source_switching: false  # ArduPilot only
 input:
   imu_source: HIGHRES_IMU      # SI floats
+  baro_source: HIGHRES_IMU     # abs_pressure where fields_updated marks it
 model:
   # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
   path: ../models/quadrotor-compact.onnx

@@ -4,7 +4,9 @@
 //!
 //! Time: the IMU's own timestamps (µs since the autopilot booted) are the clock. GPS_RAW_INT's
 //! `time_usec` may be UNIX time, so the caller ([`super::companion`]) stamps a fix with the latest
-//! IMU time at its arrival, and converts it to NED once the autopilot's EKF origin is known.
+//! IMU time at its arrival, and converts it to NED once the autopilot's EKF origin is known. A
+//! barometer reading keeps its autopilot boot-clock stamp ([`Input::Baro`]): the companion maps it
+//! onto the IMU clock.
 
 use super::imu_stream::{from_scaled_imu, Resampler, ResamplerStats};
 use crate::config::{Problems, Validate};
@@ -25,6 +27,38 @@ pub enum ImuSource {
     /// PX4: SI floats (`time_usec`).
     HighresImu,
 }
+
+/// Which barometer feeds the estimator: one sensor, never a mix (two barometers differ by
+/// metres of their own bias, which a mix would turn into jumps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum BaroSource {
+    /// No barometer.
+    None,
+    /// ArduPilot: SCALED_PRESSURE is its primary barometer (`BARO_PRIMARY`), 2 and 3 the others.
+    ScaledPressure,
+    ScaledPressure2,
+    ScaledPressure3,
+    /// PX4: HIGHRES_IMU's `abs_pressure` (else `pressure_alt`), only when `fields_updated` marks it.
+    HighresImu,
+}
+
+impl BaroSource {
+    /// The message carrying it.
+    pub fn message_id(self) -> Option<u32> {
+        use mavlink::MessageData;
+        match self {
+            BaroSource::None => None,
+            BaroSource::ScaledPressure => Some(ap::SCALED_PRESSURE_DATA::ID),
+            BaroSource::ScaledPressure2 => Some(ap::SCALED_PRESSURE2_DATA::ID),
+            BaroSource::ScaledPressure3 => Some(ap::SCALED_PRESSURE3_DATA::ID),
+            BaroSource::HighresImu => Some(ap::HIGHRES_IMU_DATA::ID),
+        }
+    }
+}
+
+/// The static pressures a barometer on a vehicle can read, hPa (issue 11: outside is a fault).
+pub const BARO_PRESSURE_RANGE_HPA: (f64, f64) = (300.0, 1100.0);
 
 /// What the autopilot's HEARTBEAT says it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -50,6 +84,11 @@ pub enum Input {
     },
     /// The autopilot's EKF origin.
     Origin(Geodetic),
+    /// Pressure altitude (ISA, m up) stamped `raw_t` s on the autopilot's boot clock (the IMU's).
+    Baro {
+        raw_t: f64,
+        alt_m: f64,
+    },
     Heartbeat(AutopilotKind),
 }
 
@@ -62,6 +101,9 @@ pub struct GnssReading {
     pub v_acc: f64,
     /// Ground velocity in NED (vertical unknown: 0), m/s, when the receiver reports it.
     pub vel_n: Option<Vec3>,
+    /// The receiver's 1-σ speed accuracy (GPS_RAW_INT `vel_acc`), m/s; None when it reports
+    /// none: the velocity then only initialises, it is never fused.
+    pub vel_acc: Option<f64>,
 }
 
 /// Counts of everything received, for the health line.
@@ -74,6 +116,11 @@ pub struct LinkStats {
     pub gnss_unusable: u64,
     pub ignored_messages: u64,
     pub from_other_systems: u64,
+    /// Receiver velocities not fused: no (or a zero) accuracy, or an unknown course while moving.
+    pub gnss_velocity_refused: u64,
+    /// Messages of the configured barometer, and those refused (NaN, outside 300–1100 hPa).
+    pub baro_messages: u64,
+    pub baro_refused: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -91,6 +138,7 @@ pub struct InputConfig {
     /// GNSS accuracy assumed when the receiver reports none, m (horizontal, vertical).
     pub default_h_acc_m: f64,
     pub default_v_acc_m: f64,
+    pub baro_source: BaroSource,
 }
 
 impl Default for InputConfig {
@@ -103,6 +151,7 @@ impl Default for InputConfig {
             autopilot_system_id: 0,
             default_h_acc_m: 3.0,
             default_v_acc_m: 5.0,
+            baro_source: BaroSource::ScaledPressure,
         }
     }
 }
@@ -197,6 +246,7 @@ impl InputDecoder {
                 out.push(Input::Imu(samples));
             }
         };
+        let baro = self.baro(msg);
         match (msg, self.cfg.imu_source) {
             (MavMessage::RAW_IMU(m), ImuSource::RawImu) => {
                 let (f, w) = from_scaled_imu([m.xacc, m.yacc, m.zacc], [m.xgyro, m.ygyro, m.zgyro]);
@@ -249,9 +299,73 @@ impl InputDecoder {
                     self.stats.ignored_messages += 1;
                 }
             }
+            // The configured barometer's message, handled below.
+            _ if baro.is_some() => {}
             _ => self.stats.ignored_messages += 1,
         }
+        // After the IMU samples of the same HIGHRES_IMU, so the clock has them.
+        match baro {
+            Some(Ok((raw_t, alt_m))) => out.push(Input::Baro { raw_t, alt_m }),
+            Some(Err(why)) => {
+                self.stats.baro_refused += 1;
+                if self.stats.baro_refused.is_power_of_two() {
+                    tracing::warn!(count = self.stats.baro_refused, "barometer refused: {why}");
+                }
+            }
+            None => {}
+        }
         out
+    }
+
+    /// The configured barometer's reading in `msg` as (boot-clock s, pressure altitude m), an
+    /// error for a reading that no barometer can give, None for any other message (and for a
+    /// HIGHRES_IMU whose pressure fields are not marked updated).
+    fn baro(&mut self, msg: &MavMessage) -> Option<Result<(f64, f64), String>> {
+        use ap::HighresImuUpdatedFlags as F;
+        let (hpa, t_ms) = match (msg, self.cfg.baro_source) {
+            (MavMessage::SCALED_PRESSURE(m), BaroSource::ScaledPressure) => {
+                (m.press_abs, m.time_boot_ms)
+            }
+            (MavMessage::SCALED_PRESSURE2(m), BaroSource::ScaledPressure2) => {
+                (m.press_abs, m.time_boot_ms)
+            }
+            (MavMessage::SCALED_PRESSURE3(m), BaroSource::ScaledPressure3) => {
+                (m.press_abs, m.time_boot_ms)
+            }
+            (MavMessage::HIGHRES_IMU(m), BaroSource::HighresImu) => {
+                let t = m.time_usec as f64 * 1e-6;
+                return if m
+                    .fields_updated
+                    .contains(F::HIGHRES_IMU_UPDATED_ABS_PRESSURE)
+                {
+                    self.stats.baro_messages += 1;
+                    Some(pressure_altitude(m.abs_pressure).map(|a| (t, a)))
+                } else if m
+                    .fields_updated
+                    .contains(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT)
+                {
+                    self.stats.baro_messages += 1;
+                    let alt = m.pressure_alt as f64;
+                    // The altitudes of the same pressure range.
+                    let (lo, hi) = (
+                        crate::earth::pressure_altitude_m(BARO_PRESSURE_RANGE_HPA.1),
+                        crate::earth::pressure_altitude_m(BARO_PRESSURE_RANGE_HPA.0),
+                    );
+                    Some(if (lo..=hi).contains(&alt) {
+                        Ok((t, alt))
+                    } else {
+                        Err(format!(
+                            "HIGHRES_IMU pressure_alt {alt} m outside {lo:.0}..{hi:.0} m"
+                        ))
+                    })
+                } else {
+                    None
+                };
+            }
+            _ => return None,
+        };
+        self.stats.baro_messages += 1;
+        Some(pressure_altitude(hpa).map(|a| (t_ms as f64 * 1e-3, a)))
     }
 
     fn fix(&mut self, m: &ap::GPS_RAW_INT_DATA) -> Option<GnssReading> {
@@ -283,17 +397,51 @@ impl InputDecoder {
         } else {
             self.cfg.default_v_acc_m
         };
-        // Ground speed (cm/s) and course over ground (cdeg); UINT16_MAX means unknown.
-        let vel_n = (m.vel != u16::MAX && m.cog != u16::MAX).then(|| {
-            let (v, c) = (m.vel as f64 * 1e-2, (m.cog as f64 * 1e-2).to_radians());
-            Vec3::new(v * c.cos(), v * c.sin(), 0.0)
-        });
+        // Ground speed (cm/s) and course over ground (cdeg); UINT16_MAX means unknown. At a
+        // standstill the course is undefined (receivers send anything, or UINT16_MAX), and the
+        // velocity is zero whatever it says.
+        let vel_n = match (m.vel, m.cog) {
+            (u16::MAX, _) => None,
+            (0, _) => Some(Vec3::zeros()),
+            (_, u16::MAX) => None,
+            (v, c) => {
+                let (v, c) = (v as f64 * 1e-2, (c as f64 * 1e-2).to_radians());
+                Some(Vec3::new(v * c.cos(), v * c.sin(), 0.0))
+            }
+        };
+        // A velocity is fused only with the receiver's own accuracy (mm/s; 0 is "absent"):
+        // a guessed σ could be smaller than the real error.
+        let vel_acc = (m.vel_acc > 0).then_some(m.vel_acc as f64 * 1e-3);
+        let reported = m.vel != u16::MAX;
+        if reported && (vel_n.is_none() || vel_acc.is_none()) {
+            self.stats.gnss_velocity_refused += 1;
+            if self.stats.gnss_velocity_refused.is_power_of_two() {
+                tracing::warn!(
+                    count = self.stats.gnss_velocity_refused,
+                    vel_acc_mm_s = m.vel_acc,
+                    cog_cdeg = m.cog,
+                    "GNSS velocity not fused: no accuracy reported, or no course while moving"
+                );
+            }
+        }
         Some(GnssReading {
             pos: g,
             h_acc,
             v_acc,
             vel_n,
+            vel_acc: vel_n.and(vel_acc),
         })
+    }
+}
+
+/// Pressure altitude of a static pressure, refused outside what a barometer on a vehicle reads.
+fn pressure_altitude(hpa: f32) -> Result<f64, String> {
+    let p = hpa as f64;
+    let (lo, hi) = BARO_PRESSURE_RANGE_HPA;
+    if (lo..=hi).contains(&p) {
+        Ok(crate::earth::pressure_altitude_m(p))
+    } else {
+        Err(format!("pressure {p} hPa outside {lo}..{hi} hPa"))
     }
 }
 
@@ -400,6 +548,114 @@ mod tests {
             (1, 1, 1),
             "{s:?}"
         );
+    }
+
+    #[test]
+    fn the_configured_barometer_becomes_pressure_altitude_and_bad_readings_are_refused() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &autopilot_heartbeat());
+        let sp = |hpa: f32, ms: u32| {
+            MavMessage::SCALED_PRESSURE(ap::SCALED_PRESSURE_DATA {
+                time_boot_ms: ms,
+                press_abs: hpa,
+                ..Default::default()
+            })
+        };
+        // ISA: 1013.25 hPa at 0 m, 898.76 hPa at 1000 m (ICAO Doc 7488).
+        assert_eq!(
+            d.on_message(1, 1, &sp(1013.25, 1500)),
+            vec![Input::Baro {
+                raw_t: 1.5,
+                alt_m: 0.0
+            }]
+        );
+        match &d.on_message(1, 1, &sp(898.76, 1600))[..] {
+            [Input::Baro { alt_m, .. }] => assert!((alt_m - 1000.0).abs() < 0.5, "{alt_m}"),
+            other => panic!("{other:?}"),
+        }
+        for bad in [f32::NAN, 299.9, 1100.1, f32::INFINITY] {
+            assert!(d.on_message(1, 1, &sp(bad, 1700)).is_empty(), "{bad}");
+        }
+        // The other barometers are not mixed in.
+        let other = MavMessage::SCALED_PRESSURE2(ap::SCALED_PRESSURE2_DATA {
+            press_abs: 1000.0,
+            ..Default::default()
+        });
+        assert!(d.on_message(1, 1, &other).is_empty());
+        let s = d.stats();
+        assert_eq!(
+            (s.baro_messages, s.baro_refused, s.ignored_messages),
+            (6, 4, 1)
+        );
+    }
+
+    #[test]
+    fn px4s_pressure_is_taken_only_where_fields_updated_marks_it() {
+        use ap::HighresImuUpdatedFlags as F;
+        let mut d = InputDecoder::new(InputConfig {
+            imu_source: ImuSource::HighresImu,
+            baro_source: BaroSource::HighresImu,
+            ..InputConfig::default()
+        });
+        let h = |flags: F, p: f32, alt: f32| {
+            MavMessage::HIGHRES_IMU(ap::HIGHRES_IMU_DATA {
+                time_usec: 2_000_000,
+                zacc: -9.8,
+                abs_pressure: p,
+                pressure_alt: alt,
+                fields_updated: F::HIGHRES_IMU_UPDATED_ZACC | flags,
+                ..Default::default()
+            })
+        };
+        let baro = |v: Vec<Input>| -> Vec<f64> {
+            v.into_iter()
+                .filter_map(|i| match i {
+                    Input::Baro { alt_m, .. } => Some(alt_m),
+                    _ => None,
+                })
+                .collect()
+        };
+        // Not marked: a stale value, ignored.
+        assert!(baro(d.on_message(1, 1, &h(F::empty(), 898.76, 5.0))).is_empty());
+        let a = baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_ABS_PRESSURE, 898.76, 5.0)));
+        assert!(a.len() == 1 && (a[0] - 1000.0).abs() < 0.5, "{a:?}");
+        let a = baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 321.0)));
+        assert_eq!(a, vec![321.0f32 as f64]);
+        assert!(
+            baro(d.on_message(1, 1, &h(F::HIGHRES_IMU_UPDATED_PRESSURE_ALT, 0.0, 2e4))).is_empty()
+        );
+        assert_eq!(d.stats().baro_refused, 1);
+    }
+
+    #[test]
+    fn receiver_velocity_needs_its_accuracy_and_a_standstill_has_no_course() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        d.on_message(1, 1, &autopilot_heartbeat());
+        let fix = |vel: u16, cog: u16, vel_acc: u32| {
+            let mut m = gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 1500);
+            if let MavMessage::GPS_RAW_INT(g) = &mut m {
+                (g.vel, g.cog, g.vel_acc) = (vel, cog, vel_acc);
+            }
+            m
+        };
+        let read = |d: &mut InputDecoder, m| match &d.on_message(1, 1, &m)[..] {
+            [Input::Gnss(g)] => (g.vel_n, g.vel_acc),
+            other => panic!("{other:?}"),
+        };
+        // 3 m/s on 180°, 0.2 m/s accuracy: south.
+        let (v, acc) = read(&mut d, fix(300, 18000, 200));
+        assert!((v.unwrap() - Vec3::new(-3.0, 0.0, 0.0)).norm() < 1e-9 && acc == Some(0.2));
+        // Standing still with an unknown course: zero, with its accuracy.
+        assert_eq!(
+            read(&mut d, fix(0, u16::MAX, 100)),
+            (Some(Vec3::zeros()), Some(0.1))
+        );
+        // No accuracy (0 = absent): initialises, never fused; moving without a course: nothing.
+        assert_eq!(read(&mut d, fix(300, 9000, 0)).1, None);
+        assert_eq!(read(&mut d, fix(300, u16::MAX, 200)), (None, None));
+        // Not reported at all: not a refusal.
+        assert_eq!(read(&mut d, fix(u16::MAX, u16::MAX, 0)), (None, None));
+        assert_eq!(d.stats().gnss_velocity_refused, 2);
     }
 
     #[test]
