@@ -161,6 +161,13 @@ fn reference_speed(rec: &Recording, a: f64, b: f64) -> f64 {
     v
 }
 
+/// The largest step between two consecutive estimates with N, E, D variances `var_a`, `var_b`,
+/// `dt` apart, at reference speed `v` (module docs), m.
+pub fn jump_allowance(var_a: &[f64; 3], var_b: &[f64; 3], v: f64, dt: f64) -> f64 {
+    let tr = |x: &[f64; 3]| x.iter().map(|v| v.max(0.0)).sum::<f64>();
+    JUMP_SIGMAS * (tr(var_a) + tr(var_b)).sqrt() + (JUMP_SPEED_FACTOR * v + JUMP_SPEED_MARGIN) * dt
+}
+
 /// The output-safety check over scored points sorted by time.
 pub fn safety(rec: &Recording, points: &[ScoredPoint]) -> Safety {
     let mut s = Safety::default();
@@ -173,9 +180,7 @@ pub fn safety(rec: &Recording, points: &[ScoredPoint]) -> Safety {
         s.pairs += 1;
         let dt = (b.t - a.t).max(0.0);
         let v = reference_speed(rec, a.t - 0.5, b.t + 0.5);
-        let tr = |x: &[f64; 3]| x.iter().map(|v| v.max(0.0)).sum::<f64>();
-        let allowed = JUMP_SIGMAS * (tr(&a.var) + tr(&b.var)).sqrt()
-            + (JUMP_SPEED_FACTOR * v + JUMP_SPEED_MARGIN) * dt;
+        let allowed = jump_allowance(&a.var, &b.var, v, dt);
         let step = (b.estimate - a.estimate).norm();
         let ratio = if allowed > 0.0 {
             step / allowed

@@ -145,6 +145,26 @@ impl Daemon {
     /// stdout and stderr to `log`.
     pub fn start(bin: &Path, config: &Path, tlog: Option<&Path>, log: &Path) -> Result<Self> {
         let port = free_udp_port()?;
+        let mut d = Self::start_on(
+            bin,
+            config,
+            &format!("udpin:127.0.0.1:{port}"),
+            tlog,
+            log,
+        )?;
+        d.port = port;
+        Ok(d)
+    }
+
+    /// Start `bin --config config --connection connection [--tlog tlog]` (`port` is 0).
+    pub fn start_on(
+        bin: &Path,
+        config: &Path,
+        connection: &str,
+        tlog: Option<&Path>,
+        log: &Path,
+    ) -> Result<Self> {
+        let port = 0;
         let out =
             std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone()?;
@@ -152,7 +172,7 @@ impl Daemon {
         cmd.arg("--config")
             .arg(config)
             .arg("--connection")
-            .arg(format!("udpin:127.0.0.1:{port}"))
+            .arg(connection)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err);

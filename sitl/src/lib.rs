@@ -9,6 +9,7 @@
 //! for hours through every fault in turn.
 
 pub use mqnav_sim::{autopilot, impair, observe, recording, scenario, score};
+pub mod ardupilot;
 pub mod daemon;
 pub mod harness;
 pub mod plot;

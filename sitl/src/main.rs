@@ -46,6 +46,8 @@ enum Cmd {
     /// Fly ONE daemon for hours of accelerated flight through every fault in turn.
     #[command(long_about = SOAK_ABOUT)]
     Soak(Box<SoakArgs>),
+    /// Fly a real ArduCopter (SITL or a bench autopilot) with mqnavd beside it.
+    Copter(Box<mqnav_sitl::ardupilot::cli::CopterArgs>),
 }
 
 const SOAK_ABOUT: &str = "Soak test: ONE mqnavd process flies the dataset's paths back to back as \
@@ -280,6 +282,7 @@ fn main() {
         Cmd::Fly(a) => fly(*a),
         Cmd::Tlog(a) => replay::run_cli(a),
         Cmd::Soak(a) => soak(*a),
+        Cmd::Copter(a) => mqnav_sitl::ardupilot::cli::run_cli(*a),
     };
     if let Err(e) = r {
         eprintln!("mqnav-sitl: {e:#}");

@@ -1,0 +1,123 @@
+//! `mqnav-sitl copter`: the flight driver from the command line.
+
+use super::flight::{self, Autopilot, Companion, Plan};
+use super::figures::Figures;
+use super::process::{self, SitlOptions};
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+#[command(
+    long_about = "Fly a real ArduCopter with mqnavd beside it: start ArduCopter SITL \
+(../shared/ardupilot-sitl/arducopter, by PID, in a temporary folder; killed at the end) or connect to \
+a running autopilot (--connection, and --companion for mqnavd's link to it), set the parameters \
+(verified by PARAM_VALUE) and reboot, start mqnavd on the companion's port (SITL's SERIAL1, TCP \
+5762 + 10*instance), arm in GUIDED, take off to 10 m, fly a 50-m box at 4.5 m/s, cut the GPS \
+(SIM_GPS1_ENABLE = 0) for --cut s and restore it. Truth from SIMSTATE. Prints ArduPilot's \
+horizontal error at +10/+30/+60 s of the cut, its RMSE in the box (lag removed), mqnavd's errors \
+and mean horizontal NEES, pose steps beyond the jump rule, EKF failsafe, the source-set switch \
+times, every STATUSTEXT; writes OUT/figures.json, mqnavd's config, log and tlog.\n\n\
+Example (the issue's GPS-cut flight, network off):\n  mqnav-sitl copter --speedup 5\n\
+ArduPilot alone: --no-mqnavd. ExternalNav as the primary source: --external-nav-primary --cut 0."
+)]
+pub struct CopterArgs {
+    /// A running autopilot (a ground station's link to it, e.g. tcpout:127.0.0.1:5760,
+    /// serial:/dev/ttyACM0:115200) instead of starting SITL.
+    #[arg(long)]
+    pub connection: Option<String>,
+    /// With --connection: mqnavd's connection string to the autopilot.
+    #[arg(long)]
+    pub companion: Option<String>,
+    /// The SITL binary (default $ARDUCOPTER_SITL or ../shared/ardupilot-sitl/arducopter).
+    #[arg(long)]
+    pub sitl: Option<PathBuf>,
+    /// SITL instance (ports 5760 + 10 * N).
+    #[arg(long, default_value_t = 0)]
+    pub instance: u16,
+    /// SITL speed-up over real time.
+    #[arg(long, default_value_t = 1.0)]
+    pub speedup: f64,
+    /// Fly ArduPilot alone.
+    #[arg(long)]
+    pub no_mqnavd: bool,
+    /// mqnavd binary (default as for `fly`).
+    #[arg(long)]
+    pub daemon: Option<PathBuf>,
+    /// The network model (default: none, inertial dead reckoning only).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// A YAML file appended to mqnavd's generated configuration (its estimator:, navigator:).
+    #[arg(long)]
+    pub daemon_extra: Option<PathBuf>,
+    /// EKF3 source set 1 = ExternalNav (mqnavd's poses) instead of GPS.
+    #[arg(long)]
+    pub external_nav_primary: bool,
+    /// GPS cut, s (0: none).
+    #[arg(long, default_value_t = 60.0)]
+    pub cut: f64,
+    /// Box laps before the cut.
+    #[arg(long, default_value_t = 1.0)]
+    pub laps: f64,
+    /// Seconds flown after the restore.
+    #[arg(long, default_value_t = 20.0)]
+    pub after: f64,
+    /// Output folder.
+    #[arg(long, default_value = "out/copter")]
+    pub out: PathBuf,
+}
+
+pub fn run_cli(a: CopterArgs) -> Result<()> {
+    let autopilot = match &a.connection {
+        Some(c) => Autopilot::Running {
+            connection: c.clone(),
+            companion: a
+                .companion
+                .clone()
+                .context("--connection needs --companion (mqnavd's connection string)")?,
+        },
+        None => {
+            let bin = match &a.sitl {
+                Some(p) => p.clone(),
+                None => process::locate().with_context(|| {
+                    format!("ArduCopter SITL not found at {}", process::expected_location())
+                })?,
+            };
+            Autopilot::Sitl(SitlOptions::new(bin, a.instance, a.speedup))
+        }
+    };
+    let companion = if a.no_mqnavd {
+        None
+    } else {
+        let bin = match &a.daemon {
+            Some(d) => d.clone(),
+            None => crate::daemon::locate()?,
+        };
+        let mut c = Companion::new(bin);
+        if let Some(m) = &a.model {
+            if !m.is_file() {
+                anyhow::bail!("--model {}: no such file", m.display());
+            }
+        }
+        c.model = a.model.clone();
+        if let Some(x) = &a.daemon_extra {
+            c.extra_yaml = std::fs::read_to_string(x)
+                .with_context(|| format!("reading {}", x.display()))?;
+        }
+        Some(c)
+    };
+    let plan = Plan {
+        external_nav_primary: a.external_nav_primary,
+        laps_before: a.laps,
+        gps_cut_s: (a.cut > 0.0).then_some(a.cut),
+        after_s: a.after,
+        ..Plan::default()
+    };
+    let flown = flight::fly(&autopilot, companion.as_ref(), &plan, &a.out, None)?;
+    let g = Figures::of(&flown);
+    print!("{}", g.print());
+    let json = a.out.join("figures.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&g)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("wrote {}", json.display());
+    Ok(())
+}

@@ -1,0 +1,373 @@
+//! The figures of a flight (issue 13's targets), from the record: truth is the simulator's
+//! SIMSTATE, interpolated at each estimate's time; horizontal errors on a local tangent plane
+//! about ArduPilot's EKF origin ([`mqnav::earth::Origin`]).
+
+use super::flight::Flown;
+use super::record::{Pose, Truth};
+use mqnav::earth::{Geodetic, Origin};
+use mqnav::frames::Vec3;
+use serde::Serialize;
+
+/// Truth interpolated at `t` (None outside the record or across a gap of more than 0.2 s).
+fn truth_at(truth: &[Truth], t: f64) -> Option<(f64, f64, f32)> {
+    let i = truth.partition_point(|x| x.t < t);
+    if i == 0 || i >= truth.len() {
+        return None;
+    }
+    let (a, b) = (&truth[i - 1], &truth[i]);
+    let dt = b.t - a.t;
+    if dt > 0.2 {
+        return None;
+    }
+    let w = if dt > 0.0 { (t - a.t) / dt } else { 0.0 };
+    let yaw_step = wrap(b.rpy[2] - a.rpy[2]);
+    Some((
+        a.lat_deg + w * (b.lat_deg - a.lat_deg),
+        a.lon_deg + w * (b.lon_deg - a.lon_deg),
+        a.rpy[2] + w as f32 * yaw_step,
+    ))
+}
+
+fn wrap(a: f32) -> f32 {
+    let pi = std::f32::consts::PI;
+    (a + pi).rem_euclid(2.0 * pi) - pi
+}
+
+fn ned(o: &Origin, lat: f64, lon: f64) -> Vec3 {
+    o.to_ned(&Geodetic::from_degrees(lat, lon, o.geo.h))
+}
+
+/// ArduPilot's horizontal error at each of its fixes, shifted by `lag` s (its estimate compared
+/// with the truth `lag` earlier): (t, error m).
+pub fn ap_errors(f: &Flown, lag: f64) -> Vec<(f64, f64)> {
+    let Some(o) = f.record.origin.map(Origin::new) else {
+        return Vec::new();
+    };
+    f.record
+        .ap
+        .iter()
+        .filter_map(|a| {
+            let (lat, lon, _) = truth_at(&f.record.truth, a.t - lag)?;
+            let e = ned(&o, a.lat_deg, a.lon_deg) - ned(&o, lat, lon);
+            Some((a.t, e.x.hypot(e.y)))
+        })
+        .collect()
+}
+
+/// The error nearest to `t` (within 0.5 s).
+fn at(series: &[(f64, f64)], t: f64) -> Option<f64> {
+    series
+        .iter()
+        .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+        .filter(|x| (x.0 - t).abs() <= 0.5)
+        .map(|x| x.1)
+}
+
+fn rmse(series: &[(f64, f64)], from: f64, to: f64) -> Option<f64> {
+    let v: Vec<f64> = series
+        .iter()
+        .filter(|x| x.0 >= from && x.0 <= to)
+        .map(|x| x.1 * x.1)
+        .collect();
+    (!v.is_empty()).then(|| (v.iter().sum::<f64>() / v.len() as f64).sqrt())
+}
+
+/// One pose scored against the truth.
+#[derive(Debug, Clone, Copy)]
+pub struct ScoredPose {
+    pub t: f64,
+    pub err_ne: [f64; 2],
+    pub nees_h: f64,
+    pub sigma_h: f64,
+    pub yaw_err_deg: f64,
+}
+
+pub fn score_poses(f: &Flown, poses: &[Pose]) -> Vec<ScoredPose> {
+    let Some(o) = f.record.origin.map(Origin::new) else {
+        return Vec::new();
+    };
+    poses
+        .iter()
+        .filter_map(|p| {
+            let (lat, lon, yaw) = truth_at(&f.record.truth, p.t)?;
+            let r = ned(&o, lat, lon);
+            let e = [p.p[0] - r.x, p.p[1] - r.y];
+            let [nn, ne, ee, _] = p.cov;
+            let det = nn * ee - ne * ne;
+            let nees = if det > 0.0 {
+                (ee * e[0] * e[0] - 2.0 * ne * e[0] * e[1] + nn * e[1] * e[1]) / det
+            } else {
+                f64::INFINITY
+            };
+            Some(ScoredPose {
+                t: p.t,
+                err_ne: e,
+                nees_h: nees,
+                sigma_h: (nn + ee).max(0.0).sqrt(),
+                yaw_err_deg: (wrap(p.rpy[2] - yaw) as f64).to_degrees(),
+            })
+        })
+        .collect()
+}
+
+/// Issue 13's figures of one flight. Times in s of the flight clock; `None`: not measurable
+/// (no cut, no companion, the estimate ended).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Figures {
+    pub speedup: f64,
+    /// ArduPilot's horizontal error at +10/+30/+60 s of the cut, m.
+    pub ap_err_cut_10: Option<f64>,
+    pub ap_err_cut_30: Option<f64>,
+    pub ap_err_cut_60: Option<f64>,
+    pub ap_max_err_cut: Option<f64>,
+    /// ArduPilot's horizontal RMSE over the box before the cut (or all of it), m; and with its
+    /// lag removed (the lag in 10-ms steps that minimises it).
+    pub ap_rmse_box: Option<f64>,
+    pub ap_rmse_box_lag_removed: Option<f64>,
+    pub ap_lag_s: Option<f64>,
+    /// mqnavd's own horizontal error at +10/+30/+60 s of the cut, m.
+    pub ours_err_cut_10: Option<f64>,
+    pub ours_err_cut_30: Option<f64>,
+    pub ours_err_cut_60: Option<f64>,
+    /// mqnavd's horizontal RMSE in the box before the cut, m, and its mean yaw error, deg.
+    pub ours_rmse_aided: Option<f64>,
+    pub ours_yaw_err_aided_deg: Option<f64>,
+    /// Mean horizontal NEES of what mqnavd sent (2 for an honest covariance): in flight, in the
+    /// cut.
+    pub ours_nees_h: Option<f64>,
+    pub ours_nees_h_cut: Option<f64>,
+    /// Poses sent, and consecutive pairs stepping beyond the harness's jump rule.
+    pub poses: usize,
+    pub pose_steps_beyond_rule: usize,
+    pub worst_step_ratio: f64,
+    /// EKF failsafe (ArduCopter to LAND in flight): when, after the cut.
+    pub ekf_failsafe_after_cut_s: Option<f64>,
+    pub ekf_failsafe: bool,
+    /// mqnavd's EKF source-set commands relative to the cut and the restore, s.
+    pub set2_after_cut_s: Option<f64>,
+    pub set1_after_restore_s: Option<f64>,
+    pub source_set_changes: usize,
+    /// ArduPilot's error 5 s after the restore and its largest from then to the end, m.
+    pub ap_err_restore_5: Option<f64>,
+    pub ap_max_err_after_restore_5: Option<f64>,
+    /// The first HEARTBEAT to the first pose after each autopilot boot, wall s.
+    pub poses_after_boot_wall_s: Vec<Option<f64>>,
+    pub statustexts: Vec<String>,
+    pub daemon_texts: Vec<String>,
+}
+
+impl Figures {
+    pub fn of(f: &Flown) -> Self {
+        let mut g = Figures {
+            speedup: f.speedup,
+            ..Default::default()
+        };
+        let ap = ap_errors(f, 0.0);
+        let box_end = f.cut_t.unwrap_or(f.end_t);
+        // Skip the first 5 s of the box: the climb's end and the first corner's transient.
+        let box_from = f.box_start_t + 5.0;
+        g.ap_rmse_box = rmse(&ap, box_from, box_end);
+        let mut best: Option<(f64, f64)> = None;
+        for k in -50..=50 {
+            let lag = k as f64 * 0.01;
+            if let Some(r) = rmse(&ap_errors(f, lag), box_from, box_end) {
+                if best.is_none_or(|b| r < b.1) {
+                    best = Some((lag, r));
+                }
+            }
+        }
+        g.ap_lag_s = best.map(|b| b.0);
+        g.ap_rmse_box_lag_removed = best.map(|b| b.1);
+        if let Some(c) = f.cut_t {
+            g.ap_err_cut_10 = at(&ap, c + 10.0);
+            g.ap_err_cut_30 = at(&ap, c + 30.0);
+            g.ap_err_cut_60 = at(&ap, c + 60.0);
+            let end = f.restore_t.unwrap_or(f.end_t);
+            g.ap_max_err_cut = ap
+                .iter()
+                .filter(|x| x.0 >= c && x.0 <= end)
+                .map(|x| x.1)
+                .reduce(f64::max);
+        }
+        if let Some(r) = f.restore_t {
+            g.ap_err_restore_5 = at(&ap, r + 5.0);
+            g.ap_max_err_after_restore_5 = ap
+                .iter()
+                .filter(|x| x.0 >= r + 5.0)
+                .map(|x| x.1)
+                .reduce(f64::max);
+        }
+        // EKF failsafe: ArduCopter switched itself to LAND while flying the box.
+        g.ekf_failsafe = f.record.said("EKF Failsafe")
+            || f.record
+                .modes
+                .iter()
+                .any(|m| m.0 > f.box_start_t && m.1 == super::record::mode::LAND);
+        if let (Some(c), true) = (f.cut_t, g.ekf_failsafe) {
+            g.ekf_failsafe_after_cut_s = f
+                .record
+                .modes
+                .iter()
+                .find(|m| m.0 > f.box_start_t && m.1 == super::record::mode::LAND)
+                .map(|m| m.0 - c);
+        }
+        g.statustexts = f
+            .record
+            .statustexts
+            .iter()
+            .map(|s| format!("{:7.2} {}", s.0, s.2))
+            .collect();
+        if let Some(d) = &f.daemon {
+            g.daemon_texts = d.texts.iter().map(|s| format!("{:7.2} {}", s.0, s.1)).collect();
+            let sc = score_poses(f, &d.poses);
+            let flying: Vec<&ScoredPose> = sc.iter().filter(|p| p.t >= f.takeoff_t).collect();
+            let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+            g.ours_nees_h = mean(&flying.iter().map(|p| p.nees_h).collect::<Vec<_>>());
+            let series: Vec<(f64, f64)> =
+                sc.iter().map(|p| (p.t, p.err_ne[0].hypot(p.err_ne[1]))).collect();
+            g.ours_rmse_aided = rmse(&series, box_from, box_end);
+            g.ours_yaw_err_aided_deg = mean(
+                &sc.iter()
+                    .filter(|p| p.t >= box_from && p.t <= box_end)
+                    .map(|p| p.yaw_err_deg)
+                    .collect::<Vec<_>>(),
+            );
+            if let Some(c) = f.cut_t {
+                let end = f.restore_t.unwrap_or(f.end_t);
+                g.ours_nees_h_cut = mean(
+                    &sc.iter()
+                        .filter(|p| p.t >= c && p.t <= end)
+                        .map(|p| p.nees_h)
+                        .collect::<Vec<_>>(),
+                );
+                g.ours_err_cut_10 = at(&series, c + 10.0);
+                g.ours_err_cut_30 = at(&series, c + 30.0);
+                g.ours_err_cut_60 = at(&series, c + 60.0);
+            }
+            g.poses = d.poses.len();
+            let (n, worst) = steps_beyond_rule(f, &d.poses);
+            g.pose_steps_beyond_rule = n;
+            g.worst_step_ratio = worst;
+            let sw = d.switches();
+            g.source_set_changes = sw.len();
+            if let Some(c) = f.cut_t {
+                g.set2_after_cut_s = sw.iter().find(|s| s.0 >= c && s.1 == 2).map(|s| s.0 - c);
+            }
+            if let Some(r) = f.restore_t {
+                g.set1_after_restore_s =
+                    sw.iter().find(|s| s.0 >= r && s.1 == 1).map(|s| s.0 - r);
+            }
+            g.poses_after_boot_wall_s = d
+                .boots
+                .iter()
+                .map(|b| b.first_pose_s.map(|p| p - b.first_heartbeat_s))
+                .collect();
+        }
+        g
+    }
+
+    /// A plain-text table.
+    pub fn print(&self) -> String {
+        let m = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.2}"));
+        let mut s = String::new();
+        s += &format!("speedup {}\n", self.speedup);
+        s += &format!(
+            "ArduPilot horizontal error at +10/+30/+60 s of the cut: {} / {} / {} m (max {})\n",
+            m(self.ap_err_cut_10),
+            m(self.ap_err_cut_30),
+            m(self.ap_err_cut_60),
+            m(self.ap_max_err_cut)
+        );
+        s += &format!(
+            "ArduPilot horizontal RMSE in the box: {} m; lag removed {} m (lag {} s)\n",
+            m(self.ap_rmse_box),
+            m(self.ap_rmse_box_lag_removed),
+            m(self.ap_lag_s)
+        );
+        s += &format!(
+            "ArduPilot after the restore: {} m at +5 s, max {} m from then on\n",
+            m(self.ap_err_restore_5),
+            m(self.ap_max_err_after_restore_5)
+        );
+        s += &format!(
+            "EKF failsafe: {}{}\n",
+            self.ekf_failsafe,
+            self.ekf_failsafe_after_cut_s
+                .map_or(String::new(), |t| format!(" (LAND at +{t:.1} s of the cut)"))
+        );
+        s += &format!(
+            "mqnavd: {} poses, {} steps beyond the jump rule (worst ratio {:.2}); horizontal error at +10/+30/+60 s: {} / {} / {} m; aided RMSE {} m, yaw error {} deg\n",
+            self.poses,
+            self.pose_steps_beyond_rule,
+            self.worst_step_ratio,
+            m(self.ours_err_cut_10),
+            m(self.ours_err_cut_30),
+            m(self.ours_err_cut_60),
+            m(self.ours_rmse_aided),
+            m(self.ours_yaw_err_aided_deg)
+        );
+        s += &format!(
+            "mqnavd mean horizontal NEES: {} in flight, {} in the cut\n",
+            m(self.ours_nees_h),
+            m(self.ours_nees_h_cut)
+        );
+        s += &format!(
+            "source set 2 at +{} s of the cut, set 1 at +{} s of the restore ({} changes)\n",
+            m(self.set2_after_cut_s),
+            m(self.set1_after_restore_s),
+            self.source_set_changes
+        );
+        if !self.poses_after_boot_wall_s.is_empty() {
+            s += &format!(
+                "first pose after each autopilot boot's first HEARTBEAT (wall s): {:?}\n",
+                self.poses_after_boot_wall_s
+            );
+        }
+        s += "ArduPilot said:\n";
+        for t in &self.statustexts {
+            s += &format!("  {t}\n");
+        }
+        s += "mqnavd said:\n";
+        for t in &self.daemon_texts {
+            s += &format!("  {t}\n");
+        }
+        s
+    }
+}
+
+/// Consecutive poses (same reset_counter) that step beyond the harness's rule
+/// ([`crate::score::jump_allowance`]), the speed from the truth; and the worst step/allowance.
+fn steps_beyond_rule(f: &Flown, poses: &[Pose]) -> (usize, f64) {
+    let Some(o) = f.record.origin.map(Origin::new) else {
+        return (0, 0.0);
+    };
+    let speed = |a: f64, b: f64| {
+        let (Some(x), Some(y)) = (truth_at(&f.record.truth, a), truth_at(&f.record.truth, b))
+        else {
+            return 15.0;
+        };
+        let d = ned(&o, y.0, y.1) - ned(&o, x.0, x.1);
+        if b - a > 1e-3 {
+            d.x.hypot(d.y) / (b - a)
+        } else {
+            15.0
+        }
+    };
+    let (mut n, mut worst) = (0, 0.0f64);
+    for w in poses.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        if a.reset_counter != b.reset_counter {
+            continue;
+        }
+        let dt = (b.t - a.t).max(0.0);
+        let v = speed(a.t - 0.5, b.t + 0.5);
+        let var = |p: &Pose| [p.cov[0], p.cov[2], p.cov[3]];
+        let allowed = crate::score::jump_allowance(&var(a), &var(b), v, dt);
+        let step = (0..3).map(|i| (b.p[i] - a.p[i]).powi(2)).sum::<f64>().sqrt();
+        worst = worst.max(step / allowed);
+        if step > allowed {
+            n += 1;
+        }
+    }
+    (n, worst)
+}
