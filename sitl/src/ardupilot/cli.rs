@@ -61,6 +61,9 @@ pub struct CopterArgs {
     /// Seconds flown after the restore.
     #[arg(long, default_value_t = 20.0)]
     pub after: f64,
+    /// More ArduPilot parameters, NAME=VALUE (repeatable), e.g. SIM_GPS1_LAG_MS=0.
+    #[arg(long, value_parser = parse_param)]
+    pub param: Vec<(String, f32)>,
     /// Output folder.
     #[arg(long, default_value = "out/copter")]
     pub out: PathBuf,
@@ -110,6 +113,7 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         laps_before: a.laps,
         gps_cut_s: (a.cut > 0.0).then_some(a.cut),
         after_s: a.after,
+        params: a.param.clone(),
         ..Plan::default()
     };
     let flown = flight::fly(&autopilot, companion.as_ref(), &plan, &a.out, None)?;
@@ -120,4 +124,17 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         .with_context(|| format!("writing {}", json.display()))?;
     println!("wrote {}", json.display());
     Ok(())
+}
+
+fn parse_param(s: &str) -> Result<(String, f32), String> {
+    let (k, v) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: expected NAME=VALUE"))?;
+    let v: f32 = v
+        .parse()
+        .map_err(|e| format!("{s:?}: the value is not a number ({e})"))?;
+    if k.is_empty() || k.len() > 16 {
+        return Err(format!("{s:?}: a parameter name has 1 to 16 characters"));
+    }
+    Ok((k.to_string(), v))
 }

@@ -138,6 +138,10 @@ pub struct Figures {
     pub ours_nees_h_cut: Option<f64>,
     /// Poses sent, and consecutive pairs stepping beyond the harness's jump rule.
     pub poses: usize,
+    /// Poses per second of autopilot time from the first to the last, and the longest gap
+    /// between two (withheld stretches included), s: whether mqnavd keeps up at the speed-up.
+    pub pose_rate_hz: Option<f64>,
+    pub max_pose_gap_s: Option<f64>,
     pub pose_steps_beyond_rule: usize,
     pub worst_step_ratio: f64,
     /// EKF failsafe (ArduCopter to LAND in flight): when, after the cut.
@@ -165,7 +169,12 @@ impl Figures {
         let ap = ap_errors(f, 0.0);
         let box_end = f.cut_t.unwrap_or(f.end_t);
         // Skip the first 5 s of the box: the climb's end and the first corner's transient.
-        let box_from = f.box_start_t + 5.0;
+        // No box flown (a flight that stopped on the ground): no box figures.
+        let box_from = if f.box_start_t > 0.0 {
+            f.box_start_t + 5.0
+        } else {
+            f64::INFINITY
+        };
         g.ap_rmse_box = rmse(&ap, box_from, box_end);
         let mut best: Option<(f64, f64)> = None;
         for k in -50..=50 {
@@ -220,7 +229,10 @@ impl Figures {
         if let Some(d) = &f.daemon {
             g.daemon_texts = d.texts.iter().map(|s| format!("{:7.2} {}", s.0, s.1)).collect();
             let sc = score_poses(f, &d.poses);
-            let flying: Vec<&ScoredPose> = sc.iter().filter(|p| p.t >= f.takeoff_t).collect();
+            let flying: Vec<&ScoredPose> = sc
+                .iter()
+                .filter(|p| f.takeoff_t > 0.0 && p.t >= f.takeoff_t)
+                .collect();
             let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
             g.ours_nees_h = mean(&flying.iter().map(|p| p.nees_h).collect::<Vec<_>>());
             let series: Vec<(f64, f64)> =
@@ -245,6 +257,10 @@ impl Figures {
                 g.ours_err_cut_60 = at(&series, c + 60.0);
             }
             g.poses = d.poses.len();
+            if let (Some(a), Some(b)) = (d.poses.first(), d.poses.last()) {
+                g.pose_rate_hz = (b.t > a.t).then(|| (d.poses.len() - 1) as f64 / (b.t - a.t));
+            }
+            g.max_pose_gap_s = d.poses.windows(2).map(|w| w[1].t - w[0].t).reduce(f64::max);
             let (n, worst) = steps_beyond_rule(f, &d.poses);
             g.pose_steps_beyond_rule = n;
             g.worst_step_ratio = worst;
@@ -296,8 +312,10 @@ impl Figures {
                 .map_or(String::new(), |t| format!(" (LAND at +{t:.1} s of the cut)"))
         );
         s += &format!(
-            "mqnavd: {} poses, {} steps beyond the jump rule (worst ratio {:.2}); horizontal error at +10/+30/+60 s: {} / {} / {} m; aided RMSE {} m, yaw error {} deg\n",
+            "mqnavd: {} poses ({} Hz of autopilot time, longest gap {} s), {} steps beyond the jump rule (worst ratio {:.2}); horizontal error at +10/+30/+60 s: {} / {} / {} m; aided RMSE {} m, yaw error {} deg\n",
             self.poses,
+            m(self.pose_rate_hz),
+            m(self.max_pose_gap_s),
             self.pose_steps_beyond_rule,
             self.worst_step_ratio,
             m(self.ours_err_cut_10),

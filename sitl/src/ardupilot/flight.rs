@@ -65,6 +65,13 @@ pub struct Plan {
     /// Reboot the autopilot once on the ground after mqnavd's first pose (it refuses to
     /// reboot armed), and wait for mqnavd's poses again before flying.
     pub reboot_on_ground: bool,
+    /// Arm, take off and fly (false: stop once ready, after the reboot on the ground if any).
+    pub fly: bool,
+    /// More ArduPilot parameters, set (and verified) before the reboot.
+    pub params: Vec<(String, f32)>,
+    /// Give the autopilot this MAVLink 2 signing key (SETUP_SIGNING) before the reboot, and
+    /// sign our own link with it from then on.
+    pub signing_key: Option<[u8; 32]>,
 }
 
 impl Default for Plan {
@@ -78,6 +85,9 @@ impl Default for Plan {
             speed_m_s: 4.5,
             altitude_m: 10.0,
             reboot_on_ground: false,
+            fly: true,
+            params: Vec::new(),
+            signing_key: None,
         }
     }
 }
@@ -177,6 +187,18 @@ pub fn fly(
             for (name, v) in companion_params(plan) {
                 link.set_param(name, v)?;
             }
+        }
+        for (name, v) in &plan.params {
+            link.set_param(name, *v)?;
+        }
+        if let Some(k) = plan.signing_key {
+            link.setup_signing(k)?;
+            link.sign_with(k)?;
+            // ArduPilot answers nothing to SETUP_SIGNING: a signed command acknowledged
+            // shows the key is in place.
+            link.stream(30, 50.0)?;
+        }
+        if companion.is_some() || !plan.params.is_empty() || plan.signing_key.is_some() {
             link.reboot()?;
             request_streams(&mut link)?;
         }
@@ -287,6 +309,11 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
                 link.wait_sim(90.0, "a 3-D GPS fix", |r| r.gps_fix_type >= 3)?;
             }
         }
+    }
+    if !plan.fly {
+        link.sleep_sim(2.0)?;
+        t.end = link.record.now();
+        return Ok(t);
     }
     link.command_ok(
         MavCmd::MAV_CMD_DO_SET_MODE,

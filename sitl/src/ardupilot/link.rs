@@ -77,10 +77,23 @@ impl Link {
             conn.setup_signing(Some(mavlink::SigningConfig::new(k, 1, true, false)));
         }
         let conn = Arc::new(conn);
+        let (rx, stop, reader) = Self::spawn_reader(conn.clone());
+        Ok((conn, rx, stop, reader))
+    }
+
+    /// The reader thread: every frame into the channel until `stop` or the link breaks.
+    #[allow(clippy::type_complexity)]
+    fn spawn_reader(
+        conn: Arc<Conn>,
+    ) -> (
+        mpsc::Receiver<(MavHeader, MavMessage)>,
+        Arc<AtomicBool>,
+        std::thread::JoinHandle<()>,
+    ) {
         let (tx, rx) = mpsc::channel();
         let stop = Arc::new(AtomicBool::new(false));
         let reader = {
-            let (conn, stop) = (conn.clone(), stop.clone());
+            let stop = stop.clone();
             std::thread::spawn(move || {
                 while !stop.load(Ordering::Relaxed) {
                     match conn.recv() {
@@ -100,7 +113,26 @@ impl Link {
                 }
             })
         };
-        Ok((conn, rx, stop, reader))
+        (rx, stop, reader)
+    }
+
+    /// Sign our frames with `key` from now on (and after a re-open); frames already received
+    /// stay in the channel.
+    pub fn sign_with(&mut self, key: [u8; 32]) -> Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        let pending: Vec<_> = self.rx.try_iter().collect();
+        for (h, m) in &pending {
+            self.record.on_message(h, m);
+        }
+        let conn = Arc::get_mut(&mut self.conn).context("the link is shared")?;
+        conn.setup_signing(Some(mavlink::SigningConfig::new(key, 1, true, false)));
+        self.key = Some(key);
+        let (rx, stop, reader) = Self::spawn_reader(self.conn.clone());
+        (self.rx, self.stop, self.reader) = (rx, stop, Some(reader));
+        Ok(())
     }
 
     /// Close and open the link again (after the autopilot rebooted: SITL re-executes itself
