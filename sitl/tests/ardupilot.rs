@@ -122,13 +122,27 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         gps_cut_s: None,
         ..Plan::default()
     };
-    let (_f, g) = fly("reboot", &ap, Some(&companion()), &plan);
+    let (f, g) = fly("reboot", &ap, Some(&companion()), &plan);
     // Boots as mqnavd saw them: the first, and the one after the reboot.
     let b = &g.poses_after_boot_wall_s;
     assert!(b.len() >= 2, "mqnavd saw {} boots", b.len());
     let after = b[b.len() - 1].expect("no pose after the reboot");
     println!("target: poses within 5 s of the rebooted autopilot's first HEARTBEAT: {after:.2} s");
     assert!(after <= 5.0, "first pose {after:.2} s after the first HEARTBEAT");
+    // And they keep coming at 30 Hz (defect 1: the re-opened link was dropped again and again).
+    let reboot = f.reboot_t.expect("rebooted");
+    let poses = &f.daemon.as_ref().expect("mqnavd's tlog").poses;
+    let after: Vec<f64> = poses.iter().map(|p| p.t).filter(|t| *t >= reboot).collect();
+    let span = after.last().unwrap() - after[0];
+    assert!(span > 8.0, "poses for {span:.1} s after the reboot");
+    assert!(
+        after.len() as f64 > 25.0 * span,
+        "{} poses in {span:.1} s after the reboot",
+        after.len()
+    );
+    let log = std::fs::read_to_string(f.daemon_log.as_ref().unwrap()).unwrap();
+    let drops = log.matches("link lost").count();
+    assert_eq!(drops, 1, "the link was lost {drops} times across one reboot");
 }
 
 fn key_file(dir: &std::path::Path, key: [u8; 32]) -> PathBuf {

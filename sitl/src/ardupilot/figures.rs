@@ -9,7 +9,7 @@ use mqnav::frames::Vec3;
 use serde::Serialize;
 
 /// Truth interpolated at `t` (None outside the record or across a gap of more than 0.2 s).
-fn truth_at(truth: &[Truth], t: f64) -> Option<(f64, f64, f32)> {
+fn truth_at(truth: &[Truth], t: f64) -> Option<(f64, f64, [f32; 3])> {
     let i = truth.partition_point(|x| x.t < t);
     if i == 0 || i >= truth.len() {
         return None;
@@ -20,11 +20,11 @@ fn truth_at(truth: &[Truth], t: f64) -> Option<(f64, f64, f32)> {
         return None;
     }
     let w = if dt > 0.0 { (t - a.t) / dt } else { 0.0 };
-    let yaw_step = wrap(b.rpy[2] - a.rpy[2]);
+    let rpy = [0, 1, 2].map(|i| a.rpy[i] + w as f32 * wrap(b.rpy[i] - a.rpy[i]));
     Some((
         a.lat_deg + w * (b.lat_deg - a.lat_deg),
         a.lon_deg + w * (b.lon_deg - a.lon_deg),
-        a.rpy[2] + w as f32 * yaw_step,
+        rpy,
     ))
 }
 
@@ -72,6 +72,11 @@ fn rmse(series: &[(f64, f64)], from: f64, to: f64) -> Option<f64> {
     (!v.is_empty()).then(|| (v.iter().sum::<f64>() / v.len() as f64).sqrt())
 }
 
+/// The mean of each component (None: empty).
+fn mean3(v: &[[f64; 3]]) -> Option<[f64; 3]> {
+    (!v.is_empty()).then(|| [0, 1, 2].map(|i| v.iter().map(|x| x[i]).sum::<f64>() / v.len() as f64))
+}
+
 /// One pose scored against the truth.
 #[derive(Debug, Clone, Copy)]
 pub struct ScoredPose {
@@ -79,7 +84,8 @@ pub struct ScoredPose {
     pub err_ne: [f64; 2],
     pub nees_h: f64,
     pub sigma_h: f64,
-    pub yaw_err_deg: f64,
+    /// Roll, pitch, yaw error, deg.
+    pub att_err_deg: [f64; 3],
 }
 
 pub fn score_poses(f: &Flown, poses: &[Pose]) -> Vec<ScoredPose> {
@@ -89,7 +95,7 @@ pub fn score_poses(f: &Flown, poses: &[Pose]) -> Vec<ScoredPose> {
     poses
         .iter()
         .filter_map(|p| {
-            let (lat, lon, yaw) = truth_at(&f.record.truth, p.t)?;
+            let (lat, lon, rpy) = truth_at(&f.record.truth, p.t)?;
             let r = ned(&o, lat, lon);
             let e = [p.p[0] - r.x, p.p[1] - r.y];
             let [nn, ne, ee, _] = p.cov;
@@ -104,7 +110,7 @@ pub fn score_poses(f: &Flown, poses: &[Pose]) -> Vec<ScoredPose> {
                 err_ne: e,
                 nees_h: nees,
                 sigma_h: (nn + ee).max(0.0).sqrt(),
-                yaw_err_deg: (wrap(p.rpy[2] - yaw) as f64).to_degrees(),
+                att_err_deg: [0, 1, 2].map(|i| (wrap(p.rpy[i] - rpy[i]) as f64).to_degrees()),
             })
         })
         .collect()
@@ -125,13 +131,17 @@ pub struct Figures {
     pub ap_rmse_box: Option<f64>,
     pub ap_rmse_box_lag_removed: Option<f64>,
     pub ap_lag_s: Option<f64>,
+    /// ArduPilot's mean roll, pitch, yaw error (ATTITUDE against SIMSTATE) in the box before
+    /// the cut, deg.
+    pub ap_att_err_box_deg: Option<[f64; 3]>,
     /// mqnavd's own horizontal error at +10/+30/+60 s of the cut, m.
     pub ours_err_cut_10: Option<f64>,
     pub ours_err_cut_30: Option<f64>,
     pub ours_err_cut_60: Option<f64>,
     /// mqnavd's horizontal RMSE in the box before the cut, m, and its mean yaw error, deg.
     pub ours_rmse_aided: Option<f64>,
-    pub ours_yaw_err_aided_deg: Option<f64>,
+    /// mqnavd's mean roll, pitch, yaw error in the box before the cut, deg.
+    pub ours_att_err_aided_deg: Option<[f64; 3]>,
     /// Mean horizontal NEES of what mqnavd sent (2 for an honest covariance): in flight, in the
     /// cut.
     pub ours_nees_h: Option<f64>,
@@ -185,6 +195,17 @@ impl Figures {
                 }
             }
         }
+        let ap_att: Vec<[f64; 3]> = f
+            .record
+            .ap_att
+            .iter()
+            .filter(|y| y.0 >= box_from && y.0 <= box_end)
+            .filter_map(|y| {
+                let (_, _, truth) = truth_at(&f.record.truth, y.0)?;
+                Some([0, 1, 2].map(|i| (wrap(y.1[i] - truth[i]) as f64).to_degrees()))
+            })
+            .collect();
+        g.ap_att_err_box_deg = mean3(&ap_att);
         g.ap_lag_s = best.map(|b| b.0);
         g.ap_rmse_box_lag_removed = best.map(|b| b.1);
         if let Some(c) = f.cut_t {
@@ -238,10 +259,10 @@ impl Figures {
             let series: Vec<(f64, f64)> =
                 sc.iter().map(|p| (p.t, p.err_ne[0].hypot(p.err_ne[1]))).collect();
             g.ours_rmse_aided = rmse(&series, box_from, box_end);
-            g.ours_yaw_err_aided_deg = mean(
+            g.ours_att_err_aided_deg = mean3(
                 &sc.iter()
                     .filter(|p| p.t >= box_from && p.t <= box_end)
-                    .map(|p| p.yaw_err_deg)
+                    .map(|p| p.att_err_deg)
                     .collect::<Vec<_>>(),
             );
             if let Some(c) = f.cut_t {
@@ -285,6 +306,9 @@ impl Figures {
     /// A plain-text table.
     pub fn print(&self) -> String {
         let m = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.2}"));
+        let m3 = |x: Option<[f64; 3]>| {
+            x.map_or("-".into(), |v| format!("{:+.2}/{:+.2}/{:+.2}", v[0], v[1], v[2]))
+        };
         let mut s = String::new();
         s += &format!("speedup {}\n", self.speedup);
         s += &format!(
@@ -295,10 +319,11 @@ impl Figures {
             m(self.ap_max_err_cut)
         );
         s += &format!(
-            "ArduPilot horizontal RMSE in the box: {} m; lag removed {} m (lag {} s)\n",
+            "ArduPilot horizontal RMSE in the box: {} m; lag removed {} m (lag {} s); mean roll/pitch/yaw error {} deg\n",
             m(self.ap_rmse_box),
             m(self.ap_rmse_box_lag_removed),
-            m(self.ap_lag_s)
+            m(self.ap_lag_s),
+            m3(self.ap_att_err_box_deg)
         );
         s += &format!(
             "ArduPilot after the restore: {} m at +5 s, max {} m from then on\n",
@@ -312,7 +337,7 @@ impl Figures {
                 .map_or(String::new(), |t| format!(" (LAND at +{t:.1} s of the cut)"))
         );
         s += &format!(
-            "mqnavd: {} poses ({} Hz of autopilot time, longest gap {} s), {} steps beyond the jump rule (worst ratio {:.2}); horizontal error at +10/+30/+60 s: {} / {} / {} m; aided RMSE {} m, yaw error {} deg\n",
+            "mqnavd: {} poses ({} Hz of autopilot time, longest gap {} s), {} steps beyond the jump rule (worst ratio {:.2}); horizontal error at +10/+30/+60 s: {} / {} / {} m; aided RMSE {} m, mean roll/pitch/yaw error {} deg\n",
             self.poses,
             m(self.pose_rate_hz),
             m(self.max_pose_gap_s),
@@ -322,7 +347,7 @@ impl Figures {
             m(self.ours_err_cut_30),
             m(self.ours_err_cut_60),
             m(self.ours_rmse_aided),
-            m(self.ours_yaw_err_aided_deg)
+            m3(self.ours_att_err_aided_deg)
         );
         s += &format!(
             "mqnavd mean horizontal NEES: {} in flight, {} in the cut\n",

@@ -311,7 +311,8 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
         }
     }
     if !plan.fly {
-        link.sleep_sim(2.0)?;
+        // Long enough to see the poses keep coming (a link dropped again would stop them).
+        link.sleep_sim(10.0)?;
         t.end = link.record.now();
         return Ok(t);
     }

@@ -70,6 +70,8 @@ pub struct Record {
     pending_boot: bool,
     pub truth: Vec<Truth>,
     pub ap: Vec<ApFix>,
+    /// ATTITUDE: (flight time, roll, pitch, yaw rad).
+    pub ap_att: Vec<(f64, [f32; 3])>,
     /// LOCAL_POSITION_NED, latest.
     pub local_ned: Option<[f32; 3]>,
     pub origin: Option<Geodetic>,
@@ -155,7 +157,10 @@ impl Record {
                     self.modes.push((self.now(), hb.custom_mode, armed));
                 }
             }
-            MavMessage::ATTITUDE(a) => self.boot_time(a.time_boot_ms as f64 * 1e-3),
+            MavMessage::ATTITUDE(a) => {
+                self.boot_time(a.time_boot_ms as f64 * 1e-3);
+                self.ap_att.push((self.now(), [a.roll, a.pitch, a.yaw]));
+            }
             MavMessage::SYSTEM_TIME(s) => self.boot_time(s.time_boot_ms as f64 * 1e-3),
             MavMessage::RAW_IMU(r) => self.boot_time(r.time_usec as f64 * 1e-6),
             MavMessage::GLOBAL_POSITION_INT(g) => {
