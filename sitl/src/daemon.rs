@@ -145,13 +145,7 @@ impl Daemon {
     /// stdout and stderr to `log`.
     pub fn start(bin: &Path, config: &Path, tlog: Option<&Path>, log: &Path) -> Result<Self> {
         let port = free_udp_port()?;
-        let mut d = Self::start_on(
-            bin,
-            config,
-            &format!("udpin:127.0.0.1:{port}"),
-            tlog,
-            log,
-        )?;
+        let mut d = Self::start_on(bin, config, &format!("udpin:127.0.0.1:{port}"), tlog, log)?;
         d.port = port;
         Ok(d)
     }

@@ -37,14 +37,16 @@ fn companion() -> Companion {
 }
 
 fn out(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("ardupilot").join(name);
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("ardupilot")
+        .join(name);
     let _ = std::fs::remove_dir_all(&d);
     d
 }
 
 fn fly(name: &str, ap: &Autopilot, c: Option<&Companion>, plan: &Plan) -> (Flown, Figures) {
-    let flown = flight::fly(ap, c, plan, &out(name), None)
-        .unwrap_or_else(|e| panic!("{name}: {e:#}"));
+    let flown =
+        flight::fly(ap, c, plan, &out(name), None).unwrap_or_else(|e| panic!("{name}: {e:#}"));
     let g = Figures::of(&flown);
     println!("== {name}\n{}", g.print());
     (flown, g)
@@ -54,7 +56,10 @@ fn fly(name: &str, ap: &Autopilot, c: Option<&Companion>, plan: &Plan) -> (Flown
 /// it withholds).
 fn assert_keeps_up(g: &Figures) {
     let rate = g.pose_rate_hz.expect("poses");
-    assert!(rate > 25.0, "pose rate {rate:.1} Hz of autopilot time (30 sent)");
+    assert!(
+        rate > 25.0,
+        "pose rate {rate:.1} Hz of autopilot time (30 sent)"
+    );
 }
 
 #[test]
@@ -93,15 +98,22 @@ fn gps_cut_switches_to_our_poses_and_back() {
     let (_f, g) = fly("gps-cut", &ap, Some(&companion()), &plan);
     assert_keeps_up(&g);
     // mqnavd's loss detection (gnss_timeout_s 2.5 s) and its switch to set 2.
-    let s2 = g.set2_after_cut_s.expect("no switch to source set 2 after the cut");
+    let s2 = g
+        .set2_after_cut_s
+        .expect("no switch to source set 2 after the cut");
     assert!((2.0..5.0).contains(&s2), "set 2 at +{s2:.2} s of the cut");
     // Back on set 1 within 1 s of the GPS's return (target), no flapping, ArduPilot good again.
     let s1 = g.set1_after_restore_s.expect("no switch back to set 1");
     assert!(s1 < 1.0, "set 1 at +{s1:.2} s of the restore");
     assert_eq!(g.source_set_changes, 2, "source set flapping");
-    let e5 = g.ap_err_restore_5.expect("ArduPilot's error 5 s after the restore");
+    let e5 = g
+        .ap_err_restore_5
+        .expect("ArduPilot's error 5 s after the restore");
     assert!(e5 <= 1.0, "ArduPilot {e5:.2} m off 5 s after the restore");
-    assert_eq!(g.pose_steps_beyond_rule, 0, "pose steps beyond the jump rule");
+    assert_eq!(
+        g.pose_steps_beyond_rule, 0,
+        "pose steps beyond the jump rule"
+    );
     // Issue 13's targets, printed (not met on main: the INS drift of defect 5).
     println!(
         "targets: ArduPilot <= 5 m at +30 s: {:?} m; mean horizontal NEES <= 3 in the cut: {:?}",
@@ -128,7 +140,10 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
     assert!(b.len() >= 2, "mqnavd saw {} boots", b.len());
     let after = b[b.len() - 1].expect("no pose after the reboot");
     println!("target: poses within 5 s of the rebooted autopilot's first HEARTBEAT: {after:.2} s");
-    assert!(after <= 5.0, "first pose {after:.2} s after the first HEARTBEAT");
+    assert!(
+        after <= 5.0,
+        "first pose {after:.2} s after the first HEARTBEAT"
+    );
     // And they keep coming at 30 Hz (defect 1: the re-opened link was dropped again and again).
     let reboot = f.reboot_t.expect("rebooted");
     let poses = &f.daemon.as_ref().expect("mqnavd's tlog").poses;
@@ -142,13 +157,20 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
     );
     let log = std::fs::read_to_string(f.daemon_log.as_ref().unwrap()).unwrap();
     let drops = log.matches("link lost").count();
-    assert_eq!(drops, 1, "the link was lost {drops} times across one reboot");
+    assert_eq!(
+        drops, 1,
+        "the link was lost {drops} times across one reboot"
+    );
 }
 
 fn key_file(dir: &std::path::Path, key: [u8; 32]) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     let p = dir.join("key");
-    std::fs::write(&p, key.iter().map(|b| format!("{b:02x}")).collect::<String>()).unwrap();
+    std::fs::write(
+        &p,
+        key.iter().map(|b| format!("{b:02x}")).collect::<String>(),
+    )
+    .unwrap();
     p
 }
 
@@ -157,7 +179,10 @@ fn signing_on_both_sides_and_a_wrong_key_refused() {
     let Some(ap) = sitl(14, SPEEDUP) else { return };
     let key = [0x5au8; 32];
     let dir = out("signing-keys");
-    for (name, k, accepted) in [("signed-right", key, true), ("signed-wrong", [0x33; 32], false)] {
+    for (name, k, accepted) in [
+        ("signed-right", key, true),
+        ("signed-wrong", [0x33; 32], false),
+    ] {
         let mut c = companion();
         c.signing_key_file = Some(key_file(&dir.join(name), k));
         let plan = Plan {
@@ -171,12 +196,18 @@ fn signing_on_both_sides_and_a_wrong_key_refused() {
             (true, Ok(f)) => {
                 let g = Figures::of(&f);
                 println!("== {name}\n{}", g.print());
-                assert!(!f.record.poses.is_empty(), "no signed pose reached ArduPilot");
+                assert!(
+                    !f.record.poses.is_empty(),
+                    "no signed pose reached ArduPilot"
+                );
             }
             (false, Err(e)) => {
                 let e = format!("{e:#}");
                 assert!(e.contains("mqnavd's first pose"), "{name}: {e}");
-                println!("== {name}: refused as it should be ({})", e.lines().next().unwrap());
+                println!(
+                    "== {name}: refused as it should be ({})",
+                    e.lines().next().unwrap()
+                );
             }
             (true, Err(e)) => panic!("{name}: {e:#}"),
             (false, Ok(_)) => panic!("{name}: poses signed with a wrong key were taken"),

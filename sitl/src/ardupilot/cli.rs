@@ -1,7 +1,7 @@
 //! `mqnav-sitl copter`: the flight driver from the command line.
 
-use super::flight::{self, Autopilot, Companion, Plan};
 use super::figures::Figures;
+use super::flight::{self, Autopilot, Companion, Plan};
 use super::process::{self, SitlOptions};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -18,7 +18,10 @@ horizontal error at +10/+30/+60 s of the cut, its RMSE in the box (lag removed),
 and mean horizontal NEES, pose steps beyond the jump rule, EKF failsafe, the source-set switch \
 times, every STATUSTEXT; writes OUT/figures.json, mqnavd's config, log and tlog.\n\n\
 Example (the issue's GPS-cut flight, network off):\n  mqnav-sitl copter --speedup 5\n\
-ArduPilot alone: --no-mqnavd. ExternalNav as the primary source: --external-nav-primary --cut 0."
+ArduPilot alone: --no-mqnavd. ExternalNav as the primary source: --external-nav-primary --cut 0.\n\n\
+A bench autopilot (--connection, --companion): the same parameters and reboot; SIM_GPS1_ENABLE and \
+SIMSTATE exist only in SITL, so fly it with --cut 0 (truth-based figures stay empty; mqnavd's \
+side is still recorded). Keep props off."
 )]
 pub struct CopterArgs {
     /// A running autopilot (a ground station's link to it, e.g. tcpout:127.0.0.1:5760,
@@ -82,7 +85,10 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
             let bin = match &a.sitl {
                 Some(p) => p.clone(),
                 None => process::locate().with_context(|| {
-                    format!("ArduCopter SITL not found at {}", process::expected_location())
+                    format!(
+                        "ArduCopter SITL not found at {}",
+                        process::expected_location()
+                    )
                 })?,
             };
             Autopilot::Sitl(SitlOptions::new(bin, a.instance, a.speedup))
@@ -103,8 +109,8 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         }
         c.model = a.model.clone();
         if let Some(x) = &a.daemon_extra {
-            c.extra_yaml = std::fs::read_to_string(x)
-                .with_context(|| format!("reading {}", x.display()))?;
+            c.extra_yaml =
+                std::fs::read_to_string(x).with_context(|| format!("reading {}", x.display()))?;
         }
         Some(c)
     };

@@ -248,7 +248,11 @@ impl Figures {
             .map(|s| format!("{:7.2} {}", s.0, s.2))
             .collect();
         if let Some(d) = &f.daemon {
-            g.daemon_texts = d.texts.iter().map(|s| format!("{:7.2} {}", s.0, s.1)).collect();
+            g.daemon_texts = d
+                .texts
+                .iter()
+                .map(|s| format!("{:7.2} {}", s.0, s.1))
+                .collect();
             let sc = score_poses(f, &d.poses);
             let flying: Vec<&ScoredPose> = sc
                 .iter()
@@ -256,8 +260,10 @@ impl Figures {
                 .collect();
             let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
             g.ours_nees_h = mean(&flying.iter().map(|p| p.nees_h).collect::<Vec<_>>());
-            let series: Vec<(f64, f64)> =
-                sc.iter().map(|p| (p.t, p.err_ne[0].hypot(p.err_ne[1]))).collect();
+            let series: Vec<(f64, f64)> = sc
+                .iter()
+                .map(|p| (p.t, p.err_ne[0].hypot(p.err_ne[1])))
+                .collect();
             g.ours_rmse_aided = rmse(&series, box_from, box_end);
             g.ours_att_err_aided_deg = mean3(
                 &sc.iter()
@@ -291,8 +297,7 @@ impl Figures {
                 g.set2_after_cut_s = sw.iter().find(|s| s.0 >= c && s.1 == 2).map(|s| s.0 - c);
             }
             if let Some(r) = f.restore_t {
-                g.set1_after_restore_s =
-                    sw.iter().find(|s| s.0 >= r && s.1 == 1).map(|s| s.0 - r);
+                g.set1_after_restore_s = sw.iter().find(|s| s.0 >= r && s.1 == 1).map(|s| s.0 - r);
             }
             g.poses_after_boot_wall_s = d
                 .boots
@@ -307,7 +312,9 @@ impl Figures {
     pub fn print(&self) -> String {
         let m = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.2}"));
         let m3 = |x: Option<[f64; 3]>| {
-            x.map_or("-".into(), |v| format!("{:+.2}/{:+.2}/{:+.2}", v[0], v[1], v[2]))
+            x.map_or("-".into(), |v| {
+                format!("{:+.2}/{:+.2}/{:+.2}", v[0], v[1], v[2])
+            })
         };
         let mut s = String::new();
         s += &format!("speedup {}\n", self.speedup);
@@ -334,7 +341,9 @@ impl Figures {
             "EKF failsafe: {}{}\n",
             self.ekf_failsafe,
             self.ekf_failsafe_after_cut_s
-                .map_or(String::new(), |t| format!(" (LAND at +{t:.1} s of the cut)"))
+                .map_or(String::new(), |t| format!(
+                    " (LAND at +{t:.1} s of the cut)"
+                ))
         );
         s += &format!(
             "mqnavd: {} poses ({} Hz of autopilot time, longest gap {} s), {} steps beyond the jump rule (worst ratio {:.2}); horizontal error at +10/+30/+60 s: {} / {} / {} m; aided RMSE {} m, mean roll/pitch/yaw error {} deg\n",
@@ -406,7 +415,10 @@ fn steps_beyond_rule(f: &Flown, poses: &[Pose]) -> (usize, f64) {
         let v = speed(a.t - 0.5, b.t + 0.5);
         let var = |p: &Pose| [p.cov[0], p.cov[2], p.cov[3]];
         let allowed = crate::score::jump_allowance(&var(a), &var(b), v, dt);
-        let step = (0..3).map(|i| (b.p[i] - a.p[i]).powi(2)).sum::<f64>().sqrt();
+        let step = (0..3)
+            .map(|i| (b.p[i] - a.p[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
         worst = worst.max(step / allowed);
         if step > allowed {
             n += 1;

@@ -20,7 +20,10 @@ pub enum Autopilot {
     Sitl(SitlOptions),
     /// An autopilot already running: our link (a ground station's) and mqnavd's connection
     /// string to it.
-    Running { connection: String, companion: String },
+    Running {
+        connection: String,
+        companion: String,
+    },
 }
 
 /// mqnavd beside the autopilot.
@@ -219,7 +222,11 @@ pub fn fly(
         if let Some(e) = script_err {
             let mut e = e;
             if let Some(l) = &daemon_log {
-                e = e.context(format!("mqnavd's log {}:\n{}", l.display(), daemon::tail(l)));
+                e = e.context(format!(
+                    "mqnavd's log {}:\n{}",
+                    l.display(),
+                    daemon::tail(l)
+                ));
             }
             return Err(e);
         }
@@ -304,7 +311,9 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
             request_streams(link)?;
             t.reboot = Some(link.record.now());
             let n = link.record.poses.len();
-            link.wait_sim(30.0, "mqnavd's poses after the reboot", |r| r.poses.len() > n)?;
+            link.wait_sim(30.0, "mqnavd's poses after the reboot", |r| {
+                r.poses.len() > n
+            })?;
             if !plan.external_nav_primary {
                 link.wait_sim(90.0, "a 3-D GPS fix", |r| r.gps_fix_type >= 3)?;
             }
@@ -410,16 +419,31 @@ mod tests {
     #[test]
     fn the_box_is_a_closed_square_flown_at_the_speed() {
         let p = Plan::default();
+        let close = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 1e-3;
         let lap = 4.0 * 50.0 / 4.5;
-        let (a, _) = box_point(&p, 0.0);
-        let (b, _) = box_point(&p, lap - 1e-6);
-        assert!((a[0] - b[0]).abs() < 1e-3 && (a[1] - b[1]).abs() < 1e-3);
-        // Corners after each side; the set-point moves 4.5 m per second along the path.
-        let corner = |s: f64| box_point(&p, s).0;
-        assert_eq!(corner(50.0 / 4.5 + 1e-9), [50.0, 0.0]);
-        assert!((corner(150.0 / 4.5)[0] - 0.0).abs() < 1e-3);
-        let (p1, v1) = box_point(&p, 1.0);
-        let (p2, _) = box_point(&p, 2.0);
-        assert!(((p2[0] - p1[0]) - v1[0]).abs() < 1e-4);
+        // The corners, in order (north, east, south, west), and back to the start after a lap.
+        for (k, c) in [[50.0, 0.0], [50.0, 50.0], [0.0, 50.0], [0.0, 0.0]]
+            .iter()
+            .enumerate()
+        {
+            let (pt, _) = box_point(&p, (k + 1) as f64 * 50.0 / 4.5 - 1e-7);
+            assert!(close(pt, *c), "corner {k}: {pt:?}");
+        }
+        assert!(close(box_point(&p, lap + 1.0).0, box_point(&p, 1.0).0));
+        // Every set-point lies on the square, and moves by its velocity (4.5 m/s) along it.
+        for i in 0..400 {
+            let s = i as f64 * 0.137;
+            let ((a, v), (b, _)) = (box_point(&p, s), box_point(&p, s + 0.01));
+            let on_edge = a.iter().any(|x| x.abs() < 1e-3 || (x - 50.0).abs() < 1e-3);
+            assert!(
+                on_edge && a.iter().all(|x| (-1e-3..=50.001).contains(x)),
+                "{a:?}"
+            );
+            assert!((v[0].hypot(v[1]) - 4.5).abs() < 1e-5);
+            if (box_point(&p, s).1) == (box_point(&p, s + 0.01).1) {
+                let moved = [(b[0] - a[0]) / 0.01, (b[1] - a[1]) / 0.01];
+                assert!((moved[0] - v[0]).abs() < 1e-2 && (moved[1] - v[1]).abs() < 1e-2);
+            }
+        }
     }
 }

@@ -216,9 +216,7 @@ impl Link {
     ) -> Result<()> {
         let t_end = self.record.now() + sim_s;
         let wall = Duration::from_secs_f64(sim_s * self.wall_per_sim * 4.0 + 20.0);
-        self.wait_wall(wall, what, |r| {
-            done(r) || r.now() >= t_end
-        })?;
+        self.wait_wall(wall, what, |r| done(r) || r.now() >= t_end)?;
         if !done(&self.record) {
             bail!("{what}: not within {sim_s} s of autopilot time");
         }
@@ -297,7 +295,11 @@ impl Link {
                 param_id: name.into(),
                 param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
             }))?;
-            let ok = |r: &Record| r.params.get(name).is_some_and(|v| (*v - value).abs() < 1e-4);
+            let ok = |r: &Record| {
+                r.params
+                    .get(name)
+                    .is_some_and(|v| (*v - value).abs() < 1e-4)
+            };
             if self.wait_sim(1.0, name, ok).is_ok() {
                 return Ok(());
             }
@@ -378,8 +380,8 @@ impl Link {
         ))
     }
 
-    /// SETUP_SIGNING: give the autopilot `key` (it signs from then on and, with a key set,
-    /// refuses unsigned frames on links that are not its USB/first port… as its settings say).
+    /// SETUP_SIGNING: give the autopilot `key` (stored, so it survives a reboot); it signs
+    /// its frames from then on and checks the signatures of ours (ArduPilot answers nothing).
     pub fn setup_signing(&self, key: [u8; 32]) -> Result<()> {
         let now_us = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)

@@ -67,7 +67,10 @@ impl Sitl {
     pub fn start(o: &SitlOptions) -> Result<Self> {
         let defaults = o.binary.with_file_name("copter.parm");
         if !defaults.is_file() {
-            bail!("{}: not found (copter.parm beside the SITL binary)", defaults.display());
+            bail!(
+                "{}: not found (copter.parm beside the SITL binary)",
+                defaults.display()
+            );
         }
         let dir = std::env::temp_dir().join(format!(
             "mqnav-copter-{}-I{}",

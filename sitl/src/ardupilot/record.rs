@@ -81,9 +81,6 @@ pub struct Record {
     pub statustexts: Vec<(f64, MavSeverity, String)>,
     /// Mode changes: (flight time, custom_mode, armed).
     pub modes: Vec<(f64, u32, bool)>,
-    /// HEARTBEATs of the autopilot: flight time of each first one after a (re)boot.
-    pub first_heartbeats: Vec<f64>,
-    heartbeat_boot: Option<u32>,
     /// Poses mqnavd's frames forwarded to us by the autopilot (component 197), if any.
     pub poses: Vec<Pose>,
     /// GPS_RAW_INT fix type, latest.
@@ -136,7 +133,9 @@ impl Record {
     /// Whether any STATUSTEXT so far contains `needle` (case-insensitive).
     pub fn said(&self, needle: &str) -> bool {
         let n = needle.to_lowercase();
-        self.statustexts.iter().any(|s| s.2.to_lowercase().contains(&n))
+        self.statustexts
+            .iter()
+            .any(|s| s.2.to_lowercase().contains(&n))
     }
 
     pub fn on_message(&mut self, h: &MavHeader, m: &MavMessage) {
@@ -145,10 +144,6 @@ impl Record {
             MavMessage::HEARTBEAT(hb) if from_autopilot => {
                 if self.autopilot_system.is_none() {
                     self.autopilot_system = Some(h.system_id as u8);
-                }
-                if self.heartbeat_boot != Some(self.boots) {
-                    self.heartbeat_boot = Some(self.boots);
-                    self.first_heartbeats.push(self.now());
                 }
                 let armed = hb
                     .base_mode
