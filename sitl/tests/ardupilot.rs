@@ -144,16 +144,16 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         after <= 5.0,
         "first pose {after:.2} s after the first HEARTBEAT"
     );
-    // And they keep coming at 30 Hz (defect 1: the re-opened link was dropped again and again).
-    let reboot = f.reboot_t.expect("rebooted");
-    let poses = &f.daemon.as_ref().expect("mqnavd's tlog").poses;
-    let after: Vec<f64> = poses.iter().map(|p| p.t).filter(|t| *t >= reboot).collect();
-    let span = after.last().unwrap() - after[0];
-    assert!(span > 8.0, "poses for {span:.1} s after the reboot");
+    // And they keep coming (defect 1: the re-opened link was dropped again and again): 30 Hz
+    // over the last 2 s (wall time, at 1×) before mqnavd was stopped. In between they may be
+    // withheld: on the ground, with no fix until the rebooted autopilot's GPS is back, σ_h
+    // passes 50 m within seconds.
+    let wall = &f.daemon.as_ref().expect("mqnavd's tlog").pose_wall_s;
+    let end = *wall.last().expect("poses");
+    let last = wall.iter().filter(|t| **t > end - 2.0).count();
     assert!(
-        after.len() as f64 > 25.0 * span,
-        "{} poses in {span:.1} s after the reboot",
-        after.len()
+        last >= 50,
+        "{last} poses in mqnavd's last 2 s (60 at 30 Hz)"
     );
     let log = std::fs::read_to_string(f.daemon_log.as_ref().unwrap()).unwrap();
     let drops = log.matches("link lost").count();

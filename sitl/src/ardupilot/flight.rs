@@ -320,8 +320,9 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
         }
     }
     if !plan.fly {
-        // Long enough to see the poses keep coming (a link dropped again would stop them).
-        link.sleep_sim(10.0)?;
+        // Long enough to see the poses keep coming (a link dropped again would stop them), also
+        // after a reboot: its GPS needs about 10 s for a fix.
+        link.sleep_sim(20.0)?;
         t.end = link.record.now();
         return Ok(t);
     }

@@ -23,6 +23,8 @@ pub struct Boot {
 #[derive(Debug, Clone, Default)]
 pub struct DaemonLog {
     pub poses: Vec<Pose>,
+    /// When each pose was sent, wall time (tlog clock), s.
+    pub pose_wall_s: Vec<f64>,
     /// (flight time, text) of mqnavd's STATUSTEXTs.
     pub texts: Vec<(f64, String)>,
     /// (flight time, set) of each MAV_CMD_SET_EKF_SOURCE_SET it sent (resends included).
@@ -75,6 +77,7 @@ pub fn read(file: &Path, base: f64) -> Result<DaemonLog> {
             MavMessage::VISION_POSITION_ESTIMATE(v) => {
                 let p = Pose::from_vpe(base + clock.flight_time(v.usec as f64 * 1e-6), v);
                 log.poses.push(p);
+                log.pose_wall_s.push(wall);
                 if let Some(b) = log.boots.last_mut() {
                     b.first_pose_s.get_or_insert(wall);
                 }
