@@ -63,6 +63,15 @@ fn at(series: &[(f64, f64)], t: f64) -> Option<f64> {
         .map(|x| x.1)
 }
 
+/// The samples from `from` to `to` (the cut: its figures never take one from after the restore).
+fn in_cut(series: &[(f64, f64)], from: f64, to: f64) -> Vec<(f64, f64)> {
+    series
+        .iter()
+        .filter(|x| x.0 >= from && x.0 <= to)
+        .copied()
+        .collect()
+}
+
 fn rmse(series: &[(f64, f64)], from: f64, to: f64) -> Option<f64> {
     let v: Vec<f64> = series
         .iter()
@@ -209,10 +218,11 @@ impl Figures {
         g.ap_lag_s = best.map(|b| b.0);
         g.ap_rmse_box_lag_removed = best.map(|b| b.1);
         if let Some(c) = f.cut_t {
-            g.ap_err_cut_10 = at(&ap, c + 10.0);
-            g.ap_err_cut_30 = at(&ap, c + 30.0);
-            g.ap_err_cut_60 = at(&ap, c + 60.0);
             let end = f.restore_t.unwrap_or(f.end_t);
+            let cut = in_cut(&ap, c, end);
+            g.ap_err_cut_10 = at(&cut, c + 10.0);
+            g.ap_err_cut_30 = at(&cut, c + 30.0);
+            g.ap_err_cut_60 = at(&cut, c + 60.0);
             g.ap_max_err_cut = ap
                 .iter()
                 .filter(|x| x.0 >= c && x.0 <= end)
@@ -279,9 +289,11 @@ impl Figures {
                         .map(|p| p.nees_h)
                         .collect::<Vec<_>>(),
                 );
-                g.ours_err_cut_10 = at(&series, c + 10.0);
-                g.ours_err_cut_30 = at(&series, c + 30.0);
-                g.ours_err_cut_60 = at(&series, c + 60.0);
+                // Only poses of the cut: none while withheld.
+                let cut = in_cut(&series, c, end);
+                g.ours_err_cut_10 = at(&cut, c + 10.0);
+                g.ours_err_cut_30 = at(&cut, c + 30.0);
+                g.ours_err_cut_60 = at(&cut, c + 60.0);
             }
             g.poses = d.poses.len();
             if let (Some(a), Some(b)) = (d.poses.first(), d.poses.last()) {
@@ -425,4 +437,87 @@ fn steps_beyond_rule(f: &Flown, poses: &[Pose]) -> (usize, f64) {
         }
     }
     (n, worst)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ardupilot::record::{ApFix, Record};
+
+    /// Truth flying north at 4.5 m/s from the origin; ArduPilot's estimate the truth of 0.2 s
+    /// earlier, 3 m east of it; mqnavd's poses 1 m north of the truth with σ_N = 1 m.
+    fn flight() -> Flown {
+        let o = Origin::new(Geodetic::from_degrees(32.8, 35.0, 10.0));
+        let geo = |n: f64, e: f64| o.to_geodetic(&Vec3::new(n, e, 0.0));
+        let mut r = Record::default();
+        r.origin = Some(o.geo);
+        let mut poses = Vec::new();
+        for k in 0..3000 {
+            let t = k as f64 * 0.02;
+            let g = geo(4.5 * t, 0.0);
+            r.truth.push(Truth {
+                t,
+                lat_deg: g.lat.to_degrees(),
+                lon_deg: g.lon.to_degrees(),
+                rpy: [0.0; 3],
+            });
+            let a = geo(4.5 * (t - 0.2), 3.0);
+            r.ap.push(ApFix {
+                t,
+                lat_deg: a.lat.to_degrees(),
+                lon_deg: a.lon.to_degrees(),
+                rel_alt_m: 10.0,
+            });
+            poses.push(Pose {
+                t,
+                p: [4.5 * t + 1.0, 0.0, -10.0],
+                cov: [1.0, 0.0, 4.0, 1.0],
+                rpy: [0.0, 0.0, 0.01],
+                reset_counter: 0,
+            });
+        }
+        Flown {
+            record: r,
+            daemon: Some(crate::ardupilot::tlog::DaemonLog {
+                poses,
+                ..Default::default()
+            }),
+            daemon_log: None,
+            reboot_t: None,
+            takeoff_t: 1.0,
+            box_start_t: 2.0,
+            cut_t: Some(20.0),
+            restore_t: Some(50.0),
+            end_t: 60.0,
+            speedup: 1.0,
+        }
+    }
+
+    #[test]
+    fn errors_nees_and_the_lag_against_the_truth() {
+        let g = Figures::of(&flight());
+        // ArduPilot: √(3² + 0.9²) off at any time; with its 0.2-s lag removed, 3 m.
+        let raw = 3.0f64.hypot(0.9);
+        assert!((g.ap_err_cut_30.unwrap() - raw).abs() < 0.01);
+        assert!((g.ap_rmse_box.unwrap() - raw).abs() < 0.01);
+        assert!((g.ap_lag_s.unwrap() - 0.2).abs() < 0.011);
+        assert!((g.ap_rmse_box_lag_removed.unwrap() - 3.0).abs() < 0.01);
+        // mqnavd: 1 m north with σ_N 1 m: NEES 1, error 1 m, yaw 0.57°.
+        assert!((g.ours_nees_h.unwrap() - 1.0).abs() < 1e-3);
+        assert!((g.ours_err_cut_10.unwrap() - 1.0).abs() < 1e-3);
+        assert!((g.ours_att_err_aided_deg.unwrap()[2] - 0.573).abs() < 1e-2);
+        // Steady 4.5 m/s motion, 20 ms apart: no step beyond the jump rule, poses at 50 Hz.
+        assert_eq!(g.pose_steps_beyond_rule, 0);
+        assert!((g.pose_rate_hz.unwrap() - 50.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_pose_step_beyond_the_rule_is_counted() {
+        let mut f = flight();
+        let d = f.daemon.as_mut().unwrap();
+        for p in d.poses.iter_mut().skip(1500) {
+            p.p[1] += 30.0;
+        }
+        assert_eq!(Figures::of(&f).pose_steps_beyond_rule, 1);
+    }
 }
