@@ -108,6 +108,8 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
             }
         }
         c.model = a.model.clone();
+        // ExternalNav in both source sets: nothing to switch.
+        c.ekf_source_switching = !a.external_nav_primary;
         if let Some(x) = &a.daemon_extra {
             c.extra_yaml =
                 std::fs::read_to_string(x).with_context(|| format!("reading {}", x.display()))?;
