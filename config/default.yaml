@@ -32,9 +32,14 @@ input:
   default_h_acc_m: 3.0       # when GPS_RAW_INT reports neither h_acc nor eph
   default_v_acc_m: 5.0
 estimator:                   # see config/estimator.yaml for the sensor model's keys
+  max_step_sigmas: 5.0       # no update moves the position further than this many prior sigma_h
   gnss:
     gate_chi2: 16.27
     reset_after_s: 3.0
+    recovery_s: 10.0         # after an outage: fixes within its covariance are taken at once
+    fuse_velocity: true      # GPS_RAW_INT vel/cog with its accuracy
+  baro:
+    enabled: true            # where the autopilot streams its barometer
 navigator:
   network_use: outages       # off | outages | always (also between fixes: the paper's MQN/INS/GNSS)
   update_model: displacement # displacement (ours) | paper
@@ -51,6 +56,7 @@ navigator:
     paper_sigma_h_m: 1.0     # the paper's update: fixed 1-sigma of its dead-reckoned position
     paper_sigma_v_m: 1.0
     correct_heading: true    # let the displacement correct the heading
+    max_step_sigmas: 3.0     # a window moving the pose beyond this many sigma_h is down-weighted
   periodicity:               # the gate on periodic motion (src/mqn/periodicity.rs)
     horizon_s: 8.0
     min_period_s: 0.8

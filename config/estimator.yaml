@@ -17,10 +17,26 @@ initial:
   velocity_m_s: 0.3
   tilt_deg: 3.0        # covers the IMU's mounting misalignment
   heading_deg: 5.0
+# No update may move the horizontal position by more than this many prior sigma_h (the replay
+# harness's unjustified-jump factor); 0 disables it. The network has its own rule
+# (navigator.network.max_step_sigmas in the daemon's file).
+max_step_sigmas: 5.0
 gnss:
   gate_chi2: 16.27     # 3-dof chi-square, 99.9 %; 0 disables the gate
   reset_after_s: 3.0   # re-anchor on the fixes after they were rejected this long
+  recovery_s: 10.0     # after an outage: a refused fix within the outage's covariance re-anchors
+  fuse_velocity: true  # the receiver's velocity, where it reports one
+  velocity_gate_chi2: 16.27     # 3-dof chi-square gate on the velocity (0: none)
+  velocity_gate_chi2_2d: 13.82  # 2-dof, for a receiver without vertical velocity
   simulation:          # PROTOCOL.md's receiver model, used by `mqnav eval`
     rate_hz: 1.0
     sigma_h_m: 3.0
     sigma_v_m: 5.0
+baro:                  # barometric altitude with a bias state (src/nav/aiding/baro.rs)
+  enabled: true
+  sigma_m: 0.5         # 1-sigma of one reading
+  bias_walk_m_per_sqrt_s: 0.05  # bias random walk (weather, the sensor warming up)
+  bias_sigma_m: 1.0    # extra 1-sigma of the bias when set from a reading
+  gate_chi2: 10.83     # 1-dof chi-square, 99.9 %; 0 disables the gate
+  reset_after_s: 5.0   # re-anchor the bias (not the position) after rejections this long
+  frozen_after_s: 2.0  # the same reading this long: a frozen sensor, refused

@@ -1,6 +1,7 @@
 //! The estimator's configuration: the IMU's error specification (datasheet units, converted to
 //! SI here), the initial uncertainty, and the aiding sources' settings (each beside its source).
 
+use super::aiding::baro::BaroFusion;
 use super::aiding::gnss::{GnssAiding, GnssFusion};
 use super::ekf::{InitialSigma, ProcessNoise};
 use crate::config::{Problems, Validate};
@@ -115,12 +116,29 @@ impl Validate for InitialUncertainty {
 }
 
 /// Everything the estimator needs.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
     pub imu: ImuSpec,
     pub initial: InitialUncertainty,
+    /// The step rule (issue 13 defect 2): an update whose horizontal correction exceeds this many
+    /// prior σ_h is refused (the network's own rule is `navigator.network.max_step_sigmas`).
+    /// 0 disables it. 5 is the replay harness's unjustified-jump factor.
+    pub max_step_sigmas: f64,
     pub gnss: GnssFusion,
+    pub baro: BaroFusion,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            imu: ImuSpec::default(),
+            initial: InitialUncertainty::default(),
+            max_step_sigmas: 5.0,
+            gnss: GnssFusion::default(),
+            baro: BaroFusion::default(),
+        }
+    }
 }
 
 impl EstimatorConfig {
@@ -140,7 +158,7 @@ impl EstimatorConfig {
     }
 
     pub fn gnss_aiding(&self) -> GnssAiding {
-        GnssAiding::new(self.gate(), self.gnss.reset_after_s)
+        GnssAiding::from_config(&self.gnss)
     }
 }
 
@@ -148,7 +166,9 @@ impl Validate for EstimatorConfig {
     fn check(&self, p: &mut Problems) {
         p.nested("imu", &self.imu);
         p.nested("initial", &self.initial);
+        p.non_negative("max_step_sigmas", self.max_step_sigmas);
         p.nested("gnss", &self.gnss);
+        p.nested("baro", &self.baro);
     }
 }
 

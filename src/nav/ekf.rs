@@ -1,11 +1,16 @@
-//! 15-state error-state extended Kalman filter around the strapdown INS (closed loop), as in the
-//! paper's "Navigation Filter" section and Farrell (2008) / Groves (2013) ch. 14.
+//! Error-state extended Kalman filter around the strapdown INS (closed loop), as in the paper's
+//! "Navigation Filter" section and Farrell (2008) / Groves (2013) ch. 14: the paper's 15 states
+//! plus a barometer bias.
 //!
-//! Error state δx = [δp, δv, ε, δb_a, δb_g] ∈ R¹⁵ with the convention **truth = estimate + δ**:
+//! Error state δx = [δp, δv, ε, δb_a, δb_g, δb_baro] ∈ R¹⁶ with the convention
+//! **truth = estimate + δ**:
 //! * δp: position error, NED metres in the local-level frame at the estimate;
 //! * δv: velocity error, NED m/s;
 //! * ε: attitude error in the navigation frame, C_b^n(true) = (I + [ε×]) C_b^n(estimate);
-//! * δb_a, δb_g: accelerometer and gyroscope bias errors (sensors read truth + bias), FRD.
+//! * δb_a, δb_g: accelerometer and gyroscope bias errors (sensors read truth + bias), FRD;
+//! * δb_baro: barometer bias error, m (pressure altitude = height + bias + noise; Groves §16.2.2).
+//!   A random walk with no coupling in F: without barometer samples it stays decoupled from the
+//!   paper's 15 states and their figures (S1–S6) do not change.
 //!
 //! Continuous model δẋ = F δx + G δw (the paper's eq. for F and G). With this sign convention the
 //! blocks are (derived in the comments of [`Ekf::system_matrix`]):
@@ -23,13 +28,14 @@ use crate::nav::ins::{NavState, StepInfo, Strapdown};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
 /// Error-state dimension.
-pub const N: usize = 15;
+pub const N: usize = 16;
 /// Offsets of the error-state blocks.
 pub const IP: usize = 0;
 pub const IV: usize = 3;
 pub const IE: usize = 6;
 pub const IBA: usize = 9;
 pub const IBG: usize = 12;
+pub const IBB: usize = 15;
 /// Dimension of the state augmented with a position clone, used inside updates only.
 const NA: usize = N + 3;
 
@@ -86,6 +92,28 @@ pub struct FilterStats {
     pub nis_sum: f64,
     /// Deliberate resets of the position (re-anchoring).
     pub position_resets: u64,
+    /// Updates refused because their horizontal correction exceeded the step limit
+    /// ([`Ekf::max_step_sigmas`]), and updates whose weight was reduced to fit theirs
+    /// ([`StepRule::Deweight`]).
+    pub step_refused: u64,
+    pub step_deweighted: u64,
+}
+
+/// What an update does when its horizontal correction |δp_N, δp_E| exceeds k·σ_h, with σ_h the
+/// prior √(P_NN + P_EE): the replay harness's unjustified-jump rule (sim/src/score.rs) applied
+/// to each correction, where a correction is bounded by the prior uncertainty alone (no time
+/// passes in an update). A gated update stays within √gate·σ_h
+/// ((u·δx)² ≤ NIS·uᵀPu by Cauchy–Schwarz in the P⁻¹ metric), so the rule bites on ungated or
+/// widely gated sources.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepRule {
+    /// The filter's limit: refuse beyond [`Ekf::max_step_sigmas`] (counted).
+    Filter,
+    /// Beyond k·σ_h, inflate R until the step fits; and beyond 1·σ_h keep the prior position
+    /// covariance: a measurement that moves the pose further than the filter's own uncertainty
+    /// must not make it more confident (issue 13 defect 2: σ_h shrank while each window moved the
+    /// pose by metres).
+    Deweight(f64),
 }
 
 /// A linearised measurement: residual y = z − h(x̂) ≈ H δx + noise, noise ~ N(0, R).
@@ -99,6 +127,7 @@ pub struct Measurement<const M: usize> {
     pub r: SMatrix<f64, M, M>,
     /// Reject when the normalised innovation squared yᵀS⁻¹y exceeds this (χ² with M dof).
     pub gate: Option<f64>,
+    pub step: StepRule,
 }
 
 /// What an update did.
@@ -133,8 +162,13 @@ pub struct Ekf {
     p: Cov,
     noise: ProcessNoise,
     clone: Option<PositionClone>,
+    /// Barometer bias estimate, m, and its random-walk density, m/√s: None until the first
+    /// barometer sample sets them (until then the state is inert: zero variance, zero noise).
+    baro_bias: Option<(f64, f64)>,
     /// Longest IMU interval treated as normal, s; longer ones are counted as gaps.
     pub max_imu_dt: f64,
+    /// k of the step limit ([`StepRule::Filter`]); 0 disables it.
+    pub max_step_sigmas: f64,
     stats: FilterStats,
 }
 
@@ -157,12 +191,17 @@ impl Ekf {
                 p[(3 * b + i, 3 * b + i)] = s[i] * s[i];
             }
         }
+        // Any positive variance until a barometer sample sets the bias: with no correlation and no
+        // measurement touching it, the state cannot affect the others.
+        p[(IBB, IBB)] = 1.0;
         Self {
             ins: Strapdown::new(state),
             p,
             noise,
             clone: None,
+            baro_bias: None,
             max_imu_dt: 0.05,
+            max_step_sigmas: 0.0,
             stats: FilterStats::default(),
         }
     }
@@ -175,6 +214,24 @@ impl Ekf {
     }
     pub fn stats(&self) -> &FilterStats {
         &self.stats
+    }
+    /// The barometer bias estimate (pressure altitude − height), m, once a sample has set it.
+    pub fn baro_bias(&self) -> Option<f64> {
+        self.baro_bias.map(|(b, _)| b)
+    }
+
+    /// (Re-)anchor the barometer bias on a sample: bias = pressure altitude − height, with 1-σ
+    /// `sigma` (m), uncorrelated with the rest, and a random walk of `walk` m/√s from now on
+    /// (the first sample; and a barometer that jumped and stayed there, which moves the bias and
+    /// not the position).
+    pub fn init_baro_bias(&mut self, alt_m: f64, sigma: f64, walk: f64) {
+        self.baro_bias = Some((alt_m - self.ins.state.pos.h, walk));
+        self.p.row_mut(IBB).fill(0.0);
+        self.p.column_mut(IBB).fill(0.0);
+        self.p[(IBB, IBB)] = sigma * sigma;
+        if let Some(cl) = &mut self.clone {
+            cl.p_cx.column_mut(IBB).fill(0.0);
+        }
     }
 
     /// Mechanise one IMU sample and propagate the covariance (the paper's prediction phase).
@@ -289,7 +346,8 @@ impl Ekf {
     }
 
     /// P⁻ = Φ P Φᵀ + Q with Φ = I + F t_s, using the block sparsity of F: only the position,
-    /// velocity and attitude rows of F are non-zero, and within them 10 of 15 blocks.
+    /// velocity and attitude rows of F are non-zero, and within them 10 of 16 blocks (the
+    /// barometer bias has none).
     fn predict_covariance(&mut self, info: &StepInfo) {
         let dt = info.dt;
         let a = Self::system_matrix(&self.ins.state, &info.f_n) * dt;
@@ -349,6 +407,9 @@ impl Ekf {
             let mut d = p.fixed_view_mut::<3, 3>(i, i);
             d += q;
         }
+        if let Some((_, walk)) = self.baro_bias {
+            p[(IBB, IBB)] += walk * walk * dt;
+        }
         self.p = p;
         // The clone is static: its cross-covariance follows the current state, P_cx ← P_cx Φᵀ.
         if let Some(cl) = &mut self.clone {
@@ -406,25 +467,70 @@ impl Ekf {
             ha.fixed_view_mut::<M, 3>(0, N).copy_from(hc);
         }
         let pht = pa * ha.transpose();
-        let s = ha * pht + m.r;
-        let Some(s_inv) = s.try_inverse() else {
-            self.stats.rejected_updates += 1;
-            return UpdateOutcome::Invalid;
+        let prior_pp = self.p.fixed_view::<3, 3>(IP, IP).into_owned();
+        let sigma_h = (prior_pp[(0, 0)] + prior_pp[(1, 1)]).max(0.0).sqrt();
+        let (limit, deweight) = match m.step {
+            StepRule::Filter => (self.max_step_sigmas, false),
+            StepRule::Deweight(k) => (k, true),
         };
-        let nis = (m.residual.transpose() * s_inv * m.residual)[(0, 0)];
-        if !nis.is_finite() {
-            self.stats.rejected_updates += 1;
-            return UpdateOutcome::Invalid;
-        }
-        if m.gate.is_some_and(|g| nis > g) {
-            self.stats.rejected_updates += 1;
-            return UpdateOutcome::Rejected { nis };
-        }
-        let k = pht * s_inv;
+        let allowed = limit * sigma_h;
+        let mut r = m.r;
+        let mut nis = None;
+        let mut deweighted = false;
+        let mut rounds = 0;
+        // Inflating R by step/allowed is exact once R dominates S (the step falls as 1/scale) and
+        // undershoots before, so the step approaches the limit from above in a few rounds.
+        let k = loop {
+            let s = ha * pht + r;
+            let Some(s_inv) = s.try_inverse() else {
+                self.stats.rejected_updates += 1;
+                return UpdateOutcome::Invalid;
+            };
+            let q = (m.residual.transpose() * s_inv * m.residual)[(0, 0)];
+            if !q.is_finite() {
+                self.stats.rejected_updates += 1;
+                return UpdateOutcome::Invalid;
+            }
+            // The gate and the reported NIS are those of the measurement as given.
+            let nis0 = *nis.get_or_insert(q);
+            if m.gate.is_some_and(|g| nis0 > g) {
+                self.stats.rejected_updates += 1;
+                return UpdateOutcome::Rejected { nis: nis0 };
+            }
+            let k = pht * s_inv;
+            if limit <= 0.0 {
+                break k;
+            }
+            let dx = k * m.residual;
+            let step = (dx[IP] * dx[IP] + dx[IP + 1] * dx[IP + 1]).sqrt();
+            if step <= allowed {
+                break k;
+            }
+            rounds += 1;
+            if !deweight || rounds > 50 {
+                tracing::debug!(step, allowed, "update refused: its step exceeds the limit");
+                self.stats.rejected_updates += 1;
+                self.stats.step_refused += 1;
+                return UpdateOutcome::Rejected { nis: nis0 };
+            }
+            r *= (step / allowed).max(1.01);
+            deweighted = true;
+        };
+        let nis = nis.unwrap_or(0.0);
         let dx = k * m.residual;
         let ikh = CovAug::identity() - k * ha;
-        let mut pa = ikh * pa * ikh.transpose() + k * m.r * k.transpose();
+        let mut pa = ikh * pa * ikh.transpose() + k * r * k.transpose();
         pa = (pa + pa.transpose()) * 0.5;
+        let step = (dx[IP] * dx[IP] + dx[IP + 1] * dx[IP + 1]).sqrt();
+        if deweight && step > sigma_h {
+            // A move beyond the prior's own σ_h: not a reason for more confidence. P⁺ = P⁻ − K S Kᵀ,
+            // so the prior position block exceeds the posterior's in the PSD order and restoring
+            // it keeps P⁺ positive semi-definite.
+            pa.fixed_view_mut::<3, 3>(IP, IP).copy_from(&prior_pp);
+        }
+        if deweighted {
+            self.stats.step_deweighted += 1;
+        }
 
         self.p = pa.fixed_view::<N, N>(0, 0).into_owned();
         if let Some(cl) = &mut self.clone {
@@ -449,6 +555,9 @@ impl Ekf {
         st.q = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned()) * st.q;
         st.b_a += dx.fixed_rows::<3>(IBA);
         st.b_g += dx.fixed_rows::<3>(IBG);
+        if let Some((b, _)) = &mut self.baro_bias {
+            *b += dx[IBB];
+        }
     }
 
     /// Reset the position to `pos` with uncertainty `sigma` (a deliberate re-anchoring), and widen
@@ -591,6 +700,7 @@ pub(crate) mod tests {
     #[test]
     fn sparse_propagation_equals_dense_phi_p_phit() {
         let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        ekf.init_baro_bias(110.0, 2.0, 0.01);
         // A full, correlated P so that every block matters.
         let l = SMatrix::<f64, N, N>::from_fn(|i, j| {
             ((i * 7 + j * 3) % 11) as f64 * 0.01 + if i == j { 1.0 } else { 0.0 }
@@ -608,6 +718,7 @@ pub(crate) mod tests {
         for (i, b) in [(IV, qa), (IE, qg), (IBA, qba), (IBG, qbg)] {
             q.fixed_view_mut::<3, 3>(i, i).copy_from(&b);
         }
+        q[(IBB, IBB)] = 0.01f64.powi(2) * info.dt;
         let dense = phi * p0 * phi.transpose() + q;
         assert!(
             (dense - ekf.p).abs().max() < 1e-12,
@@ -663,12 +774,70 @@ pub(crate) mod tests {
                 .copy_from(&dx.fixed_rows::<3>(IBA));
             got.fixed_rows_mut::<3>(IBG)
                 .copy_from(&dx.fixed_rows::<3>(IBG));
+            got[IBB] = dx[IBB];
             let want = phi * dx;
             let scale = dx.norm();
             let err = (got - want).norm() / scale;
             // First-order Φ over 1 ms: the mismatch must be O(dt²) relative to the perturbation.
             assert!(err < 2e-5, "state {k}: got {got:.3e} want {want:.3e}");
         }
+    }
+
+    /// An ungated position measurement `d` metres north of the estimate, σ 1 m, through the
+    /// generic update with the given step rule.
+    fn north_fix(ekf: &mut Ekf, d: f64, step: StepRule) -> UpdateOutcome {
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(IP, IP)
+            .copy_from(&Matrix3::identity());
+        ekf.update(&Measurement {
+            residual: SVector::<f64, 3>::new(d, 0.0, 0.0),
+            h,
+            h_clone: None,
+            r: Matrix3::identity(),
+            gate: None,
+            step,
+        })
+    }
+
+    #[test]
+    fn a_correction_beyond_k_sigma_is_refused_and_counted() {
+        // Prior σ 1 m per axis, so σ_h = √2; a 10-m residual moves the estimate 5 m (R = P).
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        ekf.max_step_sigmas = 3.0;
+        let out = north_fix(&mut ekf, 10.0, StepRule::Filter);
+        assert!(matches!(out, UpdateOutcome::Rejected { .. }), "{out:?}");
+        assert_eq!(ekf.stats().step_refused, 1);
+        assert_eq!(ekf.state().pos, st.pos);
+        // 5 m < 4·√2: within the limit, fused.
+        ekf.max_step_sigmas = 4.0;
+        let out = north_fix(&mut ekf, 10.0, StepRule::Filter);
+        assert!(matches!(out, UpdateOutcome::Accepted { .. }), "{out:?}");
+        let moved = earth::local_delta_ned(&ekf.state().pos, &st.pos);
+        assert!((moved.x - 5.0).abs() < 1e-6, "{moved}");
+    }
+
+    #[test]
+    fn a_deweighted_correction_fits_its_limit_and_leaves_sigma_h_as_it_was() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let before = ekf.covariance().fixed_view::<3, 3>(IP, IP).into_owned();
+        let out = north_fix(&mut ekf, 40.0, StepRule::Deweight(2.0));
+        assert!(
+            matches!(out, UpdateOutcome::Accepted { nis } if nis > 700.0),
+            "{out:?}"
+        );
+        let moved = earth::local_delta_ned(&ekf.state().pos, &st.pos);
+        let allowed = 2.0 * 2f64.sqrt();
+        // Not the 20 m of the full weight; at the limit, within the last inflation's factor.
+        assert!(
+            moved.x <= allowed + 1e-9 && moved.x > 0.5 * allowed,
+            "{moved}"
+        );
+        let after = ekf.covariance().fixed_view::<3, 3>(IP, IP).into_owned();
+        assert_eq!(after, before);
+        assert_eq!(ekf.stats().step_deweighted, 1);
+        assert!(ekf.covariance().cholesky().is_some());
     }
 
     #[test]

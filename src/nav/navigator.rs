@@ -15,8 +15,8 @@ use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mqn::model::{Model, ModelError, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
-use crate::nav::aiding::baro::BaroSample;
-use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome};
+use crate::nav::aiding::baro::{BaroAiding, BaroOutcome, BaroSample};
+use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome, VelocityOutcome};
 use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
@@ -164,8 +164,23 @@ pub struct NavStats {
     pub periodic_fired: u64,
     pub heading_updates: u64,
     pub imu_refused: u64,
-    /// Barometer samples received.
+    /// Receiver velocities fused, rejected by their gate, and refused as unusable (non-finite,
+    /// a zero or absent accuracy).
+    pub gnss_vel_fused: u64,
+    pub gnss_vel_rejected: u64,
+    pub gnss_vel_invalid: u64,
+    /// GNSS re-anchorings during the recovery after an outage (also in `gnss_resets`).
+    pub gnss_recovery_resets: u64,
+    /// Network updates whose weight the step rule reduced (also in `network_updates`).
+    pub network_deweighted: u64,
+    /// Barometer samples received; fused; rejected by the gate; bias (re-)anchorings (the first
+    /// sample, and a jump that persisted); refused as non-finite or out of range; as frozen.
     pub baro_samples: u64,
+    pub baro_fused: u64,
+    pub baro_rejected: u64,
+    pub baro_bias_sets: u64,
+    pub baro_invalid: u64,
+    pub baro_frozen: u64,
 }
 
 pub struct Navigator {
@@ -177,6 +192,7 @@ pub struct Navigator {
     ekf: Option<Ekf>,
     mode: Mode,
     gnss: GnssAiding,
+    baro: BaroAiding,
     heading: HeadingAiding,
     network: NetworkAiding,
     periodic: PeriodicityDetector,
@@ -187,6 +203,8 @@ pub struct Navigator {
     /// A complete window waiting for the network.
     pending: Option<Box<[[f32; WINDOW]; 6]>>,
     last_good_fix_t: f64,
+    /// Time of the last fix good enough to be tried (fused or not).
+    last_usable_fix_t: f64,
     stats: NavStats,
     /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
     /// drains keeps the latest [`MAX_QUEUED_TRANSITIONS`]).
@@ -203,6 +221,7 @@ impl Navigator {
     ) -> Self {
         Self {
             gnss: est.gnss_aiding(),
+            baro: BaroAiding::new(est.baro),
             heading: HeadingAiding::new(cfg.heading_sigma_deg, HeadingRate::default()),
             network: NetworkAiding::new(cfg.network, cfg.update_model),
             periodic: PeriodicityDetector::new(cfg.periodicity),
@@ -218,6 +237,7 @@ impl Navigator {
             last_heading: None,
             pending: None,
             last_good_fix_t: f64::NEG_INFINITY,
+            last_usable_fix_t: f64::NEG_INFINITY,
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
         }
@@ -232,12 +252,15 @@ impl Navigator {
 
     /// Start from a known state (as aided as a GNSS fix).
     pub fn initialise(&mut self, state: NavState) {
-        self.ekf = Some(Ekf::new(
+        let mut ekf = Ekf::new(
             state,
             &self.est.initial_sigma(),
             self.est.imu.process_noise(),
-        ));
+        );
+        ekf.max_step_sigmas = self.est.max_step_sigmas;
+        self.ekf = Some(ekf);
         self.last_good_fix_t = state.t;
+        self.last_usable_fix_t = state.t;
         self.heading.reset(state.t);
         self.network.reset(self.origin.to_ned(&state.pos));
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
@@ -407,8 +430,18 @@ impl Navigator {
             }
         };
         let Some(ekf) = self.ekf.as_mut() else { return };
+        let deweighted = ekf.stats().step_deweighted;
         match self.network.update(ekf, &self.origin, &pred) {
-            UpdateOutcome::Accepted { .. } => self.stats.network_updates += 1,
+            UpdateOutcome::Accepted { .. } => {
+                self.stats.network_updates += 1;
+                if ekf.stats().step_deweighted > deweighted {
+                    self.stats.network_deweighted += 1;
+                    tracing::debug!(
+                        t = ekf.state().t,
+                        "network window moved the pose beyond its covariance: down-weighted"
+                    );
+                }
+            }
             UpdateOutcome::Rejected { .. } => self.stats.network_rejected += 1,
             UpdateOutcome::Invalid => self.stats.network_errors += 1,
         }
@@ -425,6 +458,12 @@ impl Navigator {
             self.stats.gnss_poor += 1;
             return;
         }
+        // An outage is a gap in the usable fixes (not a run of refused ones: that is the jump
+        // rule's case, and must not open the recovery's wider acceptance).
+        if fix.t - self.last_usable_fix_t > self.cfg.gnss_timeout_s {
+            self.gnss.begin_recovery(ekf, fix.t);
+        }
+        self.last_usable_fix_t = fix.t;
         let outcome = self.gnss.update(ekf, &self.origin, fix);
         tracing::debug!(t = fix.t, ?outcome, "GNSS fix");
         match outcome {
@@ -433,24 +472,92 @@ impl Navigator {
                 self.last_good_fix_t = fix.t;
                 self.set_mode(fix.t, Mode::GnssAided, "good GNSS fixes");
             }
-            GnssOutcome::Reset => {
+            GnssOutcome::Reset | GnssOutcome::Recovered => {
                 self.stats.gnss_resets += 1;
                 self.last_good_fix_t = fix.t;
-                self.set_mode(
-                    fix.t,
-                    Mode::GnssAided,
-                    "re-anchored on GNSS after persistent rejections",
-                );
+                let why = if outcome == GnssOutcome::Recovered {
+                    self.stats.gnss_recovery_resets += 1;
+                    "re-anchored on a GNSS fix consistent with the outage's uncertainty"
+                } else {
+                    "re-anchored on GNSS after persistent rejections"
+                };
+                self.set_mode(fix.t, Mode::GnssAided, why);
             }
             GnssOutcome::Rejected { .. } => self.stats.gnss_rejected += 1,
             GnssOutcome::Invalid => self.stats.gnss_poor += 1,
+        }
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        match self.gnss.update_velocity(ekf, fix) {
+            None => {}
+            Some(VelocityOutcome::Fused { .. }) => self.stats.gnss_vel_fused += 1,
+            Some(VelocityOutcome::Rejected { nis }) => {
+                self.stats.gnss_vel_rejected += 1;
+                tracing::debug!(t = fix.t, nis, "GNSS velocity rejected by its gate");
+            }
+            Some(VelocityOutcome::Invalid) => {
+                self.stats.gnss_vel_invalid += 1;
+                tracing::warn!(t = fix.t, vel = ?fix.vel, "GNSS velocity refused: non-finite or without a usable accuracy");
+            }
         }
     }
 
     /// Feed one barometer sample (the filter must have seen the IMU up to its time).
     pub fn on_baro(&mut self, s: &BaroSample) {
         self.stats.baro_samples += 1;
-        tracing::trace!(t = s.t, alt_m = s.alt_m, "barometer");
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        let st = &mut self.stats;
+        match self.baro.update(ekf, s) {
+            BaroOutcome::Fused { .. } => st.baro_fused += 1,
+            BaroOutcome::Rejected { nis } => {
+                st.baro_rejected += 1;
+                tracing::debug!(
+                    t = s.t,
+                    alt_m = s.alt_m,
+                    nis,
+                    "barometer rejected by its gate"
+                );
+            }
+            BaroOutcome::BiasSet => {
+                st.baro_bias_sets += 1;
+                tracing::info!(
+                    t = s.t,
+                    bias_m = ekf.baro_bias(),
+                    "barometer bias set from the first sample"
+                );
+            }
+            BaroOutcome::BiasReset => {
+                st.baro_bias_sets += 1;
+                tracing::warn!(
+                    t = s.t,
+                    bias_m = ekf.baro_bias(),
+                    "barometer readings rejected persistently: its bias re-anchored on them"
+                );
+            }
+            BaroOutcome::Invalid => {
+                st.baro_invalid += 1;
+                // The first of a run is worth a warning; the rest are counted.
+                if st.baro_invalid.is_power_of_two() {
+                    tracing::warn!(
+                        t = s.t,
+                        alt_m = s.alt_m,
+                        count = st.baro_invalid,
+                        "barometer sample refused: non-finite or outside 300–1100 hPa"
+                    );
+                }
+            }
+            BaroOutcome::Frozen => {
+                st.baro_frozen += 1;
+                if st.baro_frozen.is_power_of_two() {
+                    tracing::warn!(
+                        t = s.t,
+                        alt_m = s.alt_m,
+                        count = st.baro_frozen,
+                        "barometer refused: the same reading for too long (frozen sensor)"
+                    );
+                }
+            }
+            BaroOutcome::Off => {}
+        }
     }
 
     /// Feed every heading (AHRS or the autopilot's yaw), rad clockwise from north, at time `t`
@@ -682,6 +789,179 @@ mod tests {
         );
         fly(&mut always, 8.0, 8.0, false);
         assert!(always.stats().network_updates >= 6, "{:?}", always.stats());
+    }
+
+    /// A network wrong by `side_m` sideways, to the left and the right in turn, and overconfident
+    /// about it (σ 0.2 m): the network outside the motion it knows (issue 13 defect 2, a box
+    /// flight).
+    struct Wrong {
+        side_m: f64,
+        calls: std::sync::atomic::AtomicU32,
+    }
+    impl Regressor for Wrong {
+        fn predict(
+            &self,
+            _: &[[f32; WINDOW]; 6],
+            _: Option<u32>,
+        ) -> Result<Prediction, ModelError> {
+            let d = SPEED * (WINDOW - 1) as f64 / crate::mqn::window::RATE_HZ;
+            let k = self
+                .calls
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let side = if k.is_multiple_of(2) {
+                self.side_m
+            } else {
+                -self.side_m
+            };
+            Ok(Prediction {
+                d,
+                dh: 0.0,
+                disp_h: Some(Vec3::new(d, side, 0.0)),
+                var_h: Some(Vec3::repeat(0.04)),
+            })
+        }
+    }
+
+    /// Per network update of a 40-s outage under [`Wrong`]: (step / prior σ_h, σ_h after / before).
+    fn wrong_network_steps(max_step_sigmas: f64) -> (Vec<(f64, f64)>, NavStats) {
+        let mut cfg = NavigatorConfig {
+            require_periodic: false,
+            ..Default::default()
+        };
+        cfg.network.max_step_sigmas = max_step_sigmas;
+        let origin = Origin::protocol_default();
+        let reg: Box<dyn Regressor> = Box::new(Wrong {
+            side_m: 8.0,
+            calls: Default::default(),
+        });
+        let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), None);
+        nav.initialise(initial_state(&origin));
+        let mut out = Vec::new();
+        for k in 0..=(50.0 * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            nav.on_imu_deferred(&imu(t, false));
+            if nav.has_pending_window() {
+                let a = nav.pose().unwrap();
+                nav.run_network();
+                let b = nav.pose().unwrap();
+                let step = earth::local_delta_ned(&b.state.pos, &a.state.pos)
+                    .xy()
+                    .norm();
+                let (sa, sb) = (a.horizontal_sigma_m(), b.horizontal_sigma_m());
+                out.push((step / sa, sb / sa));
+            }
+            if k % 120 == 0 && k > 0 && t <= 10.0 {
+                nav.on_gnss(&fix(t, 3.0));
+            }
+        }
+        (out, *nav.stats())
+    }
+
+    #[test]
+    fn a_wrong_network_cannot_move_the_pose_beyond_its_covariance() {
+        // The rule off (the filter's own limit as well, by a network rule of 0 and no gate):
+        // the windows drag the pose by several σ_h at a time while σ_h shrinks — the defect.
+        let (old, _) = wrong_network_steps(0.0);
+        assert!(old.len() > 30, "{}", old.len());
+        assert!(
+            old.iter().any(|&(k, shrink)| k > 3.0 && shrink < 0.9),
+            "{old:?}"
+        );
+        let (steps, stats) = wrong_network_steps(3.0);
+        assert_eq!(stats.network_updates, old.len() as u64, "{stats:?}");
+        let large = steps.iter().filter(|(k, _)| *k > 1.0).count();
+        assert!(large > 10, "the rule is exercised: {steps:?}");
+        for &(k, grow) in &steps {
+            assert!(k <= 3.0 + 1e-9, "step of {k:.2} σ_h: {steps:?}");
+            // A step beyond σ_h leaves σ_h as it was.
+            if k > 1.0 {
+                assert!(grow >= 1.0 - 1e-9, "σ_h shrank by {grow:.3}: {steps:?}");
+            }
+        }
+    }
+
+    /// 10 s of 1-Hz fixes, an outage until 40 s whose last 2 s carry an acceleration of `kick`
+    /// m/s² along the nose that the IMU does not show (a velocity error the filter cannot know
+    /// of, as after a long outage on a real airframe), then 5-Hz fixes of accuracy `h_acc` offset
+    /// by `offset` (north, m) from the truth; returns the navigator and the mode transitions
+    /// after the outage.
+    fn recovery(h_acc: f64, offset: f64, kick: f64) -> (Navigator, Vec<Transition>) {
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        for k in 0..=(50.0 * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            let mut s = imu(t, false);
+            if (38.0..40.0).contains(&t) {
+                s.f_b.x += kick;
+            }
+            nav.on_imu(&s);
+            if k % 120 == 0 && k > 0 && t <= 10.0 {
+                nav.on_gnss(&fix(t, 3.0));
+            }
+            if k % 24 == 0 && t >= 40.0 {
+                let mut f = fix(t, h_acc);
+                f.p_n.x += offset;
+                nav.on_gnss(&f);
+            }
+        }
+        let after: Vec<Transition> = std::iter::from_fn(|| nav.poll_transition())
+            .filter(|tr| tr.t >= 39.9)
+            .collect();
+        (nav, after)
+    }
+
+    #[test]
+    fn after_an_outage_consistent_fixes_are_taken_at_once_without_flapping() {
+        // Both flapped before (issue 13 defect 4): the first fix collapsed σ_h, the velocity
+        // carried the filter off the next fixes, those were refused as a jump for 3 s and the
+        // mode fell back to dead reckoning (at 42.5 s and 46.7 s).
+        for kick in [5.0, 10.0] {
+            let (nav, after) = recovery(0.3, 0.0, kick);
+            // One transition back to GNSS-aided, at the first fix, and no fall-back.
+            assert_eq!(after.len(), 1, "{kick}: {after:?}");
+            assert_eq!(after[0].to, Mode::GnssAided);
+            assert!(after[0].t < 40.01, "{after:?}");
+            let s = nav.stats();
+            assert_eq!(s.gnss_rejected, 0, "{kick}: {s:?}");
+            assert!(s.gnss_recovery_resets >= 1, "{kick}: {s:?}");
+            let e = (nav.position_ned().unwrap() - truth(50.0)).xy().norm();
+            assert!(e < 1.0, "{kick}: error {e:.2} m after 10 s of fixes");
+        }
+    }
+
+    #[test]
+    fn after_an_outage_a_fix_far_outside_the_widened_covariance_is_still_a_jump() {
+        let (nav, after) = recovery(0.3, 5000.0, 0.0);
+        // Refused for the re-anchoring time (3 s at 5 Hz = 15 fixes), then taken as the truth.
+        assert!(nav.stats().gnss_rejected >= 14, "{:?}", nav.stats());
+        assert_eq!(nav.stats().gnss_recovery_resets, 0, "{:?}", nav.stats());
+        assert!(after[0].t > 42.9, "{after:?}");
+    }
+
+    #[test]
+    fn barometer_samples_are_fused_and_bad_ones_counted() {
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        for k in 0..=(20.0 * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            nav.on_imu(&imu(t, false));
+            if k % 12 == 0 {
+                let alt_m = if (5.0..6.0).contains(&t) {
+                    f64::NAN
+                } else {
+                    300.0
+                };
+                nav.on_baro(&BaroSample {
+                    t,
+                    alt_m: alt_m + 0.1 * (t * 7.0).sin(),
+                });
+            }
+        }
+        let s = nav.stats();
+        assert_eq!(s.baro_samples, 201, "{s:?}");
+        assert_eq!(s.baro_invalid, 10, "{s:?}");
+        assert_eq!(s.baro_bias_sets, 1, "{s:?}");
+        assert_eq!(s.baro_fused, 190, "{s:?}");
+        let b = nav.ekf().unwrap().baro_bias().unwrap();
+        assert!((b - 300.0).abs() < 1.0, "bias {b}");
     }
 
     #[test]

@@ -1,11 +1,12 @@
-//! GNSS position aiding: the fix type the filter consumes, the position measurement (also the
-//! paper's network update), its covariance, the gate and the re-anchoring rule. The receiver noise model ([`GnssModel`]) is the configuration of the
-//! simulated receiver in [`crate::eval::gnss_sim`].
+//! GNSS aiding: the fix type the filter consumes, the position measurement (also the paper's
+//! network update), the receiver's velocity, their covariances, the gates, the re-anchoring rule
+//! and the recovery after an outage. The receiver noise model ([`GnssModel`]) is the
+//! configuration of the simulated receiver in [`crate::eval::gnss_sim`].
 use crate::config::{Problems, Validate};
 use crate::earth::{self, Geodetic, Origin};
 use crate::frames::Vec3;
 use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
-use crate::nav::ekf::{Ekf, UpdateOutcome, IP, N};
+use crate::nav::ekf::{Ekf, UpdateOutcome, IP, IV, N};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
 /// An absolute position measurement z (geodetic): h(x) = the position, H = [I 0 0 0 0].
@@ -40,6 +41,38 @@ impl MeasurementModel<3> for Position {
     }
 }
 
+/// A velocity measurement of the first M NED components (M = 3, or 2 for a receiver without a
+/// vertical velocity): h(x) = v_n, H = [0 I 0 …] on those rows.
+#[derive(Debug, Clone, Copy)]
+pub struct Velocity<const M: usize> {
+    pub v_n: SVector<f64, M>,
+    /// 1-σ per component, m/s.
+    pub sigma: SVector<f64, M>,
+    pub gate: Option<f64>,
+}
+
+impl<const M: usize> MeasurementModel<M> for Velocity<M> {
+    fn predict(&self, x: &Nominal) -> Option<SVector<f64, M>> {
+        Some(SVector::<f64, M>::from_fn(|i, _| x.state.v_n[i]))
+    }
+    fn residual(&self, x: &Nominal) -> Option<SVector<f64, M>> {
+        self.predict(x).map(|h| self.v_n - h)
+    }
+    fn jacobian(&self, _: &Nominal) -> (SMatrix<f64, M, N>, Option<SMatrix<f64, M, 3>>) {
+        let mut h = SMatrix::<f64, M, N>::zeros();
+        for i in 0..M {
+            h[(i, IV + i)] = 1.0;
+        }
+        (h, None)
+    }
+    fn noise(&self) -> SMatrix<f64, M, M> {
+        SMatrix::<f64, M, M>::from_diagonal(&self.sigma.component_mul(&self.sigma))
+    }
+    fn gate(&self) -> Option<f64> {
+        self.gate
+    }
+}
+
 /// One GNSS position fix in the local NED tangent plane of the flight's origin.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GnssFix {
@@ -62,6 +95,14 @@ pub struct GnssVelocity {
     /// reports ground speed and course only (GPS_RAW_INT has no vertical velocity).
     pub sigma_ne: f64,
     pub sigma_d: Option<f64>,
+}
+
+impl GnssVelocity {
+    /// Finite components and positive, finite accuracies (a receiver reporting 0 has none).
+    pub fn usable(&self) -> bool {
+        let ok = |s: f64| s.is_finite() && s > 0.0;
+        self.v_n.iter().all(|x| x.is_finite()) && ok(self.sigma_ne) && self.sigma_d.is_none_or(ok)
+    }
 }
 
 impl GnssFix {
@@ -87,31 +128,146 @@ pub enum GnssOutcome {
     /// Fixes were rejected for longer than the reset time: the filter, not the receiver, is taken
     /// to be wrong, and its position is re-anchored on the fix.
     Reset,
+    /// Just after an outage, a fix the gate refused but consistent with the outage's widened
+    /// covariance: re-anchored on at once ([`GnssAiding::begin_recovery`]).
+    Recovered,
     Invalid,
 }
 
-/// GNSS position aiding of the filter (one control per aiding source, as in PX4's EKF2):
-/// gated fusion, and a reset when consistent fixes are rejected for too long.
+/// What the GNSS aiding did with a fix's velocity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VelocityOutcome {
+    Fused {
+        nis: f64,
+    },
+    Rejected {
+        nis: f64,
+    },
+    /// Non-finite, or a zero, negative or non-finite accuracy; or the filter refused it.
+    Invalid,
+}
+
+/// GNSS aiding of the filter (one control per aiding source, as in PX4's EKF2): gated fusion of
+/// the position and the velocity, a reset when consistent fixes are rejected for too long, and
+/// the recovery after an outage.
 #[derive(Debug, Clone)]
 pub struct GnssAiding {
     gate: Option<f64>,
     reset_after_s: f64,
+    /// χ² gates of the velocity with and without its vertical component (None: no gate).
+    vel_gate_3d: Option<f64>,
+    vel_gate_2d: Option<f64>,
+    fuse_velocity: bool,
+    recovery_s: f64,
     /// Time of the first fix of the current run of rejections.
     rejecting_since: Option<f64>,
     /// Residual (fix − filter, NED m) of the last rejected fix.
     rejected_residual: Option<Vec3>,
+    recovery: Option<Recovery>,
+    /// Time of the last fix fused or re-anchored on.
+    last_taken_t: Option<f64>,
+}
+
+/// The first seconds after an outage ([`GnssAiding::begin_recovery`]).
+#[derive(Debug, Clone, Copy)]
+struct Recovery {
+    until: f64,
+    /// Position covariance of the filter when the outage ended (widened by the dead reckoning).
+    p_pos: Matrix3<f64>,
+}
+
+fn gate_of(chi2: f64) -> Option<f64> {
+    (chi2 > 0.0).then_some(chi2)
 }
 
 impl GnssAiding {
     /// `gate`: χ² threshold (None: no gate). `reset_after_s`: how long rejections may last before
-    /// the filter is re-anchored on the fixes.
+    /// the filter is re-anchored on the fixes. The velocity settings are the defaults.
     pub fn new(gate: Option<f64>, reset_after_s: f64) -> Self {
+        let d = GnssFusion::default();
         Self {
             gate,
             reset_after_s,
+            vel_gate_3d: gate_of(d.velocity_gate_chi2),
+            vel_gate_2d: gate_of(d.velocity_gate_chi2_2d),
+            fuse_velocity: d.fuse_velocity,
+            recovery_s: d.recovery_s,
             rejecting_since: None,
             rejected_residual: None,
+            recovery: None,
+            last_taken_t: None,
         }
+    }
+
+    pub fn from_config(c: &GnssFusion) -> Self {
+        Self {
+            vel_gate_3d: gate_of(c.velocity_gate_chi2),
+            vel_gate_2d: gate_of(c.velocity_gate_chi2_2d),
+            fuse_velocity: c.fuse_velocity,
+            recovery_s: c.recovery_s,
+            ..Self::new(gate_of(c.gate_chi2), c.reset_after_s)
+        }
+    }
+
+    /// GNSS comes back after an outage (a gap in the fixes) at time `t`: for the next
+    /// `recovery_s` (and as long after each re-anchoring), a fix that the filter's gate refuses
+    /// but that is consistent with the
+    /// covariance it has now — widened by the outage — is re-anchored on at once. Without this a
+    /// first fix collapses σ_h, the filter's velocity (still the outage's) carries it off the next
+    /// fixes, those are refused as a jump and the navigator falls back to dead reckoning
+    /// (issue 13 defect 4). A fix outside the widened covariance is still refused as a jump.
+    pub fn begin_recovery(&mut self, ekf: &Ekf, t: f64) {
+        if self.recovery.is_some_and(|r| t <= r.until) {
+            return;
+        }
+        self.recovery = Some(Recovery {
+            until: t + self.recovery_s,
+            p_pos: ekf.covariance().fixed_view::<3, 3>(IP, IP).into_owned(),
+        });
+    }
+
+    /// Whether the fix's residual passes the gate against the outage's widened covariance.
+    fn consistent_with_outage(&self, t: f64, residual: &Vec3, r: &Matrix3<f64>) -> bool {
+        let Some(rec) = self.recovery.filter(|rec| t <= rec.until) else {
+            return false;
+        };
+        let Some(s_inv) = (rec.p_pos + r).try_inverse() else {
+            return false;
+        };
+        let nis = (residual.transpose() * s_inv * residual)[(0, 0)];
+        self.gate.is_none_or(|g| nis <= g)
+    }
+
+    /// Fuse the velocity of a fix (after its position), gated; None where the fix has none or
+    /// velocity fusion is off.
+    pub fn update_velocity(&mut self, ekf: &mut Ekf, fix: &GnssFix) -> Option<VelocityOutcome> {
+        let vel = fix.vel.filter(|_| self.fuse_velocity)?;
+        if !vel.usable() {
+            return Some(VelocityOutcome::Invalid);
+        }
+        let outcome = match vel.sigma_d {
+            Some(sd) => fuse(
+                ekf,
+                &Velocity::<3> {
+                    v_n: vel.v_n,
+                    sigma: Vec3::new(vel.sigma_ne, vel.sigma_ne, sd),
+                    gate: self.vel_gate_3d,
+                },
+            ),
+            None => fuse(
+                ekf,
+                &Velocity::<2> {
+                    v_n: vel.v_n.xy(),
+                    sigma: nalgebra::Vector2::repeat(vel.sigma_ne),
+                    gate: self.vel_gate_2d,
+                },
+            ),
+        };
+        Some(match outcome {
+            UpdateOutcome::Accepted { nis } => VelocityOutcome::Fused { nis },
+            UpdateOutcome::Rejected { nis } => VelocityOutcome::Rejected { nis },
+            UpdateOutcome::Invalid => VelocityOutcome::Invalid,
+        })
     }
 
     /// Fuse one fix (the filter must have been propagated to the fix time).
@@ -141,19 +297,37 @@ impl GnssAiding {
             UpdateOutcome::Accepted { nis } => {
                 self.rejecting_since = None;
                 self.rejected_residual = None;
+                self.last_taken_t = Some(fix.t);
                 GnssOutcome::Fused { nis }
             }
             UpdateOutcome::Rejected { nis } => {
                 let since = *self.rejecting_since.get_or_insert(fix.t);
                 self.rejected_residual = Some(residual);
-                if fix.t - since >= self.reset_after_s {
+                let recovering = self.consistent_with_outage(fix.t, &residual, &position.r);
+                if recovering || fix.t - since >= self.reset_after_s {
                     // Re-anchor on the fix with its own accuracy; the velocity is widened to what
-                    // a position error growing over the rejection time implies.
-                    let dv = residual.norm() / self.reset_after_s.max(1.0);
+                    // a position error growing over the rejection time implies — in a recovery,
+                    // over the time since the fix last taken (the velocity is what carried the
+                    // filter off it).
+                    let grown_over = match (recovering, self.last_taken_t) {
+                        (true, Some(t0)) => (fix.t - t0).clamp(0.1, self.reset_after_s),
+                        _ => self.reset_after_s.max(1.0),
+                    };
+                    let dv = residual.norm() / grown_over;
+                    self.last_taken_t = Some(fix.t);
                     ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
                     self.rejecting_since = None;
                     self.rejected_residual = None;
-                    GnssOutcome::Reset
+                    if recovering {
+                        // The filter is still settling: the recovery lasts until fixes have been
+                        // fused for `recovery_s` without one.
+                        if let Some(rec) = &mut self.recovery {
+                            rec.until = fix.t + self.recovery_s;
+                        }
+                        GnssOutcome::Recovered
+                    } else {
+                        GnssOutcome::Reset
+                    }
                 } else {
                     GnssOutcome::Rejected { nis }
                 }
@@ -170,6 +344,16 @@ pub struct GnssFusion {
     pub gate_chi2: f64,
     /// Re-anchor the position on the fixes after they have been rejected for this long, s.
     pub reset_after_s: f64,
+    /// After an outage, for this long (and as long after each re-anchoring), a fix refused by the
+    /// gate but consistent with the outage's widened covariance is re-anchored on at once, s
+    /// ([`GnssAiding::begin_recovery`]).
+    pub recovery_s: f64,
+    /// Fuse the receiver's velocity where a fix has one.
+    pub fuse_velocity: bool,
+    /// χ² gates on the velocity innovation: 3 dof (16.27 = 99.9 %), and 2 dof for a receiver
+    /// without vertical velocity (13.82 = 99.9 %). 0 disables a gate.
+    pub velocity_gate_chi2: f64,
+    pub velocity_gate_chi2_2d: f64,
     /// The simulated receiver used by `eval` (PROTOCOL.md's model by default).
     pub simulation: GnssModel,
 }
@@ -179,6 +363,10 @@ impl Default for GnssFusion {
         Self {
             gate_chi2: 16.27,
             reset_after_s: 3.0,
+            recovery_s: 10.0,
+            fuse_velocity: true,
+            velocity_gate_chi2: 16.27,
+            velocity_gate_chi2_2d: 13.82,
             simulation: GnssModel::default(),
         }
     }
@@ -188,6 +376,9 @@ impl Validate for GnssFusion {
     fn check(&self, p: &mut Problems) {
         p.non_negative("gate_chi2", self.gate_chi2);
         p.positive("reset_after_s", self.reset_after_s);
+        p.non_negative("recovery_s", self.recovery_s);
+        p.non_negative("velocity_gate_chi2", self.velocity_gate_chi2);
+        p.non_negative("velocity_gate_chi2_2d", self.velocity_gate_chi2_2d);
         p.nested("simulation", &self.simulation);
     }
 }
@@ -252,6 +443,69 @@ mod tests {
         assert!(matches!(out, UpdateOutcome::Rejected { nis } if nis > 1000.0));
         assert_eq!(ekf.stats().rejected_updates, 1);
         assert_eq!(ekf.state().pos, st.pos);
+    }
+
+    fn with_velocity(v_n: Vec3, sigma_ne: f64, sigma_d: Option<f64>) -> GnssFix {
+        GnssFix {
+            t: 0.0,
+            p_n: Vec3::zeros(),
+            h_acc: 3.0,
+            v_acc: 5.0,
+            vel: Some(GnssVelocity {
+                v_n,
+                sigma_ne,
+                sigma_d,
+            }),
+        }
+    }
+
+    #[test]
+    fn velocity_update_pulls_the_velocity_and_its_vertical_row_needs_sigma_d() {
+        let st = moving_state();
+        let off = Vec3::new(0.1, -0.1, 0.1);
+        for sigma_d in [Some(0.1), None] {
+            let mut ekf = Ekf::new(st, &sigma(), noise());
+            let mut aiding = GnssAiding::new(Some(16.27), 3.0);
+            let out = aiding.update_velocity(&mut ekf, &with_velocity(st.v_n + off, 0.1, sigma_d));
+            assert!(
+                matches!(out, Some(VelocityOutcome::Fused { .. })),
+                "{out:?}"
+            );
+            // σ² = 0.01 prior (sigma()), 0.01 measurement: half-way, half the variance.
+            let dv = ekf.state().v_n - st.v_n;
+            assert!(
+                (dv.x - 0.05).abs() < 1e-9 && (dv.y + 0.05).abs() < 1e-9,
+                "{dv}"
+            );
+            assert!((ekf.covariance()[(IV, IV)] - 0.005).abs() < 1e-12);
+            let want_d = if sigma_d.is_some() { 0.05 } else { 0.0 };
+            assert!((dv.z - want_d).abs() < 1e-9, "{sigma_d:?}: {dv}");
+        }
+    }
+
+    #[test]
+    fn velocity_outliers_and_unusable_accuracies_are_refused() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let mut aiding = GnssAiding::new(Some(16.27), 3.0);
+        let jump = with_velocity(st.v_n + Vec3::new(5.0, 0.0, 0.0), 0.1, Some(0.2));
+        let out = aiding.update_velocity(&mut ekf, &jump);
+        assert!(
+            matches!(out, Some(VelocityOutcome::Rejected { nis }) if nis > 1000.0),
+            "{out:?}"
+        );
+        for bad in [
+            with_velocity(st.v_n, 0.0, None),
+            with_velocity(st.v_n, f64::NAN, None),
+            with_velocity(st.v_n, 0.1, Some(-1.0)),
+            with_velocity(Vec3::new(f64::INFINITY, 0.0, 0.0), 0.1, None),
+        ] {
+            let out = aiding.update_velocity(&mut ekf, &bad);
+            assert_eq!(out, Some(VelocityOutcome::Invalid), "{bad:?}");
+        }
+        assert_eq!(ekf.state().v_n, st.v_n);
+        let none = GnssFix { vel: None, ..jump };
+        assert_eq!(aiding.update_velocity(&mut ekf, &none), None);
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! Aiding sources: each file holds one source's settings and their validation, its measurement
 //! model, its gating and rate policy (PX4 EKF2's `aid_sources/`):
 //!
-//! * [`baro`]: barometric altitude;
-//! * [`gnss`]: GNSS position fixes;
+//! * [`baro`]: barometric altitude, with the filter's barometer-bias state;
+//! * [`gnss`]: GNSS position fixes and the receiver's velocity;
 //! * [`heading`]: the AHRS's or the autopilot's heading;
 //! * [`network`]: the network's window (the paper's position update and our displacement update).
 //!
@@ -11,6 +11,9 @@
 //! [`Ekf::update`] (as OpenVINS's updaters end in one `EKFUpdate`), through [`fuse`]. The test at
 //! the end of this file checks every model's H against finite differences of its residual, so a
 //! new source is checked by adding it to that list.
+//!
+//! Every update is also held to the step rule ([`StepRule`]): no correction moves the horizontal
+//! position further than the prior covariance justifies.
 
 pub mod baro;
 pub mod gnss;
@@ -19,16 +22,18 @@ pub mod network;
 
 use crate::earth::Geodetic;
 use crate::frames::Quat;
-use crate::nav::ekf::{Ekf, Measurement, UpdateOutcome, N};
+use crate::nav::ekf::{Ekf, Measurement, StepRule, UpdateOutcome, N};
 use crate::nav::ins::NavState;
 use nalgebra::{SMatrix, SVector};
 
-/// The nominal state a measurement is predicted from: the INS state and, for measurements
-/// relative to an earlier epoch, the position clone (its position and attitude).
+/// The nominal state a measurement is predicted from: the INS state, for measurements relative
+/// to an earlier epoch the position clone (its position and attitude), and the barometer bias
+/// once a sample has set it.
 #[derive(Debug, Clone, Copy)]
 pub struct Nominal {
     pub state: NavState,
     pub clone: Option<(Geodetic, Quat)>,
+    pub baro_bias: Option<f64>,
 }
 
 impl Nominal {
@@ -36,6 +41,7 @@ impl Nominal {
         Self {
             state: *ekf.state(),
             clone: ekf.clone_epoch().map(|(_, pos, q)| (pos, q)),
+            baro_bias: ekf.baro_bias(),
         }
     }
 }
@@ -61,6 +67,11 @@ pub trait MeasurementModel<const M: usize> {
     /// χ² threshold on the normalised innovation squared (M dof); None: no gate.
     fn gate(&self) -> Option<f64>;
 
+    /// What a correction beyond the step limit does: refused by default.
+    fn step_rule(&self) -> StepRule {
+        StepRule::Filter
+    }
+
     /// The linearised measurement at the nominal state, None where h(x) cannot be predicted.
     fn linearise(&self, x: &Nominal) -> Option<Measurement<M>> {
         let residual = self.residual(x)?;
@@ -71,7 +82,35 @@ pub trait MeasurementModel<const M: usize> {
             h_clone,
             r: self.noise(),
             gate: self.gate(),
+            step: self.step_rule(),
         })
+    }
+}
+
+/// A model whose corrections beyond k prior σ_h are down-weighted ([`StepRule::Deweight`])
+/// rather than refused: the source that may be wrong for a while without being a fault (the
+/// network outside the motion it was trained on).
+#[derive(Debug, Clone, Copy)]
+pub struct Deweighted<T>(pub T, pub f64);
+
+impl<const M: usize, T: MeasurementModel<M>> MeasurementModel<M> for Deweighted<T> {
+    fn predict(&self, x: &Nominal) -> Option<SVector<f64, M>> {
+        self.0.predict(x)
+    }
+    fn residual(&self, x: &Nominal) -> Option<SVector<f64, M>> {
+        self.0.residual(x)
+    }
+    fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, M, N>, Option<SMatrix<f64, M, 3>>) {
+        self.0.jacobian(x)
+    }
+    fn noise(&self) -> SMatrix<f64, M, M> {
+        self.0.noise()
+    }
+    fn gate(&self) -> Option<f64> {
+        self.0.gate()
+    }
+    fn step_rule(&self) -> StepRule {
+        StepRule::Deweight(self.1)
     }
 }
 
@@ -89,7 +128,7 @@ mod tests {
     use super::*;
     use crate::earth;
     use crate::frames::{Euler, Vec3};
-    use crate::nav::ekf::{perturbed, tests::moving_state, IE};
+    use crate::nav::ekf::{perturbed, tests::moving_state, IBB, IE};
     use nalgebra::{DMatrix, DVector, Matrix3};
 
     /// A measurement model seen with a run-time dimension, so that one list holds them all.
@@ -127,6 +166,21 @@ mod tests {
         let r = Matrix3::from_diagonal(&Vec3::new(4.0, 4.0, 9.0));
         vec![
             Box::new(Model::<3, _>(gnss::Position { z, r, gate: None })),
+            Box::new(Model::<3, _>(gnss::Velocity {
+                v_n: Vec3::new(1.0, 2.0, -0.5),
+                sigma: Vec3::new(0.1, 0.1, 0.2),
+                gate: None,
+            })),
+            Box::new(Model::<2, _>(gnss::Velocity {
+                v_n: nalgebra::Vector2::new(1.0, 2.0),
+                sigma: nalgebra::Vector2::new(0.1, 0.1),
+                gate: None,
+            })),
+            Box::new(Model::<1, _>(baro::Altitude {
+                alt_m: 140.0,
+                sigma: 0.5,
+                gate: None,
+            })),
             Box::new(Model::<1, _>(heading::Heading {
                 psi: 1.1,
                 sigma: 0.05,
@@ -158,6 +212,7 @@ mod tests {
         Nominal {
             state,
             clone: Some((pos_a, q_a)),
+            baro_bias: Some(37.0),
         }
     }
 
@@ -167,14 +222,20 @@ mod tests {
         for source in every_source() {
             let (y0, h) = source.at(&x);
             for k in 0..N + 3 {
-                // Central differences, each block with a step fitting its unit.
-                let step = [1e-3, 1e-4, 1e-6, 1e-4, 1e-6, 1e-3][k / 3];
+                // Central differences, each block with a step fitting its unit (the barometer
+                // bias at N − 1 and the clone after it in metres).
+                let step = if k + 1 >= N {
+                    1e-3
+                } else {
+                    [1e-3, 1e-4, 1e-6, 1e-4, 1e-6][k / 3]
+                };
                 let y_at = |sign: f64| {
                     let mut dx = SVector::<f64, N>::zeros();
                     let mut xt = x;
                     if k < N {
                         dx[k] = sign * step;
                         xt.state = perturbed(&x.state, &dx);
+                        xt.baro_bias = x.baro_bias.map(|b| b + dx[IBB]);
                         // The clone has no attitude error of its own: it shares the current one.
                         xt.clone = x.clone.map(|(pos_a, q_a)| {
                             let e = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned());

@@ -18,7 +18,7 @@ use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Prediction;
 use crate::mqn::window::{ned_to_heading, WINDOW};
 use crate::nav::aiding::gnss::Position;
-use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
+use crate::nav::aiding::{fuse, Deweighted, MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP, N};
 use nalgebra::{Matrix3, SMatrix};
 
@@ -38,6 +38,10 @@ pub struct NetworkUpdateConfig {
     /// Let the displacement correct the heading (the ∂h/∂ε_D column). Right when the network's
     /// frame is the body heading; wrong for a course-aligned network on a slipping vehicle.
     pub correct_heading: bool,
+    /// A displacement whose correction would move the position by more than this many prior σ_h
+    /// is down-weighted to fit, and then leaves σ_h as it was ([`StepRule::Deweight`]; issue 13
+    /// defect 2). 0: the filter's own rule (refusal at `estimator.max_step_sigmas`).
+    pub max_step_sigmas: f64,
 }
 
 impl Default for NetworkUpdateConfig {
@@ -49,6 +53,7 @@ impl Default for NetworkUpdateConfig {
             paper_sigma_h_m: 1.0,
             paper_sigma_v_m: 1.0,
             correct_heading: true,
+            max_step_sigmas: 3.0,
         }
     }
 }
@@ -60,6 +65,7 @@ impl Validate for NetworkUpdateConfig {
         p.positive("paper_sigma_v_m", self.paper_sigma_v_m);
         p.non_negative("sigma_floor_m", self.sigma_floor_m);
         p.non_negative("gate_chi2", self.gate_chi2);
+        p.non_negative("max_step_sigmas", self.max_step_sigmas);
     }
 }
 
@@ -210,7 +216,10 @@ impl NetworkAiding {
                     gate: self.cfg.gate(),
                     correct_heading: self.cfg.correct_heading,
                 };
-                fuse(ekf, &d)
+                match self.cfg.max_step_sigmas {
+                    k if k > 0.0 => fuse(ekf, &Deweighted(d, k)),
+                    _ => fuse(ekf, &d),
+                }
             }
             UpdateModel::Paper => {
                 let psi = self
