@@ -24,3 +24,29 @@ gnss:
     rate_hz: 1.0
     sigma_h_m: 3.0
     sigma_v_m: 5.0
+# The platform class: multirotor or ground. Unset, the model's metadata (its `platform`)
+# decides; a model whose platform contradicts it is refused at start-up.
+# vehicle: ground
+constraints:           # motion constraints (src/nav/aiding/constraints.rs), off by default
+  use: off             # off | network-weak | outages | always
+  rate_hz: 10.0
+  weak_sigma_m: 1.0    # a network update less sure than this counts as weak
+  mounting_rpy_deg: [0.0, 0.0, 0.0]   # IMU attitude in the vehicle frame
+  nhc:                 # ground: no lateral/vertical velocity
+    enabled: true
+    sigma_lateral_m_s: 0.2
+    sigma_vertical_m_s: 0.1
+  forward_speed:       # ground: the network's distance per window
+    enabled: true
+    extra_sigma_m_s: 0.1
+    min_unsigned_speed_m_s: 0.3
+  drag:                # multirotor: f_xy = -k v_xy
+    enabled: true
+    k_per_s: 0.25
+    sigma_m_s2: 1.0
+  zupt:                # at rest: zero velocity
+    enabled: true
+    window_s: 0.5
+    max_accel_std_m_s2: 0.1
+    max_gyro_std_deg_s: 1.0
+    sigma_m_s: 0.05

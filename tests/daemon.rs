@@ -371,6 +371,18 @@ fn refuses_bad_setups_before_opening_the_link() {
     let (code, err) = run(&no_tlog_dir);
     assert_eq!(code, Some(78), "{err}");
     assert!(err.contains("/nonexistent/tlogs"), "{err}");
+    // A model for another class of vehicle than the configured one (the motion constraints).
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/quadrotor-compact.onnx");
+    let extra = format!(
+        "estimator: {{vehicle: ground}}\nmodel: {{path: '{}'}}",
+        model.display()
+    );
+    let (code, err) = run(&write_config(dir.path(), port, &extra));
+    assert_eq!(code, Some(78), "{err}");
+    assert!(
+        err.contains("quadrotor") && err.contains("vehicle"),
+        "{err}"
+    );
     // An address that can never open (no port): refused at validation.
     let no_port = dir.path().join("no-port.yaml");
     std::fs::write(&no_port, "link: {connection: 'udpin:127.0.0.1'}\n").unwrap();

@@ -69,6 +69,11 @@ enum SetupError {
     Connection(ConfigError),
     #[error("model: {0}")]
     Model(#[from] ModelError),
+    #[error("model {}: {source}", file.display())]
+    Vehicle {
+        file: PathBuf,
+        source: mqnav::nav::aiding::constraints::VehicleConflict,
+    },
     /// The folder a tlog would be written to is not there (the daemon would run unrecorded).
     #[error("tlog {}: the folder {} does not exist", file.display(), dir.display())]
     TlogFolder { file: PathBuf, dir: PathBuf },
@@ -82,7 +87,19 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
     }
     // The network, checked against the input it will see before the link is opened.
     let regressor = match &cfg.model.path {
-        Some(path) => Some(Arc::new(Model::load(path)?) as Arc<dyn Regressor>),
+        Some(path) => {
+            let model = Model::load(path)?;
+            // Its platform must be the configured vehicle's class (the motion constraints).
+            mqnav::nav::aiding::constraints::Vehicle::resolve(
+                cfg.estimator.vehicle,
+                Some(&model.meta.platform),
+            )
+            .map_err(|source| SetupError::Vehicle {
+                file: path.clone(),
+                source,
+            })?;
+            Some(Arc::new(model) as Arc<dyn Regressor>)
+        }
         None => None,
     };
     let key = match &cfg.link.signing_key_file {

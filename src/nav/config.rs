@@ -1,6 +1,7 @@
 //! The estimator's configuration: the IMU's error specification (datasheet units, converted to
 //! SI here), the initial uncertainty, and the aiding sources' settings (each beside its source).
 
+use super::aiding::constraints::{ConstraintConfig, Vehicle};
 use super::aiding::gnss::{GnssAiding, GnssFusion};
 use super::ekf::{InitialSigma, ProcessNoise};
 use crate::config::{Problems, Validate};
@@ -121,6 +122,10 @@ pub struct EstimatorConfig {
     pub imu: ImuSpec,
     pub initial: InitialUncertainty,
     pub gnss: GnssFusion,
+    /// The platform class (`multirotor`, `ground`); unset: the model's metadata decides.
+    pub vehicle: Option<Vehicle>,
+    /// The platform's motion constraints ([`super::aiding::constraints`]); off by default.
+    pub constraints: ConstraintConfig,
 }
 
 impl EstimatorConfig {
@@ -149,6 +154,7 @@ impl Validate for EstimatorConfig {
         p.nested("imu", &self.imu);
         p.nested("initial", &self.initial);
         p.nested("gnss", &self.gnss);
+        p.nested("constraints", &self.constraints);
     }
 }
 

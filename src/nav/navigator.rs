@@ -16,6 +16,7 @@ use crate::mqn::model::{Model, ModelError, Prediction};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
 use crate::nav::aiding::baro::BaroSample;
+use crate::nav::aiding::constraints::{ConstraintAiding, ConstraintStats, Vehicle};
 use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome};
 use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
@@ -31,6 +32,11 @@ pub trait Regressor: Send + Sync {
         window: &[[f32; WINDOW]; 6],
         imu: Option<u32>,
     ) -> Result<Prediction, ModelError>;
+
+    /// The platform the network was trained for (the model's metadata), where known.
+    fn platform(&self) -> Option<&str> {
+        None
+    }
 }
 
 /// One network shared by several navigators (the daemon re-creates its navigator after a failure).
@@ -42,6 +48,9 @@ impl<R: Regressor + ?Sized> Regressor for std::sync::Arc<R> {
     ) -> Result<Prediction, ModelError> {
         (**self).predict(window, imu)
     }
+    fn platform(&self) -> Option<&str> {
+        (**self).platform()
+    }
 }
 
 impl Regressor for Model {
@@ -51,6 +60,9 @@ impl Regressor for Model {
         imu: Option<u32>,
     ) -> Result<Prediction, ModelError> {
         self.run(window, imu)
+    }
+    fn platform(&self) -> Option<&str> {
+        Some(&self.meta.platform)
     }
 }
 
@@ -166,6 +178,7 @@ pub struct NavStats {
     pub imu_refused: u64,
     /// Barometer samples received.
     pub baro_samples: u64,
+    pub constraints: ConstraintStats,
 }
 
 pub struct Navigator {
@@ -179,13 +192,15 @@ pub struct Navigator {
     gnss: GnssAiding,
     heading: HeadingAiding,
     network: NetworkAiding,
+    constraints: ConstraintAiding,
     periodic: PeriodicityDetector,
     window: Vec<ImuSample>,
     next_window_t: Option<f64>,
     /// The last heading taken (what the paper's dead reckoning uses).
     last_heading: Option<f64>,
-    /// A complete window waiting for the network.
-    pending: Option<Box<[[f32; WINDOW]; 6]>>,
+    /// A complete window waiting for the network, and whether its update is wanted (else only
+    /// the constraints use it).
+    pending: Option<(Box<[[f32; WINDOW]; 6]>, bool)>,
     last_good_fix_t: f64,
     stats: NavStats,
     /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
@@ -201,7 +216,14 @@ impl Navigator {
         regressor: Option<Box<dyn Regressor>>,
         imu_id: Option<u32>,
     ) -> Self {
+        // The daemon refuses a contradiction at start-up; anywhere else it leaves the constraints off.
+        let vehicle = Vehicle::resolve(est.vehicle, regressor.as_ref().and_then(|r| r.platform()))
+            .unwrap_or_else(|e| {
+                tracing::error!(error = %e, "motion constraints off");
+                None
+            });
         Self {
+            constraints: ConstraintAiding::new(est.constraints, vehicle),
             gnss: est.gnss_aiding(),
             heading: HeadingAiding::new(cfg.heading_sigma_deg, HeadingRate::default()),
             network: NetworkAiding::new(cfg.network, cfg.update_model),
@@ -239,6 +261,7 @@ impl Navigator {
         ));
         self.last_good_fix_t = state.t;
         self.heading.reset(state.t);
+        self.constraints.reset(state.t);
         self.network.reset(self.origin.to_ned(&state.pos));
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
     }
@@ -344,6 +367,11 @@ impl Navigator {
             let why = format!("no good GNSS fix for {:.1} s", s.t - self.last_good_fix_t);
             self.set_mode(s.t, Mode::DeadReckoning, &why);
         }
+        if let Some(ekf) = self.ekf.as_mut() {
+            let dr = self.mode == Mode::DeadReckoning;
+            self.constraints
+                .on_imu(ekf, s, dr, &mut self.stats.constraints);
+        }
         if self.regressor.is_some() {
             self.window_step(s);
         }
@@ -376,23 +404,28 @@ impl Navigator {
         self.stats.windows += 1;
         let input = window::pack(&self.window);
         self.window.clear();
-        if !self.network_wanted() {
-            return;
+        let wanted = self.network_wanted() && (!self.cfg.require_periodic || self.periodic_gate());
+        if wanted
+            || self
+                .constraints
+                .wants_windows(self.mode == Mode::DeadReckoning)
+        {
+            self.pending = Some((Box::new(input), wanted));
         }
-        if self.cfg.require_periodic {
-            self.stats.periodic_checks += 1;
-            if !self.periodic.check() {
-                return;
-            }
-            self.stats.periodic_fired += 1;
-        }
-        self.pending = Some(Box::new(input));
+    }
+
+    /// The periodicity gate, counted.
+    fn periodic_gate(&mut self) -> bool {
+        self.stats.periodic_checks += 1;
+        let fired = self.periodic.check();
+        self.stats.periodic_fired += u64::from(fired);
+        fired
     }
 
     /// Run the network on the window queued by [`Navigator::on_imu_deferred`], if any, and
     /// update the filter with it.
     pub fn run_network(&mut self) {
-        let Some(input) = self.pending.take() else {
+        let Some((input, wanted)) = self.pending.take() else {
             return;
         };
         let Some(regressor) = self.regressor.as_ref() else {
@@ -407,11 +440,27 @@ impl Navigator {
             }
         };
         let Some(ekf) = self.ekf.as_mut() else { return };
-        match self.network.update(ekf, &self.origin, &pred) {
-            UpdateOutcome::Accepted { .. } => self.stats.network_updates += 1,
-            UpdateOutcome::Rejected { .. } => self.stats.network_rejected += 1,
-            UpdateOutcome::Invalid => self.stats.network_errors += 1,
+        let outcome = wanted.then(|| self.network.update(ekf, &self.origin, &pred));
+        match outcome {
+            Some(UpdateOutcome::Accepted { .. }) => self.stats.network_updates += 1,
+            Some(UpdateOutcome::Rejected { .. }) => self.stats.network_rejected += 1,
+            Some(UpdateOutcome::Invalid) => self.stats.network_errors += 1,
+            None => {}
         }
+        // A distance-only network has no variance head: the paper's fixed 1-σ.
+        let var_fwd = match pred.var_h {
+            Some(_) => self.cfg.network.covariance(&pred)[(0, 0)],
+            None => self.cfg.network.paper_sigma_h_m.powi(2),
+        };
+        let dr = self.mode == Mode::DeadReckoning;
+        self.constraints.on_network(
+            ekf,
+            &pred,
+            var_fwd,
+            outcome,
+            dr,
+            &mut self.stats.constraints,
+        );
     }
 
     /// Feed one GNSS fix (the filter must have seen the IMU up to the fix time).

@@ -4,7 +4,10 @@
 //! * [`baro`]: barometric altitude;
 //! * [`gnss`]: GNSS position fixes;
 //! * [`heading`]: the AHRS's or the autopilot's heading;
-//! * [`network`]: the network's window (the paper's position update and our displacement update).
+//! * [`network`]: the network's window (the paper's position update and our displacement update);
+//! * [`constraints`]: the platform's motion model when nothing else aids the INS — a ground
+//!   vehicle's [`nhc`] (no sideways or vertical velocity, the network's forward speed), a
+//!   multirotor's rotor [`drag`], and zero velocity at rest ([`zupt`]).
 //!
 //! Every measurement is a [`MeasurementModel`]: h(x) on the nominal state, the residual
 //! z ⊖ h(x), its Jacobian H and its covariance R. All of them end in the one generic
@@ -13,9 +16,13 @@
 //! new source is checked by adding it to that list.
 
 pub mod baro;
+pub mod constraints;
+pub mod drag;
 pub mod gnss;
 pub mod heading;
 pub mod network;
+pub mod nhc;
+pub mod zupt;
 
 use crate::earth::Geodetic;
 use crate::frames::Quat;
@@ -140,7 +147,35 @@ mod tests {
                 gate: None,
                 correct_heading: true,
             })),
+            Box::new(Model::<2, _>(nhc::NonHolonomic {
+                mounting: mounting(),
+                sigma_lateral: 0.2,
+                sigma_vertical: 0.1,
+                gate: None,
+            })),
+            Box::new(Model::<1, _>(nhc::ForwardSpeed {
+                mounting: mounting(),
+                speed: 4.0,
+                sigma: 0.1,
+                gate: None,
+            })),
+            Box::new(Model::<2, _>(drag::RotorDrag {
+                mounting: mounting(),
+                f_b: Vec3::new(-1.5, 0.8, -9.7),
+                k: 0.4,
+                sigma: 0.5,
+                gate: None,
+            })),
+            Box::new(Model::<3, _>(zupt::ZeroVelocity {
+                sigma: 0.05,
+                gate: None,
+            })),
         ]
+    }
+
+    /// A mounting off every axis, so that no column of the vehicle-frame models vanishes.
+    fn mounting() -> constraints::Mounting {
+        constraints::Mounting::from_rpy_deg([3.0, -2.0, 10.0])
     }
 
     /// A pitched state (so that every column of the heading's H is non-zero) 5 m from its clone,

@@ -1,0 +1,590 @@
+//! Motion constraints: what the platform's physics says about its velocity, so that the INS never
+//! runs free when the network is gated out or unsure (issue 11 item 3).
+//!
+//! * a **ground vehicle** does not slide sideways nor leave the road ([`nhc`]: non-holonomic
+//!   constraints, Groves §15.4 / Shin 2001), and the network's distance per window is its forward
+//!   speed ([`nhc::ForwardSpeed`]);
+//! * a **multirotor**'s horizontal specific force is its rotor drag, −k times its body velocity
+//!   ([`drag`]: Martin & Salaün 2010, Leishman et al. 2014);
+//! * either one at rest has zero velocity ([`zupt`]).
+//!
+//! The vehicle class comes from the estimator's configuration (`vehicle:`) and from the model's
+//! metadata (`platform`); the two must agree ([`Vehicle::resolve`]). [`ConstraintAiding`] is
+//! what the navigator owns: it decides when the constraints apply ([`ConstraintUse`]) and at
+//! which rate, and counts every outcome. Off by default, so the paper's scenarios are unchanged.
+
+use crate::config::{Problems, Validate};
+use crate::frames::{Euler, ImuSample, Vec3};
+use crate::mqn::model::Prediction;
+use crate::nav::aiding::drag::{DragConfig, RotorDrag};
+use crate::nav::aiding::fuse;
+use crate::nav::aiding::nhc::{ForwardSpeed, ForwardSpeedConfig, NhcConfig, NonHolonomic};
+use crate::nav::aiding::zupt::{ZeroVelocity, ZuptConfig, ZuptDetector};
+use crate::nav::aiding::Nominal;
+use crate::nav::ekf::{Ekf, UpdateOutcome, IV, N};
+use nalgebra::{Matrix3, SMatrix};
+use serde::{Deserialize, Serialize};
+
+/// The platform class, which decides the constraints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Vehicle {
+    Multirotor,
+    Ground,
+}
+
+/// The model's metadata names a platform of another class than the configuration's.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the model's metadata names platform {platform:?} ({found:?}), but the estimator's configuration says vehicle: {configured:?}")]
+pub struct VehicleConflict {
+    pub platform: String,
+    pub found: Vehicle,
+    pub configured: Vehicle,
+}
+
+impl Vehicle {
+    /// The class of a model's `platform` string; None for one this table does not know.
+    pub fn of_platform(platform: &str) -> Option<Vehicle> {
+        let p = platform.to_ascii_lowercase().replace(['-', '_', ' '], "");
+        match p.as_str() {
+            "quadrotor" | "quadcopter" | "hexarotor" | "hexacopter" | "octorotor"
+            | "octocopter" | "multirotor" | "multicopter" | "copter" | "drone" => {
+                Some(Vehicle::Multirotor)
+            }
+            "rccar" | "car" | "rover" | "ground" | "groundvehicle" | "ugv" => Some(Vehicle::Ground),
+            _ => None,
+        }
+    }
+
+    /// The configured class, else the model's; an error where both are known and differ.
+    pub fn resolve(
+        configured: Option<Vehicle>,
+        platform: Option<&str>,
+    ) -> Result<Option<Vehicle>, VehicleConflict> {
+        let found = platform.and_then(|p| Vehicle::of_platform(p).map(|v| (p, v)));
+        match (configured, found) {
+            (Some(c), Some((p, f))) if c != f => Err(VehicleConflict {
+                platform: p.to_string(),
+                found: f,
+                configured: c,
+            }),
+            (Some(c), _) => Ok(Some(c)),
+            (None, f) => Ok(f.map(|(_, v)| v)),
+        }
+    }
+}
+
+/// When the constraints are fused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ConstraintUse {
+    /// Never (the paper's scenarios).
+    Off,
+    /// In dead reckoning while the network gives no confident update: its last window was
+    /// gated out or refused, or its horizontal 1-σ exceeded `weak_sigma_m`.
+    NetworkWeak,
+    /// Throughout dead reckoning.
+    Outages,
+    /// Also between GNSS fixes.
+    Always,
+}
+
+/// The constraints' settings (`constraints:` in the estimator's configuration).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConstraintConfig {
+    #[serde(rename = "use")]
+    pub apply: ConstraintUse,
+    /// Rate of the non-holonomic, drag and zero-velocity updates, Hz. Their errors are
+    /// correlated over about this interval, which their 1-σ values assume.
+    pub rate_hz: f64,
+    /// A network update with a larger horizontal 1-σ counts as weak, m.
+    pub weak_sigma_m: f64,
+    /// The IMU's mounting: the rotation from the IMU's (FRD) axes to the vehicle's, 3-2-1 Euler
+    /// angles (roll, pitch, yaw), deg. Zero where the loader or the autopilot already gives
+    /// body axes.
+    pub mounting_rpy_deg: [f64; 3],
+    pub nhc: NhcConfig,
+    pub forward_speed: ForwardSpeedConfig,
+    pub drag: DragConfig,
+    pub zupt: ZuptConfig,
+}
+
+impl Default for ConstraintConfig {
+    fn default() -> Self {
+        Self {
+            apply: ConstraintUse::Off,
+            rate_hz: 10.0,
+            weak_sigma_m: 1.0,
+            mounting_rpy_deg: [0.0; 3],
+            nhc: NhcConfig::default(),
+            forward_speed: ForwardSpeedConfig::default(),
+            drag: DragConfig::default(),
+            zupt: ZuptConfig::default(),
+        }
+    }
+}
+
+impl Validate for ConstraintConfig {
+    fn check(&self, p: &mut Problems) {
+        p.positive("rate_hz", self.rate_hz);
+        p.within("rate_hz", self.rate_hz, 0.01, crate::mqn::window::RATE_HZ);
+        p.positive("weak_sigma_m", self.weak_sigma_m);
+        for (i, a) in self.mounting_rpy_deg.iter().enumerate() {
+            p.check(
+                &format!("mounting_rpy_deg[{i}]"),
+                a.is_finite() && a.abs() <= 180.0,
+                || format!("must be an angle within ±180 deg (got {a})"),
+            );
+        }
+        p.nested("nhc", &self.nhc);
+        p.nested("forward_speed", &self.forward_speed);
+        p.nested("drag", &self.drag);
+        p.nested("zupt", &self.zupt);
+    }
+}
+
+/// The IMU's mounting and the vehicle-frame velocity every constraint reads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mounting {
+    /// C_b^v: resolves IMU-frame vectors in the vehicle frame.
+    pub c_vb: Matrix3<f64>,
+}
+
+impl Default for Mounting {
+    fn default() -> Self {
+        Self {
+            c_vb: Matrix3::identity(),
+        }
+    }
+}
+
+impl Mounting {
+    pub fn from_rpy_deg(rpy: [f64; 3]) -> Self {
+        let e = Euler {
+            roll: rpy[0].to_radians(),
+            pitch: rpy[1].to_radians(),
+            yaw: rpy[2].to_radians(),
+        };
+        // The IMU's attitude in the vehicle frame, as an attitude in the navigation frame is C_b^n.
+        Self {
+            c_vb: *e.to_quat().to_rotation_matrix().matrix(),
+        }
+    }
+
+    /// The vehicle-frame velocity v_v = C_b^v C_n^b v_n and its Jacobian: with
+    /// C_b^n(true) = (I + [ε×]) C_b^n(est), v_v(truth) − v_v(x) ≈ C_b^v C_n^b (δv + [v_n×] ε).
+    pub fn velocity(&self, x: &Nominal) -> (Vec3, SMatrix<f64, 3, N>) {
+        let c_n_to_b = *x.state.q.inverse().to_rotation_matrix().matrix();
+        let c = self.c_vb * c_n_to_b;
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(0, IV).copy_from(&c);
+        h.fixed_view_mut::<3, 3>(0, crate::nav::ekf::IE)
+            .copy_from(&(c * x.state.v_n.cross_matrix()));
+        (c * x.state.v_n, h)
+    }
+}
+
+/// Outcomes of one constraint.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Counts {
+    pub fused: u64,
+    /// Refused by the innovation gate.
+    pub rejected: u64,
+    /// Not predictable or not finite (the filter untouched).
+    pub invalid: u64,
+}
+
+impl Counts {
+    fn add(&mut self, o: UpdateOutcome) {
+        match o {
+            UpdateOutcome::Accepted { .. } => self.fused += 1,
+            UpdateOutcome::Rejected { .. } => self.rejected += 1,
+            UpdateOutcome::Invalid => self.invalid += 1,
+        }
+    }
+}
+
+/// Counters of the constraints, in the navigator's [`crate::nav::navigator::NavStats`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct ConstraintStats {
+    pub nhc: Counts,
+    pub forward_speed: Counts,
+    pub drag: Counts,
+    pub zupt: Counts,
+    /// Intervals the zero-velocity detector called at rest.
+    pub at_rest: u64,
+}
+
+/// χ² gates at 99.9 % (1, 2, 3 dof): a constraint that disagrees this much with the state is a
+/// manoeuvre the model does not cover (a skid, a gust), not information.
+const GATE_1: f64 = 10.83;
+const GATE_2: f64 = 13.82;
+const GATE_3: f64 = 16.27;
+
+/// The constraints of one vehicle, as the navigator owns them.
+#[derive(Debug, Clone)]
+pub struct ConstraintAiding {
+    cfg: ConstraintConfig,
+    vehicle: Option<Vehicle>,
+    mounting: Mounting,
+    zupt: ZuptDetector,
+    /// Time of the next constraint update.
+    next_t: f64,
+    /// Sum and count of the specific force since the last update (the drag measurement is
+    /// their mean: the vibration averages out).
+    f_sum: Vec3,
+    f_n: u32,
+    /// Time of the last confident network update.
+    last_confident_t: f64,
+}
+
+impl ConstraintAiding {
+    pub fn new(cfg: ConstraintConfig, vehicle: Option<Vehicle>) -> Self {
+        Self {
+            cfg,
+            vehicle,
+            mounting: Mounting::from_rpy_deg(cfg.mounting_rpy_deg),
+            zupt: ZuptDetector::new(cfg.zupt),
+            next_t: f64::NEG_INFINITY,
+            f_sum: Vec3::zeros(),
+            f_n: 0,
+            last_confident_t: f64::NEG_INFINITY,
+        }
+    }
+
+    pub fn vehicle(&self) -> Option<Vehicle> {
+        self.vehicle
+    }
+
+    /// The filter (re)starts at `t`.
+    pub fn reset(&mut self, t: f64) {
+        self.next_t = t;
+        self.f_sum = Vec3::zeros();
+        self.f_n = 0;
+        self.zupt.clear();
+        self.last_confident_t = t;
+    }
+
+    /// Whether the constraints apply now (`dead_reckoning`: the navigator has no GNSS).
+    fn active(&self, t: f64, dead_reckoning: bool) -> bool {
+        if self.vehicle.is_none() {
+            return false;
+        }
+        match self.cfg.apply {
+            ConstraintUse::Off => false,
+            // A window lasts 1 s: a confident update less than 1.5 s ago covers the present.
+            ConstraintUse::NetworkWeak => dead_reckoning && t - self.last_confident_t > 1.5,
+            ConstraintUse::Outages => dead_reckoning,
+            ConstraintUse::Always => true,
+        }
+    }
+
+    /// Whether the navigator should run the network on windows it would not fuse, for the
+    /// forward speed (a ground vehicle).
+    pub fn wants_windows(&self, dead_reckoning: bool) -> bool {
+        self.vehicle == Some(Vehicle::Ground)
+            && self.cfg.forward_speed.enabled
+            && self.cfg.apply != ConstraintUse::Off
+            && (dead_reckoning || self.cfg.apply == ConstraintUse::Always)
+    }
+
+    /// One IMU sample, after the filter propagated it: the rate policy and the updates.
+    pub fn on_imu(
+        &mut self,
+        ekf: &mut Ekf,
+        s: &ImuSample,
+        dead_reckoning: bool,
+        stats: &mut ConstraintStats,
+    ) {
+        let Some(vehicle) = self.vehicle else { return };
+        self.zupt.push(s);
+        self.f_sum += s.f_b;
+        self.f_n += 1;
+        if s.t < self.next_t - 0.5 / crate::mqn::window::RATE_HZ {
+            return;
+        }
+        self.next_t = s.t + 1.0 / self.cfg.rate_hz;
+        let f_mean = self.f_sum / f64::from(self.f_n.max(1));
+        self.f_sum = Vec3::zeros();
+        self.f_n = 0;
+        if !self.active(s.t, dead_reckoning) {
+            return;
+        }
+        if self.cfg.zupt.enabled && self.zupt.at_rest() {
+            stats.at_rest += 1;
+            let m = ZeroVelocity {
+                sigma: self.cfg.zupt.sigma_m_s,
+                gate: Some(GATE_3),
+            };
+            stats.zupt.add(fuse(ekf, &m));
+            // At rest the other constraints say nothing more.
+            return;
+        }
+        match vehicle {
+            Vehicle::Ground if self.cfg.nhc.enabled => {
+                let m = NonHolonomic {
+                    mounting: self.mounting,
+                    sigma_lateral: self.cfg.nhc.sigma_lateral_m_s,
+                    sigma_vertical: self.cfg.nhc.sigma_vertical_m_s,
+                    gate: Some(GATE_2),
+                };
+                stats.nhc.add(fuse(ekf, &m));
+            }
+            Vehicle::Multirotor if self.cfg.drag.enabled => {
+                let m = RotorDrag {
+                    mounting: self.mounting,
+                    f_b: f_mean,
+                    k: self.cfg.drag.k_per_s,
+                    sigma: self.cfg.drag.sigma_m_s2,
+                    gate: Some(GATE_2),
+                };
+                stats.drag.add(fuse(ekf, &m));
+            }
+            _ => {}
+        }
+    }
+
+    /// The network's prediction for the window that just ended, and the outcome of its own
+    /// update where the navigator fused one (None: not attempted). `var_fwd` is the network's
+    /// variance of the forward displacement, m². The forward speed is fused only from windows
+    /// the navigator did not fuse: the same prediction twice would count it twice.
+    pub fn on_network(
+        &mut self,
+        ekf: &mut Ekf,
+        p: &Prediction,
+        var_fwd: f64,
+        fused: Option<UpdateOutcome>,
+        dead_reckoning: bool,
+        stats: &mut ConstraintStats,
+    ) {
+        let t = ekf.state().t;
+        if let Some(UpdateOutcome::Accepted { .. }) = fused {
+            if var_fwd.sqrt() <= self.cfg.weak_sigma_m {
+                self.last_confident_t = t;
+            }
+        }
+        if fused.is_some()
+            || self.vehicle != Some(Vehicle::Ground)
+            || !self.cfg.forward_speed.enabled
+            || !self.active(t, dead_reckoning)
+        {
+            return;
+        }
+        let span_s = (crate::mqn::window::WINDOW - 1) as f64 / crate::mqn::window::RATE_HZ;
+        let (v_v, _) = self.mounting.velocity(&Nominal::of(ekf));
+        let Some(m) = ForwardSpeed::from_prediction(
+            p,
+            var_fwd,
+            span_s,
+            v_v.x,
+            &self.cfg.forward_speed,
+            self.mounting,
+            Some(GATE_1),
+        ) else {
+            stats.forward_speed.invalid += 1;
+            return;
+        };
+        stats.forward_speed.add(fuse(ekf, &m));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::earth::{self, Origin};
+    use crate::mqn::model::ModelError;
+    use crate::mqn::window::{RATE_HZ, WINDOW};
+    use crate::nav::aiding::gnss::GnssFix;
+    use crate::nav::config::EstimatorConfig;
+    use crate::nav::ins::NavState;
+    use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse, Regressor};
+
+    const SPEED: f64 = 4.0;
+    const YAW: f64 = 0.6;
+    const K: f64 = 0.25;
+
+    /// A network that knows the true forward motion (and says nothing sideways).
+    struct Truthful;
+    impl Regressor for Truthful {
+        fn predict(
+            &self,
+            _: &[[f32; WINDOW]; 6],
+            _: Option<u32>,
+        ) -> Result<Prediction, ModelError> {
+            let d = SPEED * (WINDOW - 1) as f64 / RATE_HZ;
+            Ok(Prediction {
+                d,
+                dh: 0.0,
+                disp_h: Some(Vec3::new(d, 0.0, 0.0)),
+                var_h: Some(Vec3::repeat(0.01)),
+            })
+        }
+    }
+
+    /// Constant velocity SPEED along the heading YAW. A car is level; a multirotor pitches nose
+    /// down until its drag balances: g·tan θ = −k·v, and then reads f_b,x = g sin θ = −k·v_b,x.
+    /// The IMU adds an accelerometer bias (what makes the free INS drift) and a vibration that
+    /// averages out within a few samples (so that the vehicle is not at rest).
+    fn truth(vehicle: Vehicle) -> (Euler, impl Fn(f64) -> ImuSample) {
+        let lat = 32.77f64.to_radians();
+        let g = earth::gravity(lat, 0.0);
+        let pitch = match vehicle {
+            Vehicle::Ground => 0.0,
+            Vehicle::Multirotor => (-K * SPEED / g).atan(),
+        };
+        let att = Euler {
+            roll: 0.0,
+            pitch,
+            yaw: YAW,
+        };
+        let q = att.to_quat();
+        let f0 = q.inverse() * Vec3::new(0.0, 0.0, -g);
+        let w0 = q.inverse() * earth::earth_rate_n(lat);
+        let imu = move |t: f64| {
+            let shake = 0.8 * (2.0 * std::f64::consts::PI * 29.0 * t).sin();
+            ImuSample {
+                t,
+                f_b: f0 + Vec3::new(0.05, -0.04, 0.0) + Vec3::new(shake, -shake, shake),
+                w_b: w0 + Vec3::repeat(0.05 * shake),
+            }
+        };
+        (att, imu)
+    }
+
+    fn v_true() -> Vec3 {
+        Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0)
+    }
+
+    /// 10 s with 1-Hz GNSS, then 60 s of outage; the final (along-track, cross-track) error.
+    fn outage(vehicle: Vehicle, apply: ConstraintUse, net: bool) -> (f64, f64, Navigator) {
+        let origin = Origin::protocol_default();
+        let (att, imu) = truth(vehicle);
+        let est = EstimatorConfig {
+            vehicle: Some(vehicle),
+            constraints: ConstraintConfig {
+                apply,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let cfg = NavigatorConfig {
+            network_use: NetworkUse::Off,
+            ..Default::default()
+        };
+        let reg: Option<Box<dyn Regressor>> = net.then(|| Box::new(Truthful) as _);
+        let mut nav = Navigator::new(cfg, est, origin, reg, None);
+        nav.initialise(NavState {
+            t: 0.0,
+            pos: origin.geo,
+            v_n: v_true(),
+            q: att.to_quat(),
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        });
+        let secs = 70.0;
+        for k in 0..=(secs * RATE_HZ) as usize {
+            let t = k as f64 / RATE_HZ;
+            nav.on_imu(&imu(t));
+            if k % 120 == 0 && k > 0 && t <= 10.0 {
+                nav.on_gnss(&GnssFix {
+                    t,
+                    p_n: v_true() * t,
+                    h_acc: 3.0,
+                    v_acc: 5.0,
+                    vel: None,
+                });
+            }
+        }
+        let e = nav.position_ned().unwrap() - v_true() * secs;
+        let (along, across) = (
+            Vec3::new(YAW.cos(), YAW.sin(), 0.0),
+            Vec3::new(-YAW.sin(), YAW.cos(), 0.0),
+        );
+        (e.dot(&along), e.dot(&across), nav)
+    }
+
+    #[test]
+    fn a_car_does_not_drift_sideways_and_its_network_speed_holds_it_along_the_road() {
+        let (a0, c0, free) = outage(Vehicle::Ground, ConstraintUse::Off, true);
+        let (a1, c1, nhc) = outage(Vehicle::Ground, ConstraintUse::Outages, false);
+        let (a2, c2, both) = outage(Vehicle::Ground, ConstraintUse::Outages, true);
+        assert_eq!(free.stats().constraints, ConstraintStats::default());
+        // Free: ½·b·t² over 60 s, 0.05 m/s² along and 0.04 across: 90 and 72 m, less what the
+        // GNSS phase estimated of the bias.
+        assert!(a0.abs() > 40.0 && c0.abs() > 30.0, "free {a0:.1} {c0:.1}");
+        assert!(c1.abs() < 3.0, "NHC cross-track {c1:.1} (along {a1:.1})");
+        assert!(
+            a2.abs() < 3.0 && c2.abs() < 3.0,
+            "NHC + speed {a2:.1} {c2:.1}"
+        );
+        let s = both.stats().constraints;
+        // 10 Hz for 57.5 s of dead reckoning; one speed per 1-s window.
+        assert!(s.nhc.fused > 500 && s.nhc.rejected == 0, "{s:?}");
+        assert!(s.forward_speed.fused > 50, "{s:?}");
+        assert_eq!(nhc.stats().constraints.forward_speed, Counts::default());
+        assert_eq!(s.at_rest, 0, "{s:?}");
+        assert_eq!(both.stats().network_updates, 0, "the network itself is off");
+    }
+
+    #[test]
+    fn rotor_drag_bounds_a_multirotors_drift() {
+        let (a0, c0, _) = outage(Vehicle::Multirotor, ConstraintUse::Off, false);
+        let (a1, c1, nav) = outage(Vehicle::Multirotor, ConstraintUse::Outages, false);
+        let free = a0.hypot(c0);
+        let drag = a1.hypot(c1);
+        assert!(free > 40.0, "free {free:.1}");
+        assert!(
+            drag < 0.25 * free,
+            "drag {drag:.1} m against {free:.1} m free"
+        );
+        let s = nav.stats().constraints;
+        assert!(s.drag.fused > 500 && s.nhc.fused == 0, "{s:?}");
+    }
+
+    #[test]
+    fn the_class_comes_from_either_side_and_a_contradiction_is_refused() {
+        use Vehicle::*;
+        assert_eq!(Vehicle::of_platform("quadrotor"), Some(Multirotor));
+        assert_eq!(Vehicle::of_platform("rc-car"), Some(Ground));
+        assert_eq!(Vehicle::of_platform("Hexa_Copter"), Some(Multirotor));
+        assert_eq!(Vehicle::of_platform("submarine"), None);
+        assert_eq!(Vehicle::resolve(None, Some("rc-car")), Ok(Some(Ground)));
+        assert_eq!(Vehicle::resolve(Some(Ground), None), Ok(Some(Ground)));
+        assert_eq!(
+            Vehicle::resolve(Some(Ground), Some("submarine")),
+            Ok(Some(Ground))
+        );
+        assert_eq!(Vehicle::resolve(None, None), Ok(None));
+        let e = Vehicle::resolve(Some(Ground), Some("quadrotor")).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("quadrotor") && msg.contains("Ground"), "{msg}");
+    }
+
+    #[test]
+    fn mounting_resolves_imu_axes_in_the_vehicle_frame() {
+        // An IMU yawed 90° right of the vehicle: the vehicle's nose is the IMU's −y.
+        let m = Mounting::from_rpy_deg([0.0, 0.0, 90.0]);
+        let nose_in_imu = Vec3::new(0.0, -1.0, 0.0);
+        assert!(
+            (m.c_vb * nose_in_imu - Vec3::x()).norm() < 1e-12,
+            "{}",
+            m.c_vb
+        );
+    }
+
+    #[test]
+    fn out_of_range_settings_are_named() {
+        let mut c = ConstraintConfig {
+            rate_hz: 0.0,
+            ..Default::default()
+        };
+        c.mounting_rpy_deg[1] = f64::NAN;
+        c.drag.sigma_m_s2 = -1.0;
+        let e = c.validate().unwrap_err().to_string();
+        for key in ["rate_hz", "mounting_rpy_deg[1]", "drag.sigma_m_s2"] {
+            assert!(e.contains(key), "{key}: {e}");
+        }
+        ConstraintConfig::default().validate().unwrap();
+    }
+}
