@@ -404,9 +404,13 @@ mod tests {
     const YAW: f64 = 0.6;
     const K: f64 = 0.25;
 
-    /// A network that knows the true forward motion (and says nothing sideways).
-    struct Truthful;
+    /// A network that knows the true forward motion (and says nothing sideways), trained for
+    /// a platform, with a variance per axis.
+    struct Truthful(Option<&'static str>, f64);
     impl Regressor for Truthful {
+        fn platform(&self) -> Option<&str> {
+            self.0
+        }
         fn predict(
             &self,
             _: &[[f32; WINDOW]; 6],
@@ -417,7 +421,7 @@ mod tests {
                 d,
                 dh: 0.0,
                 disp_h: Some(Vec3::new(d, 0.0, 0.0)),
-                var_h: Some(Vec3::repeat(0.01)),
+                var_h: Some(Vec3::repeat(self.1)),
             })
         }
     }
@@ -458,10 +462,29 @@ mod tests {
 
     /// 10 s with 1-Hz GNSS, then 60 s of outage; the final (along-track, cross-track) error.
     fn outage(vehicle: Vehicle, apply: ConstraintUse, net: bool) -> (f64, f64, Navigator) {
+        outage_with(
+            vehicle,
+            Some(vehicle),
+            net.then_some(None),
+            apply,
+            NetworkUse::Off,
+            0.01,
+        )
+    }
+
+    /// [`outage`] of a `vehicle` configured as `configured`, with a network for `net`'s platform.
+    fn outage_with(
+        vehicle: Vehicle,
+        configured: Option<Vehicle>,
+        net: Option<Option<&'static str>>,
+        apply: ConstraintUse,
+        network_use: NetworkUse,
+        var: f64,
+    ) -> (f64, f64, Navigator) {
         let origin = Origin::protocol_default();
         let (att, imu) = truth(vehicle);
         let est = EstimatorConfig {
-            vehicle: Some(vehicle),
+            vehicle: configured,
             constraints: ConstraintConfig {
                 apply,
                 ..Default::default()
@@ -469,10 +492,11 @@ mod tests {
             ..Default::default()
         };
         let cfg = NavigatorConfig {
-            network_use: NetworkUse::Off,
+            network_use,
+            require_periodic: false,
             ..Default::default()
         };
-        let reg: Option<Box<dyn Regressor>> = net.then(|| Box::new(Truthful) as _);
+        let reg: Option<Box<dyn Regressor>> = net.map(|p| Box::new(Truthful(p, var)) as _);
         let mut nav = Navigator::new(cfg, est, origin, reg, None);
         nav.initialise(NavState {
             t: 0.0,
@@ -525,6 +549,65 @@ mod tests {
         assert_eq!(nhc.stats().constraints.forward_speed, Counts::default());
         assert_eq!(s.at_rest, 0, "{s:?}");
         assert_eq!(both.stats().network_updates, 0, "the network itself is off");
+    }
+
+    #[test]
+    fn the_models_platform_picks_the_constraints_and_a_contradiction_turns_them_off() {
+        let (_, c, nav) = outage_with(
+            Vehicle::Ground,
+            None,
+            Some(Some("rc-car")),
+            ConstraintUse::Outages,
+            NetworkUse::Off,
+            0.01,
+        );
+        assert!(
+            c.abs() < 3.0 && nav.stats().constraints.nhc.fused > 500,
+            "{c:.1}"
+        );
+        let (_, _, nav) = outage_with(
+            Vehicle::Ground,
+            Some(Vehicle::Multirotor),
+            Some(Some("rc-car")),
+            ConstraintUse::Outages,
+            NetworkUse::Off,
+            0.01,
+        );
+        assert_eq!(nav.stats().constraints, ConstraintStats::default());
+        // Neither side knows the class: no constraints.
+        let (_, _, nav) = outage_with(
+            Vehicle::Ground,
+            None,
+            Some(None),
+            ConstraintUse::Outages,
+            NetworkUse::Off,
+            0.01,
+        );
+        assert_eq!(nav.stats().constraints, ConstraintStats::default());
+    }
+
+    #[test]
+    fn network_weak_constraints_fill_in_only_where_the_network_is_unsure() {
+        let weak = |var: f64| {
+            let (_, _, nav) = outage_with(
+                Vehicle::Ground,
+                None,
+                Some(Some("rc-car")),
+                ConstraintUse::NetworkWeak,
+                NetworkUse::Outages,
+                var,
+            );
+            (*nav.stats(), nav)
+        };
+        // A confident network (σ 0.1 m per window): the constraints only bridge the 1.5 s after
+        // the loss before its first update, and no forward speed is taken from fused windows.
+        let (sure, _) = weak(0.01);
+        assert!(sure.network_updates > 50, "{sure:?}");
+        assert!(sure.constraints.nhc.fused <= 20, "{sure:?}");
+        assert_eq!(sure.constraints.forward_speed, Counts::default());
+        // σ 2 m > weak_sigma_m: the constraints run throughout dead reckoning.
+        let (unsure, _) = weak(4.0);
+        assert!(unsure.constraints.nhc.fused > 500, "{unsure:?}");
     }
 
     #[test]
