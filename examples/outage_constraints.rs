@@ -6,7 +6,8 @@
 //! RMSE as a share of the distance travelled in the outage.
 //!
 //! `cargo run --example outage_constraints -- DATA_DIR MODEL.onnx VEHICLE [USE] [DRAWS] [PATHS]`
-//! (the estimator's configuration from `OUTAGE_CONFIG=file.yaml`, else the defaults)
+//! (the estimator's configuration from `OUTAGE_CONFIG=file.yaml`, else the defaults; only some
+//! IMUs with `OUTAGE_IMUS=1,2`)
 //! e.g. `… ../shared/data/morpinet-rccar models/rccar-compact.onnx ground outages 3`.
 
 use mqnav::dataset::{self, FlightPath, Selection};
@@ -57,7 +58,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .get(5)
             .map(|s| s.split(',').map(String::from).collect())
             .unwrap_or_default(),
-        imus: vec![],
+        // OUTAGE_IMUS=1,2: only those IMUs.
+        imus: match std::env::var("OUTAGE_IMUS") {
+            Ok(v) => v.split(',').map(|s| s.parse()).collect::<Result<_, _>>()?,
+            Err(_) => vec![],
+        },
     };
     // The estimator's configuration (the constraints' settings): OUTAGE_CONFIG=file.yaml.
     let base: EstimatorConfig = match std::env::var("OUTAGE_CONFIG") {
