@@ -2,6 +2,7 @@
 //! SI here), the initial uncertainty, and the aiding sources' settings (each beside its source).
 
 use super::aiding::baro::BaroFusion;
+use super::aiding::constraints::{ConstraintConfig, Vehicle};
 use super::aiding::gnss::{GnssAiding, GnssFusion};
 use super::ekf::{InitialSigma, ProcessNoise};
 use crate::config::{Problems, Validate};
@@ -127,6 +128,10 @@ pub struct EstimatorConfig {
     pub max_step_sigmas: f64,
     pub gnss: GnssFusion,
     pub baro: BaroFusion,
+    /// The platform class (`multirotor`, `ground`); unset: the model's metadata decides.
+    pub vehicle: Option<Vehicle>,
+    /// The platform's motion constraints ([`super::aiding::constraints`]); off by default.
+    pub constraints: ConstraintConfig,
 }
 
 impl Default for EstimatorConfig {
@@ -137,6 +142,8 @@ impl Default for EstimatorConfig {
             max_step_sigmas: 5.0,
             gnss: GnssFusion::default(),
             baro: BaroFusion::default(),
+            vehicle: None,
+            constraints: ConstraintConfig::default(),
         }
     }
 }
@@ -169,6 +176,7 @@ impl Validate for EstimatorConfig {
         p.non_negative("max_step_sigmas", self.max_step_sigmas);
         p.nested("gnss", &self.gnss);
         p.nested("baro", &self.baro);
+        p.nested("constraints", &self.constraints);
     }
 }
 
