@@ -418,6 +418,7 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
                     sse: o.outage_rmse_m.powi(2) * o.samples as f64,
                     sse_h: o.outage_hrmse_m.powi(2) * o.samples as f64,
                     max: o.outage_max_m,
+                    ..Default::default()
                 });
             }
             None => all_offline = false,

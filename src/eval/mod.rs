@@ -23,6 +23,7 @@ use crate::nav::navigator::{
     NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel,
 };
 use metrics::ErrorStats;
+use nalgebra::Matrix2;
 use std::sync::Arc;
 
 /// PROTOCOL.md's scenarios.
@@ -219,12 +220,13 @@ pub struct RunContext {
     pub model: Option<Arc<Model>>,
 }
 
-/// Scores estimates at reference sample times, interpolating between the estimator's epochs.
+/// Scores estimates at reference sample times, interpolating the position and its horizontal
+/// covariance linearly between the estimator's epochs.
 struct Scorer<'a> {
     refs: &'a [crate::frames::RefSample],
     next: usize,
     from_t: f64,
-    prev: Option<(f64, Vec3)>,
+    prev: Option<(f64, Vec3, Option<Matrix2<f64>>)>,
     errors: ErrorStats,
     track: Option<Vec<TrackPoint>>,
 }
@@ -241,15 +243,24 @@ impl<'a> Scorer<'a> {
         }
     }
 
-    fn at(&mut self, t: f64, p: Vec3) {
+    /// The estimate `p` at time `t`, with its horizontal covariance where the method has one.
+    fn at(&mut self, t: f64, p: Vec3, p_h: Option<Matrix2<f64>>) {
         while self.next < self.refs.len() && self.refs[self.next].t <= t + 1e-9 {
             let r = &self.refs[self.next];
-            let est = match self.prev {
-                Some((tp, pp)) if r.t < t && t > tp => pp + (p - pp) * ((r.t - tp) / (t - tp)),
-                _ => p,
+            let (est, cov) = match self.prev {
+                Some((tp, pp, cp)) if r.t < t && t > tp => {
+                    let w = (r.t - tp) / (t - tp);
+                    let cov = cp.zip(p_h).map(|(a, b)| a + (b - a) * w);
+                    (pp + (p - pp) * w, cov)
+                }
+                _ => (p, p_h),
             };
             if r.t >= self.from_t - 1e-9 {
-                self.errors.add(&(est - r.p_n));
+                let e = est - r.p_n;
+                match cov {
+                    Some(c) => self.errors.add_with_covariance(&e, &c),
+                    None => self.errors.add(&e),
+                }
             }
             if let Some(tr) = &mut self.track {
                 tr.push(TrackPoint {
@@ -260,7 +271,7 @@ impl<'a> Scorer<'a> {
             }
             self.next += 1;
         }
-        self.prev = Some((t, p));
+        self.prev = Some((t, p, p_h));
     }
 }
 
@@ -369,8 +380,12 @@ pub fn run(
                 nav.on_heading(s.t, *psi);
             }
         }
-        if let Some(p) = nav.position_ned() {
-            scorer.at(s.t, p);
+        if let (Some(p), Some(ekf)) = (nav.position_ned(), nav.ekf()) {
+            let p_h = ekf
+                .covariance()
+                .fixed_view::<2, 2>(crate::nav::ekf::IP, crate::nav::ekf::IP)
+                .into_owned();
+            scorer.at(s.t, p, Some(p_h));
         }
     }
     let ekf = nav.ekf().expect("initialised");
@@ -414,7 +429,7 @@ fn dead_reckon(
         ins.step(s);
         yaw_at.push(Euler::from_quat(&ins.state.q).yaw);
     }
-    scorer.at(samples[k0].t, p);
+    scorer.at(samples[k0].t, p, None);
     while k + WINDOW <= samples.len() && samples[k + WINDOW - 1].t <= t_end + 1e-9 {
         let input = crate::mqn::window::pack(&samples[k..k + WINDOW]);
         nav.windows += 1;
@@ -431,7 +446,7 @@ fn dead_reckon(
                     .enumerate()
                     .skip(1)
                 {
-                    scorer.at(x.t, p_start + dp * (j as f64 / WINDOW as f64));
+                    scorer.at(x.t, p_start + dp * (j as f64 / WINDOW as f64), None);
                 }
                 p = p_start + dp;
                 nav.network_updates += 1;
@@ -440,7 +455,7 @@ fn dead_reckon(
         }
         k += WINDOW;
         if let Some(x) = samples.get(k) {
-            scorer.at(x.t, p);
+            scorer.at(x.t, p, None);
         }
     }
     RunOutput {

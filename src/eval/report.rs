@@ -494,15 +494,21 @@ pub fn trajectory_key(t: Trajectory) -> &'static str {
 }
 
 fn fig(f: &Figure) -> String {
+    let nees = f
+        .mean_nees
+        .map_or_else(|| format!("{:>7}", "–"), |x| format!("{x:7.2}"));
     if f.draws > 1 {
         format!(
-            "{:7.2} ±{:5.2} {:7.2} {:8.2}",
+            "{:7.2} ±{:5.2} {:7.2} {:8.2} {nees}",
             f.rmse_m, f.rmse_sd_m, f.hrmse_m, f.max_m
         )
     } else if f.draws == 1 {
-        format!("{:7.2}        {:7.2} {:8.2}", f.rmse_m, f.hrmse_m, f.max_m)
+        format!(
+            "{:7.2}        {:7.2} {:8.2} {nees}",
+            f.rmse_m, f.hrmse_m, f.max_m
+        )
     } else {
-        format!("{:>7}        {:>7} {:>8}", "–", "–", "–")
+        format!("{:>7}        {:>7} {:>8} {:>7}", "–", "–", "–", "–")
     }
 }
 
@@ -518,15 +524,15 @@ fn m(x: f64) -> String {
 pub fn render_text(r: &Report) -> String {
     let mut s = String::new();
     let head = format!(
-        "{:<28} {:>7} {:>6} {:>7} {:>8}",
-        "", "RMSE", "±sd", "HRMSE", "max"
+        "{:<28} {:>7} {:>6} {:>7} {:>8} {:>7}",
+        "", "RMSE", "±sd", "HRMSE", "max", "NEES_h"
     );
     for sc in &r.scenarios {
         for d in &sc.datasets {
             let v = sc.variant.map(|v| format!(" ({v})")).unwrap_or_default();
             let _ = writeln!(
                 s,
-                "\n== {} {}{v} on {} (m; mean over {} draw(s) of pooled RMSE) ==",
+                "\n== {} {}{v} on {} (m; mean over {} draw(s) of pooled RMSE; NEES_h: mean horizontal NEES, 2 if consistent) ==",
                 sc.id, sc.name, d.dataset, d.figure.draws
             );
             let _ = writeln!(s, "{head}");
