@@ -138,6 +138,75 @@ fn network_bounds_the_outage_on_the_sample_flights() {
 }
 
 #[test]
+fn s7_has_the_receiver_with_velocity_for_10_s_and_the_barometer_throughout() {
+    let sel = Selection {
+        paths: vec!["StraightLine/path_2".into()],
+        imus: vec![1],
+    };
+    let paths = dataset::load_dir(&sample_dir(), &sel).unwrap();
+    let (p, imu) = (&paths[0], &paths[0].imus[0]);
+    let o = eval::run(
+        Scenario::FieldOutage,
+        Variant::InsNetwork,
+        p,
+        imu,
+        0,
+        &ctx(true),
+        false,
+    )
+    .unwrap();
+    let t0 = eval::initial_state(p, imu, &mqnav::earth::Origin::protocol_default())
+        .unwrap()
+        .1
+        .t;
+    let t_end = p
+        .reference
+        .last()
+        .unwrap()
+        .t
+        .min(imu.samples.last().unwrap().t);
+    // 1-Hz fixes in (t0, t0 + 10], each with the receiver's velocity.
+    assert_eq!(o.fixes.len(), 10, "{:?}", o.fixes);
+    assert!(o
+        .fixes
+        .iter()
+        .all(|f| f.t <= t0 + 10.0 + 1e-9 && f.vel.is_some()));
+    // The barometer at 10 Hz to the end of the path.
+    let want = ((t_end - t0) * 10.0).floor() as u64;
+    assert!(
+        o.nav.baro_samples.abs_diff(want) <= 1,
+        "{} barometer samples, want {want}",
+        o.nav.baro_samples
+    );
+    // The outage is scored from the loss to the end.
+    let s = o.outage.unwrap();
+    assert!(
+        (s.length_s - (t_end - t0 - 10.0)).abs() < 0.15,
+        "{}",
+        s.length_s
+    );
+    assert_eq!(s.errors.len() as u64, o.errors.n);
+    assert!(s.distance_m > 10.0);
+    // S6 on the same draw has the same position fixes, without velocity, and no barometer.
+    let s6 = eval::run(
+        Scenario::Outage,
+        Variant::Ours,
+        p,
+        imu,
+        0,
+        &ctx(true),
+        false,
+    )
+    .unwrap();
+    assert!(s6
+        .fixes
+        .iter()
+        .zip(&o.fixes)
+        .all(|(a, b)| a.p_n == b.p_n && a.vel.is_none()));
+    assert_eq!(s6.nav.baro_samples, 0);
+}
+
+#[test]
 fn network_scenarios_without_a_model_are_refused_clearly() {
     let paths = dataset::load_dir(&sample_dir(), &Selection::default()).unwrap();
     let e = eval::run(
@@ -196,15 +265,49 @@ fn cli_eval_writes_the_documented_json_and_a_plot() {
         .as_f64()
         .is_some());
     assert_eq!(v["scenarios"][1]["id"], "S2");
-    // S3–S6, each as the paper's method and ours, and the network tables.
+    // S3–S6, each as the paper's method and ours, S7 for the INS alone and with the network,
+    // and the network tables.
     let ids: Vec<String> = v["scenarios"]
         .as_array()
         .unwrap()
         .iter()
         .map(|s| format!("{}/{}", s["id"], s["variant"]))
         .collect();
-    assert_eq!(ids.len(), 10, "{ids:?}");
-    assert!(ids.contains(&"\"S6\"/\"ours\"".to_string()), "{ids:?}");
+    assert_eq!(ids.len(), 12, "{ids:?}");
+    for id in [
+        "\"S6\"/\"ours\"",
+        "\"S7\"/\"ins\"",
+        "\"S7\"/\"ins+network\"",
+    ] {
+        assert!(ids.contains(&id.to_string()), "{id} in {ids:?}");
+    }
+    // The consistency figure where there is a covariance, none for dead reckoning.
+    let nees = ds["mean_nees"].as_f64().unwrap();
+    assert!(nees > 0.5 && nees < 5.0, "S1 NEES {nees}");
+    assert!(v["scenarios"][2]["datasets"][0]["mean_nees"].is_null());
+    // The outage figures of S7: 3 paths × 4 IMUs × 2 draws.
+    let s7 = v["scenarios"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["id"] == "S7" && s["variant"] == "ins+network")
+        .unwrap();
+    let o = &s7["datasets"][0]["outage"];
+    assert_eq!(o["runs"], 24, "{o}");
+    assert_eq!(o["marks"][0]["after_s"], 5.0);
+    assert!(o["marks"][0]["median_m"].as_f64().is_some_and(|x| x > 0.0));
+    assert!(o["time_to_10m_median_s"].as_f64().is_some());
+    assert!(o["curve"].as_array().unwrap().len() > 50);
+    assert!(v["scenarios"][0]["datasets"][0]["outage"].is_null());
+    assert!(
+        stdout.contains("== Outage after 10 s on ansfl-quadrotor"),
+        "{stdout}"
+    );
+    let svg = std::fs::read_to_string(dir.path().join("ansfl-quadrotor-outage.svg")).unwrap();
+    assert!(
+        svg.contains("S7 field-outage (ins+network)"),
+        "outage plot content"
+    );
     let dist = &v["tables"]["distance"][0];
     assert!(
         dist["drmse_m"].as_f64().is_some_and(|x| x > 0.0 && x < 3.0),

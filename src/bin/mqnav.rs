@@ -29,11 +29,16 @@ enum Cmd {
     /// Evaluate PROTOCOL.md scenarios on recorded flights and print/write the figures.
     ///
     /// Runs S1 (INS/GNSS with simulated 1-Hz GNSS, 20 seeded noise draws), S2 (pure INS), S3
-    /// (network dead reckoning), S4 (INS + network updates), S5 (GNSS + network updates) and S6
-    /// (GNSS for 10 s, then an outage the navigator handles) on every path and IMU found under each
-    /// --data folder (quadrotor CSV or RC-car .npy layout). Prints per-path, per-IMU and pooled
-    /// RMSE / horizontal RMSE / max error, the network's distance error on the test windows and the
-    /// paper's tables beside ours, and writes a JSON report and SVG trajectory plots.
+    /// (network dead reckoning), S4 (INS + network updates), S5 (GNSS + network updates), S6
+    /// (GNSS for 10 s, then an outage the navigator handles) and S7 (the product's outage: as S6
+    /// with a receiver that also reports velocity and a barometer throughout, for the INS alone
+    /// and the INS + network) on every path and IMU found under each --data folder (quadrotor CSV
+    /// or RC-car .npy layout). Prints per-path, per-IMU and pooled RMSE / horizontal RMSE / max
+    /// error / mean horizontal NEES, the outage figures of S6 and S7 (horizontal error 5, 10, 20
+    /// and 30 s after the loss, time to 10 m, share under 10 m), the network's distance error on
+    /// the test windows and the paper's tables beside ours, and writes a JSON report, SVG
+    /// trajectory plots and the outage curve (error against time since the loss, median and
+    /// 10–90 % band per configuration).
     ///
     /// Example: mqnav eval --data ../shared/data/ansfl-quadrotor --scenario S1 --json out/eval.json
     Eval(EvalArgs),
@@ -76,7 +81,9 @@ struct EvalArgs {
     #[arg(long, value_delimiter = ',')]
     imus: Vec<u32>,
     /// Scenarios by id or name: S1/ins-gnss, S2/ins, S3/mqn-dr, S4/mqn-ekf, S5/mqn-ins-gnss,
-    /// S6/outage (PROTOCOL.md). S3–S6 run both the paper's method and ours. Default: all.
+    /// S6/outage, S7/field-outage (PROTOCOL.md). S3–S6 run both the paper's method and ours; S7
+    /// the INS alone and the INS + network (ours), each with the S7 receiver velocity and
+    /// barometer. Default: all.
     #[arg(long, value_delimiter = ',')]
     scenario: Vec<String>,
     /// GNSS noise draws for GNSS-aided scenarios (PROTOCOL.md: 20).
@@ -93,7 +100,8 @@ struct EvalArgs {
     /// Write the JSON report here.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Folder for the SVG trajectory plots ("none" to skip).
+    /// Folder for the SVG plots ("none" to skip): DATASET-tracks.svg and, with S6 or S7,
+    /// DATASET-outage.svg.
     #[arg(long, default_value = "out")]
     plots: PathBuf,
     /// Worker threads (default: all cores).
@@ -214,7 +222,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     } else {
         a.scenario
             .iter()
-            .map(|s| Scenario::parse(s).with_context(|| format!("unknown scenario {s:?} (known: S1/ins-gnss, S2/ins, S3/mqn-dr, S4/mqn-ekf, S5/mqn-ins-gnss, S6/outage)")))
+            .map(|s| Scenario::parse(s).with_context(|| format!("unknown scenario {s:?} (known: S1/ins-gnss, S2/ins, S3/mqn-dr, S4/mqn-ekf, S5/mqn-ins-gnss, S6/outage, S7/field-outage)")))
             .collect::<Result<_>>()?
     };
     if a.draws == 0 {
@@ -316,6 +324,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                     errors: o.errors,
                     filter: o.filter,
                     nav: o.nav,
+                    outage: o.outage.clone(),
                 });
                 if !o.track.is_empty() {
                     tracks.insert((c, pi), o);
@@ -358,9 +367,11 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let mut datasets: Vec<String> = paths.iter().map(|p| p.dataset.clone()).collect();
         datasets.dedup();
-        // The main estimate drawn: the product's own case (S6 ours) when run, else S1, else S2;
+        // The main estimate drawn: the product's own case (S7 INS + network, else S6 ours) when
+        // run, else S1, else S2;
         // pure INS beside it for scale.
         let main: Case = [
+            Case::new(Scenario::FieldOutage, Some(Variant::InsNetwork)),
             Case::new(Scenario::Outage, Some(Variant::Ours)),
             Case::new(Scenario::InsGnss, None),
             Case::new(Scenario::Ins, None),
@@ -369,6 +380,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         .find(|c| cases.contains(c))
         .unwrap_or(cases[0]);
         let label = match main.scenario {
+            Scenario::FieldOutage => "INS + network (S7: receiver for 10 s, barometer throughout)",
             Scenario::Outage => "ours (S6: GNSS for 10 s, then outage)",
             Scenario::InsGnss => "INS/GNSS (S1, draw 0)",
             _ => "estimate",
@@ -409,6 +421,34 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             )
             .map_err(anyhow::Error::msg)?;
             println!("Trajectory plot: {}", file.display());
+            let curves: Vec<plot::Curve> = rep
+                .scenarios
+                .iter()
+                .flat_map(|sc| sc.datasets.iter().map(move |d| (sc, d)))
+                .filter(|(_, d)| d.dataset == ds)
+                .filter_map(|(sc, d)| {
+                    let o = d.outage.as_ref()?;
+                    Some(plot::Curve {
+                        label: format!(
+                            "{} {}{}",
+                            sc.id,
+                            sc.name,
+                            sc.variant.map(|v| format!(" ({v})")).unwrap_or_default()
+                        ),
+                        points: &o.curve,
+                    })
+                })
+                .collect();
+            if !curves.is_empty() {
+                let file = dir.join(format!("{ds}-outage.svg"));
+                plot::write_outage_curves(
+                    &file,
+                    &format!("{ds}: horizontal error after GNSS is lost (median, 10–90 % band)"),
+                    &curves,
+                )
+                .map_err(anyhow::Error::msg)?;
+                println!("Outage curve: {}", file.display());
+            }
         }
     }
     Ok(())

@@ -5,6 +5,7 @@
 pub mod ahrs;
 pub mod gnss_sim;
 pub mod metrics;
+pub mod outage;
 pub mod plan;
 pub mod plot;
 pub mod report;
@@ -41,9 +42,13 @@ pub enum Scenario {
     MqnInsGnss,
     /// S6: GNSS for the first 10 s, then none; the navigator decides (scored over the outage).
     Outage,
+    /// S7: as S6 with PROTOCOL.md's field sensors: a receiver that also reports velocity and a
+    /// barometer throughout (scored over the outage).
+    FieldOutage,
 }
 
-/// Paper's method or ours, for the network scenarios.
+/// How a scenario is run: for S3–S6 the paper's method or ours; for S7 which aiding the
+/// navigator has in the outage (each with the S7 receiver and barometer).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Variant {
@@ -51,6 +56,13 @@ pub enum Variant {
     Paper,
     /// Ours: vector dead reckoning, displacement update with cloning, AHRS heading aiding.
     Ours,
+    /// S7: the INS alone (no network).
+    Ins,
+    /// S7: the INS and our network update in the outage (as S6 ours).
+    InsNetwork,
+    /// S7: as [`Variant::InsNetwork`] with the platform's motion constraints
+    /// ([`enable_constraints`]).
+    InsNetworkConstraints,
 }
 
 impl Variant {
@@ -58,25 +70,44 @@ impl Variant {
         match self {
             Variant::Paper => "paper",
             Variant::Ours => "ours",
+            Variant::Ins => "ins",
+            Variant::InsNetwork => "ins+network",
+            Variant::InsNetworkConstraints => "ins+network+constraints",
         }
     }
+    /// S7's configurations that this build can run.
+    pub fn field_outage() -> Vec<Variant> {
+        let mut v = vec![Variant::Ins, Variant::InsNetwork];
+        if enable_constraints(&mut EstimatorConfig::default()) {
+            v.push(Variant::InsNetworkConstraints);
+        }
+        v
+    }
+}
+
+/// The hook for S7's "INS + network + constraints": switch the estimator's motion constraints
+/// (issue 11 item 3) on in `est` and return true; false where this build has none, and the
+/// configuration is then not run. Wire the constraints' configuration switch here.
+pub fn enable_constraints(_est: &mut EstimatorConfig) -> bool {
+    false
 }
 
 /// GNSS is available for this long at the start of S6, s.
 pub const OUTAGE_AFTER_S: f64 = 10.0;
 
 impl Scenario {
-    pub const ALL: [Scenario; 6] = [
+    pub const ALL: [Scenario; 7] = [
         Self::InsGnss,
         Self::Ins,
         Self::MqnDr,
         Self::MqnEkf,
         Self::MqnInsGnss,
         Self::Outage,
+        Self::FieldOutage,
     ];
 
     pub fn id(self) -> &'static str {
-        ["S1", "S2", "S3", "S4", "S5", "S6"][self as usize]
+        ["S1", "S2", "S3", "S4", "S5", "S6", "S7"][self as usize]
     }
     pub fn name(self) -> &'static str {
         [
@@ -86,17 +117,25 @@ impl Scenario {
             "mqn-ekf",
             "mqn-ins-gnss",
             "outage",
+            "field-outage",
         ][self as usize]
     }
     /// Whether the scenario uses simulated GNSS (and is therefore run for several noise draws).
     pub fn uses_gnss(self) -> bool {
-        matches!(self, Self::InsGnss | Self::MqnInsGnss | Self::Outage)
+        matches!(
+            self,
+            Self::InsGnss | Self::MqnInsGnss | Self::Outage | Self::FieldOutage
+        )
     }
     pub fn uses_network(self) -> bool {
         matches!(
             self,
-            Self::MqnDr | Self::MqnEkf | Self::MqnInsGnss | Self::Outage
+            Self::MqnDr | Self::MqnEkf | Self::MqnInsGnss | Self::Outage | Self::FieldOutage
         )
+    }
+    /// GNSS is lost after [`OUTAGE_AFTER_S`] and the figures are over the outage (S6, S7).
+    pub fn has_outage(self) -> bool {
+        matches!(self, Self::Outage | Self::FieldOutage)
     }
     pub fn parse(s: &str) -> Option<Self> {
         Self::ALL
@@ -122,6 +161,8 @@ pub struct RunOutput {
     /// Kept only when asked for (for plots).
     pub track: Vec<TrackPoint>,
     pub fixes: Vec<GnssFix>,
+    /// The horizontal error after the loss (S6, S7).
+    pub outage: Option<outage::OutageSeries>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -229,6 +270,8 @@ struct Scorer<'a> {
     prev: Option<(f64, Vec3, Option<Matrix2<f64>>)>,
     errors: ErrorStats,
     track: Option<Vec<TrackPoint>>,
+    /// The horizontal error from `from_t` on, where the scenario has an outage.
+    outage: Option<outage::OutageSeries>,
 }
 
 impl<'a> Scorer<'a> {
@@ -240,7 +283,27 @@ impl<'a> Scorer<'a> {
             prev: None,
             errors: ErrorStats::default(),
             track: keep.then(Vec::new),
+            outage: None,
         }
+    }
+
+    /// Keep the error series from `from_t` on (S6, S7).
+    fn with_outage(mut self) -> Self {
+        self.outage = Some(outage::OutageSeries::default());
+        self
+    }
+
+    /// The outage series, with the reference's horizontal distance over it.
+    fn finish_outage(&mut self) -> Option<outage::OutageSeries> {
+        let mut o = self.outage.take()?;
+        let (a, b) = (self.from_t, self.from_t + o.length_s);
+        o.distance_m = self
+            .refs
+            .windows(2)
+            .filter(|w| w[0].t >= a - 1e-9 && w[1].t <= b + 1e-9)
+            .map(|w| (w[1].p_n - w[0].p_n).xy().norm())
+            .sum();
+        Some(o)
     }
 
     /// The estimate `p` at time `t`, with its horizontal covariance where the method has one.
@@ -260,6 +323,9 @@ impl<'a> Scorer<'a> {
                 match cov {
                     Some(c) => self.errors.add_with_covariance(&e, &c),
                     None => self.errors.add(&e),
+                }
+                if let Some(o) = &mut self.outage {
+                    o.push(r.t - self.from_t, e.xy().norm());
                 }
             }
             if let Some(tr) = &mut self.track {
@@ -298,8 +364,8 @@ pub fn run(
         imu: imu.id,
         msg: msg.to_string(),
     };
-    // S6 may run without a network (the navigator then has only the INS in the outage).
-    if scenario.uses_network() && scenario != Scenario::Outage && ctx.model.is_none() {
+    // S6 and S7 may run without a network (the navigator then has only the INS in the outage).
+    if scenario.uses_network() && !scenario.has_outage() && ctx.model.is_none() {
         return Err(unusable("this scenario needs a model (--model)"));
     }
     let ahrs = ahrs::calibrated_ahrs_yaw(path, imu);
@@ -317,9 +383,11 @@ pub fn run(
             keep_track,
         ));
     }
+    let field = (scenario == Scenario::FieldOutage).then_some(&gnss_sim::FieldSensors::PROTOCOL);
     let mut fixes = if scenario.uses_gnss() {
-        gnss_sim::simulate(
+        gnss_sim::simulate_receiver(
             &ctx.estimator.gnss.simulation,
+            field,
             path,
             imu.id,
             draw,
@@ -329,16 +397,21 @@ pub fn run(
     } else {
         Vec::new()
     };
-    let score_from = if scenario == Scenario::Outage {
+    // The barometer runs through the outage (S7 only).
+    let baro = field.map_or_else(Vec::new, |f| {
+        gnss_sim::simulate_baro(f, path, imu.id, draw, init.t, t_end)
+    });
+    let score_from = if scenario.has_outage() {
         fixes.retain(|f| f.t <= init.t + OUTAGE_AFTER_S + 1e-9);
         init.t + OUTAGE_AFTER_S
     } else {
         init.t
     };
     let mut ncfg = ctx.navigator;
+    let mut estimator = ctx.estimator;
     ncfg.update_model = match variant {
         Variant::Paper => UpdateModel::Paper,
-        Variant::Ours => UpdateModel::Displacement,
+        _ => UpdateModel::Displacement,
     };
     match scenario {
         Scenario::InsGnss | Scenario::Ins => ncfg.network_use = NetworkUse::Off,
@@ -353,19 +426,30 @@ pub fn run(
             ncfg.window_phase_s = 0.5 + 1.0 / crate::mqn::window::RATE_HZ;
         }
         Scenario::Outage => ncfg.network_use = NetworkUse::Outages,
+        Scenario::FieldOutage => match variant {
+            Variant::Ins => ncfg.network_use = NetworkUse::Off,
+            Variant::InsNetworkConstraints if !enable_constraints(&mut estimator) => {
+                return Err(unusable("this build has no motion constraints"));
+            }
+            _ => ncfg.network_use = NetworkUse::Outages,
+        },
         Scenario::MqnDr => unreachable!("handled above"),
     }
-    let regressor = if scenario.uses_network() {
+    let uses_network = scenario.uses_network() && ncfg.network_use != NetworkUse::Off;
+    let regressor = if uses_network {
         ctx.model.clone().map(|m| Box::new(m) as Box<dyn Regressor>)
     } else {
         None
     };
-    let mut nav = Navigator::new(ncfg, ctx.estimator, origin, regressor, Some(imu.id))
+    let mut nav = Navigator::new(ncfg, estimator, origin, regressor, Some(imu.id))
         .with_heading_rate(HeadingRate::WholeSeconds);
     nav.initialise(init);
-    let feed_heading = scenario.uses_network() && ahrs.is_some();
-    let mut next_fix = 0;
+    let feed_heading = uses_network && ahrs.is_some();
+    let (mut next_fix, mut next_baro) = (0, 0);
     let mut scorer = Scorer::new(&path.reference, init.t, score_from, keep_track);
+    if scenario.has_outage() {
+        scorer = scorer.with_outage();
+    }
     for (j, s) in samples.iter().enumerate() {
         if s.t > t_end + 1e-9 {
             break;
@@ -374,6 +458,10 @@ pub fn run(
         while next_fix < fixes.len() && fixes[next_fix].t <= s.t + 1e-9 {
             nav.on_gnss(&fixes[next_fix]);
             next_fix += 1;
+        }
+        while next_baro < baro.len() && baro[next_baro].t <= s.t + 1e-9 {
+            nav.on_baro(&baro[next_baro]);
+            next_baro += 1;
         }
         if feed_heading {
             if let Some(psi) = ahrs.as_ref().and_then(|a| a.get(k0 + j)) {
@@ -390,6 +478,7 @@ pub fn run(
     }
     let ekf = nav.ekf().expect("initialised");
     Ok(RunOutput {
+        outage: scorer.finish_outage(),
         errors: scorer.errors,
         nav: *nav.stats(),
         filter: *ekf.stats(),
@@ -416,7 +505,7 @@ fn dead_reckon(
     let model = ctx.model.as_ref().expect("checked by the caller");
     let eq = match variant {
         Variant::Paper => DrEquations::Paper,
-        Variant::Ours => DrEquations::Vector,
+        _ => DrEquations::Vector,
     };
     let mut ins = Strapdown::new(*init);
     let mut scorer = Scorer::new(&path.reference, init.t, init.t, keep);
@@ -464,6 +553,7 @@ fn dead_reckon(
         filter: Default::default(),
         track: scorer.track.unwrap_or_default(),
         fixes: Vec::new(),
+        outage: None,
     }
 }
 

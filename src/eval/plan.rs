@@ -208,11 +208,18 @@ fn distance_row(
     })
 }
 
-/// The cases of the chosen scenarios: the network scenarios run the paper's method and ours.
+/// The cases of the chosen scenarios: the network scenarios run the paper's method and ours; S7
+/// each of its configurations ([`Variant::field_outage`]).
 pub fn cases(scenarios: &[Scenario]) -> Vec<Case> {
     let mut cases = Vec::new();
     for &s in scenarios {
-        if s.uses_network() {
+        if s == Scenario::FieldOutage {
+            cases.extend(
+                Variant::field_outage()
+                    .into_iter()
+                    .map(|v| Case::new(s, Some(v))),
+            );
+        } else if s.uses_network() {
             cases.push(Case::new(s, Some(Variant::Paper)));
             cases.push(Case::new(s, Some(Variant::Ours)));
         } else {

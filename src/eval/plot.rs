@@ -1,7 +1,9 @@
 //! Trajectory plots (SVG): one panel per path, north-east plane at equal scale, with the
 //! reference, the GNSS fixes and the estimate, so that a person can see at a glance where and how
-//! an estimate leaves the truth.
+//! an estimate leaves the truth; and the outage curve (PROTOCOL.md S7): horizontal error against
+//! time since GNSS was lost, median line and 10–90 % band per configuration.
 
+use super::outage::CurvePoint;
 use super::TrackPoint;
 use crate::nav::aiding::gnss::GnssFix;
 use plotters::prelude::*;
@@ -148,5 +150,96 @@ where
         .label_font(("sans-serif", 11))
         .draw()
         .map_err(wrap)?;
+    Ok(())
+}
+
+/// One configuration's outage curve.
+pub struct Curve<'a> {
+    pub label: String,
+    pub points: &'a [CurvePoint],
+}
+
+/// Write the outage curves, one colour per configuration, to an SVG file. The error axis is
+/// clipped at the largest 90th percentile below 10 times the largest median (a diverging INS
+/// would otherwise flatten every other curve).
+pub fn write_outage_curves(file: &Path, title: &str, curves: &[Curve]) -> Result<(), String> {
+    let t_max = curves
+        .iter()
+        .flat_map(|c| c.points.last().map(|p| p.t_s))
+        .fold(1.0, f64::max);
+    let med_max = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.median_m))
+        .fold(1.0, f64::max);
+    let y_max = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.p90_m))
+        .filter(|y| y.is_finite() && *y <= 10.0 * med_max)
+        .fold(med_max, f64::max)
+        * 1.05;
+    let root = SVGBackend::new(file, (900, 560)).into_drawing_area();
+    let e = |x: &dyn std::fmt::Display| format!("{}: {x}", file.display());
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(52)
+        .build_cartesian_2d(0.0..t_max, 0.0..y_max)
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("time since GNSS was lost [s]")
+        .y_desc("horizontal error [m]")
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(|x| e(&x))?;
+    let palette = [
+        RGBColor(30, 90, 200),
+        RGBColor(200, 60, 40),
+        RGBColor(40, 150, 60),
+        RGBColor(140, 60, 170),
+        RGBColor(220, 140, 0),
+        RGBColor(90, 90, 90),
+    ];
+    let clip = |y: f64| y.min(y_max);
+    for (i, c) in curves.iter().enumerate() {
+        let col = palette[i % palette.len()];
+        // The band: the 90th percentile out, the 10th back.
+        let band: Vec<(f64, f64)> = c
+            .points
+            .iter()
+            .map(|p| (p.t_s, clip(p.p90_m)))
+            .chain(c.points.iter().rev().map(|p| (p.t_s, clip(p.p10_m))))
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, col.mix(0.15).filled())))
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(LineSeries::new(
+                c.points.iter().map(|p| (p.t_s, clip(p.median_m))),
+                col.stroke_width(2),
+            ))
+            .map_err(|x| e(&x))?
+            .label(c.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2)));
+    }
+    chart
+        .draw_series(LineSeries::new(
+            [(0.0, 10.0), (t_max, 10.0)],
+            BLACK.mix(0.4).stroke_width(1),
+        ))
+        .map_err(|x| e(&x))?
+        .label("10 m")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.4)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK.mix(0.3))
+        .label_font(("sans-serif", 12))
+        .draw()
+        .map_err(|x| e(&x))?;
+    root.present().map_err(|x| e(&x))?;
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! (schema in the README, "eval JSON report").
 
 use super::metrics::{paired_improvement, ErrorStats, Figure};
+use super::outage::{OutageFigures, OutageSeries, MARKS_S};
 use super::{Scenario, Variant};
 use crate::dataset::{FlightPath, Platform, Trajectory};
 use crate::nav::ekf::FilterStats;
@@ -23,6 +24,8 @@ pub struct RunRecord {
     pub errors: ErrorStats,
     pub filter: FilterStats,
     pub nav: NavStats,
+    /// The horizontal error after the loss (S6, S7).
+    pub outage: Option<OutageSeries>,
 }
 
 /// What a path contributes to the report's header.
@@ -114,6 +117,10 @@ pub struct DatasetEntry {
     pub mean_nis: f64,
     pub rejected_imu_samples: u64,
     pub network: NetworkUseStats,
+    /// Barometer samples fed to the navigator (S7).
+    pub baro_samples: u64,
+    /// The outage figures and curve over every path × IMU × draw (S6, S7).
+    pub outage: Option<OutageFigures>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -323,7 +330,7 @@ impl Aggregator<'_> {
                 })
             })
             .collect();
-        let (mut upd, mut rej, mut bad, mut resets, mut nis) = (0, 0, 0, 0, 0.0);
+        let (mut upd, mut rej, mut bad, mut resets, mut nis, mut baro) = (0, 0, 0, 0, 0.0, 0);
         let mut net = NetworkUseStats::default();
         for r in &runs {
             upd += r.nav.gnss_fused;
@@ -338,11 +345,15 @@ impl Aggregator<'_> {
             net.periodic_checks += r.nav.periodic_checks;
             net.periodic_fired += r.nav.periodic_fired;
             net.heading_updates += r.nav.heading_updates;
+            baro += r.nav.baro_samples;
         }
+        let series: Vec<&OutageSeries> = runs.iter().filter_map(|r| r.outage.as_ref()).collect();
+        let figure = self.figure(case, |p, _| in_ds(p));
         let all_updates: u64 = runs.iter().map(|r| r.filter.updates).sum();
         Some(DatasetEntry {
             dataset: ds.to_string(),
-            figure: self.figure(case, |p, _| in_ds(p)),
+            outage: OutageFigures::of(&series, figure.mean_nees),
+            figure,
             by_trajectory,
             imus: imus
                 .iter()
@@ -362,6 +373,7 @@ impl Aggregator<'_> {
             },
             rejected_imu_samples: bad,
             network: net,
+            baro_samples: baro,
         })
     }
 
@@ -520,6 +532,70 @@ fn m(x: f64) -> String {
     }
 }
 
+/// The outage table: one row per case with an outage (S6, S7), per dataset.
+fn render_outages(s: &mut String, r: &Report) {
+    let mut datasets: Vec<&str> = Vec::new();
+    for d in r.scenarios.iter().flat_map(|sc| &sc.datasets) {
+        if d.outage.is_some() && !datasets.contains(&d.dataset.as_str()) {
+            datasets.push(&d.dataset);
+        }
+    }
+    let opt = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{x:.2}"));
+    for ds in datasets {
+        let _ = writeln!(
+            s,
+            "\n== Outage after {} s on {ds}: horizontal error since the loss (m; median / 90th percentile over path × IMU × draw; a path shorter than the mark does not count) ==",
+            super::OUTAGE_AFTER_S
+        );
+        let marks: Vec<String> = MARKS_S.iter().map(|m| format!("{m} s")).collect();
+        let _ = writeln!(
+            s,
+            "{:<36} {:>5} {:>13} {:>13} {:>13} {:>13} {:>16} {:>9} {:>7} {:>8} {:>7}",
+            "",
+            "runs",
+            marks[0],
+            marks[1],
+            marks[2],
+            marks[3],
+            "t→10 m (never)",
+            "<10 m 30s",
+            "HRMSE",
+            "max",
+            "NEES_h"
+        );
+        for sc in &r.scenarios {
+            for d in sc.datasets.iter().filter(|d| d.dataset == ds) {
+                let Some(o) = &d.outage else { continue };
+                let v = sc.variant.map(|v| format!(" ({v})")).unwrap_or_default();
+                let cells: Vec<String> = o
+                    .marks
+                    .iter()
+                    .map(|m| format!("{}/{}", opt(m.median_m), opt(m.p90_m)))
+                    .collect();
+                let _ = writeln!(
+                    s,
+                    "{:<36} {:>5} {:>13} {:>13} {:>13} {:>13} {:>16} {:>8.0}% {:>7.2} {:>8.2} {:>7}",
+                    format!("{} {}{v}", sc.id, sc.name),
+                    o.runs,
+                    cells[0],
+                    cells[1],
+                    cells[2],
+                    cells[3],
+                    format!("{} s ({})", opt(o.time_to_10m_median_s), o.never_reach_10m),
+                    o.under_10m_30s_pct,
+                    o.hrmse_m,
+                    o.hmax_m,
+                    opt(o.mean_nees)
+                );
+            }
+        }
+        let _ = writeln!(
+            s,
+            "(t→10 m: median time to a horizontal error above 10 m, a run that never exceeds it counting as its outage length; <10 m 30s: share of runs under 10 m for their first 30 s or whole outage; HRMSE and max over every outage sample)"
+        );
+    }
+}
+
 /// The human-readable tables printed by `mqnav eval`.
 pub fn render_text(r: &Report) -> String {
     let mut s = String::new();
@@ -576,6 +652,7 @@ pub fn render_text(r: &Report) -> String {
             }
         }
     }
+    render_outages(&mut s, r);
     for row in &r.tables.ins_gnss {
         let _ = writeln!(
             s,
