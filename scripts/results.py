@@ -53,7 +53,8 @@ def bin_dir():
 EVAL = ["--plots", "none", "--threads", "1"]
 RUNS = {
     "eval-sample": ("sample", ["mqnav", "eval", "--data", SAMPLE, "--json",
-                               f"{OUT}/eval-sample.json", *EVAL], f"{OUT}/eval-sample.json"),
+                               f"{OUT}/eval-sample.json", "--plots", f"{OUT}/sample-plots",
+                               "--threads", "1"], f"{OUT}/eval-sample.json"),
     "fly-sample": ("sample", ["mqnav-sitl", "fly", "--data", SAMPLE, "--daemon", "{bin}/mqnavd",
                               "--jobs", "1", "--plot", "none", "--out", f"{OUT}/fly-sample"],
                    f"{OUT}/fly-sample/report.json"),
@@ -139,6 +140,11 @@ def n(x):
     return f"{x:,}"
 
 
+def nees(x):
+    """A mean NEES (2 for a consistent 2-D estimate); – where the scenario has no covariance."""
+    return "–" if x is None else f"{x:.2f}"
+
+
 def table(header, rows):
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -184,12 +190,15 @@ def sample_eval():
                                ("S5", "paper", "INS/GNSS + network at +0.5 s, paper's method"),
                                ("S5", "ours", "INS/GNSS + network at +0.5 s, ours"),
                                ("S6", "paper", "outage after 10 s (outage part), paper's method"),
-                               ("S6", "ours", "outage after 10 s (outage part), ours")]:
+                               ("S6", "ours", "outage after 10 s (outage part), ours"),
+                               ("S7", "ins", "field outage (outage part), INS alone"),
+                               ("S7", "ins+network", "field outage (outage part), INS + network")]:
         f = scenario("eval-sample", sid, variant)
-        rows.append([sid, what, fig(f), m(f["hrmse_m"]), m(f["max_m"]), n(f["samples"])])
+        rows.append([sid, what, fig(f), m(f["hrmse_m"]), m(f["max_m"]), nees(f["mean_nees"]),
+                     n(f["samples"])])
     s1 = tables("eval-sample", "ins_gnss")
-    return table(["", "scenario", "RMSE [m]", "horizontal RMSE [m]", "max [m]", "samples"],
-                 rows) + (f"\n\nS1 by trajectory: straight lines {fig(s1['straight_line'])} m, "
+    return table(["", "scenario", "RMSE [m]", "horizontal RMSE [m]", "max [m]", "NEES",
+                  "samples"], rows) + (f"\n\nS1 by trajectory: straight lines {fig(s1['straight_line'])} m, "
                           f"PTS {fig(s1['pts'])} m, improvement "
                           f"{pct(s1['improvement_pct'], s1['improvement_sd_pct'])}.")
 
@@ -316,6 +325,47 @@ def held_out():
     return text + "\n\n" + "; ".join(facts) + "."
 
 
+OUTAGE_CASES = [("S6", "paper", "S6, paper's method"), ("S6", "ours", "S6, ours"),
+                ("S7", "ins", "S7, INS alone"), ("S7", "ins+network", "S7, INS + network"),
+                ("S7", "ins+network+constraints", "S7, INS + network + constraints")]
+
+
+def outage_rows(name, label=""):
+    """The outage figures of every S6/S7 configuration a report has, one row each."""
+    rows = []
+    for s in report(name)["scenarios"]:
+        for sid, variant, what in OUTAGE_CASES:
+            if s["id"] == sid and s["variant"] == variant:
+                (ds,) = s["datasets"]
+                o = ds["outage"]
+                marks = [f"{m(k['median_m'])} / {m(k['p90_m'])}" if k["runs"] else "–"
+                         for k in o["marks"]]
+                t10 = o["time_to_10m_median_s"]
+                rows.append([f"{label}{what}", n(o["runs"]), *marks,
+                             f"{t10:.1f} s ({n(o['never_reach_10m'])})",
+                             f"{o['under_10m_30s_pct']:.0f} %", m(o["hrmse_m"]), m(o["hmax_m"]),
+                             nees(o["mean_nees"])])
+    return rows
+
+
+OUTAGE_HEADER = ["", "runs", "5 s", "10 s", "20 s", "30 s", "time to 10 m (never)",
+                 "under 10 m for 30 s", "HRMSE [m]", "max [m]", "NEES"]
+
+
+def sample_outage():
+    return table(OUTAGE_HEADER, outage_rows("eval-sample"))
+
+
+def held_out_outage():
+    rows = outage_rows("val-quadrotor", "quadrotor: ") + outage_rows("val-rccar", "RC car: ")
+    car = [s for s in report("val-rccar")["scenarios"] if s["id"] == "S7"]
+    dist = car[0]["datasets"][0]["outage"]["mean_distance_m"] if car else None
+    return table(OUTAGE_HEADER, rows) + (
+        f"\n\nRC car: mean distance travelled in an outage {m(dist)} m; the RMSE as a share of it: "
+        + ", ".join(f"{s['variant']} {s['datasets'][0]['outage']['hrmse_pct_of_distance']:.1f} %"
+                    for s in car) + ".")
+
+
 def soak():
     r = report("soak")["report"]
     sc = r["score"]
@@ -344,9 +394,31 @@ BLOCKS = {
     "s2": ("full", s2),
     "distance": ("sample", distance),
     "held-out": ("full", held_out),
+    "sample-outage": ("sample", sample_outage),
+    "held-out-outage": ("full", held_out_outage),
     "replay": ("full", replay),
     "soak": ("full", soak),
 }
+
+
+# Plots a command writes that docs/RESULTS.md shows: (subset, written, committed copy). --write
+# copies them, --check compares them byte for byte.
+PLOTS = [("sample", f"{OUT}/sample-plots/ansfl-quadrotor-outage.svg", "docs/outage-sample.svg")]
+
+
+def plots(subset, write):
+    """Copy (write) or compare the plots of the subset; the ones that differ."""
+    differ = []
+    for sub, made, kept in PLOTS:
+        if subset == "sample" and sub != "sample":
+            continue
+        new = (ROOT / made).read_bytes()
+        old = (ROOT / kept).read_bytes() if (ROOT / kept).exists() else None
+        if new != old:
+            if write:
+                (ROOT / kept).write_bytes(new)
+            differ.append(kept)
+    return differ
 
 
 MARKER = re.compile(r"(<!-- results:([a-z0-9-]+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
@@ -393,10 +465,15 @@ def main():
         run_all(names, sys.stderr)
     old = RESULTS_MD.read_text()
     new = render(old, args.subset)
+    differ = plots(args.subset, args.write)
     if args.write:
         if new != old:
             RESULTS_MD.write_text(new)
-        print(f"results: docs/RESULTS.md {'rewritten' if new != old else 'unchanged'}")
+        print(f"results: docs/RESULTS.md {'rewritten' if new != old else 'unchanged'}"
+              + (f"; plots rewritten: {', '.join(differ)}" if differ else ""))
+    elif differ:
+        sys.exit(f"results: the plots {', '.join(differ)} differ from what the commands give now; "
+                 "if the change is intended, run `scripts/results --write` and say why")
     elif new != old:
         sys.stdout.writelines(difflib.unified_diff(
             old.splitlines(True), new.splitlines(True), "docs/RESULTS.md (committed)",
