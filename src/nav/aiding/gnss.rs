@@ -98,8 +98,8 @@ pub struct GnssAiding {
     reset_after_s: f64,
     /// Time of the first fix of the current run of rejections.
     rejecting_since: Option<f64>,
-    /// Residual (fix − filter, NED m) of the last rejected fix.
-    rejected_residual: Option<Vec3>,
+    /// The filter's position covariance (NED m²) when the current run of rejections began.
+    rejected_p: Option<Matrix3<f64>>,
 }
 
 impl GnssAiding {
@@ -110,7 +110,7 @@ impl GnssAiding {
             gate,
             reset_after_s,
             rejecting_since: None,
-            rejected_residual: None,
+            rejected_p: None,
         }
     }
 
@@ -118,20 +118,25 @@ impl GnssAiding {
     ///
     /// During a run of rejections the filter's uncertainty grows, so a fix carrying the same
     /// offset as the rejected one (a GNSS jump, spoofing) would soon pass the gate and drag the
-    /// filter. Such a fix — its residual within 3σ of the rejected fix's residual — is refused
-    /// as well; a fix that agrees with the filter again (the jump is over) is tested as usual.
-    /// An offset that persists for `reset_after_s` is taken to be the filter's error and
-    /// re-anchored on (the trade-off between a drifted filter and a long spoof).
+    /// filter. While the run lasts, a fix must therefore also pass the gate against the
+    /// covariance the filter had when the run began; a fix that agrees with the filter again (the
+    /// jump is over) passes both. (Refusing every fix within 3σ of the rejected fix's residual
+    /// instead, as before, refused nearly every fix after a single rejection: with σ = 3 m fixes
+    /// that bound is 12.7 m, and an overconfident filter was then re-anchored on one noisy fix
+    /// after `reset_after_s`.) An offset that persists for `reset_after_s` is taken to be the
+    /// filter's error and re-anchored on (the trade-off between a drifted filter and a long spoof).
     pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, fix: &GnssFix) -> GnssOutcome {
         let z = origin.to_geodetic(&fix.p_n);
         let residual = earth::local_delta_ned(&z, &ekf.state().pos);
-        let same_offset = self.rejected_residual.is_some_and(|r| {
-            let d = residual - r;
-            let s2 = 2.0 * fix.h_acc * fix.h_acc;
-            d.x * d.x + d.y * d.y < 9.0 * s2
-        });
+        let p_now = ekf.covariance().fixed_view::<3, 3>(IP, IP).into_owned();
+        let held = match (self.rejected_p, self.gate) {
+            (Some(p), Some(g)) => (p + fix.covariance())
+                .try_inverse()
+                .is_some_and(|s_inv| residual.dot(&(s_inv * residual)) > g),
+            _ => false,
+        };
         // A gate of 0 rejects any innovation and still reports its NIS.
-        let gate = if same_offset { Some(0.0) } else { self.gate };
+        let gate = if held { Some(0.0) } else { self.gate };
         let position = Position {
             z,
             r: fix.covariance(),
@@ -140,19 +145,19 @@ impl GnssAiding {
         match fuse(ekf, &position) {
             UpdateOutcome::Accepted { nis } => {
                 self.rejecting_since = None;
-                self.rejected_residual = None;
+                self.rejected_p = None;
                 GnssOutcome::Fused { nis }
             }
             UpdateOutcome::Rejected { nis } => {
                 let since = *self.rejecting_since.get_or_insert(fix.t);
-                self.rejected_residual = Some(residual);
+                self.rejected_p.get_or_insert(p_now);
                 if fix.t - since >= self.reset_after_s {
                     // Re-anchor on the fix with its own accuracy; the velocity is widened to what
                     // a position error growing over the rejection time implies.
                     let dv = residual.norm() / self.reset_after_s.max(1.0);
                     ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
                     self.rejecting_since = None;
-                    self.rejected_residual = None;
+                    self.rejected_p = None;
                     GnssOutcome::Reset
                 } else {
                     GnssOutcome::Rejected { nis }
@@ -344,6 +349,32 @@ mod tests {
         );
         let p = crate::earth::local_delta_ned(&ekf.state().pos, &Origin::protocol_default().geo);
         assert!(p.norm() < 3.0, "the filter stayed at the truth: {p:?}");
+    }
+
+    #[test]
+    fn after_one_rejected_fix_a_consistent_one_is_fused() {
+        // A 20-m outlier at t = 20 s is refused; the next fix is 8 m off, a noise a consistent
+        // filter takes (NIS ≈ 4 against the covariance of the first rejection). Refusing every fix
+        // within 3σ (12.7 m) of the rejected one's residual, as the jump rule once did, refused it
+        // and re-anchored the filter on one noisy fix three seconds later: the RC car's S5
+        // regression (2.84 → 4.29 m on missions i, o, b, c).
+        let off = |t: f64| match t {
+            t if (19.5..20.5).contains(&t) => 20.0,
+            t if (20.5..21.5).contains(&t) => 8.0,
+            _ => 0.0,
+        };
+        let (out, _) = stationary_run(off, 30);
+        assert!(
+            matches!(out[19], GnssOutcome::Rejected { .. }),
+            "{:?}",
+            out[19]
+        );
+        assert!(
+            matches!(out[20], GnssOutcome::Fused { .. }),
+            "{:?}",
+            &out[19..]
+        );
+        assert!(!out.contains(&GnssOutcome::Reset), "{out:?}");
     }
 
     #[test]
