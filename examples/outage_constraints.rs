@@ -98,12 +98,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("INS+network", true, ConstraintUse::Off),
         ("INS+network+constraints", true, apply),
     ];
+    // OUTAGE_ONLY=3: only that configuration (0 INS … 3 INS + network + constraints).
+    let only: Option<usize> = std::env::var("OUTAGE_ONLY")
+        .ok()
+        .map(|v| v.parse())
+        .transpose()?;
     let mut jobs = Vec::new();
     for p in paths.iter().filter(|p| split(p).is_some()) {
         for imu in &p.imus {
             for draw in 0..draws {
                 for c in 0..configs.len() {
-                    jobs.push((p, imu, draw, c));
+                    if only.is_none_or(|o| o == c) {
+                        jobs.push((p, imu, draw, c));
+                    }
                 }
             }
         }
