@@ -75,6 +75,12 @@ enum SetupError {
     Connection(ConfigError),
     #[error("{}: model.path: {source}", config.display())]
     Model { config: PathBuf, source: ModelError },
+    #[error("{}: model.path {}: {source}", config.display(), file.display())]
+    Vehicle {
+        config: PathBuf,
+        file: PathBuf,
+        source: mqnav::nav::aiding::constraints::VehicleConflict,
+    },
     #[error("{}: link.signing_key_file: {source}", config.display())]
     SigningKey {
         config: PathBuf,
@@ -105,6 +111,16 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
                     config: args.config.clone(),
                     source,
                 })?;
+            // Its platform must be the configured vehicle's class (the motion constraints).
+            mqnav::nav::aiding::constraints::Vehicle::resolve(
+                cfg.estimator.vehicle,
+                Some(&model.meta.platform),
+            )
+            .map_err(|source| SetupError::Vehicle {
+                config: args.config.clone(),
+                file: path.clone(),
+                source,
+            })?;
             Some(Arc::new(model) as Arc<dyn Regressor>)
         }
         None => None,
