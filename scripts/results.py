@@ -13,11 +13,12 @@ returns the block's text. The commands run first (their reports go to out/result
 block is re-rendered and either written back (--write) or compared (--check: a diff and exit 1 when
 a committed figure differs). Timings are not reproducible and stay outside the markers.
 
-Usage: scripts/results [--write | --check] [--subset sample|full] [--reuse]
+Usage: scripts/results [--write | --check] [--subset sample|full] [--reuse] [--blocks NAME,...]
 
   --subset sample  only the figures of the bundled sample (a few seconds; scripts/test runs this)
   --subset full    every figure (default; minutes: both shared datasets, the soak)
   --reuse          render from the reports already in out/results/ instead of running the commands
+  --blocks         only these blocks (with --reuse: their reports must be in out/results/)
   MQNAV_BIN        folder of the binaries (default: $CARGO_TARGET_DIR/debug, or target/debug)
 
 Python 3 standard library only.
@@ -424,8 +425,8 @@ def plots(subset, write):
 MARKER = re.compile(r"(<!-- results:([a-z0-9-]+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
 
 
-def render(text, subset):
-    """RESULTS.md with every block of the subset re-rendered; the names of the blocks found."""
+def render(text, subset, only=None):
+    """RESULTS.md with every block of the subset (or of `only`) re-rendered."""
     found = []
 
     def block(match):
@@ -433,7 +434,7 @@ def render(text, subset):
         if name not in BLOCKS:
             sys.exit(f"results: docs/RESULTS.md names an unknown block `{name}`")
         found.append(name)
-        if subset == "sample" and BLOCKS[name][0] != "sample":
+        if subset == "sample" and BLOCKS[name][0] != "sample" or only and name not in only:
             return match.group(0)
         return match.group(1) + BLOCKS[name][1]() + "\n" + match.group(4)
 
@@ -452,7 +453,11 @@ def main():
     ap.add_argument("--subset", choices=["sample", "full"], default="full")
     ap.add_argument("--reuse", action="store_true", help="render the reports in out/results/")
     ap.add_argument("--list", action="store_true", help="print the commands and exit")
+    ap.add_argument("--blocks", default="", help="only these blocks (comma-separated)")
     args = ap.parse_args()
+    only = set(filter(None, args.blocks.split(",")))
+    if only - set(BLOCKS):
+        ap.error(f"unknown blocks {', '.join(sorted(only - set(BLOCKS)))}")
     names = [k for k, v in RUNS.items() if args.subset == "full" or v[0] == "sample"]
     if args.list:
         for k in names:
@@ -464,8 +469,8 @@ def main():
         (ROOT / OUT).mkdir(parents=True, exist_ok=True)
         run_all(names, sys.stderr)
     old = RESULTS_MD.read_text()
-    new = render(old, args.subset)
-    differ = plots(args.subset, args.write)
+    new = render(old, args.subset, only)
+    differ = [] if only else plots(args.subset, args.write)
     if args.write:
         if new != old:
             RESULTS_MD.write_text(new)
