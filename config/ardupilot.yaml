@@ -21,6 +21,10 @@ autopilot:
   external_nav_source_set: 2
 input:
   imu_source: RAW_IMU          # milli-g, milli-rad/s
+estimator:
+  gnss:
+    receiver_delay_ms: 100.0   # fixes are fused at GPS_RAW_INT's time_usec minus this: your
+                               # GPS_DELAY_MS or receiver's lag (ArduPilot SITL: SIM_GPS1_LAG_MS 100)
 model:
   path: /usr/local/share/mqnav/models/quadrotor-compact.onnx
 output:

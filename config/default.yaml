@@ -35,6 +35,7 @@ estimator:                   # see config/estimator.yaml for the sensor model's 
   gnss:
     gate_chi2: 16.27
     reset_after_s: 3.0
+    receiver_delay_ms: 0.0   # the receiver's lag before GPS_RAW_INT's time_usec (GPS_DELAY_MS)
 navigator:
   network_use: outages       # off | outages | always (also between fixes: the paper's MQN/INS/GNSS)
   update_model: displacement # displacement (ours) | paper
@@ -44,6 +45,8 @@ navigator:
   heading_sigma_deg: 3.0     # ATTITUDE yaw as a heading measurement (0: unused)
   gap_accel_m_s2: 3.0        # motion assumed while the IMU is silent (reboot, link drop): the
   gap_rate_deg_s: 20.0       #   uncertainty added when coasting across the silence
+  max_delay_s: 0.5           # fixes/headings this much older than the filter are fused at their
+                             #   own time (a state history), older ones refused; 0: on arrival
   network:                   # the network's update (src/nav/aiding/network.rs)
     sigma_floor_m: 0.05      # lower bound on the network's 1-sigma per axis
     variance_scale: 1.0      # multiplies the network's variance

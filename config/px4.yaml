@@ -15,6 +15,10 @@ autopilot:
   ekf_source_switching: false  # ArduPilot only
 input:
   imu_source: HIGHRES_IMU      # SI floats
+estimator:
+  gnss:
+    receiver_delay_ms: 110.0   # fixes are fused at GPS_RAW_INT's time_usec minus this
+                               # (EKF2_GPS_DELAY's default); a UNIX time_usec: at arrival, counted
 model:
   path: /usr/local/share/mqnav/models/quadrotor-compact.onnx
 output:

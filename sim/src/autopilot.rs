@@ -336,8 +336,9 @@ impl<'a> Autopilot<'a> {
                     }
                 }
             }
+            let fix_delay = self.sc.gnss_lag_s + self.sc.gnss_send_delay_s;
             while self.next_fix < self.rec.fixes.len()
-                && self.rec.fixes[self.next_fix].t <= t + 1e-9
+                && self.rec.fixes[self.next_fix].t + fix_delay <= t + 1e-9
             {
                 let j = self.next_fix;
                 self.next_fix += 1;
@@ -599,7 +600,8 @@ impl<'a> Autopilot<'a> {
     fn gps_msg(&mut self, j: usize, t: f64) -> Option<MavMessage> {
         let fix = self.rec.fixes[j];
         let rel = fix.t - self.rec.t0;
-        let time_usec = self.clock_us(t);
+        // Stamped when the receiver delivers it (the fix time on ArduPilot's boot clock).
+        let time_usec = self.clock_us(fix.t + self.sc.gnss_lag_s);
         if self.sc.fix_withheld(rel) {
             if self.sc.outage_silent {
                 return None;

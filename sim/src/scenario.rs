@@ -159,6 +159,11 @@ pub struct Scenario {
     pub link: LinkFaults,
     /// Seed of the link faults' random draws.
     pub seed: u64,
+    /// The receiver's lag: a fix measured at t reaches the autopilot, and is stamped
+    /// (GPS_RAW_INT `time_usec`), at t + lag (ArduPilot SITL's `SIM_GPS1_LAG_MS`), s.
+    pub gnss_lag_s: f64,
+    /// From that stamp to the message leaving the autopilot (its stream's phase), s.
+    pub gnss_send_delay_s: f64,
 }
 
 impl Default for Scenario {
@@ -176,6 +181,8 @@ impl Default for Scenario {
             link_drops: vec![],
             link: LinkFaults::default(),
             seed: 0,
+            gnss_lag_s: 0.0,
+            gnss_send_delay_s: 0.0,
         }
     }
 }
@@ -191,6 +198,14 @@ impl Scenario {
 
     pub fn validate(&self) -> Result<(), String> {
         self.link.validate()?;
+        for (name, v) in [
+            ("GNSS lag", self.gnss_lag_s),
+            ("GNSS send delay", self.gnss_send_delay_s),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(format!("{name} must be in [0, 1000] ms"));
+            }
+        }
         let mut r: Vec<f64> = self.reboots.iter().map(|x| x.at).collect();
         r.sort_by(f64::total_cmp);
         if r.windows(2).any(|w| w[1] - w[0] < 1.0) {

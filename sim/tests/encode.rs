@@ -26,7 +26,7 @@ fn the_simulated_autopilots_encoders_invert_the_decoder() {
         vel_n: Some(Vec3::new(-3.0, 4.0, 0.0)),
     };
     match &d.on_message(1, 1, &gps_raw_int(0, &r))[..] {
-        [Input::Gnss(g)] => {
+        [Input::Gnss { fix: g, .. }] => {
             assert!((g.pos.lat - r.pos.lat).abs() < 1e-9 && (g.pos.h - r.pos.h).abs() < 1e-3);
             assert!((g.h_acc - 1.7).abs() < 1e-9 && (g.v_acc - 2.9).abs() < 1e-9);
             let v = g.vel_n.unwrap();

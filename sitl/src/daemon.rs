@@ -84,6 +84,8 @@ pub struct GeneratedConfig {
     pub signing_key_file: Option<PathBuf>,
     /// `health.interval_s` (the daemon's wall clock).
     pub health_interval_s: f64,
+    /// `estimator.gnss.receiver_delay_ms` (the simulated receiver's lag).
+    pub gnss_receiver_delay_ms: f64,
 }
 
 impl Default for GeneratedConfig {
@@ -97,6 +99,7 @@ impl Default for GeneratedConfig {
             max_horizontal_sigma_m: None,
             signing_key_file: None,
             health_interval_s: 10.0,
+            gnss_receiver_delay_ms: 0.0,
         }
     }
 }
@@ -130,6 +133,10 @@ pub fn write_config(file: &Path, g: &GeneratedConfig) -> Result<()> {
         y += &format!("link: {{signing_key_file: '{}'}}\n", k.display());
     }
     y += &format!("health: {{interval_s: {}}}\n", g.health_interval_s);
+    if g.gnss_receiver_delay_ms > 0.0 {
+        let d = g.gnss_receiver_delay_ms;
+        y += &format!("estimator: {{gnss: {{receiver_delay_ms: {d}}}}}\n");
+    }
     std::fs::write(file, y).with_context(|| format!("writing {}", file.display()))
 }
 

@@ -132,6 +132,7 @@ pub fn prepare_daemon(
                             max_horizontal_sigma_m: o.max_horizontal_sigma_m,
                             signing_key_file: o.daemon_signing_key.clone(),
                             health_interval_s: o.health_interval_s,
+                            gnss_receiver_delay_ms: o.scenario.gnss_lag_s * 1e3,
                         },
                     )?;
                     f

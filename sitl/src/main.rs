@@ -185,6 +185,14 @@ struct FlyArgs {
     /// Frames lost at random, percent.
     #[arg(long, default_value_t = 0.0)]
     loss: f64,
+    /// The simulated receiver's lag, ms: fixes are stamped (GPS_RAW_INT `time_usec`) this long
+    /// after their measurement (ArduPilot SITL's SIM_GPS1_LAG_MS); the generated daemon
+    /// configuration sets `estimator.gnss.receiver_delay_ms` to it.
+    #[arg(long, default_value_t = 0.0)]
+    gnss_lag: f64,
+    /// Fixes leave the autopilot this long after their stamp (its stream's phase), ms.
+    #[arg(long, default_value_t = 0.0)]
+    gnss_send_delay: f64,
     /// Link latency, ms.
     #[arg(long, default_value_t = 0.0)]
     latency: f64,
@@ -313,6 +321,8 @@ fn scenario(a: &FlyArgs) -> Result<Scenario> {
         duplicate_pct: a.duplicate,
     };
     sc.seed = a.seed;
+    sc.gnss_lag_s = a.gnss_lag * 1e-3;
+    sc.gnss_send_delay_s = a.gnss_send_delay * 1e-3;
     sc.validate().map_err(anyhow::Error::msg)?;
     Ok(sc)
 }

@@ -7,6 +7,13 @@
 /// before it is taken as re-based rather than as a silence to bridge.
 const MAX_CLOCK_LEAD_S: f64 = 10.0;
 
+/// How far a fix's or an attitude's own time may lie behind and ahead of the last IMU sample's
+/// and still be taken as on the IMU clock, s: fixes arrive 0.06–0.3 s after their time
+/// (ArduPilot SITL), and a message may be sent just before the IMU sample of its instant.
+/// Beyond, it is on another clock (PX4's GPS_RAW_INT may carry UNIX time) or from another boot.
+const MAX_STAMP_BEHIND_S: f64 = 5.0;
+const MAX_STAMP_AHEAD_S: f64 = 0.5;
+
 /// The autopilot's IMU clock mapped onto the navigator's.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ImuClock {
@@ -40,6 +47,14 @@ impl ImuClock {
     /// The last sample's navigator time.
     pub fn last(&self) -> Option<f64> {
         self.last_nav_t
+    }
+
+    /// A message's own time `raw_t` (s, the autopilot's clock) on the navigator's clock, where it
+    /// is plausibly the IMU clock (see [`MAX_STAMP_BEHIND_S`]); None before the first sample.
+    pub fn stamp(&self, raw_t: f64) -> Option<f64> {
+        let last = self.last_nav_t?;
+        let t = raw_t + self.offset;
+        (t >= last - MAX_STAMP_BEHIND_S && t <= last + MAX_STAMP_AHEAD_S).then_some(t)
     }
 
     /// The autopilot's clock as we track it, s: its last IMU time plus the host time since.
@@ -115,6 +130,12 @@ mod tests {
         // A small step back is a reordering, not a reboot.
         c.imu_message(2.03);
         assert_eq!(c.map(2.03, 0.05, 100.0), None);
+        // A fix stamped 0.2 s before the last sample on the new boot's clock maps with the new
+        // offset; one from the old boot's clock, or in UNIX time, is not on the IMU clock.
+        assert!((c.stamp(0.1 - 0.2).unwrap() - (m.t - 0.2)).abs() < 1e-9);
+        assert_eq!(c.stamp(50.0), None);
+        assert_eq!(c.stamp(1.7e9), None);
+        assert_eq!(c.stamp(f64::NAN), None);
     }
 
     #[test]

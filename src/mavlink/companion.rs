@@ -81,6 +81,8 @@ pub struct CompanionStats {
     pub commands_refused: u64,
     pub timesync_answered: u64,
     pub origin_changes: u64,
+    /// Fixes and attitudes whose own time is not on the IMU clock: stamped with their arrival.
+    pub stamps_off_clock: u64,
 }
 
 /// What the caller may react to (drained with [`Companion::poll_event`]).
@@ -473,9 +475,11 @@ impl Companion {
                     self.on_sample(now, s);
                 }
             }
-            Input::Gnss(g) => {
+            Input::Gnss { fix: g, time_s } => {
                 self.first_fix_host_t.get_or_insert(now);
-                let Some(t) = self.clock.last() else { return };
+                let Some(t) = self.measurement_time(time_s) else { return };
+                // The receiver's own lag before it reports the fix (ArduPilot's GPS_DELAY_MS).
+                let t = t - self.cfg.estimator.gnss.receiver_delay_ms * 1e-3;
                 self.last_fix = Some(Stamped { t, value: g });
                 if let (Some(nav), Some(o)) = (self.nav.as_mut(), self.nav_origin) {
                     nav.on_gnss(&GnssFix {
@@ -488,8 +492,8 @@ impl Companion {
                     self.report_transitions();
                 }
             }
-            Input::Heading(psi) => {
-                let Some(t) = self.clock.last() else { return };
+            Input::Heading { psi, time_s } => {
+                let Some(t) = self.measurement_time(time_s) else { return };
                 if let Some(nav) = self.nav.as_mut() {
                     nav.on_heading(t, psi);
                 }
@@ -508,6 +512,19 @@ impl Companion {
             }
             Input::Origin(g) => self.on_origin(g),
         }
+    }
+
+    /// A fix's or an attitude's own time on the navigator's clock, or its arrival time (the latest
+    /// IMU sample's, counted) where it is not on the IMU clock; None before the first sample.
+    fn measurement_time(&mut self, raw_t: f64) -> Option<f64> {
+        let arrival = self.clock.last()?;
+        Some(self.clock.stamp(raw_t).unwrap_or_else(|| {
+            self.stats.stamps_off_clock += 1;
+            if self.stats.stamps_off_clock == 1 {
+                tracing::warn!(raw_t, "a fix or attitude time is not on the IMU clock: arrival time used");
+            }
+            arrival
+        }))
     }
 
     fn on_origin(&mut self, g: Geodetic) {
@@ -622,7 +639,10 @@ impl Companion {
         }
         let state = NavState {
             t,
-            pos: fix.pos,
+            // The fix was measured at tf.
+            pos: fix
+                .vel_n
+                .map_or(fix.pos, |v| crate::earth::displace(&fix.pos, &(v * (t - tf)))),
             v_n: fix.vel_n.unwrap_or_else(Vec3::zeros),
             q: att.to_quat(),
             b_a: Vec3::zeros(),

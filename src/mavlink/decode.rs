@@ -2,9 +2,10 @@
 //! fixes, headings and the EKF origin (`mavlink` crate 0.21, ardupilotmega dialect with message
 //! extensions; see `shared/AUTOPILOTS.md`). The other direction is [`super::encode`].
 //!
-//! Time: the IMU's own timestamps (µs since the autopilot booted) are the clock. GPS_RAW_INT's
-//! `time_usec` may be UNIX time, so the caller ([`super::companion`]) stamps a fix with the latest
-//! IMU time at its arrival, and converts it to NED once the autopilot's EKF origin is known.
+//! Time: the IMU's own timestamps (µs since the autopilot booted) are the clock. A fix and a
+//! heading carry their message's own time (GPS_RAW_INT `time_usec`, ATTITUDE `time_boot_ms`), on
+//! that clock for ArduPilot but possibly UNIX time for PX4's GPS_RAW_INT: the caller
+//! ([`super::companion`], through [`super::clock`]) maps it or falls back to the arrival time.
 
 use super::imu_stream::{from_scaled_imu, Resampler, ResamplerStats};
 use crate::config::{Problems, Validate};
@@ -39,9 +40,11 @@ pub enum AutopilotKind {
 pub enum Input {
     /// Resampled IMU samples (body FRD, SI, seconds since the autopilot booted).
     Imu(Vec<ImuSample>),
-    Gnss(GnssReading),
-    /// Heading from the autopilot's AHRS, rad clockwise from north.
-    Heading(f64),
+    /// A fix and its message's `time_usec`, s.
+    Gnss { fix: GnssReading, time_s: f64 },
+    /// Heading from the autopilot's AHRS, rad clockwise from north, and ATTITUDE's
+    /// `time_boot_ms`, s.
+    Heading { psi: f64, time_s: f64 },
     /// Attitude from the autopilot's AHRS (for initialisation).
     Attitude {
         roll: f64,
@@ -222,7 +225,10 @@ impl InputDecoder {
             (MavMessage::GPS_RAW_INT(m), _) => {
                 self.stats.gnss_messages += 1;
                 match self.fix(m) {
-                    Some(f) => out.push(Input::Gnss(f)),
+                    Some(fix) => out.push(Input::Gnss {
+                        fix,
+                        time_s: m.time_usec as f64 * 1e-6,
+                    }),
                     None => self.stats.gnss_unusable += 1,
                 }
             }
@@ -234,7 +240,10 @@ impl InputDecoder {
                         pitch: p,
                         yaw: y,
                     });
-                    out.push(Input::Heading(crate::frames::wrap_pi(y)));
+                    out.push(Input::Heading {
+                        psi: crate::frames::wrap_pi(y),
+                        time_s: m.time_boot_ms as f64 * 1e-3,
+                    });
                 }
             }
             (MavMessage::GPS_GLOBAL_ORIGIN(m), _) => {
@@ -358,7 +367,7 @@ mod tests {
             &gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 1500),
         );
         match &fix[..] {
-            [Input::Gnss(f)] => {
+            [Input::Gnss { fix: f, .. }] => {
                 assert!((f.pos.lat.to_degrees() - 32.77).abs() < 1e-7);
                 assert!((f.h_acc - 1.5).abs() < 1e-12 && (f.v_acc - 5.0).abs() < 1e-12);
                 // 5 m/s on a course of 90°: east.
@@ -374,7 +383,7 @@ mod tests {
             &gps(32.77, 35.02, ap::GpsFixType::GPS_FIX_TYPE_3D_FIX, 0),
         )[..]
         {
-            [Input::Gnss(f)] => assert!((f.h_acc - 3.0).abs() < 1e-12, "{:?}", f),
+            [Input::Gnss { fix: f, .. }] => assert!((f.h_acc - 3.0).abs() < 1e-12, "{:?}", f),
             other => panic!("{other:?}"),
         }
     }

@@ -19,6 +19,7 @@
 
 use crate::earth::{self, Geodetic};
 use crate::frames::{ImuSample, Quat, Vec3};
+use crate::nav::history::Corrections;
 use crate::nav::ins::{NavState, StepInfo, Strapdown};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
@@ -133,6 +134,8 @@ pub struct Ekf {
     p: Cov,
     noise: ProcessNoise,
     clone: Option<PositionClone>,
+    /// Every correction applied, summed (for measurements of a past epoch, [`crate::nav::history`]).
+    corrections: Corrections,
     /// Longest IMU interval treated as normal, s; longer ones are counted as gaps.
     pub max_imu_dt: f64,
     stats: FilterStats,
@@ -162,6 +165,7 @@ impl Ekf {
             p,
             noise,
             clone: None,
+            corrections: Corrections::default(),
             max_imu_dt: 0.05,
             stats: FilterStats::default(),
         }
@@ -175,6 +179,9 @@ impl Ekf {
     }
     pub fn stats(&self) -> &FilterStats {
         &self.stats
+    }
+    pub fn corrections(&self) -> &Corrections {
+        &self.corrections
     }
 
     /// Mechanise one IMU sample and propagate the covariance (the paper's prediction phase).
@@ -441,6 +448,7 @@ impl Ekf {
 
     /// Closed-loop correction: fold δx into the INS, after which δx is zero again.
     fn correct(&mut self, dx: &SVector<f64, N>) {
+        self.corrections.add(self.ins.state.t, dx);
         let st = &mut self.ins.state;
         let dp = dx.fixed_rows::<3>(IP).into_owned();
         st.pos = earth::displace(&st.pos, &dp);
@@ -456,6 +464,10 @@ impl Ekf {
     /// filter astray cannot be trusted either. Correlations of both blocks are dropped, and so is
     /// the clone.
     pub fn reset_position(&mut self, pos: Geodetic, sigma: &Vec3, vel_sigma: f64) {
+        let mut dx = SVector::<f64, N>::zeros();
+        dx.fixed_rows_mut::<3>(IP)
+            .copy_from(&earth::local_delta_ned(&pos, &self.ins.state.pos));
+        self.corrections.add(self.ins.state.t, &dx);
         self.ins.state.pos = pos;
         for i in 0..N {
             for j in 0..6 {
@@ -503,6 +515,10 @@ impl Ekf {
     /// Replace the attitude by an independent estimate (the autopilot's, after a gap) with 1-σ
     /// `sigma` about N, E, D; its correlations with the rest of the state are dropped.
     pub fn reset_attitude(&mut self, q: Quat, sigma: &Vec3) {
+        let mut dx = SVector::<f64, N>::zeros();
+        dx.fixed_rows_mut::<3>(IE)
+            .copy_from(&(q * self.ins.state.q.inverse()).scaled_axis());
+        self.corrections.add(self.ins.state.t, &dx);
         self.ins.state.q = q;
         for i in 0..N {
             for j in 0..3 {
@@ -535,8 +551,8 @@ impl Ekf {
 
 /// The truth a given error state stands for: truth = estimate + δx in this file's convention
 /// (δp in local-level metres, ε applied on the navigation side, biases added). Shared by the test
-/// of F here and the test of every aiding source's H ([`crate::nav::aiding`]).
-#[cfg(test)]
+/// of F here, the test of every aiding source's H ([`crate::nav::aiding`]) and the corrected past
+/// states of [`crate::nav::history`].
 pub(crate) fn perturbed(est: &NavState, dx: &SVector<f64, N>) -> NavState {
     NavState {
         t: est.t,

@@ -8,5 +8,6 @@
 pub mod aiding;
 pub mod config;
 pub mod ekf;
+pub mod history;
 pub mod ins;
 pub mod navigator;

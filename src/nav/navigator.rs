@@ -22,6 +22,7 @@ pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, UpdateOutcome};
+use crate::nav::history::{History, Past};
 use crate::nav::ins::NavState;
 
 /// Anything that turns a window into a prediction: the tract [`Model`], or a stand-in in tests.
@@ -102,6 +103,9 @@ pub struct NavigatorConfig {
     /// gap): the uncertainty added for the motion nobody measured, m/s² and deg/s.
     pub gap_accel_m_s2: f64,
     pub gap_rate_deg_s: f64,
+    /// Fixes and headings up to this much older than the filter are fused at their own time
+    /// ([`crate::nav::history`]), older ones refused; 0 fuses them on arrival, s.
+    pub max_delay_s: f64,
     pub network: NetworkUpdateConfig,
     pub periodicity: PeriodicityConfig,
 }
@@ -118,6 +122,7 @@ impl Default for NavigatorConfig {
             window_phase_s: 0.0,
             gap_accel_m_s2: 3.0,
             gap_rate_deg_s: 20.0,
+            max_delay_s: 0.5,
             network: NetworkUpdateConfig::default(),
             periodicity: PeriodicityConfig::default(),
         }
@@ -132,6 +137,7 @@ impl Validate for NavigatorConfig {
         p.non_negative("window_phase_s", self.window_phase_s);
         p.non_negative("gap_accel_m_s2", self.gap_accel_m_s2);
         p.non_negative("gap_rate_deg_s", self.gap_rate_deg_s);
+        p.within("max_delay_s", self.max_delay_s, 0.0, 2.0);
         p.nested("network", &self.network);
         p.nested("periodicity", &self.periodicity);
     }
@@ -166,6 +172,10 @@ pub struct NavStats {
     pub imu_refused: u64,
     /// Barometer samples received.
     pub baro_samples: u64,
+    /// Fixes and headings fused at an earlier state than the current one, and those refused as
+    /// older than the history ([`NavigatorConfig::max_delay_s`]).
+    pub delayed_fused: u64,
+    pub too_old: u64,
 }
 
 pub struct Navigator {
@@ -178,6 +188,7 @@ pub struct Navigator {
     mode: Mode,
     gnss: GnssAiding,
     heading: HeadingAiding,
+    history: History,
     network: NetworkAiding,
     periodic: PeriodicityDetector,
     window: Vec<ImuSample>,
@@ -205,6 +216,7 @@ impl Navigator {
             gnss: est.gnss_aiding(),
             heading: HeadingAiding::new(cfg.heading_sigma_deg, HeadingRate::default()),
             network: NetworkAiding::new(cfg.network, cfg.update_model),
+            history: History::new(cfg.max_delay_s),
             periodic: PeriodicityDetector::new(cfg.periodicity),
             cfg,
             est,
@@ -237,6 +249,8 @@ impl Navigator {
             &self.est.initial_sigma(),
             self.est.imu.process_noise(),
         ));
+        self.history.clear();
+        self.history.record(self.ekf.as_ref().expect("just set"), None);
         self.last_good_fix_t = state.t;
         self.heading.reset(state.t);
         self.network.reset(self.origin.to_ned(&state.pos));
@@ -339,6 +353,7 @@ impl Navigator {
             self.stats.imu_refused += 1;
             return;
         }
+        self.history.record(ekf, Some(s));
         self.periodic.push(s);
         if self.mode == Mode::GnssAided && s.t - self.last_good_fix_t > self.cfg.gnss_timeout_s {
             let why = format!("no good GNSS fix for {:.1} s", s.t - self.last_good_fix_t);
@@ -414,9 +429,12 @@ impl Navigator {
         }
     }
 
-    /// Feed one GNSS fix (the filter must have seen the IMU up to the fix time).
+    /// Feed one GNSS fix (the filter must have seen the IMU up to the fix time; an older fix is
+    /// fused at its own time, [`NavigatorConfig::max_delay_s`]).
     pub fn on_gnss(&mut self, fix: &GnssFix) {
-        let Some(ekf) = self.ekf.as_mut() else { return };
+        if self.ekf.is_none() {
+            return;
+        }
         if !(fix.h_acc.is_finite()
             && fix.h_acc <= self.cfg.max_h_acc_m
             && fix.v_acc.is_finite()
@@ -425,7 +443,9 @@ impl Navigator {
             self.stats.gnss_poor += 1;
             return;
         }
-        let outcome = self.gnss.update(ekf, &self.origin, fix);
+        let Some(past) = self.history_at(fix.t) else { return };
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        let outcome = self.gnss.update_at(ekf, &self.origin, fix, past.as_ref());
         tracing::debug!(t = fix.t, ?outcome, "GNSS fix");
         match outcome {
             GnssOutcome::Fused { .. } => {
@@ -447,6 +467,21 @@ impl Navigator {
         }
     }
 
+    /// Where a measurement of time `t` is fused (None: refused as too old, counted).
+    fn history_at(&mut self, t: f64) -> Option<Option<Past>> {
+        match self.history.at(self.ekf.as_ref()?, t) {
+            Ok(past) => {
+                self.stats.delayed_fused += past.is_some() as u64;
+                Some(past)
+            }
+            Err(e) => {
+                self.stats.too_old += 1;
+                tracing::debug!(%e, "measurement refused");
+                None
+            }
+        }
+    }
+
     /// Feed one barometer sample (the filter must have seen the IMU up to its time).
     pub fn on_baro(&mut self, s: &BaroSample) {
         self.stats.baro_samples += 1;
@@ -464,9 +499,10 @@ impl Navigator {
         if !self.heading.fuses() || self.cfg.update_model == UpdateModel::Paper {
             return;
         }
+        let Some(past) = self.history_at(t) else { return };
         if let Some(ekf) = self.ekf.as_mut() {
             if matches!(
-                self.heading.update(ekf, psi),
+                self.heading.update(ekf, psi, past.as_ref()),
                 UpdateOutcome::Accepted { .. }
             ) {
                 self.stats.heading_updates += 1;

@@ -4,8 +4,9 @@
 use crate::config::{Problems, Validate};
 use crate::earth::{self, Geodetic, Origin};
 use crate::frames::Vec3;
-use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
+use crate::nav::aiding::{MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IP, N};
+use crate::nav::history::{fuse_at, Past};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
 /// An absolute position measurement z (geodetic): h(x) = the position, H = [I 0 0 0 0].
@@ -123,8 +124,21 @@ impl GnssAiding {
     /// An offset that persists for `reset_after_s` is taken to be the filter's error and
     /// re-anchored on (the trade-off between a drifted filter and a long spoof).
     pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, fix: &GnssFix) -> GnssOutcome {
+        self.update_at(ekf, origin, fix, None)
+    }
+
+    /// [`GnssAiding::update`] at the filter's state of the fix time where that is `past`
+    /// ([`crate::nav::history`]).
+    pub fn update_at(
+        &mut self,
+        ekf: &mut Ekf,
+        origin: &Origin,
+        fix: &GnssFix,
+        past: Option<&Past>,
+    ) -> GnssOutcome {
         let z = origin.to_geodetic(&fix.p_n);
-        let residual = earth::local_delta_ned(&z, &ekf.state().pos);
+        let at = past.map_or(ekf.state().pos, |p| p.state.pos);
+        let residual = earth::local_delta_ned(&z, &at);
         let same_offset = self.rejected_residual.is_some_and(|r| {
             let d = residual - r;
             let s2 = 2.0 * fix.h_acc * fix.h_acc;
@@ -137,7 +151,7 @@ impl GnssAiding {
             r: fix.covariance(),
             gate,
         };
-        match fuse(ekf, &position) {
+        match fuse_at(ekf, past, &position) {
             UpdateOutcome::Accepted { nis } => {
                 self.rejecting_since = None;
                 self.rejected_residual = None;
@@ -150,6 +164,7 @@ impl GnssAiding {
                     // Re-anchor on the fix with its own accuracy; the velocity is widened to what
                     // a position error growing over the rejection time implies.
                     let dv = residual.norm() / self.reset_after_s.max(1.0);
+                    let z = past.map_or(z, |p| earth::displace(&z, &p.moved_since(ekf)));
                     ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
                     self.rejecting_since = None;
                     self.rejected_residual = None;
@@ -170,6 +185,10 @@ pub struct GnssFusion {
     pub gate_chi2: f64,
     /// Re-anchor the position on the fixes after they have been rejected for this long, s.
     pub reset_after_s: f64,
+    /// How long before its reported time a fix was measured (the receiver's own lag, ArduPilot's
+    /// `GPS_DELAY_MS`, PX4's `EKF2_GPS_DELAY`), ms: the daemon fuses a fix at GPS_RAW_INT's
+    /// `time_usec` minus this. `eval`'s simulated fixes carry their measurement time.
+    pub receiver_delay_ms: f64,
     /// The simulated receiver used by `eval` (PROTOCOL.md's model by default).
     pub simulation: GnssModel,
 }
@@ -179,6 +198,9 @@ impl Default for GnssFusion {
         Self {
             gate_chi2: 16.27,
             reset_after_s: 3.0,
+            // The fix time is the measurement time unless configured (config/ardupilot.yaml,
+            // config/px4.yaml): a daemon test or replay of an exact receiver needs no lag.
+            receiver_delay_ms: 0.0,
             simulation: GnssModel::default(),
         }
     }
@@ -188,6 +210,7 @@ impl Validate for GnssFusion {
     fn check(&self, p: &mut Problems) {
         p.non_negative("gate_chi2", self.gate_chi2);
         p.positive("reset_after_s", self.reset_after_s);
+        p.within("receiver_delay_ms", self.receiver_delay_ms, 0.0, 500.0);
         p.nested("simulation", &self.simulation);
     }
 }
@@ -222,6 +245,7 @@ impl Validate for GnssModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nav::aiding::fuse;
     use crate::nav::ekf::tests::{moving_state, noise, sigma};
 
     fn fuse_at(ekf: &mut Ekf, z: Geodetic, gate: Option<f64>) -> UpdateOutcome {

@@ -3,8 +3,9 @@
 //! feed every heading and [`HeadingRate`] decides. The 1-σ is `navigator.heading_sigma_deg`.
 
 use crate::frames::{wrap_pi, Euler};
-use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
+use crate::nav::aiding::{MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, N};
+use crate::nav::history::{fuse_at, Past};
 use nalgebra::{SMatrix, SVector};
 
 /// χ² gate of a heading measurement (1 dof).
@@ -117,20 +118,21 @@ impl HeadingAiding {
         self.sigma > 0.0
     }
 
-    /// Fuse a taken heading, gated.
-    pub fn update(&self, ekf: &mut Ekf, psi: f64) -> UpdateOutcome {
+    /// Fuse a taken heading, gated, at the current state or at a past one ([`crate::nav::history`]).
+    pub fn update(&self, ekf: &mut Ekf, psi: f64, past: Option<&Past>) -> UpdateOutcome {
         let m = Heading {
             psi,
             sigma: self.sigma,
             gate: Some(GATE),
         };
-        fuse(ekf, &m)
+        fuse_at(ekf, past, &m)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nav::aiding::fuse;
     use crate::frames::Quat;
     use crate::nav::ekf::tests::{moving_state, noise, sigma};
 
