@@ -53,7 +53,9 @@ fn fly(rec: &Recording, sc: &Scenario, cfg: DaemonConfig) -> (f64, f64, NavStats
     let along = nalgebra::Vector2::new(YAW.cos(), YAW.sin());
     let (mut lag, mut sse, mut n) = (0.0, 0.0, 0);
     for (t_rx, m) in &p.sent {
-        let MavMessage::VISION_POSITION_ESTIMATE(v) = m else { continue };
+        let MavMessage::VISION_POSITION_ESTIMATE(v) = m else {
+            continue;
+        };
         let t = p.autopilot.dataset_time(v.usec, *t_rx).unwrap();
         if t < 10.0 {
             continue;
@@ -66,7 +68,12 @@ fn fly(rec: &Recording, sc: &Scenario, cfg: DaemonConfig) -> (f64, f64, NavStats
     }
     // No pose: NaN, which every bound below refuses.
     let nav = *p.companion.navigator().unwrap().stats();
-    (lag / n as f64, (sse / n as f64).sqrt(), nav, *p.companion.stats())
+    (
+        lag / n as f64,
+        (sse / n as f64).sqrt(),
+        nav,
+        *p.companion.stats(),
+    )
 }
 
 fn config(receiver_delay_ms: f64, max_delay_s: f64) -> DaemonConfig {
@@ -81,7 +88,10 @@ fn late_fixes_fused_at_their_time_leave_no_along_track_lag() {
     let rec = recording(30.0);
     let sc = late_fixes();
     let (lag, rmse, nav, stats) = fly(&rec, &sc, config(LAG_S * 1e3, 0.5));
-    assert!(lag.abs() <= 0.05, "lag {lag:.3} s, RMSE {rmse:.2} m, {nav:?}");
+    assert!(
+        lag.abs() <= 0.05,
+        "lag {lag:.3} s, RMSE {rmse:.2} m, {nav:?}"
+    );
     // 0.05 s at 5 m/s, with the fixes' own 1-m accuracy shrunk by fusing 150 of them.
     assert!(rmse < 0.25, "RMSE {rmse:.2} m");
     // One fix may be measured before the filter started (and is refused).

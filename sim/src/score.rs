@@ -48,15 +48,26 @@ pub struct PhaseScore {
     pub max_m: f64,
     /// Mean of e_N²/σ_N² + e_E²/σ_E² (2 for a consistent horizontal covariance).
     pub mean_h_nees: Option<f64>,
+    /// The time shift that best explains the horizontal error along the reference velocity,
+    /// −Σ e·v / Σ |v|² (least squares), s: positive when the estimates lag the truth.
+    pub along_track_lag_s: Option<f64>,
     #[serde(skip)]
     pub stats: ErrorStats,
     #[serde(skip)]
     nees_sum: f64,
+    #[serde(skip)]
+    ev_sum: f64,
+    #[serde(skip)]
+    vv_sum: f64,
 }
 
 impl PhaseScore {
-    fn add(&mut self, e: &Vec3, var: &[f64; 3]) {
+    fn add(&mut self, e: &Vec3, var: &[f64; 3], v: Option<Vec3>) {
         self.stats.add(e);
+        if let Some(v) = v {
+            self.ev_sum += e.x * v.x + e.y * v.y;
+            self.vv_sum += v.x * v.x + v.y * v.y;
+        }
         if var[0] > 0.0 && var[1] > 0.0 {
             self.nees_sum += e.x * e.x / var[0] + e.y * e.y / var[1];
         }
@@ -65,6 +76,8 @@ impl PhaseScore {
     pub fn merge(&mut self, o: &PhaseScore) {
         self.stats.merge(&o.stats);
         self.nees_sum += o.nees_sum;
+        self.ev_sum += o.ev_sum;
+        self.vv_sum += o.vv_sum;
         self.finish();
     }
     fn finish(&mut self) {
@@ -74,6 +87,7 @@ impl PhaseScore {
         self.hrmse_m = s.hrmse();
         self.max_m = s.max;
         self.mean_h_nees = (s.n > 0).then(|| self.nees_sum / s.n as f64);
+        self.along_track_lag_s = (self.vv_sum > 0.0).then(|| -self.ev_sum / self.vv_sum);
     }
 }
 
@@ -276,10 +290,11 @@ pub fn score(
         } else {
             Phase::Aided
         };
+        let v = rec.velocity(t);
         match phase {
-            Phase::Aided => s.aided.add(&err, &e.var),
-            Phase::Outage => s.outage.add(&err, &e.var),
-            Phase::Spoofed => s.spoofed.add(&err, &e.var),
+            Phase::Aided => s.aided.add(&err, &e.var, v),
+            Phase::Outage => s.outage.add(&err, &e.var, v),
+            Phase::Spoofed => s.spoofed.add(&err, &e.var, v),
         }
         times.push(t);
         s.points.push(ScoredPoint {
@@ -363,6 +378,9 @@ mod tests {
         assert!((s.outage.max_m - 5.0).abs() < 1e-6);
         // NEES: aided 1²/1 = 1; outage 3²/1 = 9.
         assert!((s.aided.mean_h_nees.unwrap() - 1.0).abs() < 1e-9);
+        // Along the track (north at 2 m/s): the east offset is no lag, 3 m north is 1.5 s ahead.
+        assert!(s.aided.along_track_lag_s.unwrap().abs() < 1e-9);
+        assert!((s.outage.along_track_lag_s.unwrap() + 1.5).abs() < 1e-9);
         assert!((s.outage.mean_h_nees.unwrap() - 9.0).abs() < 1e-9);
         // The spoofed window [4, 5) s holds 30 estimates, scored apart.
         assert_eq!(s.spoofed.samples, 30);

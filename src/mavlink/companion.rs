@@ -477,7 +477,9 @@ impl Companion {
             }
             Input::Gnss { fix: g, time_s } => {
                 self.first_fix_host_t.get_or_insert(now);
-                let Some(t) = self.measurement_time(time_s) else { return };
+                let Some(t) = self.measurement_time(time_s) else {
+                    return;
+                };
                 // The receiver's own lag before it reports the fix (ArduPilot's GPS_DELAY_MS).
                 let t = t - self.cfg.estimator.gnss.receiver_delay_ms * 1e-3;
                 self.last_fix = Some(Stamped { t, value: g });
@@ -493,7 +495,9 @@ impl Companion {
                 }
             }
             Input::Heading { psi, time_s } => {
-                let Some(t) = self.measurement_time(time_s) else { return };
+                let Some(t) = self.measurement_time(time_s) else {
+                    return;
+                };
                 if let Some(nav) = self.nav.as_mut() {
                     nav.on_heading(t, psi);
                 }
@@ -521,7 +525,10 @@ impl Companion {
         Some(self.clock.stamp(raw_t).unwrap_or_else(|| {
             self.stats.stamps_off_clock += 1;
             if self.stats.stamps_off_clock == 1 {
-                tracing::warn!(raw_t, "a fix or attitude time is not on the IMU clock: arrival time used");
+                tracing::warn!(
+                    raw_t,
+                    "a fix or attitude time is not on the IMU clock: arrival time used"
+                );
             }
             arrival
         }))
@@ -640,9 +647,9 @@ impl Companion {
         let state = NavState {
             t,
             // The fix was measured at tf.
-            pos: fix
-                .vel_n
-                .map_or(fix.pos, |v| crate::earth::displace(&fix.pos, &(v * (t - tf)))),
+            pos: fix.vel_n.map_or(fix.pos, |v| {
+                crate::earth::displace(&fix.pos, &(v * (t - tf)))
+            }),
             v_n: fix.vel_n.unwrap_or_else(Vec3::zeros),
             q: att.to_quat(),
             b_a: Vec3::zeros(),

@@ -41,10 +41,16 @@ pub enum Input {
     /// Resampled IMU samples (body FRD, SI, seconds since the autopilot booted).
     Imu(Vec<ImuSample>),
     /// A fix and its message's `time_usec`, s.
-    Gnss { fix: GnssReading, time_s: f64 },
+    Gnss {
+        fix: GnssReading,
+        time_s: f64,
+    },
     /// Heading from the autopilot's AHRS, rad clockwise from north, and ATTITUDE's
     /// `time_boot_ms`, s.
-    Heading { psi: f64, time_s: f64 },
+    Heading {
+        psi: f64,
+        time_s: f64,
+    },
     /// Attitude from the autopilot's AHRS (for initialisation).
     Attitude {
         roll: f64,

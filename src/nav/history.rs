@@ -67,7 +67,9 @@ struct Entry {
 
 /// A measurement older than the history (or with no usable time).
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-#[error("measurement at t={t} s is {lag_s} s older than the filter, beyond its {horizon_s}-s history")]
+#[error(
+    "measurement at t={t} s is {lag_s} s older than the filter, beyond its {horizon_s}-s history"
+)]
 pub struct TooOld {
     pub t: f64,
     pub lag_s: f64,
@@ -87,7 +89,11 @@ pub struct Past {
 
 impl Past {
     /// Fuse a measurement of the past state: linearised at it, H mapped to the current error state.
-    pub fn fuse<const M: usize>(&self, ekf: &mut Ekf, model: &impl MeasurementModel<M>) -> UpdateOutcome {
+    pub fn fuse<const M: usize>(
+        &self,
+        ekf: &mut Ekf,
+        model: &impl MeasurementModel<M>,
+    ) -> UpdateOutcome {
         let x = Nominal {
             state: self.state,
             clone: ekf.clone_epoch().map(|(_, pos, q)| (pos, q)),
@@ -230,7 +236,7 @@ impl History {
 mod tests {
     use super::*;
     use crate::earth::{self, Geodetic};
-    use crate::frames::Euler;
+    use crate::frames::{Euler, Quat};
     use crate::nav::aiding::gnss::Position;
     use crate::nav::ekf::{InitialSigma, ProcessNoise, IP, IV};
     use nalgebra::Matrix3;
@@ -331,7 +337,9 @@ mod tests {
         assert!(dp.norm() < 0.01 && dv.norm() < 0.01, "{dp:?} {dv:?}");
         let (pa, pb) = (a.covariance(), b.covariance());
         for (i, j) in [(IP, IP), (IP, IV), (IV, IV)] {
-            let d = (pb.fixed_view::<3, 3>(i, j) - pa.fixed_view::<3, 3>(i, j)).abs().max();
+            let d = (pb.fixed_view::<3, 3>(i, j) - pa.fixed_view::<3, 3>(i, j))
+                .abs()
+                .max();
             assert!(d < 2e-3, "block ({i}, {j}): {d}");
         }
         // The same fix fused as if it were current (the old behaviour) is far off: 5 m/s × 0.25 s
@@ -364,5 +372,116 @@ mod tests {
         assert!(earth::local_delta_ned(&p.state.pos, &want).norm() < 1e-3);
         // Off: everything current, as before.
         assert!(History::new(0.0).at(&ekf, 0.1).unwrap().is_none());
+    }
+
+    /// 30 s of noisy fixes (3 m, 5 Hz) with the estimator's own noise model and a biased IMU, each
+    /// fused 0.2 s late: the result is the in-order filter's (each fix fused at its time, then
+    /// propagated to the same moment) to within centimetres, where the fixes' noise is metres.
+    #[test]
+    fn a_stream_of_late_fixes_keeps_to_the_in_order_solution() {
+        let est = crate::nav::config::EstimatorConfig::default();
+        let (_, st) = start();
+        let mut a = Ekf::new(st, &est.initial_sigma(), est.imu.process_noise());
+        let mut b = a.clone();
+        let mut h = History::new(0.5);
+        h.record(&b, None);
+        // A fixed pseudo-random sequence in [−3√3, 3√3) m: σ = 3 m.
+        let mut seed = 1u64;
+        let mut noise = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 6.0 * 3f64.sqrt()
+        };
+        let r = Matrix3::from_diagonal(&Vec3::new(9.0, 9.0, 25.0));
+        let mut late: Option<(Position, Ekf)> = None;
+        let (mut worst, mut sse, mut n) = (0.0f64, 0.0, 0);
+        for k in 0..=30 * 120 {
+            let mut s = sample(&st, k);
+            s.f_b += Vec3::new(0.05, -0.03, 0.0);
+            s.w_b.z += 0.002;
+            a.propagate(&s).unwrap();
+            b.propagate(&s).unwrap();
+            h.record(&b, Some(&s));
+            if let Some((_, snap)) = late.as_mut() {
+                snap.propagate(&s).unwrap();
+            }
+            if k % 24 != 0 || k == 0 {
+                continue;
+            }
+            let t = s.t;
+            if let Some((m, snap)) = late.take() {
+                let past = h.at(&b, t - 0.2).unwrap().expect("0.2 s ago");
+                assert!(matches!(
+                    past.fuse(&mut b, &m),
+                    UpdateOutcome::Accepted { .. }
+                ));
+                let d = earth::local_delta_ned(&b.state().pos, &snap.state().pos);
+                worst = worst.max(d.norm());
+                let truth = earth::displace(&st.pos, &(st.v_n * t));
+                sse += earth::local_delta_ned(&snap.state().pos, &truth).norm_squared();
+                n += 1;
+            }
+            let truth = earth::displace(&st.pos, &(st.v_n * t));
+            let z = earth::displace(&truth, &Vec3::new(noise(), noise(), noise()));
+            let m = Position { z, r, gate: None };
+            fuse(&mut a, &m);
+            late = Some((m, a.clone()));
+        }
+        let rmse = (sse / n as f64).sqrt();
+        assert!(
+            worst < 0.05 && rmse > 1.0,
+            "worst {worst:.3} m, RMSE {rmse:.2} m"
+        );
+    }
+
+    /// Hovering while yawing at 30°/s, a heading measured 0.1 s before it is fused: at its own
+    /// time it agrees with the (exact) filter; taken as current it is 3° behind and drags the yaw.
+    #[test]
+    fn a_late_heading_in_a_turn_is_compared_with_the_yaw_of_its_time() {
+        use crate::nav::aiding::heading::Heading;
+        let rate = 30f64.to_radians();
+        let est = crate::nav::config::EstimatorConfig::default();
+        let (_, mut st) = start();
+        st.v_n = Vec3::zeros();
+        st.q = Quat::identity();
+        let mut ekf = Ekf::new(st, &est.initial_sigma(), est.imu.process_noise());
+        let mut h = History::new(0.5);
+        h.record(&ekf, None);
+        let g = earth::gravity(st.pos.lat, st.pos.h);
+        let yaw = |t: f64| rate * t;
+        for k in 0..=120 {
+            let t = k as f64 / RATE;
+            let q = Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: yaw(t),
+            }
+            .to_quat();
+            let s = ImuSample {
+                t,
+                f_b: q.inverse() * Vec3::new(0.0, 0.0, -g),
+                w_b: Vec3::new(0.0, 0.0, rate) + q.inverse() * earth::earth_rate_n(st.pos.lat),
+            };
+            ekf.propagate(&s).unwrap();
+            h.record(&ekf, Some(&s));
+        }
+        let m = Heading {
+            psi: yaw(0.9),
+            sigma: 3f64.to_radians(),
+            gate: None,
+        };
+        let yaw_after = |past: Option<&Past>| {
+            let mut e = ekf.clone();
+            assert!(matches!(
+                fuse_at(&mut e, past, &m),
+                UpdateOutcome::Accepted { .. }
+            ));
+            Euler::from_quat(&e.state().q).yaw - yaw(1.0)
+        };
+        let past = h.at(&ekf, 0.9).unwrap().expect("0.1 s ago");
+        let (at_its_time, as_current) = (yaw_after(Some(&past)), yaw_after(None));
+        assert!(at_its_time.abs() < 0.1f64.to_radians(), "{at_its_time}");
+        assert!(as_current < -1f64.to_radians(), "{as_current}");
     }
 }

@@ -244,13 +244,14 @@ impl Navigator {
 
     /// Start from a known state (as aided as a GNSS fix).
     pub fn initialise(&mut self, state: NavState) {
-        self.ekf = Some(Ekf::new(
+        let ekf = Ekf::new(
             state,
             &self.est.initial_sigma(),
             self.est.imu.process_noise(),
-        ));
+        );
         self.history.clear();
-        self.history.record(self.ekf.as_ref().expect("just set"), None);
+        self.history.record(&ekf, None);
+        self.ekf = Some(ekf);
         self.last_good_fix_t = state.t;
         self.heading.reset(state.t);
         self.network.reset(self.origin.to_ned(&state.pos));
@@ -443,7 +444,9 @@ impl Navigator {
             self.stats.gnss_poor += 1;
             return;
         }
-        let Some(past) = self.history_at(fix.t) else { return };
+        let Some(past) = self.history_at(fix.t) else {
+            return;
+        };
         let Some(ekf) = self.ekf.as_mut() else { return };
         let outcome = self.gnss.update_at(ekf, &self.origin, fix, past.as_ref());
         tracing::debug!(t = fix.t, ?outcome, "GNSS fix");
@@ -499,7 +502,9 @@ impl Navigator {
         if !self.heading.fuses() || self.cfg.update_model == UpdateModel::Paper {
             return;
         }
-        let Some(past) = self.history_at(t) else { return };
+        let Some(past) = self.history_at(t) else {
+            return;
+        };
         if let Some(ekf) = self.ekf.as_mut() {
             if matches!(
                 self.heading.update(ekf, psi, past.as_ref()),

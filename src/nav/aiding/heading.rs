@@ -132,8 +132,8 @@ impl HeadingAiding {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nav::aiding::fuse;
     use crate::frames::Quat;
+    use crate::nav::aiding::fuse;
     use crate::nav::ekf::tests::{moving_state, noise, sigma};
 
     #[test]
