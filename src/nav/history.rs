@@ -5,8 +5,8 @@
 //! PX4's EKF2 and ArduPilot's EKF3 run the whole filter on a delayed horizon and predict the
 //! output forward. This is the cheaper first-order alternative, the retrodiction of one delayed
 //! measurement (Bar-Shalom 2002, "Update with out-of-sequence measurements in tracking: exact
-//! solution", algorithm Al1 without its process-noise terms; Larsen et al. 1998 for the same idea
-//! in a discrete Kalman filter):
+//! solution", IEEE TAES 38(3), its one-lag solution without the process-noise terms; Larsen et al.
+//! 1998 for the same idea in a discrete Kalman filter):
 //!
 //! * the nominal state is kept at every IMU epoch for `navigator.max_delay_s` (bounded);
 //! * the estimate of the past state *now* is the nominal state then plus the corrections applied
@@ -20,7 +20,9 @@
 //! Error: second order in Δt (½Δt²·F², e.g. ½Δt²·g·ε ≈ 4 mm of position for Δt = 0.3 s and
 //! ε = 10 mrad) and the process noise between t_m and now, which is neglected: for a position its
 //! variance is q_a²·Δt³/3 (2·10⁻³ m² at 0.5 m/s²/√Hz and Δt = 0.3 s) against a fix's 9 m², for a
-//! heading q_g²·Δt (3·10⁻⁷ rad²) against (3°)² = 2.7·10⁻³ rad².
+//! heading q_g²·Δt (3·10⁻⁷ rad²) against (3°)² = 2.7·10⁻³ rad². Measured (the tests below): within
+//! 2 cm of the in-order filter over 30 s of 3-m fixes fused 0.2 s late. What no method removes is
+//! the latency itself: the output knows the fixes 0.2 s later than an on-time receiver would tell.
 //!
 //! A measurement within the latest IMU interval is fused at the current state exactly as before
 //! (the offline evaluation feeds every fix and heading so), and so is every measurement when the
