@@ -23,6 +23,10 @@ autopilot:
 input:
   imu_source: RAW_IMU          # milli-g, milli-rad/s
   baro_source: SCALED_PRESSURE # the primary barometer (BARO_PRIMARY); never mixed with 2/3
+estimator:
+  gnss:
+    receiver_delay_ms: 100.0   # fixes are fused at GPS_RAW_INT's time_usec minus this: your
+                               # GPS_DELAY_MS or receiver's lag (ArduPilot SITL: SIM_GPS1_LAG_MS 100)
 model:
   # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
   path: ../models/quadrotor-compact.onnx

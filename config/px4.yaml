@@ -16,6 +16,10 @@ autopilot:
 input:
   imu_source: HIGHRES_IMU      # SI floats
   baro_source: HIGHRES_IMU     # abs_pressure where fields_updated marks it
+estimator:
+  gnss:
+    receiver_delay_ms: 110.0   # fixes are fused at GPS_RAW_INT's time_usec minus this
+                               # (EKF2_GPS_DELAY's default); a UNIX time_usec: at arrival, counted
 model:
   # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
   path: ../models/quadrotor-compact.onnx

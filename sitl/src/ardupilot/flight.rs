@@ -266,6 +266,8 @@ fn start_mqnavd(c: &Companion, connection: &str, out: &Path) -> Result<Daemon> {
             max_horizontal_sigma_m: None,
             signing_key_file: c.signing_key_file.clone(),
             health_interval_s: 5.0,
+            // SITL's receiver lag (SIM_GPS1_LAG_MS, 100 ms by default).
+            gnss_receiver_delay_ms: 100.0,
         },
     )?;
     if !c.extra_yaml.is_empty() {

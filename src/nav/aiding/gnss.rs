@@ -5,8 +5,9 @@
 use crate::config::{Problems, Validate};
 use crate::earth::{self, Geodetic, Origin};
 use crate::frames::Vec3;
-use crate::nav::aiding::{fuse, MeasurementModel, Nominal};
+use crate::nav::aiding::{MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IP, IV, N};
+use crate::nav::history::{fuse_at, Past};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
 /// An absolute position measurement z (geodetic): h(x) = the position, H = [I 0 0 0 0].
@@ -240,22 +241,29 @@ impl GnssAiding {
 
     /// Fuse the velocity of a fix (after its position), gated; None where the fix has none or
     /// velocity fusion is off.
-    pub fn update_velocity(&mut self, ekf: &mut Ekf, fix: &GnssFix) -> Option<VelocityOutcome> {
+    pub fn update_velocity(
+        &mut self,
+        ekf: &mut Ekf,
+        fix: &GnssFix,
+        past: Option<&Past>,
+    ) -> Option<VelocityOutcome> {
         let vel = fix.vel.filter(|_| self.fuse_velocity)?;
         if !vel.usable() {
             return Some(VelocityOutcome::Invalid);
         }
         let outcome = match vel.sigma_d {
-            Some(sd) => fuse(
+            Some(sd) => fuse_at(
                 ekf,
+                past,
                 &Velocity::<3> {
                     v_n: vel.v_n,
                     sigma: Vec3::new(vel.sigma_ne, vel.sigma_ne, sd),
                     gate: self.vel_gate_3d,
                 },
             ),
-            None => fuse(
+            None => fuse_at(
                 ekf,
+                past,
                 &Velocity::<2> {
                     v_n: vel.v_n.xy(),
                     sigma: nalgebra::Vector2::repeat(vel.sigma_ne),
@@ -282,8 +290,21 @@ impl GnssAiding {
     /// after `reset_after_s`.) An offset that persists for `reset_after_s` is taken to be the
     /// filter's error and re-anchored on (the trade-off between a drifted filter and a long spoof).
     pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, fix: &GnssFix) -> GnssOutcome {
+        self.update_at(ekf, origin, fix, None)
+    }
+
+    /// [`GnssAiding::update`] at the filter's state of the fix time where that is `past`
+    /// ([`crate::nav::history`]).
+    pub fn update_at(
+        &mut self,
+        ekf: &mut Ekf,
+        origin: &Origin,
+        fix: &GnssFix,
+        past: Option<&Past>,
+    ) -> GnssOutcome {
         let z = origin.to_geodetic(&fix.p_n);
-        let residual = earth::local_delta_ned(&z, &ekf.state().pos);
+        let at = past.map_or(ekf.state().pos, |p| p.state.pos);
+        let residual = earth::local_delta_ned(&z, &at);
         let p_now = ekf.covariance().fixed_view::<3, 3>(IP, IP).into_owned();
         let held = match (self.rejected_p, self.gate) {
             (Some(p), Some(g)) => (p + fix.covariance())
@@ -298,7 +319,7 @@ impl GnssAiding {
             r: fix.covariance(),
             gate,
         };
-        match fuse(ekf, &position) {
+        match fuse_at(ekf, past, &position) {
             UpdateOutcome::Accepted { nis } => {
                 self.rejecting_since = None;
                 self.rejected_p = None;
@@ -320,6 +341,7 @@ impl GnssAiding {
                     };
                     let dv = residual.norm() / grown_over;
                     self.last_taken_t = Some(fix.t);
+                    let z = past.map_or(z, |p| earth::displace(&z, &p.moved_since(ekf)));
                     ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
                     self.rejecting_since = None;
                     self.rejected_p = None;
@@ -359,6 +381,10 @@ pub struct GnssFusion {
     /// without vertical velocity (13.82 = 99.9 %). 0 disables a gate.
     pub velocity_gate_chi2: f64,
     pub velocity_gate_chi2_2d: f64,
+    /// How long before its reported time a fix was measured (the receiver's own lag, ArduPilot's
+    /// `GPS_DELAY_MS`, PX4's `EKF2_GPS_DELAY`), ms: the daemon fuses a fix at GPS_RAW_INT's
+    /// `time_usec` minus this. `eval`'s simulated fixes carry their measurement time.
+    pub receiver_delay_ms: f64,
     /// The simulated receiver used by `eval` (PROTOCOL.md's model by default).
     pub simulation: GnssModel,
 }
@@ -372,6 +398,9 @@ impl Default for GnssFusion {
             fuse_velocity: true,
             velocity_gate_chi2: 16.27,
             velocity_gate_chi2_2d: 13.82,
+            // The fix time is the measurement time unless configured (config/ardupilot.yaml,
+            // config/px4.yaml): a daemon test or replay of an exact receiver needs no lag.
+            receiver_delay_ms: 0.0,
             simulation: GnssModel::default(),
         }
     }
@@ -384,6 +413,7 @@ impl Validate for GnssFusion {
         p.non_negative("recovery_s", self.recovery_s);
         p.non_negative("velocity_gate_chi2", self.velocity_gate_chi2);
         p.non_negative("velocity_gate_chi2_2d", self.velocity_gate_chi2_2d);
+        p.within("receiver_delay_ms", self.receiver_delay_ms, 0.0, 500.0);
         p.nested("simulation", &self.simulation);
     }
 }
@@ -418,6 +448,7 @@ impl Validate for GnssModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nav::aiding::fuse;
     use crate::nav::ekf::tests::{moving_state, noise, sigma};
 
     fn fuse_at(ekf: &mut Ekf, z: Geodetic, gate: Option<f64>) -> UpdateOutcome {
@@ -471,7 +502,8 @@ mod tests {
         for sigma_d in [Some(0.1), None] {
             let mut ekf = Ekf::new(st, &sigma(), noise());
             let mut aiding = GnssAiding::new(Some(16.27), 3.0);
-            let out = aiding.update_velocity(&mut ekf, &with_velocity(st.v_n + off, 0.1, sigma_d));
+            let out =
+                aiding.update_velocity(&mut ekf, &with_velocity(st.v_n + off, 0.1, sigma_d), None);
             assert!(
                 matches!(out, Some(VelocityOutcome::Fused { .. })),
                 "{out:?}"
@@ -494,7 +526,7 @@ mod tests {
         let mut ekf = Ekf::new(st, &sigma(), noise());
         let mut aiding = GnssAiding::new(Some(16.27), 3.0);
         let jump = with_velocity(st.v_n + Vec3::new(5.0, 0.0, 0.0), 0.1, Some(0.2));
-        let out = aiding.update_velocity(&mut ekf, &jump);
+        let out = aiding.update_velocity(&mut ekf, &jump, None);
         assert!(
             matches!(out, Some(VelocityOutcome::Rejected { nis }) if nis > 1000.0),
             "{out:?}"
@@ -505,12 +537,12 @@ mod tests {
             with_velocity(st.v_n, 0.1, Some(-1.0)),
             with_velocity(Vec3::new(f64::INFINITY, 0.0, 0.0), 0.1, None),
         ] {
-            let out = aiding.update_velocity(&mut ekf, &bad);
+            let out = aiding.update_velocity(&mut ekf, &bad, None);
             assert_eq!(out, Some(VelocityOutcome::Invalid), "{bad:?}");
         }
         assert_eq!(ekf.state().v_n, st.v_n);
         let none = GnssFix { vel: None, ..jump };
-        assert_eq!(aiding.update_velocity(&mut ekf, &none), None);
+        assert_eq!(aiding.update_velocity(&mut ekf, &none, None), None);
     }
 
     #[test]
