@@ -498,6 +498,87 @@ fn unsigned_frames_are_refused_when_signing_is_required() {
     assert!(p.autopilot.stats().commands.is_empty());
 }
 
+/// A companion signing with `KEY` (and requiring signatures), and an autopilot signing with
+/// `autopilot_key` on its link 2.
+fn signed_pair<'a>(rec: &'a Recording, sc: &'a Scenario, autopilot_key: [u8; 32]) -> Pair<'a> {
+    const KEY: [u8; 32] = [0x5a; 32];
+    let mut cfg = config();
+    cfg.link.signing_key_file = Some("/etc/mqnav/key".into());
+    let companion = Companion::new(cfg, None).with_signing(Signing {
+        key: KEY,
+        link_id: 0,
+    });
+    Pair::new(
+        Autopilot::new(AutopilotConfig::default(), rec, sc),
+        companion,
+    )
+    .signed_with(Signing {
+        key: autopilot_key,
+        link_id: 2,
+    })
+    .keep_sent()
+}
+
+#[test]
+fn signed_frames_are_verified_and_a_wrong_key_or_a_replay_is_refused_and_counted() {
+    let rec = recording(3.0);
+    let sc = gnss_throughout();
+    // The right key: everything taken, the flight estimated.
+    let mut p = signed_pair(&rec, &sc, [0x5a; 32]);
+    p.run_until(2.0);
+    let s = *p.companion.stats();
+    assert!(
+        s.frames > 0 && s.frames == p.stats().frames_to_companion,
+        "{s:?}"
+    );
+    let refused = (
+        s.unsigned_rejected,
+        s.bad_signature_rejected,
+        s.replayed_rejected,
+    );
+    assert_eq!(refused, (0, 0, 0), "{s:?}");
+    assert_eq!(p.companion.autopilot(), Some(AutopilotKind::ArduPilot));
+    assert!(!poses(&p, (0.0, 2.0)).is_empty(), "{s:?}");
+
+    // A replayed frame: the same bytes twice. Taken once (a TIMESYNC answered), then refused.
+    let ts = MavMessage::TIMESYNC(ap::TIMESYNC_DATA {
+        tc1: 0,
+        ts1: 42,
+        ..Default::default()
+    });
+    let frame = p.frame(p.now(), &ts);
+    p.inject_frame(p.now(), &frame);
+    assert_eq!(
+        p.companion.stats().timesync_answered,
+        s.timesync_answered + 1
+    );
+    p.inject_frame(p.now(), &frame);
+    let r = *p.companion.stats();
+    assert_eq!(r.replayed_rejected, 1, "{r:?}");
+    assert_eq!(
+        r.timesync_answered,
+        s.timesync_answered + 1,
+        "not answered again"
+    );
+    assert_eq!(r.bad_signature_rejected, 0, "{r:?}");
+
+    // A wrong key: every frame refused as such, nothing of them used.
+    let mut w = signed_pair(&rec, &sc, [0x33; 32]);
+    w.run_until(2.0);
+    let n = w.stats().frames_to_companion;
+    let s = *w.companion.stats();
+    assert!(n > 0);
+    assert_eq!(s.bad_signature_rejected, n, "every frame refused: {s:?}");
+    assert_eq!((s.unsigned_rejected, s.replayed_rejected), (0, 0), "{s:?}");
+    assert_eq!(w.companion.autopilot(), None, "nothing of them was used");
+    assert!(w.autopilot.stats().commands.is_empty());
+    let line = w.companion.health(w.now()).to_string();
+    assert!(
+        line.contains(&format!("bad_signature_rejected={n} ")),
+        "{line}"
+    );
+}
+
 #[test]
 fn the_autopilots_origin_moving_is_a_reset() {
     let rec = recording(5.0);

@@ -11,13 +11,15 @@
 //! [`Observed`] (estimates, status texts), and, if asked for ([`Pair::keep_sent`]), kept decoded
 //! for the tests. The companion's typed events are kept in order. The faulty link of
 //! [`crate::impair`] is the harness's business; tests that need a particular frame (a sequence
-//! number, a MAVLink 1 frame, a message the autopilot would not send) [`Pair::inject`] it.
+//! number, a MAVLink 1 frame, a message the autopilot would not send) [`Pair::inject`] it. The
+//! autopilot signs its frames if asked ([`Pair::signed_with`]), timestamped on replay time.
 
 use crate::autopilot::{Autopilot, Emitted};
 use crate::observe::Observed;
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, Message};
 use mqnav::mavlink::companion::{Companion, Event};
+use mqnav::mavlink::signing::{Signing, TIMESTAMP_UNIT_S};
 use mqnav::mavlink::tlog::{parse_frame, Frame, FrameVersion};
 
 /// Preroll rounds (one HEARTBEAT each) before the flight starts without an IMU request.
@@ -48,6 +50,8 @@ pub struct Pair<'a> {
     replies: Vec<Emitted>,
     now: f64,
     started: bool,
+    /// The autopilot's signing key and link id, and its last signing timestamp.
+    signing: Option<(Signing, u64)>,
 }
 
 impl<'a> Pair<'a> {
@@ -64,6 +68,7 @@ impl<'a> Pair<'a> {
             replies: Vec::new(),
             now,
             started: false,
+            signing: None,
         }
     }
 
@@ -71,6 +76,24 @@ impl<'a> Pair<'a> {
     pub fn keep_sent(mut self) -> Self {
         self.keep_sent = true;
         self
+    }
+
+    /// The autopilot signs what it sends with this key (the key may differ from the companion's).
+    pub fn signed_with(mut self, signing: Signing) -> Self {
+        self.signing = Some((signing, 0));
+        self
+    }
+
+    /// `msg` framed as the autopilot's next frame at replay time `t` (signed if it signs).
+    pub fn frame(&mut self, t: f64, msg: &MavMessage) -> Frame {
+        let header = self.autopilot.next_header();
+        let Some((s, last)) = &mut self.signing else {
+            return Frame::encode(FrameVersion::V2, header, msg);
+        };
+        // Increasing, as a sender's must be; NaN or negative times saturate to 0.
+        let stamp = ((t / TIMESTAMP_UNIT_S).max(0.0) as u64).max(*last + 1);
+        *last = stamp;
+        Frame::encode_signed(header, msg, s, stamp)
     }
 
     pub fn stats(&self) -> &PairStats {
@@ -137,7 +160,7 @@ impl<'a> Pair<'a> {
     /// it would not send itself, delivered at replay time `t`, and what the companion answers.
     /// `t` is held between the time reached and the next tick, so host time only moves forward.
     pub fn inject(&mut self, t: f64, msg: &MavMessage) {
-        let frame = Frame::encode(FrameVersion::V2, self.autopilot.next_header(), msg);
+        let frame = self.frame(t, msg);
         self.inject_frame(t, &frame);
     }
 
@@ -153,7 +176,7 @@ impl<'a> Pair<'a> {
 
     fn deliver(&mut self, msgs: Vec<Emitted>) {
         for e in msgs {
-            let frame = Frame::encode(FrameVersion::V2, self.autopilot.next_header(), &e.msg);
+            let frame = self.frame(e.t, &e.msg);
             self.companion.handle_frame(e.t, &frame.raw());
             self.stats.frames_to_companion += 1;
         }

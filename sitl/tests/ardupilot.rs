@@ -195,7 +195,8 @@ fn signing_on_both_sides_and_a_wrong_key_refused() {
             signing_key: Some(key),
             ..Plan::default()
         };
-        let r = flight::fly(&ap, Some(&c), &plan, &out(name), None);
+        let dir_out = out(name);
+        let r = flight::fly(&ap, Some(&c), &plan, &dir_out, None);
         match (accepted, r) {
             (true, Ok(f)) => {
                 let g = Figures::of(&f);
@@ -208,6 +209,17 @@ fn signing_on_both_sides_and_a_wrong_key_refused() {
             (false, Err(e)) => {
                 let e = format!("{e:#}");
                 assert!(e.contains("mqnavd's first pose"), "{name}: {e}");
+                // Refused, counted and logged: not dropped silently.
+                let log = dir_out.join("mqnavd.log");
+                let bad = mqnav_sitl::daemon::log_number(
+                    &log,
+                    "mqnavd stopped",
+                    "bad_signature_rejected",
+                );
+                assert!(
+                    bad.is_some_and(|n| n > 0),
+                    "{name}: bad_signature_rejected={bad:?}\n{e}"
+                );
                 println!(
                     "== {name}: refused as it should be ({})",
                     e.lines().next().unwrap()

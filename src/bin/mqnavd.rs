@@ -427,7 +427,7 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
     let mut dog = Watchdog::from_env();
     let delay = Duration::from_secs_f64(cfg.link.reconnect_delay_s);
     let code = loop {
-        let Some(conn) = until_done(open(&cfg, s.key), &mut dog, &mut shutdown).await else {
+        let Some(conn) = until_done(open(&cfg), &mut dog, &mut shutdown).await else {
             break 0;
         };
         let conn = match conn {
@@ -484,6 +484,8 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         frames = st.frames,
         lost_frames = st.frames_lost,
         unsigned_rejected = st.unsigned_rejected,
+        bad_signature_rejected = st.bad_signature_rejected,
+        replayed_rejected = st.replayed_rejected,
         pose_latency_p50_us = latency.quantile_us(0.5),
         pose_latency_p99_us = latency.quantile_us(0.99),
         "mqnavd stopped"
@@ -491,20 +493,12 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
     code
 }
 
-async fn open(cfg: &DaemonConfig, key: Option<[u8; 32]>) -> std::io::Result<Conn> {
+async fn open(cfg: &DaemonConfig) -> std::io::Result<Conn> {
     let mut c = mavlink::connect_async::<MavMessage>(&cfg.link.connection).await?;
     c.set_protocol_version(MavlinkVersion::V2);
     c.set_allow_recv_any_version(cfg.link.accept_mavlink1);
-    if let Some(k) = key {
-        // The crate checks incoming signatures; unsigned frames pass it so that the core can
-        // refuse and count them. What we send, the core has signed already.
-        c.setup_signing(Some(mavlink::SigningConfig::new(
-            k,
-            cfg.link.signing_link_id,
-            false,
-            true,
-        )));
-    }
+    // No signing set up in the crate: its reader would drop frames with a bad signature
+    // silently. The core checks and counts them, and signs what we send.
     Ok(c)
 }
 

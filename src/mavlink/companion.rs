@@ -34,6 +34,7 @@ use crate::mavlink::decode::{self, AutopilotKind, GnssReading, Input, InputDecod
 use crate::mavlink::health::{Counts, Health, HealthWindow};
 use crate::mavlink::pose::{OutputBuilder, Withheld};
 use crate::mavlink::sequences::{Sequence, Sequences};
+use crate::mavlink::signing::{self, Verdict, Verifier};
 use crate::mavlink::streams::StreamRequests;
 use crate::mavlink::timer::{Timer, TimerTable};
 use crate::mavlink::transmit::{Framer, Signing, Transmit};
@@ -64,6 +65,10 @@ pub struct CompanionStats {
     pub undecodable: u64,
     /// Unsigned (or MAVLink 1) frames refused because signing is required.
     pub unsigned_rejected: u64,
+    /// Signed frames whose signature does not match our key (the sender's key differs).
+    pub bad_signature_rejected: u64,
+    /// Signed frames with an old timestamp (MAVLink's replay rule).
+    pub replayed_rejected: u64,
     /// Frames missing in the senders' sequence numbers (loss on the link, CRC errors).
     pub frames_lost: u64,
     /// Frames whose sequence number went backwards (duplicated or reordered).
@@ -199,6 +204,8 @@ pub struct Companion {
     now: f64,
     started: bool,
     framer: Framer,
+    /// Checks incoming signatures (with the key we sign with).
+    verifier: Option<Verifier>,
     transmits: VecDeque<Transmit>,
     events: VecDeque<Event>,
 }
@@ -242,13 +249,16 @@ impl Companion {
             now: 0.0,
             started: false,
             framer: Framer::new(None),
+            verifier: None,
             transmits: VecDeque::new(),
             events: VecDeque::new(),
         }
     }
 
-    /// Sign what is sent with this key (MAVLink 2 signing).
+    /// Sign what is sent with this key (MAVLink 2 signing), and refuse signed frames that do not
+    /// verify with it.
     pub fn with_signing(mut self, signing: Signing) -> Self {
+        self.verifier = Some(Verifier::new(signing.key));
         self.framer = Framer::new(Some(signing));
         self
     }
@@ -347,8 +357,8 @@ impl Companion {
         self.enter(now);
         self.stats.frames += 1;
         let signed = match raw {
-            MAVLinkMessageRaw::V1(_) => false,
-            MAVLinkMessageRaw::V2(m) => m.incompatibility_flags() & 0x01 != 0,
+            MAVLinkMessageRaw::V1(_) => None,
+            MAVLinkMessageRaw::V2(m) => signing::is_signed(m).then_some(m),
         };
         // Sequence numbers of every frame received, refused or not: what is missing was lost
         // on the link.
@@ -359,7 +369,16 @@ impl Companion {
             Sequence::Next { lost } => self.stats.frames_lost += lost as u64,
             Sequence::OutOfOrder => self.stats.frames_out_of_order += 1,
         }
-        if self.cfg.link.signing_key_file.is_some() && self.cfg.link.require_signed && !signed {
+        if let (Some(frame), Some(v)) = (signed, self.verifier.as_mut()) {
+            let verdict = v.check(frame);
+            if !self.refused_signature(verdict, raw) {
+                return;
+            }
+        }
+        if self.cfg.link.signing_key_file.is_some()
+            && self.cfg.link.require_signed
+            && signed.is_none()
+        {
             self.stats.unsigned_rejected += 1;
             if self.stats.unsigned_rejected.is_power_of_two() {
                 tracing::warn!(
@@ -381,6 +400,32 @@ impl Companion {
                 tracing::debug!(msgid = raw.message_id(), error = %e, "undecodable frame");
             }
         }
+    }
+
+    /// Count and log a signed frame refused; true if it was accepted. Logged at the first and
+    /// then at powers of two, naming the likely cause.
+    fn refused_signature(&mut self, verdict: Verdict, raw: &MAVLinkMessageRaw) -> bool {
+        let (count, why) = match verdict {
+            Verdict::Accepted => return true,
+            Verdict::BadSignature => (
+                &mut self.stats.bad_signature_rejected,
+                "refused a frame whose signature does not match our key (wrong signing key?)",
+            ),
+            Verdict::Replayed => (
+                &mut self.stats.replayed_rejected,
+                "refused a signed frame with an old timestamp (replayed, or the sender's clock went back?)",
+            ),
+        };
+        *count += 1;
+        if count.is_power_of_two() {
+            tracing::warn!(
+                count = *count,
+                sysid = raw.system_id(),
+                msgid = raw.message_id(),
+                "{why}"
+            );
+        }
+        false
     }
 
     /// One decoded message from system `sysid`, component `compid`.
@@ -945,6 +990,9 @@ impl Companion {
             gnss_velocity_refused: link.gnss_velocity_refused,
             baro_refused: link.baro_refused,
             frames_lost: self.stats.frames_lost,
+            unsigned_rejected: self.stats.unsigned_rejected,
+            bad_signature_rejected: self.stats.bad_signature_rejected,
+            replayed_rejected: self.stats.replayed_rejected,
             imu_gaps: self.decoder.imu_stats().gaps,
             withheld: self.stats.poses_withheld,
             silent_s: self.silent_for(now).unwrap_or(f64::INFINITY),

@@ -21,6 +21,10 @@ pub struct Health {
     pub gnss_velocity_refused: u64,
     pub baro_refused: u64,
     pub frames_lost: u64,
+    /// Frames refused by the signing policy: unsigned, a signature not of our key, replayed.
+    pub unsigned_rejected: u64,
+    pub bad_signature_rejected: u64,
+    pub replayed_rejected: u64,
     pub imu_gaps: u64,
     pub withheld: u64,
     pub silent_s: f64,
@@ -31,7 +35,7 @@ impl std::fmt::Display for Health {
         let opt = |x: Option<f64>, d: usize| x.map_or("-".into(), |v| format!("{v:.d$}"));
         write!(
             f,
-            "mode={} ap={} imu={:.0}Hz gnss={:.1}Hz baro={:.1}Hz pose={:.1}Hz sigma_h={}m nis={} rejected={} vel_refused={} baro_refused={} lost_frames={} imu_gaps={} withheld={} silent={:.1}s",
+            "mode={} ap={} imu={:.0}Hz gnss={:.1}Hz baro={:.1}Hz pose={:.1}Hz sigma_h={}m nis={} rejected={} vel_refused={} baro_refused={} lost_frames={} unsigned_rejected={} bad_signature_rejected={} replayed_rejected={} imu_gaps={} withheld={} silent={:.1}s",
             self.mode.replace(' ', "-"),
             self.autopilot
                 .map_or("none".into(), |k| format!("{k:?}").to_lowercase()),
@@ -45,6 +49,9 @@ impl std::fmt::Display for Health {
             self.gnss_velocity_refused,
             self.baro_refused,
             self.frames_lost,
+            self.unsigned_rejected,
+            self.bad_signature_rejected,
+            self.replayed_rejected,
             self.imu_gaps,
             self.withheld,
             self.silent_s,

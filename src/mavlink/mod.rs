@@ -1,7 +1,7 @@
 //! The daemon's core over MAVLink, sans-IO: [`companion`] (the core `mqnavd` drives, and its
 //! call order), split along its seams into [`clock`] (the autopilot's IMU time mapped onto the
 //! navigator's), [`streams`] (stream and origin requests), [`health`] (the health snapshot), [`sequences`] (frames lost on the link),
-//! [`timer`] (its deadlines) and [`transmit`] (finished, numbered, signed frames); [`decode`]
+//! [`timer`] (its deadlines), [`signing`] (signatures made and checked, the replay rule) and [`transmit`] (finished, numbered, signed frames); [`decode`]
 //! (autopilot messages → navigator inputs), [`imu_stream`] (IMU scalings, mounting rotation,
 //! streaming resampling), [`pose`] (the pose and its covariance as the autopilots read them),
 //! [`encode`] (navigator → MAVLink messages), [`config`] (the daemon's configuration) and
@@ -17,6 +17,7 @@ pub mod health;
 pub mod imu_stream;
 pub mod pose;
 pub mod sequences;
+pub mod signing;
 pub mod streams;
 pub mod timer;
 pub mod tlog;

@@ -18,6 +18,7 @@
 //!
 //! [`parse_frame`] is the same framing for one frame without the timestamp (a UDP datagram).
 
+use crate::mavlink::signing::{self, Signing};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader};
 use mavlink::{MavlinkVersion, Message};
@@ -120,7 +121,24 @@ impl Frame {
                 raw.raw_bytes().to_vec()
             }
         };
-        match parse_frame(&bytes) {
+        Self::reparse(&bytes, msg)
+    }
+
+    /// Serialise a message into a MAVLink 2 frame signed at `timestamp` (10 µs since 2015).
+    pub fn encode_signed(
+        header: MavHeader,
+        msg: &MavMessage,
+        signing: &Signing,
+        timestamp: u64,
+    ) -> Frame {
+        Self::reparse(
+            signing::sign(header, msg, signing, timestamp).raw_bytes(),
+            msg,
+        )
+    }
+
+    fn reparse(bytes: &[u8], msg: &MavMessage) -> Frame {
+        match parse_frame(bytes) {
             Ok((f, _)) => f,
             // The crate's own serialiser produced it: anything else is a bug in this module.
             Err(e) => unreachable!("re-parsing a serialised {}: {e}", msg.message_name()),

@@ -2,6 +2,8 @@
 //! autopilot's system), the sequence numbers and signing, so that the link, the tlog, the fuzzer
 //! and the harness all see the same bytes.
 
+pub use crate::mavlink::signing::Signing;
+use crate::mavlink::signing::{self, SIGNING_EPOCH_UNIX_S, TIMESTAMP_UNIT_S};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, Message};
 
@@ -26,7 +28,7 @@ impl Transmit {
         self.frame.sequence()
     }
     pub fn signed(&self) -> bool {
-        self.frame.incompatibility_flags() & IFLAG_SIGNED != 0
+        signing::is_signed(&self.frame)
     }
     /// A pose (VISION_POSITION_ESTIMATE or ODOMETRY), whose latency the daemon measures.
     pub fn is_pose(&self) -> bool {
@@ -56,28 +58,6 @@ impl std::fmt::Debug for Transmit {
             .finish()
     }
 }
-
-/// MAVLink 2 signing of what we send (<https://mavlink.io/en/guide/message_signing.html>).
-#[derive(Clone)]
-pub struct Signing {
-    pub key: [u8; 32],
-    pub link_id: u8,
-}
-
-impl std::fmt::Debug for Signing {
-    // The key is never printed.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Signing")
-            .field("link_id", &self.link_id)
-            .finish_non_exhaustive()
-    }
-}
-
-/// MAVLink 2's incompatibility flag of a signed frame.
-const IFLAG_SIGNED: u8 = 0x01;
-
-/// The signing timestamp's epoch, 1 January 2015, as UNIX time.
-const SIGNING_EPOCH_UNIX_S: f64 = 1_420_070_400.0;
 
 /// Frames messages: header, sequence, signature.
 #[derive(Debug, Clone)]
@@ -114,24 +94,20 @@ impl Framer {
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
-        let mut frame = MAVLinkV2MessageRaw::new();
-        match &self.signing {
-            None => frame.serialize_message(header, msg),
+        let frame = match &self.signing {
+            None => {
+                let mut frame = MAVLinkV2MessageRaw::new();
+                frame.serialize_message(header, msg);
+                frame
+            }
             Some(s) => {
-                frame.serialize_message_for_signing(header, msg);
-                let wall = (now + self.unix_minus_host_s - SIGNING_EPOCH_UNIX_S) * 1e5;
+                let wall = (now + self.unix_minus_host_s - SIGNING_EPOCH_UNIX_S) / TIMESTAMP_UNIT_S;
                 // Never backwards, never repeated (a saturating cast: NaN and negatives are 0).
                 let stamp = (wall.max(0.0) as u64).max(self.timestamp + 1) & 0xFFFF_FFFF_FFFF;
                 self.timestamp = stamp;
-                frame
-                    .signature_timestamp_bytes_mut()
-                    .copy_from_slice(&stamp.to_le_bytes()[..6]);
-                *frame.signature_link_id_mut() = s.link_id;
-                let mut sig = [0u8; 6];
-                frame.calculate_signature(&s.key, &mut sig);
-                frame.signature_value_mut().copy_from_slice(&sig);
+                signing::sign(header, msg, s, stamp)
             }
-        }
+        };
         Transmit { frame }
     }
 }
