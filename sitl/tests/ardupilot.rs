@@ -205,6 +205,12 @@ fn signing_on_both_sides_and_a_wrong_key_refused() {
                     !f.record.poses.is_empty(),
                     "no signed pose reached ArduPilot"
                 );
+                // ArduPilot's frames verify with the key and pass the replay rule.
+                let log = f.daemon_log.as_deref().unwrap();
+                for k in ["bad_signature_rejected", "replayed_rejected"] {
+                    let n = mqnav_sitl::daemon::log_number(log, "mqnavd stopped", k);
+                    assert_eq!(n, Some(0), "{name}: {k}");
+                }
             }
             (false, Err(e)) => {
                 let e = format!("{e:#}");
