@@ -144,9 +144,14 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
     assert!(b.len() >= 2, "mqnavd saw {} boots", b.len());
     let after = b[b.len() - 1].expect("no pose after the reboot");
     println!("target: poses within 5 s of the rebooted autopilot's first HEARTBEAT: {after:.2} s");
+    // Poses wait until the rebooted EKF reports its origin again (a pose before it put EKF3's core
+    // 0 thousands of km away: issue 13 defect 6), which SITL does 15–20 s after its boot; from
+    // that report, the origin hold (1 s) and the next pose.
+    let o = &g.poses_after_origin_wall_s;
+    let after_origin = o[o.len() - 1].expect("the rebooted autopilot never reported its origin");
     assert!(
-        after <= 5.0,
-        "first pose {after:.2} s after the first HEARTBEAT"
+        (0.0..=3.0).contains(&after_origin),
+        "first pose {after_origin:.2} s after the rebooted autopilot reported its origin"
     );
     // And they keep coming (defect 1: the re-opened link was dropped again and again): 30 Hz
     // over the last 2 s (wall time, at 1×) before mqnavd was stopped. In between they may be

@@ -175,6 +175,9 @@ pub struct Figures {
     pub ap_max_err_after_restore_5: Option<f64>,
     /// The first HEARTBEAT to the first pose after each autopilot boot, wall s.
     pub poses_after_boot_wall_s: Vec<Option<f64>>,
+    /// The autopilot's first report of its EKF origin to the first pose after each boot, wall s
+    /// (poses wait for that report and `autopilot.origin_hold_s`).
+    pub poses_after_origin_wall_s: Vec<Option<f64>>,
     pub statustexts: Vec<String>,
     pub daemon_texts: Vec<String>,
 }
@@ -316,6 +319,11 @@ impl Figures {
                 .iter()
                 .map(|b| b.first_pose_s.map(|p| p - b.first_heartbeat_s))
                 .collect();
+            g.poses_after_origin_wall_s = d
+                .boots
+                .iter()
+                .map(|b| b.first_pose_s.zip(b.first_origin_s).map(|(p, o)| p - o))
+                .collect();
         }
         g
     }
@@ -385,6 +393,10 @@ impl Figures {
             s += &format!(
                 "first pose after each autopilot boot's first HEARTBEAT (wall s): {:?}\n",
                 self.poses_after_boot_wall_s
+            );
+            s += &format!(
+                "first pose after each boot's first GPS_GLOBAL_ORIGIN (wall s): {:?}\n",
+                self.poses_after_origin_wall_s
             );
         }
         s += "ArduPilot said:\n";

@@ -16,6 +16,8 @@ const OURS: u8 = 197;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Boot {
     pub first_heartbeat_s: f64,
+    /// The first GPS_GLOBAL_ORIGIN it reported after it: its EKF has an origin again.
+    pub first_origin_s: Option<f64>,
     /// The first pose after it (None: none before the log ends).
     pub first_pose_s: Option<f64>,
 }
@@ -64,8 +66,12 @@ pub fn read(file: &Path, base: f64) -> Result<DaemonLog> {
             if matches!(msg, MavMessage::HEARTBEAT(_)) && silent {
                 log.boots.push(Boot {
                     first_heartbeat_s: wall,
+                    first_origin_s: None,
                     first_pose_s: None,
                 });
+            }
+            if let (MavMessage::GPS_GLOBAL_ORIGIN(_), Some(b)) = (msg, log.boots.last_mut()) {
+                b.first_origin_s.get_or_insert(wall);
             }
             if matches!(msg, MavMessage::HEARTBEAT(_)) || !silent {
                 last_heard = Some(wall);
