@@ -21,6 +21,12 @@ initial:
 # harness's unjustified-jump factor); 0 disables it. The network has its own rule
 # (navigator.network.max_step_sigmas in the daemon's file).
 max_step_sigmas: 5.0
+# Inflation (never below 1) while dead reckoning after a fix was fused, so that the covariance
+# covers the real error in outages; opt-in (it would change S1/S5 too), measured in src/nav/config.rs.
+outage:
+  network_variance_scale: 1.0  # times navigator.network.variance_scale (network_use: outages)
+  process_noise_scale: 1.0     # times the IMU's noise densities (Q by its square)
+  attitude_sigma_deg: 0.0      # 1-sigma added to each attitude axis as the outage begins
 gnss:
   gate_chi2: 16.27     # 3-dof chi-square, 99.9 %; 0 disables the gate
   reset_after_s: 3.0   # re-anchor on the fixes after they were rejected this long

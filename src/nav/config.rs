@@ -132,6 +132,56 @@ pub struct EstimatorConfig {
     pub vehicle: Option<Vehicle>,
     /// The platform's motion constraints ([`super::aiding::constraints`]); off by default.
     pub constraints: ConstraintConfig,
+    /// The inflation of the model while dead reckoning through a GNSS outage.
+    pub outage: OutageInflation,
+}
+
+/// Inflation (never deflation) of the model while dead reckoning after GNSS was fused (S6, S7 and
+/// the daemon's outages), for issue 11 item 4 (mean horizontal NEES over outages in 1–3). Opt-in:
+/// the defaults (1, 1, 0) leave every figure as it was, because a filter that enters dead
+/// reckoning on a gap in the fixes does so in S1 and S5 too, and a scale there changes them.
+///
+/// Measured on training-session outages (S7; quadrotor Horizontal 22–26, car h), what is
+/// overconfident is the INS's attitude and bias covariance, not the network's variance: a larger
+/// network variance raises NEES_h (the INS then carries more of the outage), a 10× noise density
+/// lowers it (quadrotor: INS 10.2 → 8.5, INS + network 4.0 → 3.8, + constraints 15.8 → 5.9; car:
+/// INS + network 315 → 51), but no setting reaches 1–3 on both datasets.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutageInflation {
+    /// Multiplies the network's variance (`navigator.network.variance_scale`) while it carries an
+    /// outage (`network_use: outages`).
+    pub network_variance_scale: f64,
+    /// Multiplies the IMU's noise densities (σ; Q by its square) while dead reckoning after GNSS.
+    pub process_noise_scale: f64,
+    /// 1-σ added to each attitude axis when the outage begins, deg: the tilt and heading the
+    /// GNSS-aided filter believes it knows to a fraction of a degree are what an unaided INS's
+    /// error grows from (g·ε·t²/2), and a tenth of a degree of unseen tilt is metres in 20 s.
+    pub attitude_sigma_deg: f64,
+}
+
+impl Default for OutageInflation {
+    fn default() -> Self {
+        Self {
+            network_variance_scale: 1.0,
+            process_noise_scale: 1.0,
+            attitude_sigma_deg: 0.0,
+        }
+    }
+}
+
+impl Validate for OutageInflation {
+    fn check(&self, p: &mut Problems) {
+        for (key, k) in [
+            ("network_variance_scale", self.network_variance_scale),
+            ("process_noise_scale", self.process_noise_scale),
+        ] {
+            p.check(key, k.is_finite() && k >= 1.0, || {
+                format!("must be ≥ 1: an outage's covariance is only ever inflated (got {k})")
+            });
+        }
+        p.non_negative("attitude_sigma_deg", self.attitude_sigma_deg);
+    }
 }
 
 impl Default for EstimatorConfig {
@@ -144,6 +194,7 @@ impl Default for EstimatorConfig {
             baro: BaroFusion::default(),
             vehicle: None,
             constraints: ConstraintConfig::default(),
+            outage: OutageInflation::default(),
         }
     }
 }
@@ -173,6 +224,7 @@ impl Validate for EstimatorConfig {
     fn check(&self, p: &mut Problems) {
         p.nested("imu", &self.imu);
         p.nested("initial", &self.initial);
+        p.nested("outage", &self.outage);
         p.non_negative("max_step_sigmas", self.max_step_sigmas);
         p.nested("gnss", &self.gnss);
         p.nested("baro", &self.baro);
@@ -190,6 +242,20 @@ mod tests {
         let c: EstimatorConfig = from_yaml_str("{}", "t.yaml").unwrap();
         assert_eq!(c, EstimatorConfig::default());
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn an_outage_deflation_is_refused_by_key() {
+        let text = "outage: {network_variance_scale: 0.5, process_noise_scale: .nan}\n";
+        let c: EstimatorConfig = from_yaml_str(text, "x").unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("outage.network_variance_scale"), "{e}");
+        assert!(e.contains("outage.process_noise_scale"), "{e}");
+        let ok = "outage: {network_variance_scale: 1.0, process_noise_scale: 10}\n";
+        from_yaml_str::<EstimatorConfig>(ok, "x")
+            .unwrap()
+            .validate()
+            .unwrap();
     }
 
     #[test]

@@ -57,6 +57,18 @@ pub struct ProcessNoise {
     pub gyro_bias: Vec3,
 }
 
+impl ProcessNoise {
+    /// Every density multiplied by `k`.
+    pub fn scaled(&self, k: f64) -> Self {
+        Self {
+            accel: self.accel * k,
+            gyro: self.gyro * k,
+            accel_bias: self.accel_bias * k,
+            gyro_bias: self.gyro_bias * k,
+        }
+    }
+}
+
 /// Initial 1-σ uncertainty of the error state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct InitialSigma {
@@ -427,6 +439,11 @@ impl Ekf {
 
     /// Clone the current position (and its covariance) for a later displacement update.
     /// Replaces any earlier clone.
+    /// Replace the process noise from now on (the navigator's outage inflation).
+    pub fn set_noise(&mut self, noise: ProcessNoise) {
+        self.noise = noise;
+    }
+
     pub fn clone_position(&mut self) {
         self.clone = Some(PositionClone {
             t: self.ins.state.t,

@@ -234,6 +234,10 @@ impl Navigator {
         regressor: Option<Box<dyn Regressor>>,
         imu_id: Option<u32>,
     ) -> Self {
+        let mut cfg = cfg;
+        if cfg.network_use == NetworkUse::Outages {
+            cfg.network.variance_scale *= est.outage.network_variance_scale;
+        }
         // The daemon refuses a contradiction at start-up; anywhere else it leaves the constraints off.
         let vehicle = Vehicle::resolve(est.vehicle, regressor.as_ref().and_then(|r| r.platform()))
             .unwrap_or_else(|e| {
@@ -311,6 +315,20 @@ impl Navigator {
 
     fn set_mode(&mut self, t: f64, to: Mode, reason: &str) {
         if to != self.mode {
+            // Dead reckoning after GNSS was fused (an outage, not the paper's unaided S2–S4): the
+            // inflated process noise ([`crate::nav::config::OutageInflation`]) until a fix.
+            let outage = to == Mode::DeadReckoning && self.stats.gnss_fused > 0;
+            if let Some(ekf) = self.ekf.as_mut() {
+                let k = if outage {
+                    self.est.outage.process_noise_scale
+                } else {
+                    1.0
+                };
+                ekf.set_noise(self.est.imu.process_noise().scaled(k));
+                if outage {
+                    ekf.widen(0.0, 0.0, self.est.outage.attitude_sigma_deg.to_radians());
+                }
+            }
             tracing::info!(
                 t,
                 from = self.mode.describe(),
