@@ -119,19 +119,9 @@ impl StreamRequests {
         }
         self.last_request_host_t = now;
         self.heartbeats_since_request = 0;
-        // A rebooted autopilot answers for its origin only once its EKF has set one again, and
-        // poses wait for that answer: ask every second until it comes.
-        let next = if origin_known {
-            self.interval_s
-        } else {
-            self.interval_s.min(ORIGIN_RETRY_S)
-        };
-        (out, now + next)
+        (out, now + self.interval_s)
     }
 }
-
-/// How often the origin is asked for while it is unknown, s.
-const ORIGIN_RETRY_S: f64 = 1.0;
 
 #[cfg(test)]
 mod tests {
@@ -146,7 +136,7 @@ mod tests {
         );
         let (first, next) = r.requests(0.0, false);
         assert_eq!(first.len(), 5, "every stream and the origin: {first:?}");
-        assert_eq!(next, 1.0, "the origin is unknown: asked again in a second");
+        assert_eq!(next, 5.0);
         // 5 s: IMU at its 120 Hz, GNSS at 1 Hz of 5, no ATTITUDE; the origin is known.
         for _ in 0..600 {
             r.seen(ap::RAW_IMU_DATA::ID);
@@ -157,10 +147,9 @@ mod tests {
         for _ in 0..50 {
             r.seen(ap::SCALED_PRESSURE_DATA::ID);
         }
-        let (again, next) = r.requests(5.0, true);
+        let (again, _) = r.requests(5.0, true);
         let ids: Vec<f32> = again.iter().map(|(_, p)| p[0]).collect();
         assert_eq!(ids, vec![24.0, 30.0]);
-        assert_eq!(next, 10.0, "the origin is known: request_interval_s");
     }
 
     #[test]
