@@ -149,6 +149,7 @@ impl Validate for NavigatorConfig {
         p.non_negative("window_phase_s", self.window_phase_s);
         p.non_negative("gap_accel_m_s2", self.gap_accel_m_s2);
         p.non_negative("gap_rate_deg_s", self.gap_rate_deg_s);
+        p.non_negative("max_delay_s", self.max_delay_s);
         p.within("max_delay_s", self.max_delay_s, 0.0, 2.0);
         p.nested("network", &self.network);
         p.nested("periodicity", &self.periodicity);

@@ -413,6 +413,7 @@ impl Validate for GnssFusion {
         p.non_negative("recovery_s", self.recovery_s);
         p.non_negative("velocity_gate_chi2", self.velocity_gate_chi2);
         p.non_negative("velocity_gate_chi2_2d", self.velocity_gate_chi2_2d);
+        p.non_negative("receiver_delay_ms", self.receiver_delay_ms);
         p.within("receiver_delay_ms", self.receiver_delay_ms, 0.0, 500.0);
         p.nested("simulation", &self.simulation);
     }
