@@ -20,6 +20,10 @@ estimator:
   gnss:
     receiver_delay_ms: 110.0   # fixes are fused at GPS_RAW_INT's time_usec minus this
                                # (EKF2_GPS_DELAY's default); a UNIX time_usec: at arrival, counted
+navigator:
+  # Off until the network's covariance is honest: in ArduCopter SITL, on a non-periodic box flight,
+  # it engaged in a GPS cut with a mean horizontal NEES of 91 (the INS alone: 1.2). `outages` uses it.
+  network_use: "off"
 model:
   # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
   path: ../models/quadrotor-compact.onnx
