@@ -283,8 +283,10 @@ impl<'a> Autopilot<'a> {
             self.streams.insert(GPS_ID, on(self.rec.gnss.rate_hz));
             self.streams
                 .insert(ATTITUDE_ID, on(self.cfg.default_attitude_hz));
-            self.streams
-                .insert(BARO_ID, on(crate::recording::S7_BARO_RATE_HZ));
+            self.streams.insert(
+                BARO_ID,
+                on(mqnav::eval::gnss_sim::FieldSensors::PROTOCOL.baro_rate_hz),
+            );
         }
     }
 
@@ -527,7 +529,7 @@ impl<'a> Autopilot<'a> {
     fn default_rate_hz(&self, id: u32) -> Option<f64> {
         match id {
             HEARTBEAT_ID | ORIGIN_ID => Some(1.0),
-            BARO_ID => Some(crate::recording::S7_BARO_RATE_HZ),
+            BARO_ID => Some(mqnav::eval::gnss_sim::FieldSensors::PROTOCOL.baro_rate_hz),
             GPS_ID => Some(self.rec.gnss.rate_hz),
             ATTITUDE_ID => Some(self.cfg.default_attitude_hz),
             id if IMU_IDS.contains(&id) => Some(self.rec.rate_hz()),

@@ -11,7 +11,8 @@
 //!   daemon gets the heading the offline evaluation uses. Without a reference attitude (RC car),
 //!   roll/pitch come from accelerometer levelling and yaw from integrating the gyro from the
 //!   initial heading: an AHRS without a compass, never the true heading;
-//! * PROTOCOL.md's S7 sensors ([`s7_receiver_velocity`], [`s7_barometer`]): the receiver's
+//! * PROTOCOL.md's S7 sensors ([`mqnav::eval::gnss_sim::simulate_receiver`],
+//!   [`mqnav::eval::gnss_sim::simulate_baro`]: `mqnav eval --scenario S7`'s draws): the receiver's
 //!   velocity at every fix and a 10-Hz barometer, sent only where the scenario asks for them.
 
 use mqnav::dataset::{FlightPath, Platform, IMU_RATE_HZ};
@@ -19,7 +20,7 @@ use mqnav::earth::Origin;
 use mqnav::eval::gnss_sim;
 use mqnav::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
 use mqnav::nav::aiding::baro::BaroSample;
-use mqnav::nav::aiding::gnss::{GnssFix, GnssModel, GnssVelocity};
+use mqnav::nav::aiding::gnss::{GnssFix, GnssModel};
 
 /// Where the ATTITUDE stream's angles come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -137,14 +138,13 @@ impl Recording {
                 AttitudeSource::LevelledGyroYaw,
             ),
         };
-        let mut fixes = gnss_sim::simulate(gnss_model, path, imu.id, draw, t0, t_end);
-        let seed = gnss_sim::seed_string(&path.dataset, &path.name, imu.id, draw);
-        s7_receiver_velocity(&mut fixes, &seed, |t| {
-            reference_velocity(&path.reference, t)
-        });
-        let baro = s7_barometer(&seed, origin.geo.h, t0, t_end, |t| {
-            mqnav::dataset::interpolate_reference(&path.reference, t)
-        });
+        let s7 = gnss_sim::FieldSensors::PROTOCOL;
+        let fixes =
+            gnss_sim::simulate_receiver(gnss_model, Some(&s7), path, imu.id, draw, t0, t_end);
+        let baro = pressure_altitude(
+            gnss_sim::simulate_baro(&s7, path, imu.id, draw, t0, t_end),
+            origin.geo.h,
+        );
         Ok(Self {
             dataset: path.dataset.clone(),
             path: path.name.clone(),
@@ -195,91 +195,22 @@ impl Recording {
         mqnav::dataset::interpolate_reference(&self.reference, t)
     }
 
-    /// Reference velocity at t by central differences over ±0.1 s (one reference step, as the
-    /// protocol's initial state), one-sided at the ends.
+    /// Reference velocity at t by central differences over one reference sample spacing
+    /// (PROTOCOL.md's S7 receiver), one-sided at the ends.
     pub fn velocity(&self, t: f64) -> Option<Vec3> {
         reference_velocity(&self.reference, t)
     }
 }
 
 /// See [`Recording::velocity`].
-pub fn reference_velocity(r: &[RefSample], t: f64) -> Option<Vec3> {
-    let h = 0.1;
-    let (first, last) = (r.first()?.t, r.last()?.t);
-    let (a, b) = ((t - h).max(first), (t + h).min(last));
-    if b <= a {
-        return None;
-    }
-    let p = |t| mqnav::dataset::interpolate_reference(r, t);
-    Some((p(b)? - p(a)?) / (b - a))
-}
+pub use gnss_sim::reference_velocity;
 
-/// PROTOCOL.md's S7 receiver velocity noise, m/s (N, E; D).
-pub const S7_VEL_SIGMA_NE: f64 = 0.10;
-pub const S7_VEL_SIGMA_D: f64 = 0.20;
-/// PROTOCOL.md's S7 barometer: rate, white noise, initial bias σ and bias random walk.
-pub const S7_BARO_RATE_HZ: f64 = 10.0;
-pub const S7_BARO_SIGMA_M: f64 = 0.30;
-pub const S7_BARO_BIAS_SIGMA_M: f64 = 2.0;
-pub const S7_BARO_WALK_M_SQRT_S: f64 = 0.01;
-
-/// The S7 receiver's velocity at each fix: the reference velocity plus white noise, the next
-/// three normals (N, E, D) per fix in time order of the stream seeded `"{seed}/vel"`. The
-/// vertical part is drawn (so the stream matches a receiver that reports it) though GPS_RAW_INT
-/// cannot carry it: the autopilot sends ground speed and course.
-pub fn s7_receiver_velocity(
-    fixes: &mut [GnssFix],
-    seed: &str,
-    reference_velocity: impl Fn(f64) -> Option<Vec3>,
-) {
-    let mut rng = gnss_sim::NoiseStream::from_seed_string(&format!("{seed}/vel"));
-    for f in fixes {
-        let n = Vec3::new(
-            rng.normal() * S7_VEL_SIGMA_NE,
-            rng.normal() * S7_VEL_SIGMA_NE,
-            rng.normal() * S7_VEL_SIGMA_D,
-        );
-        f.vel = reference_velocity(f.t).map(|v| GnssVelocity {
-            v_n: v + n,
-            sigma_ne: S7_VEL_SIGMA_NE,
-            sigma_d: Some(S7_VEL_SIGMA_D),
-        });
+/// The S7 barometer's heights above the origin as the pressure altitudes the autopilot reports.
+pub fn pressure_altitude(mut baro: Vec<BaroSample>, origin_h: f64) -> Vec<BaroSample> {
+    for b in &mut baro {
+        b.alt_m += origin_h;
     }
-}
-
-/// The S7 barometer from t0 to t_end at 10 Hz (multiples of 0.1 s of the reference clock):
-/// pressure altitude = origin height + reference height + bias + white noise. Stream seeded
-/// `"{seed}/baro"`: the first normal is the initial bias (σ 2 m); then, per sample, one normal
-/// for its white noise (σ 0.30 m) and one for the bias's random-walk step (0.01 m/√s) to the next.
-pub fn s7_barometer(
-    seed: &str,
-    origin_h: f64,
-    t0: f64,
-    t_end: f64,
-    reference_position: impl Fn(f64) -> Option<Vec3>,
-) -> Vec<BaroSample> {
-    let mut rng = gnss_sim::NoiseStream::from_seed_string(&format!("{seed}/baro"));
-    let dt = 1.0 / S7_BARO_RATE_HZ;
-    let step = S7_BARO_WALK_M_SQRT_S * dt.sqrt();
-    let mut bias = rng.normal() * S7_BARO_BIAS_SIGMA_M;
-    let mut out = Vec::new();
-    let mut k = (t0 / dt - 1e-9).ceil() as i64;
-    loop {
-        let t = k as f64 * dt;
-        if t > t_end + 1e-9 {
-            break;
-        }
-        k += 1;
-        let Some(p) = reference_position(t) else {
-            continue;
-        };
-        out.push(BaroSample {
-            t,
-            alt_m: origin_h - p.z + bias + rng.normal() * S7_BARO_SIGMA_M,
-        });
-        bias += rng.normal() * step;
-    }
-    out
+    baro
 }
 
 /// Reference attitude at t, interpolated (yaw across the ±π cut). Requires every sample to carry
@@ -368,50 +299,24 @@ mod tests {
     }
 
     #[test]
-    fn s7_sensors_follow_the_protocol_statistics() {
-        // Independent check of the S7 models by their statistics over many draws: velocity
-        // noise σ 0.10 m/s about the reference; barometer white noise 0.30 m about a bias that
-        // starts N(0, 2²) and walks 0.01 m/√s.
-        let (mut ev, mut n_v) = (0.0, 0);
-        let (mut b0, mut white, mut n_b, mut draws) = (0.0, 0.0, 0, 0);
-        for d in 0..400 {
-            let seed = format!("test/p/1/{d}");
-            let mut fixes: Vec<GnssFix> = (1..=10)
-                .map(|k| GnssFix {
-                    t: k as f64,
-                    p_n: Vec3::zeros(),
-                    h_acc: 3.0,
-                    v_acc: 5.0,
-                    vel: None,
-                })
-                .collect();
-            s7_receiver_velocity(&mut fixes, &seed, |_| Some(Vec3::new(2.0, -1.0, 0.0)));
-            for f in &fixes {
-                let v = f.vel.unwrap();
-                assert_eq!((v.sigma_ne, v.sigma_d), (0.10, Some(0.20)));
-                ev += (v.v_n.x - 2.0).powi(2) + (v.v_n.y + 1.0).powi(2);
-                n_v += 2;
-            }
-            // A vehicle 30 m up at an origin 100 m high.
-            let b = s7_barometer(&seed, 100.0, 0.0, 20.0, |_| {
-                Some(Vec3::new(0.0, 0.0, -30.0))
-            });
-            assert_eq!(b.len(), 201, "10 Hz over [0, 20] s");
-            assert!((b[1].t - 0.1).abs() < 1e-12);
-            let e: Vec<f64> = b.iter().map(|s| s.alt_m - 130.0).collect();
-            let mean = e.iter().sum::<f64>() / e.len() as f64;
-            b0 += mean * mean;
-            draws += 1;
-            // The walk over 20 s is 0.045 m: the spread about the mean is the white noise.
-            white += e.iter().map(|x| (x - mean).powi(2)).sum::<f64>();
-            n_b += e.len() - 1;
+    fn s7_sensors_are_the_draws_of_mqnav_eval() {
+        // The statistics of the draws are tested in the library (`gnss_sim`); here, that a
+        // replay sends exactly `mqnav eval --scenario S7`'s receiver velocity and barometer,
+        // the latter as a pressure altitude above the origin's height.
+        let p = synthetic_path(true);
+        let r = Recording::new(&p, 0, &GnssModel::default(), 2).unwrap();
+        let s7 = gnss_sim::FieldSensors::PROTOCOL;
+        let fixes =
+            gnss_sim::simulate_receiver(&GnssModel::default(), Some(&s7), &p, 1, 2, r.t0, r.t_end);
+        assert!(!fixes.is_empty() && fixes.iter().all(|f| f.vel.is_some()));
+        assert_eq!(r.fixes, fixes);
+        let baro = gnss_sim::simulate_baro(&s7, &p, 1, 2, r.t0, r.t_end);
+        assert_eq!(r.baro.len(), baro.len());
+        let h0 = Origin::protocol_default().geo.h;
+        for (a, b) in r.baro.iter().zip(&baro) {
+            assert_eq!(a.t, b.t);
+            assert!((a.alt_m - (b.alt_m + h0)).abs() < 1e-9);
         }
-        let sv = (ev / n_v as f64).sqrt();
-        assert!((sv - 0.10).abs() < 0.01, "velocity σ {sv}");
-        let sb = (b0 / draws as f64).sqrt();
-        assert!((sb - 2.0).abs() < 0.2, "bias σ {sb}");
-        let sw = (white / n_b as f64).sqrt();
-        assert!((sw - 0.30).abs() < 0.01, "white σ {sw}");
     }
 
     #[test]

@@ -25,7 +25,7 @@
 //! * per epoch, in order of time, the N, E, D noise are the next three normals of the stream.
 
 use crate::dataset::{interpolate_reference, FlightPath};
-use crate::frames::Vec3;
+use crate::frames::{RefSample, Vec3};
 use crate::nav::aiding::baro::BaroSample;
 use crate::nav::aiding::gnss::{GnssFix, GnssModel, GnssVelocity};
 
@@ -174,15 +174,11 @@ pub fn simulate_receiver(
     t_end: f64,
 ) -> Vec<GnssFix> {
     let mut rng = Stream::Position.of(path, imu, draw);
-    let mut vrng = Stream::Velocity.of(path, imu, draw);
     let r = &path.reference;
     let Some(last) = r.last() else {
         return Vec::new();
     };
-    // The reference's own sample spacing, for the central differences.
-    let h = r.get(1).map_or(0.1, |b| b.t - r[0].t).max(1e-3);
-    let (first_t, last_t) = (r[0].t, last.t);
-    epochs(model.rate_hz, t_start, t_end.min(last_t))
+    let mut fixes: Vec<GnssFix> = epochs(model.rate_hz, t_start, t_end.min(last.t))
         .filter_map(|t| {
             let p = interpolate_reference(r, t)?;
             let noise = Vec3::new(
@@ -190,31 +186,57 @@ pub fn simulate_receiver(
                 rng.normal() * model.sigma_h_m,
                 rng.normal() * model.sigma_v_m,
             );
-            let vel = velocity.map(|f| {
-                let (ta, tb) = ((t - h).max(first_t), (t + h).min(last_t));
-                let a = interpolate_reference(r, ta).unwrap_or(p);
-                let b = interpolate_reference(r, tb).unwrap_or(p);
-                let v = (b - a) / (tb - ta).max(1e-6);
-                let n = Vec3::new(
-                    vrng.normal() * f.vel_sigma_ne,
-                    vrng.normal() * f.vel_sigma_ne,
-                    vrng.normal() * f.vel_sigma_d,
-                );
-                GnssVelocity {
-                    v_n: v + n,
-                    sigma_ne: f.vel_sigma_ne,
-                    sigma_d: Some(f.vel_sigma_d),
-                }
-            });
             Some(GnssFix {
                 t,
                 p_n: p + noise,
                 h_acc: model.sigma_h_m,
                 v_acc: model.sigma_v_m,
-                vel,
+                vel: None,
             })
         })
-        .collect()
+        .collect();
+    if let Some(f) = velocity {
+        add_receiver_velocity(f, &mut fixes, Stream::Velocity.of(path, imu, draw), |t| {
+            reference_velocity(r, t)
+        });
+    }
+    fixes
+}
+
+/// The reference velocity at t by central differences of the reference positions one reference
+/// sample spacing either side (one-sided at the ends); None outside the reference.
+pub fn reference_velocity(r: &[RefSample], t: f64) -> Option<Vec3> {
+    let (first, last) = (r.first()?.t, r.last()?.t);
+    let h = r.get(1).map_or(0.1, |b| b.t - r[0].t).max(1e-3);
+    let (ta, tb) = ((t - h).max(first), (t + h).min(last));
+    if tb <= ta {
+        return None;
+    }
+    Some((interpolate_reference(r, tb)? - interpolate_reference(r, ta)?) / (tb - ta))
+}
+
+/// The S7 receiver's velocity on existing fixes: `velocity(t)` (the truth) plus white noise, the
+/// next three normals (N, E, D) of `rng` per fix in time order. The vertical part is drawn
+/// (so the stream matches a receiver that reports it) though GPS_RAW_INT cannot carry it.
+/// Shared by `eval` and the replay harness, whose joined soak flights have no [`FlightPath`].
+pub fn add_receiver_velocity(
+    f: &FieldSensors,
+    fixes: &mut [GnssFix],
+    mut rng: NoiseStream,
+    velocity: impl Fn(f64) -> Option<Vec3>,
+) {
+    for x in fixes {
+        let n = Vec3::new(
+            rng.normal() * f.vel_sigma_ne,
+            rng.normal() * f.vel_sigma_ne,
+            rng.normal() * f.vel_sigma_d,
+        );
+        x.vel = velocity(x.t).map(|v| GnssVelocity {
+            v_n: v + n,
+            sigma_ne: f.vel_sigma_ne,
+            sigma_d: Some(f.vel_sigma_d),
+        });
+    }
 }
 
 /// The S7 barometer for one path, IMU and draw: pressure altitude (the origin is at height 0, so
@@ -228,20 +250,36 @@ pub fn simulate_baro(
     t_start: f64,
     t_end: f64,
 ) -> Vec<BaroSample> {
-    let mut rng = Stream::Baro.of(path, imu, draw);
+    let r = &path.reference;
+    let t_end = t_end.min(r.last().map_or(t_start, |x| x.t));
+    barometer(f, Stream::Baro.of(path, imu, draw), t_start, t_end, |t| {
+        interpolate_reference(r, t).map(|p| -p.z)
+    })
+}
+
+/// The S7 barometer from the truth's height (m, up) `height(t)`, at every 1/rate inside
+/// (t_start, t_end] where it is known: height + bias + white noise. The first normal of `rng` is
+/// the initial bias; then per epoch one normal for the bias's random-walk step since the previous
+/// epoch (none at the first) and one for the white noise. Shared by `eval` and the replay harness.
+pub fn barometer(
+    f: &FieldSensors,
+    mut rng: NoiseStream,
+    t_start: f64,
+    t_end: f64,
+    height: impl Fn(f64) -> Option<f64>,
+) -> Vec<BaroSample> {
     let mut bias = rng.normal() * f.baro_bias_sigma_m;
     let mut prev: Option<f64> = None;
-    let t_end = t_end.min(path.reference.last().map_or(t_start, |r| r.t));
     epochs(f.baro_rate_hz, t_start, t_end)
         .filter_map(|t| {
-            let p = interpolate_reference(&path.reference, t)?;
+            let h = height(t)?;
             if let Some(tp) = prev {
                 bias += rng.normal() * f.baro_bias_walk * (t - tp).sqrt();
             }
             prev = Some(t);
             Some(BaroSample {
                 t,
-                alt_m: -p.z + bias + rng.normal() * f.baro_sigma_m,
+                alt_m: h + bias + rng.normal() * f.baro_sigma_m,
             })
         })
         .collect()

@@ -1,6 +1,7 @@
 //! Joining the paths into one continuous flight (see the module above: `continuous` or `teleport`).
 
 use super::*;
+use mqnav::eval::gnss_sim;
 
 /// Length of the synthesised manoeuvre between two paths (`continuous` joins), s.
 pub const BRIDGE_S: f64 = 3.0;
@@ -127,12 +128,23 @@ pub fn concat(parts: &[Recording], joins: Joins) -> (Recording, Vec<(f64, f64)>)
     // heading), the bridges have none.
     let seed = format!("mqnav-sitl/soak/{}/{}", parts.len(), parts[0].draw);
     let reference = std::mem::take(&mut out.reference);
-    crate::recording::s7_receiver_velocity(&mut out.fixes, &seed, |t| {
-        crate::recording::reference_velocity(&reference, t)
-    });
-    out.baro = crate::recording::s7_barometer(&seed, origin.geo.h, out.t0, out.t_end, |t| {
-        mqnav::dataset::interpolate_reference(&reference, t)
-    });
+    let s7 = gnss_sim::FieldSensors::PROTOCOL;
+    gnss_sim::add_receiver_velocity(
+        &s7,
+        &mut out.fixes,
+        gnss_sim::NoiseStream::from_seed_string(&format!("{seed}/vel")),
+        |t| gnss_sim::reference_velocity(&reference, t),
+    );
+    out.baro = crate::recording::pressure_altitude(
+        gnss_sim::barometer(
+            &s7,
+            gnss_sim::NoiseStream::from_seed_string(&format!("{seed}/baro")),
+            out.t0,
+            out.t_end,
+            |t| mqnav::dataset::interpolate_reference(&reference, t).map(|p| -p.z),
+        ),
+        origin.geo.h,
+    );
     out.reference = reference;
     (out, spans)
 }
@@ -194,7 +206,7 @@ fn bridge(
             att: None,
         });
     }
-    let mut rng = mqnav::eval::gnss_sim::NoiseStream::from_seed_string(seed);
+    let mut rng = gnss_sim::NoiseStream::from_seed_string(seed);
     for j in 1..(big_t.round() as usize) {
         let t = t_a + j as f64;
         let noise = Vec3::new(
