@@ -14,10 +14,9 @@ use mqnav::mavlink::decode::{BaroSource, ImuSource};
 use mqnav::mavlink::health::Health;
 use mqnav::mavlink::tlog::{Frame, FrameVersion};
 use mqnav::mavlink::transmit::{Signing, Transmit};
-use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav::nav::navigator::Mode;
 use mqnav_sim::autopilot::{Autopilot, AutopilotConfig, ImuMessage};
-use mqnav_sim::flights::level_flight;
+use mqnav_sim::flights::exact_level_flight;
 use mqnav_sim::pair::Pair;
 use mqnav_sim::recording::Recording;
 use mqnav_sim::scenario::Scenario;
@@ -25,20 +24,8 @@ use mqnav_sim::scenario::Scenario;
 const SPEED: f64 = 3.0;
 const YAW: f64 = 0.6;
 
-/// A level flight of `secs` s with a receiver at 5 Hz that states 1 m horizontally and 2 m
-/// vertically but reports exact positions, so that the tolerances below measure the companion,
-/// not one draw of the receiver's noise.
 fn recording(secs: f64) -> Recording {
-    let gnss = GnssModel {
-        rate_hz: 5.0,
-        sigma_h_m: 1.0,
-        sigma_v_m: 2.0,
-    };
-    let mut rec = Recording::new(&level_flight(SPEED, YAW, secs), 0, &gnss, 0).unwrap();
-    for i in 0..rec.fixes.len() {
-        rec.fixes[i].p_n = rec.position(rec.fixes[i].t).unwrap();
-    }
-    rec
+    exact_level_flight(SPEED, YAW, secs)
 }
 
 fn config() -> DaemonConfig {

@@ -7,10 +7,9 @@
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mqnav::mavlink::companion::{Companion, CompanionStats};
 use mqnav::mavlink::config::DaemonConfig;
-use mqnav::nav::aiding::gnss::GnssModel;
 use mqnav::nav::navigator::NavStats;
 use mqnav_sim::autopilot::{Autopilot, AutopilotConfig};
-use mqnav_sim::flights::level_flight;
+use mqnav_sim::flights::exact_level_flight;
 use mqnav_sim::pair::Pair;
 use mqnav_sim::recording::Recording;
 use mqnav_sim::scenario::Scenario;
@@ -21,16 +20,7 @@ const LAG_S: f64 = 0.12;
 const SEND_S: f64 = 0.08;
 
 fn recording(secs: f64) -> Recording {
-    let gnss = GnssModel {
-        rate_hz: 5.0,
-        sigma_h_m: 1.0,
-        sigma_v_m: 2.0,
-    };
-    let mut rec = Recording::new(&level_flight(SPEED, YAW, secs), 0, &gnss, 0).unwrap();
-    for i in 0..rec.fixes.len() {
-        rec.fixes[i].p_n = rec.position(rec.fixes[i].t).unwrap();
-    }
-    rec
+    exact_level_flight(SPEED, YAW, secs)
 }
 
 fn late_fixes() -> Scenario {

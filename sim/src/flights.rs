@@ -108,3 +108,22 @@ pub fn level_recording(secs: f64) -> crate::recording::Recording {
     crate::recording::Recording::new(&level_flight(3.0, 0.6, secs), 0, &gnss, 0)
         .expect("a level flight is a valid recording")
 }
+
+/// [`level_flight`] as a replay with a receiver at 5 Hz that states 1 m horizontally and 2 m
+/// vertically but reports exact positions, so that tolerances measure the companion, not one
+/// draw of the receiver's noise.
+pub fn exact_level_flight(speed: f64, yaw: f64, secs: f64) -> crate::recording::Recording {
+    let gnss = mqnav::nav::aiding::gnss::GnssModel {
+        rate_hz: 5.0,
+        sigma_h_m: 1.0,
+        sigma_v_m: 2.0,
+    };
+    let mut rec = crate::recording::Recording::new(&level_flight(speed, yaw, secs), 0, &gnss, 0)
+        .expect("a level flight is replayable");
+    for i in 0..rec.fixes.len() {
+        rec.fixes[i].p_n = rec
+            .position(rec.fixes[i].t)
+            .expect("fixes lie inside the reference");
+    }
+    rec
+}

@@ -242,6 +242,25 @@ impl Candidate {
     }
 }
 
+/// The items (paths, missions) that `sel` selects, loaded in parallel in their listed order; one
+/// that loads as None (nothing usable, logged by its loader) is left out. The loaders of every
+/// layout share this.
+pub(crate) fn load_selected<T: Sync>(
+    items: &[T],
+    candidate: impl Fn(&T) -> &Candidate,
+    sel: &Selection,
+    load_one: impl Fn(&T, &Selection) -> Result<Option<FlightPath>, DatasetError> + Sync,
+) -> Result<Vec<FlightPath>, DatasetError> {
+    use rayon::prelude::*;
+    let cands: Vec<Candidate> = items.iter().map(|x| candidate(x).clone()).collect();
+    let idx = select(&cands, sel)?;
+    let loaded: Vec<Option<FlightPath>> = idx
+        .par_iter()
+        .map(|&i| load_one(&items[i], sel))
+        .collect::<Result<_, _>>()?;
+    Ok(loaded.into_iter().flatten().collect())
+}
+
 /// Natural-order key: the name with its trailing number parsed ("path_10" → ("path_", 10)).
 pub(crate) fn natural_key(s: &str) -> (String, u64, String) {
     let digits: String = s.chars().rev().take_while(|c| c.is_ascii_digit()).collect();

@@ -8,9 +8,9 @@
 use super::align::lag_from_attitude;
 use super::resample::{check_gaps, clean, resample, unwrap_in_place, Cleaned};
 use super::{
-    io_err, natural_key, path_lag, select, strip_invisible, Candidate, DatasetError, FlightPath,
-    ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2,
-    MAX_GYR_DPS,
+    io_err, load_selected, natural_key, path_lag, strip_invisible, Candidate, DatasetError,
+    FlightPath, ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ,
+    MAX_ACC_MPS2, MAX_GYR_DPS,
 };
 use crate::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
 use rayon::prelude::*;
@@ -179,14 +179,7 @@ fn list_paths(dir: &Path) -> Result<Vec<PathEntry>, DatasetError> {
 }
 
 pub(super) fn load(dir: &Path, sel: &Selection) -> Result<Vec<FlightPath>, DatasetError> {
-    let paths = list_paths(dir)?;
-    let cands: Vec<Candidate> = paths.iter().map(|p| p.cand.clone()).collect();
-    let idx = select(&cands, sel)?;
-    let loaded: Vec<Option<FlightPath>> = idx
-        .par_iter()
-        .map(|&i| load_path(&paths[i], sel))
-        .collect::<Result<_, _>>()?;
-    Ok(loaded.into_iter().flatten().collect())
+    load_selected(&list_paths(dir)?, |x| &x.cand, sel, load_path)
 }
 
 /// Normalised header name: no white space or invisible marks, lower case, unit suffix "(…)" cut.

@@ -12,9 +12,9 @@
 use super::align::lag_from_course_rate;
 use super::resample::{check_gaps, clean, resample};
 use super::{
-    io_err, natural_key, path_lag, select, strip_invisible, Candidate, DatasetError, FlightPath,
-    ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ, MAX_ACC_MPS2,
-    MAX_GYR_DPS,
+    io_err, load_selected, natural_key, path_lag, strip_invisible, Candidate, DatasetError,
+    FlightPath, ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ,
+    MAX_ACC_MPS2, MAX_GYR_DPS,
 };
 use crate::frames::{ImuSample, RefSample, Vec3};
 use rayon::prelude::*;
@@ -188,14 +188,7 @@ fn list_missions(dir: &Path) -> Result<Vec<Mission>, DatasetError> {
 }
 
 pub(super) fn load(dir: &Path, sel: &Selection) -> Result<Vec<FlightPath>, DatasetError> {
-    let missions = list_missions(dir)?;
-    let cands: Vec<Candidate> = missions.iter().map(|m| m.cand.clone()).collect();
-    let idx = select(&cands, sel)?;
-    let loaded: Vec<Option<FlightPath>> = idx
-        .par_iter()
-        .map(|&i| load_mission(&missions[i], sel))
-        .collect::<Result<_, _>>()?;
-    Ok(loaded.into_iter().flatten().collect())
+    load_selected(&list_missions(dir)?, |x| &x.cand, sel, load_mission)
 }
 
 fn read_ned(file: &Path) -> Result<Vec<[f64; 3]>, DatasetError> {
