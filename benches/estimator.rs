@@ -1,4 +1,6 @@
-//! Estimator cost per IMU sample (mechanization + covariance prediction) and per GNSS update.
+//! Estimator cost per IMU sample (mechanization + covariance prediction), the navigator's whole
+//! per-sample work (that, the measurement-time state history, the periodicity detector's window;
+//! no network) and a GNSS update.
 //! Run: `cargo bench --bench estimator`. Targets (issue 2): ≤ 5 µs per IMU sample, single thread.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -34,6 +36,16 @@ fn filter() -> Ekf {
     Ekf::new(st, &sig, noise)
 }
 
+/// Sample k of a gently manoeuvring flight at 120 Hz.
+fn sample(k: u64) -> ImuSample {
+    let t = k as f64 / 120.0;
+    ImuSample {
+        t,
+        f_b: Vec3::new(0.3 * (t).sin(), -0.2, -9.8),
+        w_b: Vec3::new(0.1 * (2.0 * t).sin(), 0.05, 0.2 * (0.5 * t).cos()),
+    }
+}
+
 fn bench(c: &mut Criterion) {
     c.bench_function(
         "propagate (mechanization + predict), one 120-Hz sample",
@@ -42,13 +54,25 @@ fn bench(c: &mut Criterion) {
             let mut k = 0u64;
             b.iter(|| {
                 k += 1;
-                let t = k as f64 / 120.0;
-                let s = ImuSample {
-                    t,
-                    f_b: Vec3::new(0.3 * (t).sin(), -0.2, -9.8),
-                    w_b: Vec3::new(0.1 * (2.0 * t).sin(), 0.05, 0.2 * (0.5 * t).cos()),
-                };
-                black_box(ekf.propagate(black_box(&s))).ok();
+                black_box(ekf.propagate(black_box(&sample(k)))).ok();
+            })
+        },
+    );
+    c.bench_function(
+        "navigator, one 120-Hz sample (propagate + state history + window; no network)",
+        |b| {
+            let mut nav = mqnav::nav::navigator::Navigator::new(
+                Default::default(),
+                Default::default(),
+                Origin::protocol_default(),
+                None,
+                None,
+            );
+            nav.initialise(filter().state().clone());
+            let mut k = 0u64;
+            b.iter(|| {
+                k += 1;
+                nav.on_imu(black_box(&sample(k)));
             })
         },
     );
