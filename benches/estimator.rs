@@ -68,7 +68,7 @@ fn bench(c: &mut Criterion) {
                 None,
                 None,
             );
-            nav.initialise(filter().state().clone());
+            nav.initialise(*filter().state());
             let mut k = 0u64;
             b.iter(|| {
                 k += 1;
