@@ -24,6 +24,19 @@ input:
   imu_source: RAW_IMU          # milli-g, milli-rad/s
   baro_source: SCALED_PRESSURE # the primary barometer (BARO_PRIMARY); never mixed with 2/3
 estimator:
+  # A copter (Rover, boat: ground). Its rotor drag, f_xy = -k v_xy, bounds the INS's velocity in
+  # GNSS outages. ArduCopter SITL, 60-s GPS cut of a 50-m box at 4.5 m/s, network off,
+  # ArduPilot's error at +10/+30/+60 s: 3.3-3.5 / 10.7-11.9 / 51-54 m and an EKF failsafe at +58 s
+  # without; 3.4-3.5 / 4.7-5.0 / 4.8-5.9 m with k fitted (0.45), mean NEES 1.8 in the cut; with
+  # k 45 % low (0.25) and sigma 2: 4.0 / 20 / 18 m, NEES 2.3; k too low at sigma 1: NEES 6.5.
+  # Fit k on a flight of yours (`cargo run --example fit_drag`; SITL: `mqnav-sitl copter` prints
+  # it) and then lower sigma_m_s2 to 1.0.
+  vehicle: multirotor
+  constraints:
+    use: outages
+    drag:
+      k_per_s: 0.25            # fitted on the bundled quadrotor's flights
+      sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted
   gnss:
     receiver_delay_ms: 100.0   # fixes are fused at GPS_RAW_INT's time_usec minus this: your
                                # GPS_DELAY_MS or receiver's lag (ArduPilot SITL: SIM_GPS1_LAG_MS 100)

@@ -46,12 +46,13 @@ pub struct CopterArgs {
     /// mqnavd binary (default as for `fly`).
     #[arg(long)]
     pub daemon: Option<PathBuf>,
-    /// The network model (default: none, inertial dead reckoning only).
+    /// The network model, used in outages (default: none, inertial dead reckoning only).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// A YAML file appended to mqnavd's generated configuration (its estimator:, navigator:).
+    /// mqnavd's configuration to start from (default: the shipped config/ardupilot.yaml); the
+    /// flight sets the link, model, key and source switching over it (OUT/mqnavd.yaml).
     #[arg(long)]
-    pub daemon_extra: Option<PathBuf>,
+    pub daemon_config: Option<PathBuf>,
     /// EKF3 source set 1 = ExternalNav (mqnavd's poses) instead of GPS.
     #[arg(long)]
     pub external_nav_primary: bool,
@@ -110,9 +111,8 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         c.model = a.model.clone();
         // ExternalNav in both source sets: nothing to switch.
         c.ekf_source_switching = !a.external_nav_primary;
-        if let Some(x) = &a.daemon_extra {
-            c.extra_yaml =
-                std::fs::read_to_string(x).with_context(|| format!("reading {}", x.display()))?;
+        if let Some(x) = &a.daemon_config {
+            c.config = x.clone();
         }
         Some(c)
     };

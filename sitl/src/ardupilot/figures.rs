@@ -93,6 +93,7 @@ pub struct ScoredPose {
     pub err_ne: [f64; 2],
     pub nees_h: f64,
     pub sigma_h: f64,
+    pub sigma_ne: [f64; 2],
     /// Roll, pitch, yaw error, deg.
     pub att_err_deg: [f64; 3],
 }
@@ -119,6 +120,7 @@ pub fn score_poses(f: &Flown, poses: &[Pose]) -> Vec<ScoredPose> {
                 err_ne: e,
                 nees_h: nees,
                 sigma_h: (nn + ee).max(0.0).sqrt(),
+                sigma_ne: [nn.max(0.0).sqrt(), ee.max(0.0).sqrt()],
                 att_err_deg: [0, 1, 2].map(|i| (wrap(p.rpy[i] - rpy[i]) as f64).to_degrees()),
             })
         })
@@ -178,6 +180,14 @@ pub struct Figures {
     /// The autopilot's first report of its EKF origin to the first pose after each boot, wall s
     /// (poses wait for that report and `autopilot.origin_hold_s`).
     pub poses_after_origin_wall_s: Vec<Option<f64>>,
+    /// mqnavd in the cut, one row a second: seconds after the cut, its north and east error
+    /// (m), its σ_N and σ_E (m), its roll/pitch/yaw error (deg): where the drift comes from.
+    pub ours_cut_series: Vec<[f64; 8]>,
+    /// The largest difference between the flight clock of a pose as our link heard it
+    /// (forwarded by the autopilot) and as mqnavd's tlog gives it, s: the two clocks agree.
+    pub clock_disagreement_s: Option<f64>,
+    /// The simulated copter's rotor drag, fitted on the box's truth (cut included).
+    pub drag: Option<super::drag::DragFit>,
     pub statustexts: Vec<String>,
     pub daemon_texts: Vec<String>,
 }
@@ -218,6 +228,7 @@ impl Figures {
             })
             .collect();
         g.ap_att_err_box_deg = mean3(&ap_att);
+        g.drag = super::drag::fit(&f.record.truth, box_from, f.end_t);
         g.ap_lag_s = best.map(|b| b.0);
         g.ap_rmse_box_lag_removed = best.map(|b| b.1);
         if let Some(c) = f.cut_t {
@@ -292,6 +303,24 @@ impl Figures {
                         .map(|p| p.nees_h)
                         .collect::<Vec<_>>(),
                 );
+                let mut next = c;
+                for p in sc.iter().filter(|p| p.t >= c && p.t <= end) {
+                    if p.t >= next {
+                        let [n, e] = p.err_ne;
+                        let [r, pi, y] = p.att_err_deg;
+                        g.ours_cut_series.push([
+                            p.t - c,
+                            n,
+                            e,
+                            p.sigma_ne[0],
+                            p.sigma_ne[1],
+                            r,
+                            pi,
+                            y,
+                        ]);
+                        next += 1.0;
+                    }
+                }
                 // Only poses of the cut: none while withheld.
                 let cut = in_cut(&series, c, end);
                 g.ours_err_cut_10 = at(&cut, c + 10.0);
@@ -303,6 +332,7 @@ impl Figures {
                 g.pose_rate_hz = (b.t > a.t).then(|| (d.poses.len() - 1) as f64 / (b.t - a.t));
             }
             g.max_pose_gap_s = d.poses.windows(2).map(|w| w[1].t - w[0].t).reduce(f64::max);
+            g.clock_disagreement_s = clock_disagreement(&f.record.poses, &d.poses);
             let (n, worst) = steps_beyond_rule(f, &d.poses);
             g.pose_steps_beyond_rule = n;
             g.worst_step_ratio = worst;
@@ -399,6 +429,16 @@ impl Figures {
                 self.poses_after_origin_wall_s
             );
         }
+        s += &format!(
+            "a pose's flight time, our link against mqnavd's tlog: {} s apart at most\n",
+            m(self.clock_disagreement_s)
+        );
+        if let Some(d) = &self.drag {
+            s += &format!(
+                "rotor drag (truth, 0.1-s means): slope k = {:.3} 1/s, residual {:.3} m/s², R² {:.3} over σ_v {:.2} m/s; ratio k0 = {:.3} 1/s, residual {:.3} m/s²; f = −{:.3}·v − {:.4}·v|v| ({} intervals)\n",
+                d.k_per_s, d.residual_m_s2, d.r2, d.sigma_v_m_s, d.k0_per_s, d.k0_residual_m_s2, d.linear_per_s, d.quadratic_per_m, d.intervals
+            );
+        }
         s += "ArduPilot said:\n";
         for t in &self.statustexts {
             s += &format!("  {t}\n");
@@ -409,6 +449,24 @@ impl Figures {
         }
         s
     }
+}
+
+/// The largest |t_ours − t_tlog| over the poses both have (the same sample time and position,
+/// in the order sent).
+fn clock_disagreement(ours: &[Pose], tlog: &[Pose]) -> Option<f64> {
+    let mut j = 0;
+    let mut worst: Option<f64> = None;
+    for p in ours {
+        let same = |q: &Pose| q.p == p.p && q.reset_counter == p.reset_counter;
+        // Poses the autopilot forwarded are a subset of those sent, in order.
+        let Some(k) = tlog[j..].iter().take(300).position(same) else {
+            continue;
+        };
+        j += k;
+        let d = (p.t - tlog[j].t).abs();
+        worst = Some(worst.map_or(d, |w| w.max(d)));
+    }
+    worst
 }
 
 /// Consecutive poses (same reset_counter) that step beyond the harness's rule
@@ -472,6 +530,7 @@ mod tests {
                 lat_deg: g.lat.to_degrees(),
                 lon_deg: g.lon.to_degrees(),
                 rpy: [0.0; 3],
+                f_b: [0.0, 0.0, -9.8],
             });
             let a = geo(4.5 * (t - 0.2), 3.0);
             r.ap.push(ApFix {

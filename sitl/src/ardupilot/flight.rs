@@ -7,9 +7,11 @@ use super::link::Link;
 use super::process::{Sitl, SitlOptions};
 use super::record::{mode, Record};
 use super::tlog::{self, DaemonLog};
-use crate::daemon::{self, Daemon, GeneratedConfig};
+use crate::daemon::{self, Daemon};
 use anyhow::{bail, Context, Result};
 use mavlink::dialects::ardupilotmega::MavCmd;
+use mqnav::mavlink::config::{load_daemon, DaemonConfig};
+use mqnav::nav::navigator::NetworkUse;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -30,25 +32,35 @@ pub enum Autopilot {
 #[derive(Debug, Clone)]
 pub struct Companion {
     pub binary: PathBuf,
-    /// The network model (None: inertial dead reckoning only).
+    /// The configuration it starts from (default: the shipped `config/ardupilot.yaml`, so that
+    /// the flights measure what a user installs); the flight sets the link, the model, the key,
+    /// the source switching and the health interval over it.
+    pub config: PathBuf,
+    /// The network model (None: inertial dead reckoning only), used in outages.
     pub model: Option<PathBuf>,
     pub ekf_source_switching: bool,
     /// `link.signing_key_file` for mqnavd.
     pub signing_key_file: Option<PathBuf>,
-    /// Extra top-level YAML sections for its configuration (`estimator:`, `navigator:`).
-    pub extra_yaml: String,
+    /// A last change to the configuration (a test's variant of the shipped one).
+    pub adjust: Option<fn(&mut DaemonConfig)>,
 }
 
 impl Companion {
     pub fn new(binary: PathBuf) -> Self {
         Self {
             binary,
+            config: shipped_config(),
             model: None,
             ekf_source_switching: true,
             signing_key_file: None,
-            extra_yaml: String::new(),
+            adjust: None,
         }
     }
+}
+
+/// The shipped ArduPilot configuration in this checkout.
+pub fn shipped_config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/ardupilot.yaml")
 }
 
 /// The flight.
@@ -253,31 +265,46 @@ pub fn fly(
     }
 }
 
+/// mqnavd's configuration for this flight: `c.config` with the flight's settings over it.
+pub fn companion_config(c: &Companion) -> Result<DaemonConfig> {
+    let mut cfg = load_daemon(&c.config).with_context(|| format!("{}", c.config.display()))?;
+    let abs = |p: &Path| std::fs::canonicalize(p).with_context(|| format!("{}", p.display()));
+    cfg.model.path = c.model.as_deref().map(abs).transpose()?;
+    cfg.model.imu_id = None;
+    if c.model.is_some() && cfg.navigator.network_use == NetworkUse::Off {
+        cfg.navigator.network_use = NetworkUse::Outages;
+    }
+    cfg.autopilot.ekf_source_switching = c.ekf_source_switching;
+    cfg.link.signing_key_file = c.signing_key_file.as_deref().map(abs).transpose()?;
+    // The tlog is named on the command line; the health line every 5 s of wall time.
+    cfg.recording.tlog_dir = None;
+    cfg.health.interval_s = 5.0;
+    if let Some(f) = c.adjust {
+        f(&mut cfg);
+    }
+    Ok(cfg)
+}
+
 fn start_mqnavd(c: &Companion, connection: &str, out: &Path) -> Result<Daemon> {
-    let cfg = out.join("mqnavd.yaml");
-    daemon::write_config(
-        &cfg,
-        &GeneratedConfig {
-            imu_source: "RAW_IMU",
-            model: c.model.clone(),
-            model_imu: None,
-            ekf_source_switching: c.ekf_source_switching,
-            odometry: false,
-            max_horizontal_sigma_m: None,
-            signing_key_file: c.signing_key_file.clone(),
-            health_interval_s: 5.0,
-            // SITL's receiver lag (SIM_GPS1_LAG_MS, 100 ms by default).
-            gnss_receiver_delay_ms: 100.0,
-        },
-    )?;
-    if !c.extra_yaml.is_empty() {
-        let mut y = std::fs::read_to_string(&cfg)?;
-        y += &c.extra_yaml;
-        std::fs::write(&cfg, y)?;
+    let cfg = companion_config(c)?;
+    let file = out.join("mqnavd.yaml");
+    // JSON is YAML: every key written out, so the file shows what mqnavd ran with.
+    let text = format!(
+        "# Written by mqnav-sitl copter from {} and the flight's settings.\n{}\n",
+        c.config.display(),
+        serde_json::to_string_pretty(&cfg)?
+    );
+    std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
+    let back = load_daemon(&file).with_context(|| format!("{}", file.display()))?;
+    if back != cfg {
+        bail!(
+            "{} does not read back as written: {back:?} != {cfg:?}",
+            file.display()
+        );
     }
     Daemon::start_on(
         &c.binary,
-        &cfg,
+        &file,
         connection,
         Some(&out.join("mqnavd.tlog")),
         &out.join("mqnavd.log"),

@@ -337,8 +337,10 @@ impl Link {
             if Instant::now() > end {
                 bail!("the autopilot did not come back within 60 s of its reboot");
             }
+            let pumped = self.pump(Duration::from_millis(50));
+            // Silent after this pump, not before it: its frames may have been the new boot's.
             let silent = self.last_rx.elapsed() > Duration::from_secs(2);
-            if self.pump(Duration::from_millis(50)).is_err() || silent {
+            if self.record.boots == boots && (pumped.is_err() || silent) {
                 self.reopen(Duration::from_secs(30))?;
                 self.last_rx = Instant::now();
                 // A re-executed SITL may be up longer than the old boot was when it is first

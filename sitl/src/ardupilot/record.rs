@@ -21,6 +21,9 @@ pub struct Truth {
     pub lon_deg: f64,
     /// Roll, pitch, yaw, rad.
     pub rpy: [f32; 3],
+    /// The simulated specific force in the body frame (FRD), m/s²: what a noise-free,
+    /// bias-free accelerometer reads.
+    pub f_b: [f32; 3],
 }
 
 /// ArduPilot's estimate at one instant (GLOBAL_POSITION_INT).
@@ -107,8 +110,11 @@ impl Record {
     }
 
     fn boot_time(&mut self, s: f64) {
-        // Back by more than a second: a reboot (a frame late by a few ms is not).
-        if s + 1.0 < self.boot_s || std::mem::take(&mut self.pending_boot) {
+        // Back by more than a second: a reboot (a frame late by a few ms is not). The re-open's
+        // mark is taken either way: left behind, it made the next frame a second boot and moved
+        // the clock on by that boot's first reading (2.4 s in SITL).
+        let reopened = std::mem::take(&mut self.pending_boot);
+        if s + 1.0 < self.boot_s || reopened {
             self.base_s += self.boot_s;
             self.boots += 1;
             self.boot_s = s;
@@ -172,6 +178,7 @@ impl Record {
                 lat_deg: s.lat as f64 * 1e-7,
                 lon_deg: s.lng as f64 * 1e-7,
                 rpy: [s.roll, s.pitch, s.yaw],
+                f_b: [s.xacc, s.yacc, s.zacc],
             }),
             MavMessage::LOCAL_POSITION_NED(l) => {
                 self.boot_time(l.time_boot_ms as f64 * 1e-3);
@@ -238,5 +245,12 @@ mod tests {
         // A late frame of the same boot (out of order by a few ms) does not count as a reboot.
         r.on_message(&h, &att(1_190));
         assert_eq!(r.boots, 1);
+        // A reboot after the link was re-opened, whose clock also went back: one boot, the
+        // clock continues from its first reading.
+        r.new_boot();
+        r.on_message(&h, &att(300));
+        r.on_message(&h, &att(310));
+        assert_eq!(r.boots, 2);
+        assert!((r.now() - 9.01).abs() < 1e-9, "{}", r.now());
     }
 }
