@@ -17,13 +17,13 @@ input:
   imu_source: HIGHRES_IMU      # SI floats
   baro_source: HIGHRES_IMU     # abs_pressure where fields_updated marks it
 estimator:
-  # A copter (Rover, boat: ground). Its rotor drag, f_xy = -k v_xy, bounds the INS's velocity in
-  # GNSS outages. Measured beside ArduCopter SITL (PX4 not flown), 60-s GPS cut of a 50-m box at
-  # 4.5 m/s, network off, ArduPilot's error at +10/+30/+60 s: 3.3-3.5 / 10.7-11.9 / 51-54 m and an EKF failsafe at +58 s
-  # without; 3.4-3.5 / 4.7-5.0 / 4.8-5.9 m with k fitted (0.45), mean NEES 1.8 in the cut; with
-  # k 45 % low (0.25) and sigma 2: 4.0 / 20 / 18 m, NEES 2.3; k too low at sigma 1: NEES 6.5.
-  # Fit k on a flight of yours (`cargo run --example fit_drag`; SITL: `mqnav-sitl copter` prints
-  # it) and then lower sigma_m_s2 to 1.0.
+  # A copter (Rover, boat: ground). Its rotor drag, f_xy = -k v_xy, bounds the INS's velocity
+  # in GNSS outages. ArduCopter SITL (PX4 not flown), a 60-s GPS cut of a 50-m box at 4.5 m/s,
+  # network off, ArduPilot's error at +10/+30/+60 s: without it 3.3-3.5 / 10.7-11.9 / 51-54 m
+  # and an EKF failsafe at +58 s; with k fitted (0.45, sigma 1) 3.0-3.5 / 4.7-5.6 / 3.8-5.9 m,
+  # mean NEES 1.5-1.8 in the cut; with k 45 % low (0.25) and sigma 2 (below) 4.0 / 20 / 18 m,
+  # NEES 2.3 (that k at sigma 1: NEES 6.5). Fit k on a flight of yours (`cargo run
+  # --example fit_drag`; in SITL `mqnav-sitl copter` prints it), then set sigma_m_s2 to 1.0.
   vehicle: multirotor
   constraints:
     use: outages

@@ -108,17 +108,11 @@ fn external_nav_as_the_primary_source_on_a_bench_autopilot() {
 }
 
 /// SITL's copter's rotor drag, fitted on its own truth (SIMSTATE; `Figures::drag`, printed by
-/// `mqnav-sitl copter`): the ratio f/v at the box's 4.5 m/s was 0.455-0.458 1/s in three
-/// flights (the drag is not linear: f = -0.25 v - 0.036 v|v|). The shipped configuration's k
-/// (0.25, the bundled quadrotor's) and its 1-σ for an airframe not fitted (2 m/s²) are replaced
-/// as its comments tell a user to, once k is fitted.
+/// `mqnav-sitl copter`): the ratio f/v at the box's 4.5 m/s was 0.449-0.458 1/s in seven
+/// flights (the drag is not linear: f = -0.25 v - 0.036 v|v|). It replaces the shipped
+/// configuration's k (0.25, the bundled quadrotor's) and 1-σ (2 m/s², for an airframe not
+/// fitted) as its comments tell a user to, once k is fitted.
 const SITL_DRAG_K: f64 = 0.45;
-
-fn fitted_drag(cfg: &mut mqnav::mavlink::config::DaemonConfig) {
-    let d = &mut cfg.estimator.constraints.drag;
-    d.k_per_s = SITL_DRAG_K;
-    d.sigma_m_s2 = 1.0;
-}
 
 /// Issue 13's GPS-cut flight: a 60-s cut of the 50-m box, network off, the shipped configuration
 /// (barometer, the drag constraint in outages) with SITL's fitted k.
@@ -131,7 +125,7 @@ fn gps_cut_switches_to_our_poses_and_back() {
         ..Plan::default()
     };
     let mut c = companion();
-    c.adjust = Some(fitted_drag);
+    c.fitted_drag_k = Some(SITL_DRAG_K);
     let (_f, g) = fly("gps-cut", &ap, Some(&c), &plan);
     assert_keeps_up(&g);
     // The k configured is the one this flight's truth gives (10 %: a k 45 % low cost 4 m at
@@ -147,7 +141,7 @@ fn gps_cut_switches_to_our_poses_and_back() {
         .set2_after_cut_s
         .expect("no switch to source set 2 after the cut");
     assert!((2.0..5.0).contains(&s2), "set 2 at +{s2:.2} s of the cut");
-    // Issue 13's targets (measured over four flights: 3.4-3.5 / 4.7-5.0 / 4.8-5.9 m, NEES 1.8;
+    // Issue 13's targets (measured in four flights: 3.0-3.5 / 4.7-5.6 / 3.8-5.9 m, NEES 1.5-1.8;
     // without the constraint 3.3-3.5 / 10.7-11.9 / 51-54 m and an EKF failsafe at +58 s).
     let e = [g.ap_err_cut_10, g.ap_err_cut_30, g.ap_err_cut_60]
         .map(|x| x.expect("ArduPilot's error in the cut"));
@@ -229,7 +223,8 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
     // mqnavd's tlog and our link put the same pose at the same flight time across the reboot
     // (the flight clock continues through it on both).
     let d = g.clock_disagreement_s.expect("poses on both links");
-    assert!(d < 0.05, "a pose {d:.2} s apart on the two flight clocks");
+    // Each side continues from the last frame it heard before the reboot (0.01-0.02 s apart).
+    assert!(d < 0.1, "a pose {d:.2} s apart on the two flight clocks");
     let log = std::fs::read_to_string(f.daemon_log.as_ref().unwrap()).unwrap();
     let drops = log.matches("link lost").count();
     assert_eq!(

@@ -12,12 +12,14 @@ use std::path::PathBuf;
 (../shared/ardupilot-sitl/arducopter, by PID, in a temporary folder; killed at the end) or connect to \
 a running autopilot (--connection, and --companion for mqnavd's link to it), set the parameters \
 (verified by PARAM_VALUE) and reboot, start mqnavd on the companion's port (SITL's SERIAL1, TCP \
-5762 + 10*instance), arm in GUIDED, take off to 10 m, fly a 50-m box at 4.5 m/s, cut the GPS \
+5762 + 10*instance) with the shipped config/ardupilot.yaml (or --daemon-config), arm in GUIDED, take off to 10 m, fly a 50-m box at 4.5 m/s, cut the GPS \
 (SIM_GPS1_ENABLE = 0) for --cut s and restore it. Truth from SIMSTATE. Prints ArduPilot's \
 horizontal error at +10/+30/+60 s of the cut, its RMSE in the box (lag removed), mqnavd's errors \
 and mean horizontal NEES, pose steps beyond the jump rule, EKF failsafe, the source-set switch \
-times, every STATUSTEXT; writes OUT/figures.json, mqnavd's config, log and tlog.\n\n\
-Example (the issue's GPS-cut flight, network off):\n  mqnav-sitl copter --speedup 5\n\
+times, the simulated copter's rotor drag fitted on SIMSTATE (the ratio k0 is the \
+estimator.constraints.drag.k_per_s to configure), every STATUSTEXT; writes OUT/figures.json, \
+mqnavd's config, log and tlog.\n\n\
+Example (the issue's GPS-cut flight, network off, SITL's fitted drag):\n  mqnav-sitl copter --speedup 5 --drag-k 0.45\n\
 ArduPilot alone: --no-mqnavd. ExternalNav as the primary source: --external-nav-primary --cut 0.\n\n\
 A bench autopilot (--connection, --companion): the same parameters and reboot; SIM_GPS1_ENABLE and \
 SIMSTATE exist only in SITL, so fly it with --cut 0 (truth-based figures stay empty; mqnavd's \
@@ -49,6 +51,10 @@ pub struct CopterArgs {
     /// The network model, used in outages (default: none, inertial dead reckoning only).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// A rotor-drag k fitted for the airframe (SITL's copter: 0.45, the ratio k0 printed):
+    /// estimator.constraints.drag.k_per_s, and sigma_m_s2 1.0 for a fitted k.
+    #[arg(long)]
+    pub drag_k: Option<f64>,
     /// mqnavd's configuration to start from (default: the shipped config/ardupilot.yaml); the
     /// flight sets the link, model, key and source switching over it (OUT/mqnavd.yaml).
     #[arg(long)]
@@ -111,6 +117,7 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         c.model = a.model.clone();
         // ExternalNav in both source sets: nothing to switch.
         c.ekf_source_switching = !a.external_nav_primary;
+        c.fitted_drag_k = a.drag_k;
         if let Some(x) = &a.daemon_config {
             c.config = x.clone();
         }

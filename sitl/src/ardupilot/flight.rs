@@ -41,8 +41,9 @@ pub struct Companion {
     pub ekf_source_switching: bool,
     /// `link.signing_key_file` for mqnavd.
     pub signing_key_file: Option<PathBuf>,
-    /// A last change to the configuration (a test's variant of the shipped one).
-    pub adjust: Option<fn(&mut DaemonConfig)>,
+    /// A rotor-drag k fitted for this airframe: `estimator.constraints.drag.k_per_s`, with the
+    /// 1-σ for a fitted k (1 m/s²), as the shipped configuration's comments tell a user.
+    pub fitted_drag_k: Option<f64>,
 }
 
 impl Companion {
@@ -53,7 +54,7 @@ impl Companion {
             model: None,
             ekf_source_switching: true,
             signing_key_file: None,
-            adjust: None,
+            fitted_drag_k: None,
         }
     }
 }
@@ -279,8 +280,10 @@ pub fn companion_config(c: &Companion) -> Result<DaemonConfig> {
     // The tlog is named on the command line; the health line every 5 s of wall time.
     cfg.recording.tlog_dir = None;
     cfg.health.interval_s = 5.0;
-    if let Some(f) = c.adjust {
-        f(&mut cfg);
+    if let Some(k) = c.fitted_drag_k {
+        let d = &mut cfg.estimator.constraints.drag;
+        d.k_per_s = k;
+        d.sigma_m_s2 = 1.0;
     }
     Ok(cfg)
 }
