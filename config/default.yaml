@@ -36,6 +36,7 @@ input:
   autopilot_system_id: 0     # 0: the first autopilot heard
   default_h_acc_m: 3.0       # when GPS_RAW_INT reports neither h_acc nor eph
   default_v_acc_m: 5.0
+  default_vel_acc_m_s: null  # speed accuracy where GPS_RAW_INT has no vel_acc (null: not fused)
   baro_source: SCALED_PRESSURE  # NONE | SCALED_PRESSURE | SCALED_PRESSURE2 | SCALED_PRESSURE3 | HIGHRES_IMU
 estimator:                   # see config/estimator.yaml for the sensor model's keys
   max_step_sigmas: 5.0       # no update moves the position further than this many prior sigma_h

@@ -146,6 +146,10 @@ pub struct InputConfig {
     /// GNSS accuracy assumed when the receiver reports none, m (horizontal, vertical).
     pub default_h_acc_m: f64,
     pub default_v_acc_m: f64,
+    /// Receiver speed accuracy assumed where GPS_RAW_INT reports none (`vel_acc` 0), m/s.
+    /// None (the default): such a velocity is not fused, a guess could be smaller than the real
+    /// error. ArduPilot SITL's simulated receiver reports none.
+    pub default_vel_acc_m_s: Option<f64>,
     pub baro_source: BaroSource,
 }
 
@@ -159,6 +163,7 @@ impl Default for InputConfig {
             autopilot_system_id: 0,
             default_h_acc_m: 3.0,
             default_v_acc_m: 5.0,
+            default_vel_acc_m_s: None,
             baro_source: BaroSource::ScaledPressure,
         }
     }
@@ -170,6 +175,9 @@ impl Validate for InputConfig {
         p.positive("max_imu_gap_s", self.max_imu_gap_s);
         p.positive("default_h_acc_m", self.default_h_acc_m);
         p.positive("default_v_acc_m", self.default_v_acc_m);
+        if let Some(v) = self.default_vel_acc_m_s {
+            p.positive("default_vel_acc_m_s", v);
+        }
         // Resampling at 2·10⁹ Hz hung the daemon (a fuzz finding).
         p.within("imu_rate_hz", self.imu_rate_hz, 1.0, 1000.0);
         p.within("max_imu_gap_s", self.max_imu_gap_s, 0.0, 10.0);
@@ -423,9 +431,11 @@ impl InputDecoder {
                 Some(Vec3::new(v * c.cos(), v * c.sin(), 0.0))
             }
         };
-        // A velocity is fused only with the receiver's own accuracy (mm/s; 0 is "absent"):
-        // a guessed σ could be smaller than the real error.
-        let vel_acc = (m.vel_acc > 0).then_some(m.vel_acc as f64 * 1e-3);
+        // A velocity is fused only with the receiver's own accuracy (mm/s; 0 is "absent"), or
+        // one configured for a receiver that reports none.
+        let vel_acc = (m.vel_acc > 0)
+            .then_some(m.vel_acc as f64 * 1e-3)
+            .or(self.cfg.default_vel_acc_m_s);
         let reported = m.vel != u16::MAX;
         if reported && (vel_n.is_none() || vel_acc.is_none()) {
             self.stats.gnss_velocity_refused += 1;
@@ -670,6 +680,16 @@ mod tests {
         // Not reported at all: not a refusal.
         assert_eq!(read(&mut d, fix(u16::MAX, u16::MAX, 0)), (None, None));
         assert_eq!(d.stats().gnss_velocity_refused, 2);
+        // With an accuracy configured for a receiver that reports none: that one, and the
+        // receiver's own where it reports it.
+        let mut d = InputDecoder::new(InputConfig {
+            default_vel_acc_m_s: Some(0.5),
+            ..InputConfig::default()
+        });
+        d.on_message(1, 1, &autopilot_heartbeat());
+        assert_eq!(read(&mut d, fix(300, 9000, 0)).1, Some(0.5));
+        assert_eq!(read(&mut d, fix(300, 9000, 200)).1, Some(0.2));
+        assert_eq!(d.stats().gnss_velocity_refused, 0);
     }
 
     #[test]
