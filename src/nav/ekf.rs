@@ -1,8 +1,8 @@
 //! Error-state extended Kalman filter around the strapdown INS (closed loop), as in the paper's
 //! "Navigation Filter" section and Farrell (2008) / Groves (2013) ch. 14: the paper's 15 states
-//! plus a barometer bias.
+//! plus a barometer bias and the network's own error.
 //!
-//! Error state δx = [δp, δv, ε, δb_a, δb_g, δb_baro] ∈ R¹⁶ with the convention
+//! Error state δx = [δp, δv, ε, δb_a, δb_g, δb_baro, δk, δu] ∈ R¹⁹ with the convention
 //! **truth = estimate + δ**:
 //! * δp: position error, NED metres in the local-level frame at the estimate;
 //! * δv: velocity error, NED m/s;
@@ -11,6 +11,9 @@
 //! * δb_baro: barometer bias error, m (pressure altitude = height + bias + noise; Groves §16.2.2).
 //!   A random walk with no coupling in F: without barometer samples it stays decoupled from the
 //!   paper's 15 states and their figures (S1–S6) do not change.
+//! * δk, δu: the network's systematic error ([`crate::nav::aiding::network_error`]): a scale on
+//!   its horizontal distance and a heading-frame velocity offset (forward, right), m/s. Random
+//!   walks, inert in the same way until the navigator switches them on.
 //!
 //! Continuous model δẋ = F δx + G δw (the paper's eq. for F and G). With this sign convention the
 //! blocks are (derived in the comments of [`Ekf::system_matrix`]):
@@ -29,7 +32,7 @@ use crate::nav::ins::{NavState, StepInfo, Strapdown};
 use nalgebra::{Matrix3, SMatrix, SVector};
 
 /// Error-state dimension.
-pub const N: usize = 16;
+pub const N: usize = 19;
 /// Offsets of the error-state blocks.
 pub const IP: usize = 0;
 pub const IV: usize = 3;
@@ -37,6 +40,9 @@ pub const IE: usize = 6;
 pub const IBA: usize = 9;
 pub const IBG: usize = 12;
 pub const IBB: usize = 15;
+/// The network's distance scale error and its heading-frame velocity offset (2).
+pub const INK: usize = 16;
+pub const INU: usize = 17;
 /// Dimension of the state augmented with a position clone, used inside updates only.
 const NA: usize = N + 3;
 
@@ -141,6 +147,11 @@ pub struct Measurement<const M: usize> {
     /// Reject when the normalised innovation squared yᵀS⁻¹y exceeds this (χ² with M dof).
     pub gate: Option<f64>,
     pub step: StepRule,
+    /// Some(states): a Schmidt ("consider") update, which corrects only these states and leaves
+    /// the others' estimate and covariance exactly as they were while their uncertainty still
+    /// counts in S (Schmidt 1966; Simon 2006 §7.5). Any gain is valid in the Joseph form, and the
+    /// rows of the optimal K are the Schmidt gain of the corrected states.
+    pub only: Option<std::ops::Range<usize>>,
 }
 
 /// What an update did.
@@ -178,6 +189,9 @@ pub struct Ekf {
     /// Barometer bias estimate, m, and its random-walk density, m/√s: None until the first
     /// barometer sample sets them (until then the state is inert: zero variance, zero noise).
     baro_bias: Option<(f64, f64)>,
+    /// The network's error estimate [k, u_x, u_y] and the random-walk densities of each: None
+    /// until the navigator switches the states on (inert as the barometer bias is).
+    network_error: Option<(Vec3, Vec3)>,
     /// Every correction applied, summed (for measurements of a past epoch, [`crate::nav::history`]).
     corrections: Corrections,
     /// Longest IMU interval treated as normal, s; longer ones are counted as gaps.
@@ -209,12 +223,16 @@ impl Ekf {
         // Any positive variance until a barometer sample sets the bias: with no correlation and no
         // measurement touching it, the state cannot affect the others.
         p[(IBB, IBB)] = 1.0;
+        for i in INK..INK + 3 {
+            p[(i, i)] = 1.0;
+        }
         Self {
             ins: Strapdown::new(state),
             p,
             noise,
             clone: None,
             baro_bias: None,
+            network_error: None,
             corrections: Corrections::default(),
             max_imu_dt: 0.05,
             max_step_sigmas: 0.0,
@@ -247,6 +265,28 @@ impl Ekf {
         self.p[(IBB, IBB)] = sigma * sigma;
         if let Some(cl) = &mut self.clone {
             cl.p_cx.column_mut(IBB).fill(0.0);
+        }
+    }
+
+    /// The network's error estimate [k, u_x, u_y] once its states are on.
+    pub fn network_error(&self) -> Option<Vec3> {
+        self.network_error.map(|(x, _)| x)
+    }
+
+    /// Switch the network's error states on (a no-op once on): zero estimate, 1-σ `sigma` each,
+    /// uncorrelated with the rest, random walks of densities `walk` (per √s) from now on.
+    pub fn init_network_error(&mut self, sigma: Vec3, walk: Vec3) {
+        if self.network_error.is_some() {
+            return;
+        }
+        self.network_error = Some((Vec3::zeros(), walk));
+        for j in 0..3 {
+            self.p.row_mut(INK + j).fill(0.0);
+            self.p.column_mut(INK + j).fill(0.0);
+            self.p[(INK + j, INK + j)] = sigma[j] * sigma[j];
+        }
+        if let Some(cl) = &mut self.clone {
+            cl.p_cx.fixed_columns_mut::<3>(INK).fill(0.0);
         }
     }
 
@@ -366,8 +406,8 @@ impl Ekf {
     }
 
     /// P⁻ = Φ P Φᵀ + Q with Φ = I + F t_s, using the block sparsity of F: only the position,
-    /// velocity and attitude rows of F are non-zero, and within them 10 of 16 blocks (the
-    /// barometer bias has none).
+    /// velocity and attitude rows of F are non-zero, and within them 10 blocks (the barometer
+    /// bias and the network's error have none).
     fn predict_covariance(&mut self, info: &StepInfo) {
         let dt = info.dt;
         let a = Self::system_matrix(&self.ins.state, &info.f_n) * dt;
@@ -429,6 +469,11 @@ impl Ekf {
         }
         if let Some((_, walk)) = self.baro_bias {
             p[(IBB, IBB)] += walk * walk * dt;
+        }
+        if let Some((_, walk)) = self.network_error {
+            for j in 0..3 {
+                p[(INK + j, INK + j)] += walk[j] * walk[j] * dt;
+            }
         }
         self.p = p;
         // The clone is static: its cross-covariance follows the current state, P_cx ← P_cx Φᵀ.
@@ -522,7 +567,12 @@ impl Ekf {
                 self.stats.rejected_updates += 1;
                 return UpdateOutcome::Rejected { nis: nis0 };
             }
-            let k = pht * s_inv;
+            let mut k = pht * s_inv;
+            if let Some(only) = &m.only {
+                for i in (0..NA).filter(|i| !only.contains(i)) {
+                    k.row_mut(i).fill(0.0);
+                }
+            }
             if limit <= 0.0 {
                 break k;
             }
@@ -583,6 +633,9 @@ impl Ekf {
         st.b_g += dx.fixed_rows::<3>(IBG);
         if let Some((b, _)) = &mut self.baro_bias {
             *b += dx[IBB];
+        }
+        if let Some((x, _)) = &mut self.network_error {
+            *x += dx.fixed_rows::<3>(INK);
         }
     }
 
@@ -809,6 +862,8 @@ pub(crate) mod tests {
             got.fixed_rows_mut::<3>(IBG)
                 .copy_from(&dx.fixed_rows::<3>(IBG));
             got[IBB] = dx[IBB];
+            got.fixed_rows_mut::<3>(INK)
+                .copy_from(&dx.fixed_rows::<3>(INK));
             let want = phi * dx;
             let scale = dx.norm();
             let err = (got - want).norm() / scale;
@@ -830,6 +885,7 @@ pub(crate) mod tests {
             r: Matrix3::identity(),
             gate: None,
             step,
+            only: None,
         })
     }
 

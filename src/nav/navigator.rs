@@ -21,6 +21,7 @@ use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome, VelocityOutcome
 use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
+use crate::nav::aiding::network_error::{NetworkErrorConfig, WindowRole};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, UpdateOutcome};
 use crate::nav::history::{History, Past};
@@ -119,6 +120,8 @@ pub struct NavigatorConfig {
     /// ([`crate::nav::history`]), older ones refused; 0 fuses them on arrival, s.
     pub max_delay_s: f64,
     pub network: NetworkUpdateConfig,
+    /// The network's error states and the gate learnt from its agreement with GNSS.
+    pub network_error: NetworkErrorConfig,
     pub periodicity: PeriodicityConfig,
 }
 
@@ -136,6 +139,7 @@ impl Default for NavigatorConfig {
             gap_rate_deg_s: 20.0,
             max_delay_s: 0.5,
             network: NetworkUpdateConfig::default(),
+            network_error: NetworkErrorConfig::default(),
             periodicity: PeriodicityConfig::default(),
         }
     }
@@ -152,6 +156,7 @@ impl Validate for NavigatorConfig {
         p.non_negative("max_delay_s", self.max_delay_s);
         p.within("max_delay_s", self.max_delay_s, 0.0, 2.0);
         p.nested("network", &self.network);
+        p.nested("network_error", &self.network_error);
         p.nested("periodicity", &self.periodicity);
     }
 }
@@ -192,6 +197,10 @@ pub struct NavStats {
     pub gnss_recovery_resets: u64,
     /// Network updates whose weight the step rule reduced (also in `network_updates`).
     pub network_deweighted: u64,
+    /// GNSS-aided windows fused to learn the network's error states; outage windows refused
+    /// because the network's agreement with GNSS did not earn it trust.
+    pub network_learned: u64,
+    pub network_untrusted: u64,
     /// Barometer samples received; fused; rejected by the gate; bias (re-)anchorings (the first
     /// sample, and a jump that persisted); refused as non-finite or out of range; as frozen.
     pub baro_samples: u64,
@@ -226,9 +235,9 @@ pub struct Navigator {
     next_window_t: Option<f64>,
     /// The last heading taken (what the paper's dead reckoning uses).
     last_heading: Option<f64>,
-    /// A complete window waiting for the network, and whether its update is wanted (else only
-    /// the constraints use it).
-    pending: Option<(Box<[[f32; WINDOW]; 6]>, bool)>,
+    /// A complete window waiting for the network, and what its update is for (None: only the
+    /// constraints use it).
+    pending: Option<(Box<[[f32; WINDOW]; 6]>, Option<WindowRole>)>,
     last_good_fix_t: f64,
     /// Time of the last fix good enough to be tried (fused or not).
     last_usable_fix_t: f64,
@@ -261,7 +270,13 @@ impl Navigator {
             gnss: est.gnss_aiding(),
             baro: BaroAiding::new(est.baro),
             heading: HeadingAiding::new(cfg.heading_sigma_deg, HeadingRate::default()),
-            network: NetworkAiding::new(cfg.network, cfg.update_model),
+            network: {
+                let n = NetworkAiding::new(cfg.network, cfg.update_model);
+                match cfg.network_error.enabled && cfg.network_use == NetworkUse::Outages {
+                    true => n.with_error_states(cfg.network_error),
+                    false => n,
+                }
+            },
             history: History::new(cfg.max_delay_s),
             periodic: PeriodicityDetector::new(cfg.periodicity),
             cfg,
@@ -297,6 +312,9 @@ impl Navigator {
             self.est.imu.process_noise(),
         );
         ekf.max_step_sigmas = self.est.max_step_sigmas;
+        if self.regressor.is_some() {
+            self.network.reset(&mut ekf, self.origin.to_ned(&state.pos));
+        }
         self.history.clear();
         self.history.record(&ekf, None);
         self.ekf = Some(ekf);
@@ -304,7 +322,6 @@ impl Navigator {
         self.last_usable_fix_t = state.t;
         self.heading.reset(state.t);
         self.constraints.reset(state.t);
-        self.network.reset(self.origin.to_ned(&state.pos));
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
     }
 
@@ -461,14 +478,28 @@ impl Navigator {
         self.stats.windows += 1;
         let input = window::pack(&self.window);
         self.window.clear();
-        let wanted = self.network_wanted() && (!self.cfg.require_periodic || self.periodic_gate());
-        if wanted
+        let role = self.window_role();
+        if role.is_some()
             || self
                 .constraints
                 .wants_windows(self.mode == Mode::DeadReckoning)
         {
-            self.pending = Some((Box::new(input), wanted));
+            self.pending = Some((Box::new(input), role));
         }
+    }
+
+    /// What a window that just ended is for: aiding where the network is wanted and its gates
+    /// (periodicity, the learnt agreement) let it in; else, with error states while GNSS aids,
+    /// learning them.
+    fn window_role(&mut self) -> Option<WindowRole> {
+        if self.network_wanted() && (!self.cfg.require_periodic || self.periodic_gate()) {
+            if self.network.trusted() {
+                return Some(WindowRole::Aid);
+            }
+            self.stats.network_untrusted += 1;
+            return None;
+        }
+        (self.network.learns() && self.mode == Mode::GnssAided).then_some(WindowRole::Learn)
     }
 
     /// The periodicity gate, counted.
@@ -482,7 +513,7 @@ impl Navigator {
     /// Run the network on the window queued by [`Navigator::on_imu_deferred`], if any, and
     /// update the filter with it.
     pub fn run_network(&mut self) {
-        let Some((input, wanted)) = self.pending.take() else {
+        let Some((input, role)) = self.pending.take() else {
             return;
         };
         let Some(regressor) = self.regressor.as_ref() else {
@@ -498,7 +529,22 @@ impl Navigator {
         };
         let Some(ekf) = self.ekf.as_mut() else { return };
         let deweighted = ekf.stats().step_deweighted;
-        let outcome = wanted.then(|| self.network.update(ekf, &self.origin, &pred));
+        let outcome = role.map(|r| self.network.update(ekf, &self.origin, &pred, r));
+        if role == Some(WindowRole::Learn) {
+            if matches!(outcome, Some(UpdateOutcome::Accepted { .. })) {
+                self.stats.network_learned += 1;
+            }
+            let a = self.network.agreement();
+            tracing::debug!(
+                t = ekf.state().t,
+                ?outcome,
+                inflation = a.map(|a| a.inflation()),
+                error = ?ekf.network_error(),
+                "network window learnt against GNSS-aided motion"
+            );
+        }
+        // A learning window is no aiding update: the constraints see it as one not wanted.
+        let outcome = outcome.filter(|_| role == Some(WindowRole::Aid));
         match outcome {
             Some(UpdateOutcome::Accepted { .. }) => {
                 self.stats.network_updates += 1;
@@ -939,6 +985,9 @@ mod tests {
             ..Default::default()
         };
         cfg.network.max_step_sigmas = max_step_sigmas;
+        // The step rule's own test: without the learnt gate, which refuses this network outright
+        // (`a_network_that_disagreed_with_gnss_is_not_trusted_in_the_outage`).
+        cfg.network_error.enabled = false;
         let origin = Origin::protocol_default();
         let reg: Box<dyn Regressor> = Box::new(Wrong {
             side_m: 8.0,
@@ -988,6 +1037,34 @@ mod tests {
                 assert!(grow >= 1.0 - 1e-9, "σ_h shrank by {grow:.3}: {steps:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_network_that_disagreed_with_gnss_is_not_trusted_in_the_outage() {
+        // The wrong network of the step rule's test, the learnt gate on (the default): its windows
+        // while GNSS aids disagree with it by far more than its variance, so in the outage the
+        // INS carries on alone; the truthful network of the same flight is trusted.
+        let cfg = NavigatorConfig {
+            require_periodic: false,
+            ..Default::default()
+        };
+        let origin = Origin::protocol_default();
+        let wrong: Box<dyn Regressor> = Box::new(Wrong {
+            side_m: 8.0,
+            calls: Default::default(),
+        });
+        let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(wrong), None);
+        nav.initialise(initial_state(&origin));
+        fly(&mut nav, 40.0, 10.0, false);
+        let s = nav.stats();
+        assert!(s.network_learned >= 10, "{s:?}");
+        assert_eq!(s.network_updates, 0, "{s:?}");
+        assert!(s.network_untrusted >= 25, "{s:?}");
+        let (mut good, _) = start(cfg, true);
+        fly(&mut good, 40.0, 10.0, false);
+        let s = good.stats();
+        assert!(s.network_learned >= 10 && s.network_untrusted == 0, "{s:?}");
+        assert!(s.network_updates >= 25, "{s:?}");
     }
 
     /// 10 s of 1-Hz fixes, an outage until 40 s whose last 2 s carry an acceleration of `kick`

@@ -5,6 +5,8 @@
 //! * [`gnss`]: GNSS position fixes and the receiver's velocity;
 //! * [`heading`]: the AHRS's or the autopilot's heading;
 //! * [`network`]: the network's window (the paper's position update and our displacement update);
+//! * [`network_error`]: the network's systematic error as filter states, learnt against GNSS-aided
+//!   motion, and the trust the network earns by that agreement;
 //! * [`constraints`]: the platform's motion model when nothing else aids the INS — a ground
 //!   vehicle's [`nhc`] (no sideways or vertical velocity, the network's forward speed), a
 //!   multirotor's rotor [`drag`], and zero velocity at rest ([`zupt`]).
@@ -24,6 +26,7 @@ pub mod drag;
 pub mod gnss;
 pub mod heading;
 pub mod network;
+pub mod network_error;
 pub mod nhc;
 pub mod zupt;
 
@@ -34,13 +37,14 @@ use crate::nav::ins::NavState;
 use nalgebra::{SMatrix, SVector};
 
 /// The nominal state a measurement is predicted from: the INS state, for measurements relative
-/// to an earlier epoch the position clone (its position and attitude), and the barometer bias
-/// once a sample has set it.
+/// to an earlier epoch the position clone (its position and attitude), the barometer bias
+/// once a sample has set it, and the network's error [k, u_x, u_y] once its states are on.
 #[derive(Debug, Clone, Copy)]
 pub struct Nominal {
     pub state: NavState,
     pub clone: Option<(Geodetic, Quat)>,
     pub baro_bias: Option<f64>,
+    pub network_error: Option<crate::frames::Vec3>,
 }
 
 impl Nominal {
@@ -49,6 +53,7 @@ impl Nominal {
             state: *ekf.state(),
             clone: ekf.clone_epoch().map(|(_, pos, q)| (pos, q)),
             baro_bias: ekf.baro_bias(),
+            network_error: ekf.network_error(),
         }
     }
 }
@@ -79,6 +84,11 @@ pub trait MeasurementModel<const M: usize> {
         StepRule::Filter
     }
 
+    /// The states the update may correct; None: all of them ([`Measurement::only`]).
+    fn only(&self) -> Option<std::ops::Range<usize>> {
+        None
+    }
+
     /// The linearised measurement at the nominal state, None where h(x) cannot be predicted.
     fn linearise(&self, x: &Nominal) -> Option<Measurement<M>> {
         let residual = self.residual(x)?;
@@ -90,6 +100,7 @@ pub trait MeasurementModel<const M: usize> {
             r: self.noise(),
             gate: self.gate(),
             step: self.step_rule(),
+            only: self.only(),
         })
     }
 }
@@ -119,6 +130,9 @@ impl<const M: usize, T: MeasurementModel<M>> MeasurementModel<M> for Deweighted<
     fn step_rule(&self) -> StepRule {
         StepRule::Deweight(self.1)
     }
+    fn only(&self) -> Option<std::ops::Range<usize>> {
+        self.0.only()
+    }
 }
 
 /// Fuse one measurement into the filter: [`UpdateOutcome::Invalid`], with the filter untouched,
@@ -135,7 +149,7 @@ mod tests {
     use super::*;
     use crate::earth;
     use crate::frames::{Euler, Vec3};
-    use crate::nav::ekf::{perturbed, tests::moving_state, IBB, IE};
+    use crate::nav::ekf::{perturbed, tests::moving_state, IBB, IE, INK};
     use nalgebra::{DMatrix, DVector, Matrix3};
 
     /// A measurement model seen with a run-time dimension, so that one list holds them all.
@@ -201,6 +215,15 @@ mod tests {
                 gate: None,
                 correct_heading: true,
             })),
+            Box::new(Model::<3, _>(network_error::ErrorAwareDisplacement {
+                disp: network::Displacement {
+                    m: Vec3::new(4.0, 0.5, -0.2),
+                    r,
+                    gate: None,
+                    correct_heading: true,
+                },
+                role: network_error::WindowRole::Aid,
+            })),
             Box::new(Model::<2, _>(nhc::NonHolonomic {
                 mounting: mounting(),
                 sigma_lateral: 0.2,
@@ -248,6 +271,7 @@ mod tests {
             state,
             clone: Some((pos_a, q_a)),
             baro_bias: Some(37.0),
+            network_error: Some(Vec3::new(0.12, -0.3, 0.2)),
         }
     }
 
@@ -258,8 +282,8 @@ mod tests {
             let (y0, h) = source.at(&x);
             for k in 0..N + 3 {
                 // Central differences, each block with a step fitting its unit (the barometer
-                // bias at N − 1 and the clone after it in metres).
-                let step = if k + 1 >= N {
+                // bias, the network's error and the clone after them in metres, m/s or 1).
+                let step = if k >= IBB {
                     1e-3
                 } else {
                     [1e-3, 1e-4, 1e-6, 1e-4, 1e-6][k / 3]
@@ -271,6 +295,8 @@ mod tests {
                         dx[k] = sign * step;
                         xt.state = perturbed(&x.state, &dx);
                         xt.baro_bias = x.baro_bias.map(|b| b + dx[IBB]);
+                        xt.network_error =
+                            x.network_error.map(|e| e + dx.fixed_rows::<3>(INK));
                         // The clone has no attitude error of its own: it shares the current one.
                         xt.clone = x.clone.map(|(pos_a, q_a)| {
                             let e = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned());

@@ -18,6 +18,9 @@ use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Prediction;
 use crate::mqn::window::{ned_to_heading, WINDOW};
 use crate::nav::aiding::gnss::Position;
+use crate::nav::aiding::network_error::{
+    Agreement, ErrorAwareDisplacement, NetworkErrorConfig, WindowRole,
+};
 use crate::nav::aiding::{fuse, Deweighted, MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP, N};
 use nalgebra::{Matrix3, SMatrix};
@@ -169,6 +172,9 @@ pub struct NetworkAiding {
     /// The paper's dead-reckoning chain (NED about the origin) and the heading it uses.
     chain: Option<Vec3>,
     window_heading: Option<f64>,
+    /// With the network's error states ([`crate::nav::aiding::network_error`]): its settings and
+    /// the agreement with GNSS measured so far.
+    errors: Option<(NetworkErrorConfig, Agreement)>,
 }
 
 impl NetworkAiding {
@@ -178,12 +184,43 @@ impl NetworkAiding {
             model,
             chain: None,
             window_heading: None,
+            errors: None,
         }
     }
 
-    /// The filter started at `pos` (NED about the origin): the paper's chain starts there.
-    pub fn reset(&mut self, pos: Vec3) {
+    /// Model the network's error as filter states, learnt in [`WindowRole::Learn`] windows
+    /// (the displacement update only: the paper's has no window of its own to compare).
+    pub fn with_error_states(mut self, cfg: NetworkErrorConfig) -> Self {
+        if self.model == UpdateModel::Displacement {
+            self.errors = Some((cfg, Agreement::new(cfg)));
+        }
+        self
+    }
+
+    /// Whether the error states are modelled (and GNSS-aided windows should be learnt from).
+    pub fn learns(&self) -> bool {
+        self.errors.is_some()
+    }
+
+    /// Whether the network may aid the INS: always without error states, else once its
+    /// agreement with GNSS earned it ([`Agreement::trusted`]).
+    pub fn trusted(&self) -> bool {
+        self.errors.as_ref().is_none_or(|(_, a)| a.trusted())
+    }
+
+    /// The agreement measured so far, with error states.
+    pub fn agreement(&self) -> Option<&Agreement> {
+        self.errors.as_ref().map(|(_, a)| a)
+    }
+
+    /// The filter started at `pos` (NED about the origin): the paper's chain starts there, and
+    /// the error states, where modelled, at their prior.
+    pub fn reset(&mut self, ekf: &mut Ekf, pos: Vec3) {
         self.chain = Some(pos);
+        if let Some((cfg, _)) = &self.errors {
+            let (sigma, walk) = cfg.sigma_and_walk();
+            ekf.init_network_error(sigma, walk);
+        }
     }
 
     /// A window starts: clone the position (ours), and take the heading the paper's dead
@@ -203,21 +240,43 @@ impl NetworkAiding {
         }
     }
 
-    /// Fuse the network's prediction for the window that just ended.
-    pub fn update(&mut self, ekf: &mut Ekf, origin: &Origin, p: &Prediction) -> UpdateOutcome {
+    /// Fuse the network's prediction for the window that just ended, to aid the INS or, with
+    /// error states, to learn them ([`WindowRole`]; without error states a learning window is
+    /// not fused).
+    pub fn update(
+        &mut self,
+        ekf: &mut Ekf,
+        origin: &Origin,
+        p: &Prediction,
+        role: WindowRole,
+    ) -> UpdateOutcome {
         match self.model {
             UpdateModel::Displacement => {
                 let Some(m) = p.disp_h else {
                     return UpdateOutcome::Invalid;
                 };
-                let d = Displacement {
+                let mut d = Displacement {
                     m,
                     r: self.cfg.covariance(p),
                     gate: self.cfg.gate(),
                     correct_heading: self.cfg.correct_heading,
                 };
-                match self.cfg.max_step_sigmas {
-                    k if k > 0.0 => fuse(ekf, &Deweighted(d, k)),
+                let k = self.cfg.max_step_sigmas;
+                match &mut self.errors {
+                    Some((_, agreement)) if ekf.network_error().is_some() => {
+                        d.r *= agreement.inflation();
+                        let e = ErrorAwareDisplacement { disp: d, role };
+                        let out = match k {
+                            k if k > 0.0 => fuse(ekf, &Deweighted(e, k)),
+                            _ => fuse(ekf, &e),
+                        };
+                        if let (WindowRole::Learn, UpdateOutcome::Accepted { nis }) = (role, out) {
+                            agreement.learnt(nis);
+                        }
+                        out
+                    }
+                    _ if role == WindowRole::Learn => UpdateOutcome::Invalid,
+                    _ if k > 0.0 => fuse(ekf, &Deweighted(d, k)),
                     _ => fuse(ekf, &d),
                 }
             }
@@ -255,7 +314,12 @@ mod tests {
         cfg: &NetworkUpdateConfig,
     ) -> UpdateOutcome {
         let origin = Origin::protocol_default();
-        NetworkAiding::new(*cfg, UpdateModel::Displacement).update(ekf, &origin, p)
+        NetworkAiding::new(*cfg, UpdateModel::Displacement).update(
+            ekf,
+            &origin,
+            p,
+            WindowRole::Aid,
+        )
     }
 
     /// A displacement in the clone's heading frame, without the heading column (as a plain
