@@ -66,6 +66,17 @@ navigator:
     paper_sigma_v_m: 1.0
     correct_heading: true    # let the displacement correct the heading
     max_step_sigmas: 3.0     # a window moving the pose beyond this many sigma_h is down-weighted
+  network_error:             # the network's own error as filter states, and the gate learnt from
+                             #   its agreement with GNSS (src/nav/aiding/network_error.rs)
+    enabled: true            # with network_use: outages (the displacement update)
+    scale_sigma: 0.1         # prior 1-sigma of the network's distance scale error
+    offset_sigma_m_s: 0.2    # prior 1-sigma of its heading-frame velocity offset (fwd, right)
+    scale_walk_per_sqrt_s: 0.002       # random-walk densities of both
+    offset_walk_m_s_per_sqrt_s: 0.005
+    learn_after_s: 20.0      # learnt from GNSS-aided windows after this long of GNSS aiding
+    agreement_windows: 30    # the agreement (NIS -> R inflation) over the last this many windows
+    min_windows: 5           # once this many are measured, the network is trusted in an outage
+    max_inflation: 10.0      #   only while the R inflation they call for is at most this
   periodicity:               # the gate on periodic motion (src/mqn/periodicity.rs)
     horizon_s: 8.0
     min_period_s: 0.8

@@ -216,7 +216,9 @@ fn check_blocks(out: &Outcome, runs: usize) {
 }
 
 fn check(out: &Outcome, runs: usize) {
-    check_series("15-state", &out.nees, N as f64, runs);
+    // The paper's 15 states and the barometer bias: the network's error states (3) are inert
+    // here, their error zero by construction, and add no degree of freedom.
+    check_series("15-state", &out.nees, (N - 3) as f64, runs);
     check_series("position", &out.nees_pos, 3.0, runs);
     check_blocks(out, runs);
 }

@@ -239,6 +239,9 @@ pub struct Navigator {
     /// constraints use it).
     pending: Option<(Box<[[f32; WINDOW]; 6]>, Option<WindowRole>)>,
     last_good_fix_t: f64,
+    /// Since when the filter is GNSS-aided without a break (the network's error is learnt only
+    /// after `network_error.learn_after_s` of it).
+    aided_since: f64,
     /// Time of the last fix good enough to be tried (fused or not).
     last_usable_fix_t: f64,
     stats: NavStats,
@@ -291,6 +294,7 @@ impl Navigator {
             last_heading: None,
             pending: None,
             last_good_fix_t: f64::NEG_INFINITY,
+            aided_since: f64::INFINITY,
             last_usable_fix_t: f64::NEG_INFINITY,
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
@@ -378,6 +382,9 @@ impl Navigator {
                 reason: reason.to_string(),
             });
             self.mode = to;
+            if to == Mode::GnssAided {
+                self.aided_since = t;
+            }
         }
     }
 
@@ -499,7 +506,10 @@ impl Navigator {
             self.stats.network_untrusted += 1;
             return None;
         }
-        (self.network.learns() && self.mode == Mode::GnssAided).then_some(WindowRole::Learn)
+        let t = self.ekf.as_ref().map_or(f64::NAN, |e| e.state().t);
+        let settled = t - self.aided_since >= self.cfg.network_error.learn_after_s;
+        (self.network.learns() && self.mode == Mode::GnssAided && settled)
+            .then_some(WindowRole::Learn)
     }
 
     /// The periodicity gate, counted.
@@ -1055,15 +1065,16 @@ mod tests {
         });
         let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(wrong), None);
         nav.initialise(initial_state(&origin));
-        fly(&mut nav, 40.0, 10.0, false);
+        // 40 s of GNSS: learnt from 20 s on (`learn_after_s`), then a 30-s outage.
+        fly(&mut nav, 70.0, 40.0, false);
         let s = nav.stats();
-        assert!(s.network_learned >= 10, "{s:?}");
+        assert!(s.network_learned >= 15, "{s:?}");
         assert_eq!(s.network_updates, 0, "{s:?}");
         assert!(s.network_untrusted >= 25, "{s:?}");
         let (mut good, _) = start(cfg, true);
-        fly(&mut good, 40.0, 10.0, false);
+        fly(&mut good, 70.0, 40.0, false);
         let s = good.stats();
-        assert!(s.network_learned >= 10 && s.network_untrusted == 0, "{s:?}");
+        assert!(s.network_learned >= 15 && s.network_untrusted == 0, "{s:?}");
         assert!(s.network_updates >= 25, "{s:?}");
     }
 

@@ -295,8 +295,7 @@ mod tests {
                         dx[k] = sign * step;
                         xt.state = perturbed(&x.state, &dx);
                         xt.baro_bias = x.baro_bias.map(|b| b + dx[IBB]);
-                        xt.network_error =
-                            x.network_error.map(|e| e + dx.fixed_rows::<3>(INK));
+                        xt.network_error = x.network_error.map(|e| e + dx.fixed_rows::<3>(INK));
                         // The clone has no attitude error of its own: it shares the current one.
                         xt.clone = x.clone.map(|(pos_a, q_a)| {
                             let e = Quat::from_scaled_axis(dx.fixed_rows::<3>(IE).into_owned());

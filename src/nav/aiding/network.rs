@@ -314,12 +314,7 @@ mod tests {
         cfg: &NetworkUpdateConfig,
     ) -> UpdateOutcome {
         let origin = Origin::protocol_default();
-        NetworkAiding::new(*cfg, UpdateModel::Displacement).update(
-            ekf,
-            &origin,
-            p,
-            WindowRole::Aid,
-        )
+        NetworkAiding::new(*cfg, UpdateModel::Displacement).update(ekf, &origin, p, WindowRole::Aid)
     }
 
     /// A displacement in the clone's heading frame, without the heading column (as a plain

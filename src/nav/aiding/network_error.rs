@@ -27,11 +27,12 @@
 //! * **The gate learns** ([`Agreement`]): the learning updates' normalised innovations squared
 //!   measure how well the network agrees with GNSS on this vehicle today. From them the R
 //!   inflation λ (covariance matching, Mehra 1972: the NIS of a consistent 3-D measurement has
-//!   mean 3, so λ = mean(NIS·λ_used)/3, never below 1) is used for every later window, and in an
-//!   outage the network is trusted only after `min_windows` learning windows with λ ≤
+//!   mean 3, so λ = mean(NIS·λ_used)/3, never below 1) is used for every later window; once
+//!   `min_windows` are measured the network is trusted in an outage only while λ ≤
 //!   `max_inflation`: a network that disagreed with GNSS by more than that is outside what it was
 //!   trained on (a box flight for a network trained on periodic ones), and the INS carries the
-//!   outage alone.
+//!   outage alone. Learning starts after `learn_after_s` of GNSS aiding: before, the INS's own
+//!   errors dominate the residuals.
 
 use crate::config::{Problems, Validate};
 use crate::frames::Vec3;
@@ -54,16 +55,24 @@ pub struct NetworkErrorConfig {
     /// are white measurements, as with `always` (the paper's S4/S5, which this never changes).
     pub enabled: bool,
     /// Initial 1-σ of the distance scale error (a fraction) and of the velocity offset, m/s.
+    /// Chosen on the bundled sample's S6/S7 (training sessions; 0.1/0.2 against 0.2/0.3,
+    /// 0.15/0.15, 0.2/0.1, 0.1/0.1: the lowest S6 NEES_h with S7 no worse than without states).
     pub scale_sigma: f64,
     pub offset_sigma_m_s: f64,
     /// Random-walk densities: of the scale, 1/√s, and of the offset, m/s/√s.
     pub scale_walk_per_sqrt_s: f64,
     pub offset_walk_m_s_per_sqrt_s: f64,
+    /// Windows are learnt from only after this long of GNSS aiding without a break, s: the
+    /// INS's own errors (turn-on biases, the alignment) must have settled first, or the windows
+    /// teach the states the INS's error (measured: learning in S7's first 10 s made the outage
+    /// worse, 12.8 → 19.6 m HRMSE on the sample).
+    pub learn_after_s: f64,
     /// The agreement is measured over the last this many learning windows.
     pub agreement_windows: usize,
-    /// In an outage the network is trusted only after this many learning windows...
+    /// Once this many learning windows are measured, the network is trusted in an outage only
+    /// while the R inflation they call for stays within `max_inflation` (fewer: the error
+    /// states' prior alone stands for what is not known).
     pub min_windows: usize,
-    /// ...and while the R inflation they call for stays within this factor.
     pub max_inflation: f64,
 }
 
@@ -71,10 +80,11 @@ impl Default for NetworkErrorConfig {
     fn default() -> Self {
         Self {
             enabled: true,
-            scale_sigma: 0.2,
-            offset_sigma_m_s: 0.3,
+            scale_sigma: 0.1,
+            offset_sigma_m_s: 0.2,
             scale_walk_per_sqrt_s: 0.002,
             offset_walk_m_s_per_sqrt_s: 0.005,
+            learn_after_s: 20.0,
             agreement_windows: 30,
             min_windows: 5,
             max_inflation: 10.0,
@@ -87,7 +97,11 @@ impl Validate for NetworkErrorConfig {
         p.positive("scale_sigma", self.scale_sigma);
         p.positive("offset_sigma_m_s", self.offset_sigma_m_s);
         p.non_negative("scale_walk_per_sqrt_s", self.scale_walk_per_sqrt_s);
-        p.non_negative("offset_walk_m_s_per_sqrt_s", self.offset_walk_m_s_per_sqrt_s);
+        p.non_negative(
+            "offset_walk_m_s_per_sqrt_s",
+            self.offset_walk_m_s_per_sqrt_s,
+        );
+        p.non_negative("learn_after_s", self.learn_after_s);
         p.check("agreement_windows", self.agreement_windows >= 1, || {
             "must be at least 1".into()
         });
@@ -212,10 +226,10 @@ impl Agreement {
         self.inflation = (mean / 3.0).max(1.0);
     }
 
-    /// Whether the network may aid the INS now: it agreed with GNSS over enough windows, by an
-    /// inflation within the bound.
+    /// Whether the network may aid the INS now: not measured yet (the states' prior stands for
+    /// the unknown), or measured to agree with GNSS within the inflation bound.
     pub fn trusted(&self) -> bool {
-        self.q.len() >= self.cfg.min_windows && self.inflation <= self.cfg.max_inflation
+        self.q.len() < self.cfg.min_windows || self.inflation <= self.cfg.max_inflation
     }
 }
 
@@ -326,7 +340,10 @@ mod tests {
             fly_window(&mut ekf, w as f64);
             gnss(&mut ekf);
             let (x0, p0) = (*ekf.state(), *ekf.covariance());
-            let out = { let w = biased_window(&ekf, WindowRole::Learn); fuse(&mut ekf, &w) };
+            let out = {
+                let w = biased_window(&ekf, WindowRole::Learn);
+                fuse(&mut ekf, &w)
+            };
             assert!(matches!(out, UpdateOutcome::Accepted { .. }), "{out:?}");
             // The Schmidt update: the navigation state and its covariance exactly as they were.
             assert_eq!(ekf.state().pos, x0.pos);
@@ -345,7 +362,11 @@ mod tests {
         assert!((along - 0.2 * 3.0 * SPAN_S).abs() < 0.03, "{e}");
         assert!((e.z - 0.3).abs() < 0.03, "{e}");
         // The GNSS-aided velocity (σ 0.1 m/s per fix) bounds how well an offset can be known.
-        assert!(p[(INU + 1, INU + 1)].sqrt() < 0.1, "{}", p[(INU + 1, INU + 1)]);
+        assert!(
+            p[(INU + 1, INU + 1)].sqrt() < 0.1,
+            "{}",
+            p[(INU + 1, INU + 1)]
+        );
     }
 
     /// `windows` outage windows of the biased network from the filter's state, against the
@@ -366,7 +387,10 @@ mod tests {
         }
         let e = earth::local_delta_ned(&ekf.state().pos, &truth.state().pos).xy();
         let p = ekf.covariance().fixed_view::<2, 2>(IP, IP).into_owned();
-        (e.norm(), (e.transpose() * p.try_inverse().unwrap() * e)[(0, 0)])
+        (
+            e.norm(),
+            (e.transpose() * p.try_inverse().unwrap() * e)[(0, 0)],
+        )
     }
 
     /// An EKF with or without the error states after `learn` GNSS-aided windows.
@@ -403,7 +427,10 @@ mod tests {
         // with what the states learnt the error is a fraction of that, and within its covariance.
         let (e_white, nees_white) = outage(&mut after_learning(20, false), 20, 30, false);
         let (e, nees) = outage(&mut after_learning(20, true), 20, 30, true);
-        assert!(e_white > 10.0 && nees_white > 25.0, "{e_white} {nees_white}");
+        assert!(
+            e_white > 10.0 && nees_white > 25.0,
+            "{e_white} {nees_white}"
+        );
         assert!(e < 0.3 * e_white, "{e} against {e_white}");
         assert!(nees < 9.0, "NEES_h {nees} (error {e} m)");
     }
@@ -422,11 +449,9 @@ mod tests {
     fn the_gate_trusts_agreement_and_inflates_by_the_measured_nis() {
         let cfg = NetworkErrorConfig::default();
         let mut a = Agreement::new(cfg);
-        for _ in 0..cfg.min_windows - 1 {
+        for _ in 0..cfg.min_windows {
             a.learnt(3.0);
         }
-        assert!(!a.trusted(), "too few windows");
-        a.learnt(3.0);
         assert!(a.trusted());
         assert_eq!(a.inflation(), 1.0);
         // A network four times noisier than it says: NIS ≈ 12 with R as given; once inflated by
@@ -439,13 +464,17 @@ mod tests {
         }
         assert!((b.inflation() - 4.0).abs() < 1e-9, "{}", b.inflation());
         assert!(b.trusted());
-        // One that disagrees by more than the bound is not trusted.
+        // One that disagrees by more than the bound is not trusted, once measured.
         let mut c = Agreement::new(cfg);
+        for _ in 0..cfg.min_windows - 1 {
+            c.learnt(100.0);
+        }
+        assert!(c.trusted(), "not measured yet");
         for _ in 0..10 {
             c.learnt(100.0);
         }
         assert!(!c.trusted());
         c.learnt(f64::NAN);
-        assert_eq!(c.windows(), 10);
+        assert_eq!(c.windows(), cfg.min_windows + 9);
     }
 }
