@@ -216,6 +216,9 @@ pub struct NavStats {
     pub too_old: u64,
 }
 
+/// One window as the network takes it.
+type NetworkInput = [[f32; WINDOW]; 6];
+
 pub struct Navigator {
     cfg: NavigatorConfig,
     est: EstimatorConfig,
@@ -237,7 +240,7 @@ pub struct Navigator {
     last_heading: Option<f64>,
     /// A complete window waiting for the network, and what its update is for (None: only the
     /// constraints use it).
-    pending: Option<(Box<[[f32; WINDOW]; 6]>, Option<WindowRole>)>,
+    pending: Option<(Box<NetworkInput>, Option<WindowRole>)>,
     last_good_fix_t: f64,
     /// Since when the filter is GNSS-aided without a break (the network's error is learnt only
     /// after `network_error.learn_after_s` of it).
