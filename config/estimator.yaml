@@ -21,12 +21,17 @@ initial:
 # harness's unjustified-jump factor); 0 disables it. The network has its own rule
 # (navigator.network.max_step_sigmas in the daemon's file).
 max_step_sigmas: 5.0
-# Inflation (never below 1) while dead reckoning after a fix was fused, so that the covariance
-# covers the real error in outages; opt-in (it would change S1/S5 too), measured in src/nav/config.rs.
+# Inflation (never below 1) in an outage (no usable fix for begin_after_s after GNSS was fused),
+# so that the covariance covers the real error; S1-S5 never have such a gap. Why and what it
+# measured: src/nav/config.rs (OutageInflation). The values are the DOT's on a quadrotor.
 outage:
   network_variance_scale: 1.0  # times navigator.network.variance_scale (network_use: outages)
   process_noise_scale: 1.0     # times the IMU's noise densities (Q by its square)
-  attitude_sigma_deg: 0.0      # 1-sigma added to each attitude axis as the outage begins
+  attitude_sigma_deg: 2.0      # 1-sigma added to each attitude axis as the outage begins
+  accel_bias_sigma_m_s2: 0.5   # 1-sigma added to each accelerometer bias axis as it begins
+  gyro_bias_sigma_deg_s: 0.2   # 1-sigma added to each gyroscope bias axis as it begins
+  match_innovations_s: 10.0    # covariance matching on the fixes of this many s before the loss (0: off)
+  begin_after_s: 1.5           # no usable fix this long: the outage begins (capped by navigator.gnss_timeout_s)
 gnss:
   gate_chi2: 16.27     # 3-dof chi-square, 99.9 %; 0 disables the gate
   reset_after_s: 3.0   # re-anchor on the fixes after they were rejected this long

@@ -327,7 +327,8 @@ impl<'a> Scorer<'a> {
                     None => self.errors.add(&e),
                 }
                 if let Some(o) = &mut self.outage {
-                    o.push(r.t - self.from_t, e.xy().norm());
+                    let nees = cov.and_then(|c| metrics::horizontal_nees(&e, &c));
+                    o.push(r.t - self.from_t, e.xy().norm(), nees);
                 }
             }
             if let Some(tr) = &mut self.track {

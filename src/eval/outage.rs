@@ -20,6 +20,8 @@ pub const BIN_S: f64 = 0.1;
 pub struct OutageSeries {
     /// (time since the loss, horizontal error), s and m, in time order.
     pub errors: Vec<(f32, f32)>,
+    /// The horizontal NEES at each of `errors` (NaN where the method has no covariance).
+    pub nees: Vec<f32>,
     /// Length of the outage (the loss to the last sample scored), s.
     pub length_s: f64,
     /// Horizontal distance travelled by the reference over the outage, m.
@@ -27,8 +29,9 @@ pub struct OutageSeries {
 }
 
 impl OutageSeries {
-    pub fn push(&mut self, dt: f64, e_h: f64) {
+    pub fn push(&mut self, dt: f64, e_h: f64, nees: Option<f64>) {
         self.errors.push((dt as f32, e_h as f32));
+        self.nees.push(nees.map_or(f32::NAN, |q| q as f32));
         self.length_s = self.length_s.max(dt);
     }
 
@@ -120,6 +123,63 @@ pub struct OutageFigures {
     pub mean_nees: Option<f64>,
     /// The curve, every [`BIN_S`] while at least a quarter of the runs are still going.
     pub curve: Vec<CurvePoint>,
+    /// Mean horizontal NEES by time since the loss ([`NEES_BINS_S`]): where the covariance
+    /// stops covering the error (an error growing faster than σ shows as a rising NEES).
+    pub nees_by_time: Vec<NeesBin>,
+    /// Median over runs of each run's mean horizontal NEES (the mean is dominated by the worst
+    /// runs; this says whether most runs are consistent).
+    pub median_run_nees: Option<f64>,
+}
+
+/// Edges of the NEES-by-time bins, s since the loss (the last bin is open).
+pub const NEES_BINS_S: [f64; 6] = [0.0, 5.0, 10.0, 20.0, 30.0, 45.0];
+
+/// The mean horizontal NEES of the outage samples from `from_s` to `to_s` after the loss.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct NeesBin {
+    pub from_s: f64,
+    pub to_s: Option<f64>,
+    pub mean_nees: Option<f64>,
+    pub samples: usize,
+}
+
+fn nees_by_time(runs: &[&OutageSeries]) -> Vec<NeesBin> {
+    (0..NEES_BINS_S.len())
+        .map(|k| {
+            let (a, b) = (NEES_BINS_S[k], NEES_BINS_S.get(k + 1).copied());
+            let v: Vec<f64> = runs
+                .iter()
+                .flat_map(|r| r.errors.iter().zip(&r.nees))
+                .filter(|((t, _), q)| {
+                    let t = f64::from(*t);
+                    t >= a - 1e-3 && b.is_none_or(|b| t < b - 1e-3) && q.is_finite()
+                })
+                .map(|(_, q)| f64::from(*q))
+                .collect();
+            NeesBin {
+                from_s: a,
+                to_s: b,
+                mean_nees: (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64),
+                samples: v.len(),
+            }
+        })
+        .collect()
+}
+
+fn median_run_nees(runs: &[&OutageSeries]) -> Option<f64> {
+    let means = runs
+        .iter()
+        .filter_map(|r| {
+            let v: Vec<f64> = r
+                .nees
+                .iter()
+                .filter(|q| q.is_finite())
+                .map(|&q| f64::from(q))
+                .collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        })
+        .collect();
+    percentile(&sorted(means), 0.5)
 }
 
 impl OutageFigures {
@@ -168,6 +228,8 @@ impl OutageFigures {
             hrmse_pct_of_distance: 100.0 * hrmse_m / mean_distance_m.max(1e-9),
             mean_nees,
             curve: curve(runs),
+            nees_by_time: nees_by_time(runs),
+            median_run_nees: median_run_nees(runs),
         })
     }
 }
@@ -215,7 +277,7 @@ mod tests {
         let n = (len / 0.1).round() as usize;
         for k in 0..=n {
             let t = k as f64 * 0.1;
-            s.push(t, rate * t);
+            s.push(t, rate * t, Some(1.0 + t));
         }
         s
     }
@@ -266,6 +328,14 @@ mod tests {
         assert!((c.median_m - 3.5).abs() < 1e-5, "{c:?}");
         assert!((c.p10_m - (2.0 + 0.1 * 3.0)).abs() < 1e-5, "{c:?}");
         assert_eq!(f.curve[300].runs, 1);
+        // NEES 1 + t: over [0, 5) s the mean of 1 + 0.1·k, k < 50, is 3.45 in both runs; the
+        // runs' means are 21 (40 s) and 8.5 (15 s), their median 14.75.
+        let b0 = f.nees_by_time[0];
+        assert_eq!((b0.from_s, b0.to_s, b0.samples), (0.0, Some(5.0), 100));
+        assert!((b0.mean_nees.unwrap() - 3.45).abs() < 1e-4, "{b0:?}");
+        assert!((f.median_run_nees.unwrap() - 14.75).abs() < 1e-4);
+        let last = *f.nees_by_time.last().unwrap();
+        assert_eq!((last.to_s, last.samples, last.mean_nees), (None, 0, None));
     }
 
     #[test]

@@ -136,16 +136,22 @@ pub struct EstimatorConfig {
     pub outage: OutageInflation,
 }
 
-/// Inflation (never deflation) of the model while dead reckoning after GNSS was fused (S6, S7 and
-/// the daemon's outages), for issue 11 item 4 (mean horizontal NEES over outages in 1–3). Opt-in:
-/// the defaults (1, 1, 0) leave every figure as it was, because a filter that enters dead
-/// reckoning on a gap in the fixes does so in S1 and S5 too, and a scale there changes them.
+/// Inflation (never deflation) of the model in an outage: from a gap in the usable fixes after
+/// GNSS was fused ([`OutageInflation::begin_after_s`]) to the next usable fix (S6, S7 and the
+/// daemon's outages), for issue 11 item 4 (mean horizontal NEES over outages in 1–3). S1–S5 never
+/// have such a gap (their fixes come every second; refused ones are not a gap), so their figures
+/// keep the paper's model.
 ///
-/// Measured on training-session outages (S7; quadrotor Horizontal 22–26, car h), what is
-/// overconfident is the INS's attitude and bias covariance, not the network's variance: a larger
-/// network variance raises NEES_h (the INS then carries more of the outage), a 10× noise density
-/// lowers it (quadrotor: INS 10.2 → 8.5, INS + network 4.0 → 3.8, + constraints 15.8 → 5.9; car:
-/// INS + network 315 → 51), but no setting reaches 1–3 on both datasets.
+/// Why (measured with `mqnav eval --scenario S7` on the quadrotor's training sessions 12.25 and
+/// 12.49, Horizontal 3–15): the white process noise is not what is missing (10× the densities
+/// barely moves NEES_h). The GNSS-aided filter is already overconfident when the fixes stop (NEES
+/// about 12 in the first 5 s: the DOT's turn-on biases, up to 3 °/s and 1 m/s² in DATA.md, are
+/// not learnt in the 10 s of fixes), and its attitude and bias covariance then grow too slowly.
+/// Hence two terms: covariance matching on the last fixes' innovations (k, ≥ 1, from the
+/// filter's own evidence: a consistent filter is left alone), and floors on the attitude and bias
+/// uncertainty for the errors a constant bias cannot hold. The defaults are the DOT's on a
+/// quadrotor; an IMU with a smaller unmodelled error (a flight controller's) may set them lower.
+/// INS alone NEES_h 18.7 → 5.2 on those sessions, 9.4 → 3.2 on the validation session 13.52.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutageInflation {
@@ -158,6 +164,25 @@ pub struct OutageInflation {
     /// GNSS-aided filter believes it knows to a fraction of a degree are what an unaided INS's
     /// error grows from (g·ε·t²/2), and a tenth of a degree of unseen tilt is metres in 20 s.
     pub attitude_sigma_deg: f64,
+    /// 1-σ added to each accelerometer bias axis when the outage begins, m/s²: the part of the
+    /// sensor's error a constant bias cannot hold (scale factor and misalignment times a specific
+    /// force that changes with the manoeuvre, vibration rectification), which the GNSS-aided
+    /// filter folded into a bias estimate it believes to a few mm/s². Position error ½·σ·t².
+    pub accel_bias_sigma_m_s2: f64,
+    /// 1-σ added to each gyroscope bias axis when the outage begins, deg/s (likewise: scale
+    /// factor × turn rate on the heading).
+    pub gyro_bias_sigma_deg_s: f64,
+    /// Covariance matching (Mehra 1972; Groves §3.4.4) over the GNSS fixes of this many seconds
+    /// before the loss: where their horizontal innovations were larger than the prior covariance
+    /// and the fix's accuracy explain, E|y_h|² = k·σ_h² + R_h, the whole covariance is multiplied
+    /// by the mean k (never below 1) when the outage begins. 0 disables it. A consistent filter
+    /// (k ≈ 1) is left alone, so it inflates only where the aided filter showed itself
+    /// overconfident.
+    pub match_innovations_s: f64,
+    /// The outage begins (for the covariance) when no usable fix came for this long, s: a 1-Hz
+    /// receiver has missed a fix. At most `navigator.gnss_timeout_s`, when the navigator itself
+    /// declares dead reckoning.
+    pub begin_after_s: f64,
 }
 
 impl Default for OutageInflation {
@@ -165,7 +190,24 @@ impl Default for OutageInflation {
         Self {
             network_variance_scale: 1.0,
             process_noise_scale: 1.0,
+            attitude_sigma_deg: 2.0,
+            accel_bias_sigma_m_s2: 0.5,
+            gyro_bias_sigma_deg_s: 0.2,
+            match_innovations_s: 10.0,
+            begin_after_s: 1.5,
+        }
+    }
+}
+
+impl OutageInflation {
+    /// No inflation: the model of the aided filter throughout (the paper's, and before issue 11).
+    pub fn none() -> Self {
+        Self {
             attitude_sigma_deg: 0.0,
+            accel_bias_sigma_m_s2: 0.0,
+            gyro_bias_sigma_deg_s: 0.0,
+            match_innovations_s: 0.0,
+            ..Self::default()
         }
     }
 }
@@ -181,6 +223,10 @@ impl Validate for OutageInflation {
             });
         }
         p.non_negative("attitude_sigma_deg", self.attitude_sigma_deg);
+        p.non_negative("accel_bias_sigma_m_s2", self.accel_bias_sigma_m_s2);
+        p.non_negative("gyro_bias_sigma_deg_s", self.gyro_bias_sigma_deg_s);
+        p.non_negative("match_innovations_s", self.match_innovations_s);
+        p.positive("begin_after_s", self.begin_after_s);
     }
 }
 

@@ -674,6 +674,31 @@ impl Ekf {
             self.p[(IE + j, IE + j)] += att_sigma * att_sigma;
         }
     }
+
+    /// Multiply the whole covariance (and the clone's) by `k` ≥ 1: correlations kept, P stays
+    /// positive semi-definite. For a filter whose innovations showed it overconfident by `k`
+    /// ([`crate::nav::config::OutageInflation::match_innovations_s`]).
+    pub fn scale_covariance(&mut self, k: f64) {
+        if !(k.is_finite() && k > 1.0) {
+            return;
+        }
+        self.p *= k;
+        if let Some(cl) = &mut self.clone {
+            cl.p_cc *= k;
+            cl.p_cx *= k;
+        }
+    }
+
+    /// Add uncorrelated uncertainty to the sensor biases (1-σ per FRD axis, m/s² and rad/s):
+    /// the sensor errors a constant-bias state cannot hold (scale factor and misalignment times
+    /// a specific force and rate that change with the manoeuvre), which the aided filter folded
+    /// into a bias it then believes it knows ([`crate::nav::config::OutageInflation`]).
+    pub fn widen_biases(&mut self, accel_sigma: f64, gyro_sigma: f64) {
+        for j in 0..3 {
+            self.p[(IBA + j, IBA + j)] += accel_sigma * accel_sigma;
+            self.p[(IBG + j, IBG + j)] += gyro_sigma * gyro_sigma;
+        }
+    }
 }
 
 /// The truth a given error state stands for: truth = estimate + δx in this file's convention

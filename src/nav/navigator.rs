@@ -22,7 +22,7 @@ use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
 use crate::nav::config::EstimatorConfig;
-use crate::nav::ekf::{Ekf, UpdateOutcome};
+use crate::nav::ekf::{Ekf, UpdateOutcome, IP};
 use crate::nav::history::{History, Past};
 use crate::nav::ins::NavState;
 
@@ -205,6 +205,9 @@ pub struct NavStats {
     /// older than the history ([`NavigatorConfig::max_delay_s`]).
     pub delayed_fused: u64,
     pub too_old: u64,
+    /// The factor the last outage's covariance was scaled by
+    /// ([`crate::nav::config::OutageInflation::match_innovations_s`]; 0 if none).
+    pub outage_covariance_scale: f64,
 }
 
 pub struct Navigator {
@@ -232,6 +235,11 @@ pub struct Navigator {
     last_good_fix_t: f64,
     /// Time of the last fix good enough to be tried (fused or not).
     last_usable_fix_t: f64,
+    /// Whether this outage's inflation was applied ([`Navigator::begin_outage`]).
+    outage_inflated: bool,
+    /// (fix time, excess ratio k = (|y_h|² − R_h)/σ_h²) of the recent GNSS fixes tried, for the
+    /// covariance matching at the loss ([`crate::nav::config::OutageInflation::match_innovations_s`]).
+    innovations: std::collections::VecDeque<(f64, f64)>,
     stats: NavStats,
     /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
     /// drains keeps the latest [`MAX_QUEUED_TRANSITIONS`]).
@@ -277,6 +285,8 @@ impl Navigator {
             pending: None,
             last_good_fix_t: f64::NEG_INFINITY,
             last_usable_fix_t: f64::NEG_INFINITY,
+            outage_inflated: false,
+            innovations: std::collections::VecDeque::new(),
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
         }
@@ -302,6 +312,8 @@ impl Navigator {
         self.ekf = Some(ekf);
         self.last_good_fix_t = state.t;
         self.last_usable_fix_t = state.t;
+        self.outage_inflated = false;
+        self.innovations.clear();
         self.heading.reset(state.t);
         self.constraints.reset(state.t);
         self.network.reset(self.origin.to_ned(&state.pos));
@@ -330,20 +342,6 @@ impl Navigator {
 
     fn set_mode(&mut self, t: f64, to: Mode, reason: &str) {
         if to != self.mode {
-            // Dead reckoning after GNSS was fused (an outage, not the paper's unaided S2–S4): the
-            // inflated process noise ([`crate::nav::config::OutageInflation`]) until a fix.
-            let outage = to == Mode::DeadReckoning && self.stats.gnss_fused > 0;
-            if let Some(ekf) = self.ekf.as_mut() {
-                let k = if outage {
-                    self.est.outage.process_noise_scale
-                } else {
-                    1.0
-                };
-                ekf.set_noise(self.est.imu.process_noise().scaled(k));
-                if outage {
-                    ekf.widen(0.0, 0.0, self.est.outage.attitude_sigma_deg.to_radians());
-                }
-            }
             tracing::info!(
                 t,
                 from = self.mode.describe(),
@@ -362,6 +360,37 @@ impl Navigator {
             });
             self.mode = to;
         }
+    }
+
+    /// An outage: no usable fix for [`crate::nav::config::OutageInflation::begin_after_s`] after
+    /// GNSS was fused (a gap, not a run of refused fixes, which S1/S5 see between their 1-Hz
+    /// fixes: the paper's figures keep their model; and before the navigator's own timeout, which
+    /// the covariance must not wait for). From here to the next usable fix the model is inflated
+    /// ([`crate::nav::config::OutageInflation`]): the process noise scaled, and the attitude and
+    /// biases widened by the errors the aided filter could not see.
+    fn begin_outage(&mut self) {
+        let o = self.est.outage;
+        let Some(ekf) = self.ekf.as_mut() else { return };
+        self.outage_inflated = true;
+        if o.match_innovations_s > 0.0 && !self.innovations.is_empty() {
+            let n = self.innovations.len() as f64;
+            let k = self.innovations.iter().map(|(_, k)| k).sum::<f64>() / n;
+            if k > 1.0 {
+                tracing::info!(
+                    k,
+                    fixes = n,
+                    "outage: covariance scaled by the fixes' innovations"
+                );
+                ekf.scale_covariance(k);
+                self.stats.outage_covariance_scale = k;
+            }
+        }
+        ekf.set_noise(self.est.imu.process_noise().scaled(o.process_noise_scale));
+        ekf.widen(0.0, 0.0, o.attitude_sigma_deg.to_radians());
+        ekf.widen_biases(
+            o.accel_bias_sigma_m_s2,
+            o.gyro_bias_sigma_deg_s.to_radians(),
+        );
     }
 
     fn network_wanted(&self) -> bool {
@@ -423,6 +452,13 @@ impl Navigator {
         if self.mode == Mode::GnssAided && s.t - self.last_good_fix_t > self.cfg.gnss_timeout_s {
             let why = format!("no good GNSS fix for {:.1} s", s.t - self.last_good_fix_t);
             self.set_mode(s.t, Mode::DeadReckoning, &why);
+        }
+        let begin_after = self.est.outage.begin_after_s.min(self.cfg.gnss_timeout_s);
+        if !self.outage_inflated
+            && self.stats.gnss_fused > 0
+            && s.t - self.last_usable_fix_t > begin_after
+        {
+            self.begin_outage();
         }
         if let Some(ekf) = self.ekf.as_mut() {
             let dr = self.mode == Mode::DeadReckoning;
@@ -547,6 +583,7 @@ impl Navigator {
         let Some(past) = self.history_at(fix.t) else {
             return;
         };
+        self.record_innovation(fix);
         let Some(ekf) = self.ekf.as_mut() else { return };
         // An outage is a gap in the usable fixes (not a run of refused ones: that is the jump
         // rule's case, and must not open the recovery's wider acceptance).
@@ -554,6 +591,10 @@ impl Navigator {
             self.gnss.begin_recovery(ekf, fix.t);
         }
         self.last_usable_fix_t = fix.t;
+        if self.outage_inflated {
+            self.outage_inflated = false;
+            ekf.set_noise(self.est.imu.process_noise());
+        }
         let outcome = self.gnss.update_at(ekf, &self.origin, fix, past.as_ref());
         tracing::debug!(t = fix.t, ?outcome, "GNSS fix");
         match outcome {
@@ -590,6 +631,34 @@ impl Navigator {
                 self.stats.gnss_vel_invalid += 1;
                 tracing::warn!(t = fix.t, vel = ?fix.vel, "GNSS velocity refused: non-finite or without a usable accuracy");
             }
+        }
+    }
+
+    /// The fix's horizontal innovation against the prior, as the excess ratio
+    /// k = (|y_h|² − R_h)/σ_h² (E k = 1 for a consistent filter), kept for
+    /// [`crate::nav::config::OutageInflation::match_innovations_s`] s. The prior is the current estimate taken back
+    /// to the fix time at its velocity (the fix is at most `max_delay_s` old).
+    fn record_innovation(&mut self, fix: &GnssFix) {
+        let window = self.est.outage.match_innovations_s;
+        let Some(ekf) = self.ekf.as_ref() else { return };
+        if window <= 0.0 {
+            return;
+        }
+        let st = ekf.state();
+        let p = ekf.covariance();
+        let prior = self.origin.to_ned(&st.pos) - st.v_n * (st.t - fix.t);
+        let y = (fix.p_n - prior).xy();
+        let var_h = p[(IP, IP)] + p[(IP + 1, IP + 1)];
+        let k = (y.norm_squared() - 2.0 * fix.h_acc * fix.h_acc) / var_h;
+        if k.is_finite() && var_h > 0.0 {
+            self.innovations.push_back((fix.t, k));
+        }
+        while self
+            .innovations
+            .front()
+            .is_some_and(|(t, _)| *t < fix.t - window)
+        {
+            self.innovations.pop_front();
         }
     }
 
@@ -996,7 +1065,15 @@ mod tests {
     /// by `offset` (north, m) from the truth; returns the navigator and the mode transitions
     /// after the outage.
     fn recovery(h_acc: f64, offset: f64, kick: f64) -> (Navigator, Vec<Transition>) {
-        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        // The recovery rule itself: without the outage's inflation, which widens the covariance
+        // enough for the kick that the first fix is fused as it is.
+        let est = EstimatorConfig {
+            outage: crate::nav::config::OutageInflation::none(),
+            ..EstimatorConfig::default()
+        };
+        let origin = Origin::protocol_default();
+        let mut nav = Navigator::new(NavigatorConfig::default(), est, origin, None, Some(1));
+        nav.initialise(initial_state(&origin));
         for k in 0..=(50.0 * 120.0) as usize {
             let t = k as f64 / 120.0;
             let mut s = imu(t, false);

@@ -1,0 +1,56 @@
+//! The covariance in an outage against recorded truth (issue 11 item 4): S7 on the bundled sample
+//! flights (training sessions of the model; the INS alone, so no network is involved), the mean
+//! horizontal NEES over the outage with the shipped inflation and without it.
+
+use mqnav::dataset::{self, Selection};
+use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, Variant};
+use mqnav::nav::config::{EstimatorConfig, OutageInflation};
+use mqnav::nav::navigator::NavigatorConfig;
+use std::path::Path;
+
+/// Mean horizontal NEES over the outages of every sample path × IMU × `draws` draws.
+fn outage_nees(estimator: EstimatorConfig, draws: u32) -> (f64, f64) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ansfl-quadrotor-sample");
+    let paths = dataset::load_dir(&dir, &Selection::default()).unwrap();
+    let ctx = RunContext {
+        estimator,
+        navigator: NavigatorConfig::default(),
+        model: None,
+    };
+    let mut all = ErrorStats::default();
+    let mut scale: f64 = 0.0;
+    for p in &paths {
+        for imu in &p.imus {
+            for d in 0..draws {
+                let o =
+                    eval::run(Scenario::FieldOutage, Variant::Ins, p, imu, d, &ctx, false).unwrap();
+                all.merge(&o.errors);
+                scale = scale.max(o.nav.outage_covariance_scale);
+            }
+        }
+    }
+    (all.mean_nees().unwrap(), scale)
+}
+
+#[test]
+fn the_outage_covariance_covers_the_recorded_error() {
+    let (inflated, scale) = outage_nees(EstimatorConfig::default(), 3);
+    let off = EstimatorConfig {
+        outage: OutageInflation::none(),
+        ..EstimatorConfig::default()
+    };
+    let (plain, plain_scale) = outage_nees(off, 3);
+    // Measured (3 draws): 14.8 without the inflation, 4.5 with it (a consistent 2-D covariance
+    // gives 2; issue 11's target, 1–3, is not reached on these two short paths).
+    assert!(plain > 8.0, "without the inflation NEES_h {plain:.2}");
+    assert!(
+        inflated < 0.5 * plain,
+        "NEES_h {inflated:.2} vs {plain:.2} without"
+    );
+    assert!(
+        inflated > 0.5,
+        "NEES_h {inflated:.2}: inflated far beyond the error"
+    );
+    // The innovations of some runs' last fixes showed the aided filter overconfident.
+    assert!(scale > 1.0 && plain_scale == 0.0, "{scale} {plain_scale}");
+}
