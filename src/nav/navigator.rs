@@ -910,6 +910,47 @@ mod tests {
     }
 
     #[test]
+    fn only_a_gap_in_the_fixes_inflates_the_covariance() {
+        let sigma_h = |nav: &Navigator| {
+            let p = nav.ekf().unwrap().covariance();
+            (p[(IP, IP)] + p[(IP + 1, IP + 1)]).sqrt()
+        };
+        let make = |outage: crate::nav::config::OutageInflation| {
+            let est = EstimatorConfig {
+                outage,
+                ..EstimatorConfig::default()
+            };
+            let origin = Origin::protocol_default();
+            let mut nav = Navigator::new(NavigatorConfig::default(), est, origin, None, Some(1));
+            nav.initialise(initial_state(&origin));
+            nav
+        };
+        let none = crate::nav::config::OutageInflation::none();
+        // Fixes throughout (S1): the model is the paper's, to the bit.
+        let (mut a, mut b) = (
+            make(crate::nav::config::OutageInflation::default()),
+            make(none),
+        );
+        fly(&mut a, 20.0, 20.0, false);
+        fly(&mut b, 20.0, 20.0, false);
+        assert_eq!(a.ekf().unwrap().covariance(), b.ekf().unwrap().covariance());
+        // Fixes until 10 s: from 11.5 s the attitude and biases are widened, and σ_h after 10 s
+        // of dead reckoning with them is larger (½·0.5 m/s²·t² alone is metres).
+        let (mut a, mut b) = (
+            make(crate::nav::config::OutageInflation::default()),
+            make(none),
+        );
+        fly(&mut a, 20.0, 10.0, false);
+        fly(&mut b, 20.0, 10.0, false);
+        assert!(
+            sigma_h(&a) > sigma_h(&b) + 5.0,
+            "{} vs {}",
+            sigma_h(&a),
+            sigma_h(&b)
+        );
+    }
+
+    #[test]
     fn network_updates_bound_the_outage_drift() {
         let cfg = NavigatorConfig {
             require_periodic: false,
