@@ -63,9 +63,26 @@ struct WindowsArgs {
     /// Samples between window starts (PROTOCOL.md: 60 for training, 120 for test).
     #[arg(long, default_value_t = mqnav::mqn::window::TRAIN_STRIDE)]
     stride: usize,
+    /// Label source: `reference` (the dataset's ground truth) or `smoothed` (PROTOCOL.md
+    /// "Without ground truth": the S7 receiver and barometer over the whole path, the GNSS-aided
+    /// solution smoothed forward and backward; the reference only scores it).
+    #[arg(long, default_value = "reference")]
+    labels: LabelSource,
+    /// GNSS noise draw of the simulated receiver (smoothed labels).
+    #[arg(long, default_value_t = 0)]
+    draw: u32,
+    /// Estimator configuration (YAML) the smoothed labels start from.
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum LabelSource {
+    Reference,
+    Smoothed,
 }
 
 #[derive(clap::Args)]
@@ -162,48 +179,136 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
 }
 
 fn run_windows(a: WindowsArgs) -> Result<()> {
-    use mqnav::dataset::windows::windows;
+    use mqnav::dataset::windows::{windows, Window};
+    use mqnav::eval::labels::{self, LabelErrors};
     use mqnav::mqn::window::WINDOW;
+    use std::collections::BTreeMap;
     use std::io::Write as _;
     if a.stride == 0 {
         bail!("--stride must be at least 1");
     }
     let paths = load_all(&a.data, &a.paths, &a.imus)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let jobs: Vec<(usize, usize)> = paths
+        .iter()
+        .enumerate()
+        .flat_map(|(pi, p)| (0..p.imus.len()).map(move |ii| (pi, ii)))
+        .collect();
+    // Per (path, IMU): the windows, and for smoothed labels what the smoother did.
+    type Job = (Vec<Window>, Option<labels::PathLabels>);
+    let done: Vec<Result<Job>> = match a.labels {
+        LabelSource::Reference => jobs
+            .iter()
+            .map(|&(pi, ii)| Ok((windows(&paths[pi], ii, a.stride), None)))
+            .collect(),
+        LabelSource::Smoothed => {
+            let base = match &a.config {
+                Some(p) => config::load::<EstimatorConfig>(p)?,
+                None => EstimatorConfig::default(),
+            };
+            let est = labels::label_estimator(&base);
+            let nav = NavigatorConfig::default();
+            jobs.par_iter()
+                .map(|&(pi, ii)| {
+                    let mut l =
+                        labels::smoothed_windows(&paths[pi], ii, a.stride, &est, &nav, a.draw)?;
+                    Ok((std::mem::take(&mut l.windows), Some(l)))
+                })
+                .collect()
+        }
+    };
+    let source = match a.labels {
+        LabelSource::Reference => "reference",
+        LabelSource::Smoothed => "smoothed",
+    };
     let mut inputs: Vec<f32> = Vec::new();
-    let mut labels: Vec<f64> = Vec::new();
+    let mut labels_out: Vec<f64> = Vec::new();
     let meta_file = a.out.join("windows.jsonl");
     let mut meta = std::io::BufWriter::new(
         std::fs::File::create(&meta_file)
             .with_context(|| format!("creating {}", meta_file.display()))?,
     );
     let mut n = 0u64;
-    for p in &paths {
-        for (ii, imu) in p.imus.iter().enumerate() {
-            for w in windows(p, ii, a.stride) {
-                for ch in &w.input {
-                    inputs.extend_from_slice(ch);
-                }
-                labels.extend_from_slice(&[w.d, w.dh, w.disp_h.x, w.disp_h.y, w.disp_h.z]);
-                let row = serde_json::json!({
-                    "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
-                    "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
-                    "psi_a": w.psi_a,
-                });
-                writeln!(meta, "{row}")?;
-                n += 1;
+    let mut per_dataset: BTreeMap<String, (LabelErrors, BTreeMap<String, u64>)> = BTreeMap::new();
+    let mut per_path = Vec::new();
+    for (&(pi, ii), job) in jobs.iter().zip(done) {
+        let (p, imu) = (&paths[pi], &paths[pi].imus[ii]);
+        let (ws, smoothed) = match job {
+            Ok(j) => j,
+            Err(e) => {
+                eprintln!("skipped {} IMU {}: {e:#}", p.name, imu.id);
+                continue;
             }
+        };
+        for w in &ws {
+            for ch in &w.input {
+                inputs.extend_from_slice(ch);
+            }
+            labels_out.extend_from_slice(&[w.d, w.dh, w.disp_h.x, w.disp_h.y, w.disp_h.z]);
+            let row = serde_json::json!({
+                "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
+                "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
+                "psi_a": w.psi_a, "label": source,
+            });
+            writeln!(meta, "{row}")?;
+            n += 1;
+        }
+        if let Some(l) = smoothed {
+            let e = per_dataset.entry(p.dataset.clone()).or_default();
+            e.0.add(&l.errors);
+            for (r, c) in &l.refused {
+                *e.1.entry(r.describe().to_string()).or_default() += c;
+            }
+            per_path.push(serde_json::json!({
+                "dataset": p.dataset, "path": p.name, "imu": imu.id, "windows": ws.len(),
+                "label_disp_rms_m": l.errors.disp_rms(), "label_d_rms_m": l.errors.d_rms(),
+                "refused": l.refused, "splits": l.splits.iter().map(|s| serde_json::json!({"t": s.t, "reason": s.reason})).collect::<Vec<_>>(),
+            }));
         }
     }
     meta.flush()?;
     write_npy(&a.out.join("inputs.npy"), &[n, 6, WINDOW as u64], &inputs)?;
-    write_npy(&a.out.join("labels.npy"), &[n, 5], &labels)?;
+    write_npy(&a.out.join("labels.npy"), &[n, 5], &labels_out)?;
     println!(
-        "{n} windows (stride {}) from {} paths written to {}",
+        "{n} windows (stride {}, labels: {source}) from {} paths written to {}",
         a.stride,
         paths.len(),
         a.out.display()
     );
+    if a.labels == LabelSource::Smoothed {
+        let mut summary = Vec::new();
+        for (ds, (e, refused)) in &per_dataset {
+            println!(
+                "{ds}: smoothed labels vs reference over {} windows: horizontal displacement RMS \
+                 {:.3} m (forward filter alone {:.3} m), distance d {:.3} m, height change {:.3} m, \
+                 heading-frame vector {:.3} m",
+                e.windows,
+                e.disp_rms(),
+                e.disp_filtered_rms(),
+                e.d_rms(),
+                e.dh_rms(),
+                e.heading_frame_rms()
+            );
+            let total: u64 = refused.values().sum();
+            if total > 0 {
+                let why: Vec<String> = refused.iter().map(|(r, c)| format!("{c} {r}")).collect();
+                println!("  {total} windows dropped: {}", why.join(", "));
+            }
+            summary.push(serde_json::json!({
+                "dataset": ds, "windows": e.windows, "disp_rms_m": e.disp_rms(),
+                "disp_filtered_rms_m": e.disp_filtered_rms(), "d_rms_m": e.d_rms(),
+                "dh_rms_m": e.dh_rms(), "heading_frame_rms_m": e.heading_frame_rms(), "dropped": refused,
+            }));
+        }
+        let file = a.out.join("labels-report.json");
+        let rep = serde_json::json!({
+            "tool": "mqnav windows --labels smoothed", "draw": a.draw, "stride": a.stride,
+            "vibration_factor": labels::LABEL_VIBRATION_FACTOR, "datasets": summary, "paths": per_path,
+        });
+        std::fs::write(&file, serde_json::to_string_pretty(&rep)?)
+            .with_context(|| format!("writing {}", file.display()))?;
+        println!("Label report: {}", file.display());
+    }
     Ok(())
 }
 

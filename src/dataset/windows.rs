@@ -2,7 +2,7 @@
 //! described in [`crate::mqn::window`]).
 
 use super::{interpolate_reference, FlightPath};
-use crate::frames::{wrap_pi, Vec3};
+use crate::frames::{wrap_pi, ImuSample, Vec3};
 use crate::mqn::window::{ned_to_heading, pack, WINDOW};
 
 /// One labelled window.
@@ -32,35 +32,44 @@ pub fn reference_heading(path: &FlightPath, t: f64) -> Option<f64> {
     Some(wrap_pi(a.yaw + wrap_pi(b.yaw - a.yaw) * w))
 }
 
-/// Build the labelled windows of one IMU of a path with the given stride. Windows whose span is
-/// not covered by the reference are skipped.
+/// Build the labelled windows of one IMU of a path with the given stride, labelled from the
+/// reference. Windows whose span is not covered by the reference are skipped.
 pub fn windows(path: &FlightPath, imu_index: usize, stride: usize) -> Vec<Window> {
-    let imu = &path.imus[imu_index];
-    let s = &imu.samples;
+    label_windows(&path.imus[imu_index].samples, stride, |_, t_a, t_b| {
+        let pa = interpolate_reference(&path.reference, t_a)?;
+        let pb = interpolate_reference(&path.reference, t_b)?;
+        let dp = pb - pa;
+        let psi_a = reference_heading(path, t_a).unwrap_or(dp.y.atan2(dp.x));
+        Some((dp, psi_a))
+    })
+}
+
+/// The windows of an IMU stream (120-Hz grid) every `stride` samples, labelled by `label(start,
+/// t_a, t_b)`: the NED displacement between the window's first and last sample time and the
+/// heading at the first (from the reference, or a smoothed solution: [`crate::nav::smoother`]
+/// through the caller). A window `label` refuses (None) is skipped.
+pub fn label_windows(
+    s: &[ImuSample],
+    stride: usize,
+    mut label: impl FnMut(usize, f64, f64) -> Option<(Vec3, f64)>,
+) -> Vec<Window> {
     let mut out = Vec::new();
     let mut start = 0;
     while start + WINDOW <= s.len() {
         let (t_a, t_b) = (s[start].t, s[start + WINDOW - 1].t);
-        if let (Some(pa), Some(pb)) = (
-            interpolate_reference(&path.reference, t_a),
-            interpolate_reference(&path.reference, t_b),
-        ) {
-            let dp = pb - pa;
-            let course = dp.y.atan2(dp.x);
-            let psi_a = reference_heading(path, t_a).unwrap_or(course);
-            let input = pack(&s[start..start + WINDOW]);
+        if let Some((dp, psi_a)) = label(start, t_a, t_b) {
             out.push(Window {
                 start,
                 t_a,
                 t_b,
-                input,
+                input: pack(&s[start..start + WINDOW]),
                 d: dp.xy().norm(),
                 dh: -dp.z,
                 disp_h: ned_to_heading(&dp, psi_a),
                 psi_a,
             });
         }
-        start += stride;
+        start += stride.max(1);
     }
     out
 }

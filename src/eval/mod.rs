@@ -4,6 +4,7 @@
 
 pub mod ahrs;
 pub mod gnss_sim;
+pub mod labels;
 pub mod metrics;
 pub mod outage;
 pub mod plan;

@@ -184,7 +184,22 @@ pub struct Ekf {
     pub max_imu_dt: f64,
     /// k of the step limit ([`StepRule::Filter`]); 0 disables it.
     pub max_step_sigmas: f64,
+    /// Keep the latest propagation ([`Ekf::prior`]) for a smoother ([`crate::nav::smoother`]).
+    pub record_prior: bool,
+    prior: Option<Box<Prior>>,
     stats: FilterStats,
+}
+
+/// The filter right after its latest propagation, before any update: what the
+/// Rauch–Tung–Striebel backward pass needs of each step ([`crate::nav::smoother`]).
+#[derive(Debug, Clone)]
+pub struct Prior {
+    /// Nominal state and barometer bias after mechanisation.
+    pub state: NavState,
+    pub baro_bias: Option<f64>,
+    /// P⁻ = Φ P Φᵀ + Q, and the step's transition Φ = I + F·t_s.
+    pub p: Cov,
+    pub phi: Cov,
 }
 
 /// Physical plausibility limits for one IMU sample (far beyond any MEMS range).
@@ -218,6 +233,8 @@ impl Ekf {
             corrections: Corrections::default(),
             max_imu_dt: 0.05,
             max_step_sigmas: 0.0,
+            record_prior: false,
+            prior: None,
             stats: FilterStats::default(),
         }
     }
@@ -248,6 +265,11 @@ impl Ekf {
         if let Some(cl) = &mut self.clone {
             cl.p_cx.column_mut(IBB).fill(0.0);
         }
+    }
+
+    /// The latest propagation, when [`Ekf::record_prior`] is set.
+    pub fn prior(&self) -> Option<&Prior> {
+        self.prior.as_deref()
     }
 
     pub fn corrections(&self) -> &Corrections {
@@ -431,6 +453,14 @@ impl Ekf {
             p[(IBB, IBB)] += walk * walk * dt;
         }
         self.p = p;
+        if self.record_prior {
+            self.prior = Some(Box::new(Prior {
+                state: self.ins.state,
+                baro_bias: self.baro_bias(),
+                p,
+                phi: Cov::identity() + a,
+            }));
+        }
         // The clone is static: its cross-covariance follows the current state, P_cx ← P_cx Φᵀ.
         if let Some(cl) = &mut self.clone {
             let old = cl.p_cx;

@@ -11,3 +11,4 @@ pub mod ekf;
 pub mod history;
 pub mod ins;
 pub mod navigator;
+pub mod smoother;

@@ -311,6 +311,12 @@ impl Navigator {
     pub fn mode(&self) -> Mode {
         self.mode
     }
+    /// Keep each propagation for a smoother ([`crate::nav::smoother`]).
+    pub fn record_priors(&mut self) {
+        if let Some(e) = self.ekf.as_mut() {
+            e.record_prior = true;
+        }
+    }
     pub fn ekf(&self) -> Option<&Ekf> {
         self.ekf.as_ref()
     }
