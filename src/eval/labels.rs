@@ -88,7 +88,7 @@ pub fn label_estimator(base: &EstimatorConfig) -> EstimatorConfig {
 /// Whether sample `k` of a stream is the first or last sample of a window of this stride.
 pub fn is_window_end(k: usize, stride: usize) -> bool {
     let stride = stride.max(1);
-    k % stride == 0 || (k + 1 >= WINDOW && (k + 1 - WINDOW) % stride == 0)
+    k.is_multiple_of(stride) || (k + 1 >= WINDOW && (k + 1 - WINDOW).is_multiple_of(stride))
 }
 
 /// Smoothed labels of one IMU of a path for GNSS draw `draw`.

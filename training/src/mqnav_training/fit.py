@@ -1,0 +1,185 @@
+"""Fit the compact network to a vehicle from its own windows (issue 12 item 2).
+
+    python -m mqnav_training.fit --windows out/windows/mine-s60 --base models/quadrotor-compact.onnx \
+        --val out/windows/mine-val-s120 --out models/mine-compact.onnx
+
+``--windows``: windows from ``mqnav windows`` (``--labels smoothed`` for a vehicle without a
+reference system). ``--base``: a shipped ``*-compact.onnx`` to fine-tune (its weights are read
+back from the ONNX, where the exporter folded each BatchNorm into its convolution: the BatchNorm
+layers are restored as the identity plus that bias and kept frozen), or omit it to start from no
+model. ``--val``: windows to score on (e.g. the held-out paths, any label source); without it, a
+held-out 20 % of the flights. Too few windows: refused, with the count needed. The ONNX metadata
+records the base model, the flights, the label source and the validation figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import engine
+from .data import CITATIONS, Windows, compute_normalisation, load_windows, normalise
+from .engine import TrainConfig, beta_nll, metrics, predict, targets_for, trivial_metrics
+from .export import sha256_file, write_model
+from .models import Compact
+
+MIN_WINDOWS = 200
+
+
+def load_compact_from_onnx(path: str | Path) -> tuple[Compact, dict]:
+    """A Compact with the weights of an exported model, and its metadata (normalisation)."""
+    import onnx
+    from onnx import numpy_helper
+
+    path = Path(path)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    if meta.get("architecture") != "Compact":
+        raise SystemExit(f"{path}: architecture {meta.get('architecture')!r}, only Compact can be fine-tuned")
+    g = onnx.load(str(path)).graph
+    inits = {i.name: numpy_helper.to_array(i) for i in g.initializer}
+    convs = [[inits[x] for x in n.input[1:] if x in inits] for n in g.node if n.op_type == "Conv"]
+    gemms = [[inits[x] for x in n.input[1:] if x in inits] for n in g.node if n.op_type == "Gemm"]
+    model = Compact().eval()
+    # Execution order: stem, then per block its conv (folded, with bias) and its skip (no bias).
+    folded = [(model.stem[0], model.stem[1])] + [(b.conv, b.bn) for b in model.blocks]
+    skips = [b.skip[1] for b in model.blocks if b.skip is not None]
+    with_bias = [c for c in convs if len(c) == 2]
+    no_bias = [c for c in convs if len(c) == 1]
+    if len(with_bias) != len(folded) or len(no_bias) != len(skips) or len(gemms) != 2:
+        raise SystemExit(f"{path}: its graph does not match the Compact architecture of this tree")
+    with torch.no_grad():
+        for (conv, bn), (w, b) in zip(folded, with_bias):
+            if tuple(conv.weight.shape) != w.shape:
+                raise SystemExit(f"{path}: conv weight {w.shape} where {tuple(conv.weight.shape)} was expected")
+            conv.weight.copy_(torch.from_numpy(np.array(w)))
+            # BatchNorm as identity + bias in eval mode: (x - 0) / sqrt(1 - eps + eps) * 1 + b.
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(torch.from_numpy(np.array(b)))
+        for conv, (w,) in zip(skips, no_bias):
+            conv.weight.copy_(torch.from_numpy(np.array(w)))
+        for lin, (w, b) in zip([model.head[0], model.head[3]], gemms):
+            lin.weight.copy_(torch.from_numpy(np.array(w)))
+            lin.bias.copy_(torch.from_numpy(np.array(b)))
+    return model, meta
+
+
+def fine_tune(model: Compact, x: np.ndarray, y: np.ndarray, epochs: int, lr: float, seed: int) -> dict:
+    """Adam on the beta-NLL of the shipped recipe; BatchNorm statistics frozen (they were folded)."""
+    engine.set_seed(seed)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    xt, yt = torch.as_tensor(x), torch.as_tensor(y)
+    g = torch.Generator().manual_seed(seed)
+    hist = {"loss": []}
+    for _ in range(epochs):
+        model.train()
+        for m in model.modules():
+            if isinstance(m, nn.BatchNorm1d):
+                m.eval()
+        perm = torch.randperm(len(xt), generator=g)
+        tot, nb = 0.0, math.ceil(len(xt) / 64)
+        for b in range(nb):
+            idx = perm[b * 64 : (b + 1) * 64]
+            xb = engine._augment(xt[idx], g)
+            loss = beta_nll(model(xb), yt[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            tot += float(loss.detach())
+        hist["loss"].append(tot / max(nb, 1))
+    model.eval()
+    return hist
+
+
+def flights(w: Windows) -> list[str]:
+    return sorted({f"{m.get('dataset')}/{m.get('path')}" for m in w.meta})
+
+
+def label_source(w: Windows) -> str:
+    src = sorted({str(m.get("label", "reference")) for m in w.meta})
+    return ",".join(src)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--windows", required=True, help="training windows (mqnav windows --out)")
+    p.add_argument("--val", help="validation windows; default: 20 %% of the flights held out")
+    p.add_argument("--base", help="ONNX model to fine-tune (default: start from no model)")
+    p.add_argument("--out", required=True, help="output .onnx (its .json beside it)")
+    p.add_argument("--platform", default=None, help="default: the base model's, else the windows'")
+    p.add_argument("--epochs", type=int, default=None, help="default 15 fine-tuning, 40 from no model")
+    p.add_argument("--lr", type=float, default=None, help="default 3e-4 fine-tuning, 2e-3 from no model")
+    p.add_argument("--min-windows", type=int, default=MIN_WINDOWS)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    t0 = time.perf_counter()
+    w = load_windows(a.windows)
+    if a.val:
+        val = load_windows(a.val)
+        train_w = w
+    else:
+        fl = flights(w)
+        held = set(fl[:: 5]) if len(fl) >= 2 else set()
+        key = np.array([f"{m.get('dataset')}/{m.get('path')}" for m in w.meta])
+        is_val = np.isin(key, sorted(held))
+        train_w, val = w.subset(~is_val), w.subset(is_val)
+    if len(train_w) < a.min_windows:
+        sys.exit(f"{a.windows}: {len(train_w)} training windows, at least {a.min_windows} needed "
+                 f"({a.min_windows - len(train_w)} more: about {math.ceil((a.min_windows - len(train_w)) / 2 / 60)} "
+                 "more minutes of flight at stride 60)")
+    y = targets_for("compact", train_w.labels)
+    if a.base:
+        model, base_meta = load_compact_from_onnx(a.base)
+        norm = base_meta["normalisation"]
+        x = normalise(train_w.inputs, train_w.imus, norm)
+        xv = normalise(val.inputs, val.imus, norm)
+        before = metrics("compact", predict(model, xv), val.labels) if len(val) else None
+        epochs, lr = a.epochs or 15, a.lr or 3e-4
+        hist = fine_tune(model, x, y, epochs, lr, a.seed)
+        platform = a.platform or base_meta.get("platform")
+        base = {"name": base_meta.get("name"), "onnx": str(a.base), "sha256": sha256_file(a.base)}
+    else:
+        norm = compute_normalisation(train_w)
+        x = normalise(train_w.inputs, train_w.imus, norm)
+        xv = normalise(val.inputs, val.imus, norm)
+        before = None
+        epochs, lr = a.epochs or 40, a.lr or 2e-3
+        cfg = TrainConfig(name="compact", lr=lr, dropout=0.1, epochs=epochs, seed=a.seed, progress=False,
+                          desc="fit")
+        model, hist = engine.train(cfg, x, y)
+        platform = a.platform or str(train_w.meta[0].get("platform"))
+        base = None
+    validation = None
+    if len(val):
+        validation = metrics("compact", predict(model, xv), val.labels)
+        validation["windows"] = len(val)
+        validation["labels"] = label_source(val)
+        validation["flights"] = flights(val)
+        validation["trivial"] = trivial_metrics(train_w.labels, val.labels)
+        if before is not None:
+            validation["base_model"] = before
+    datasets = sorted({str(m.get("dataset")) for m in w.meta})
+    out = Path(a.out)
+    meta = write_model(model, out, dict(
+        name=out.stem, architecture="compact", platform=platform, norm=norm,
+        training={"data": [CITATIONS.get(d, d) for d in datasets], "base_model": base,
+                  "flights": flights(train_w), "label_source": label_source(train_w), "windows": len(train_w),
+                  "epochs": epochs, "lr": lr, "seed": a.seed, "torch": torch.__version__,
+                  "recipe": "fine-tune (BatchNorm frozen), beta-NLL" if base else "from no model, shipped recipe",
+                  "loss": hist["loss"], "wall_s": time.perf_counter() - t0},
+        validation=validation))
+    print(json.dumps({"onnx": str(out), "training_windows": len(train_w), "validation": validation,
+                      "wall_s": round(time.perf_counter() - t0, 1), "sha256": meta["sha256"]}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

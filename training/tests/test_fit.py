@@ -1,0 +1,38 @@
+"""The fitting command: the shipped model read back from its ONNX, and the refusal."""
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from mqnav_training import fit
+from mqnav_training.engine import predict
+from mqnav_training.export import onnxruntime_outputs
+
+
+def test_the_shipped_model_read_back_from_onnx_matches_onnxruntime():
+    onnx_path = REPO / "models" / "quadrotor-compact.onnx"
+    model, meta = fit.load_compact_from_onnx(onnx_path)
+    x = np.random.default_rng(1).normal(size=(5, 6, 120)).astype(np.float32)
+    want = onnxruntime_outputs(onnx_path, x)
+    if want is None:
+        pytest.skip("onnxruntime not installed")
+    got = predict(model, x)
+    assert np.abs(got - want).max() < 1e-4
+
+
+def test_too_few_windows_are_refused_with_the_count_needed(tiny_windows, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        fit.main(["--windows", str(tiny_windows), "--out", str(tmp_path / "m.onnx"), "--min-windows", "100"])
+    msg = str(e.value)
+    assert "at least 100 needed" in msg and "training windows" in msg
+
+
+def test_fit_from_no_model_records_its_provenance(tiny_windows, tmp_path):
+    import json
+
+    out = tmp_path / "m.onnx"
+    fit.main(["--windows", str(tiny_windows), "--out", str(out), "--min-windows", "10", "--epochs", "1"])
+    meta = json.loads(out.with_suffix(".json").read_text())
+    t = meta["training"]
+    assert t["base_model"] is None and t["label_source"] == "reference"
+    assert t["flights"] and meta["validation"]["windows"] > 0
