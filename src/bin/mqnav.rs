@@ -54,8 +54,11 @@ enum Cmd {
 #[derive(clap::Args)]
 struct WindowsArgs {
     /// Dataset folder(s) in a published layout.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',', required_unless_present = "tlog")]
     data: Vec<PathBuf>,
+    /// The daemon's tlogs instead of datasets: windows labelled by the smoother (no reference).
+    #[arg(long, value_delimiter = ',', conflicts_with = "data")]
+    tlog: Vec<PathBuf>,
     #[arg(long, value_delimiter = ',')]
     paths: Vec<String>,
     #[arg(long, value_delimiter = ',')]
@@ -187,6 +190,9 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     if a.stride == 0 {
         bail!("--stride must be at least 1");
     }
+    if !a.tlog.is_empty() {
+        return run_windows_tlog(&a);
+    }
     let paths = load_all(&a.data, &a.paths, &a.imus)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let jobs: Vec<(usize, usize)> = paths
@@ -309,6 +315,72 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             .with_context(|| format!("writing {}", file.display()))?;
         println!("Label report: {}", file.display());
     }
+    Ok(())
+}
+
+/// `mqnav windows --tlog FILE…`: smoothed windows of the daemon's own recordings.
+fn run_windows_tlog(a: &WindowsArgs) -> Result<()> {
+    use mqnav::mavlink::flight_log;
+    use mqnav::mqn::window::{RATE_HZ, WINDOW};
+    use std::io::Write as _;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let base = match &a.config {
+        Some(p) => config::load::<EstimatorConfig>(p)?,
+        None => EstimatorConfig::default(),
+    };
+    let nav = NavigatorConfig::default();
+    let (mut inputs, mut labels_out) = (Vec::<f32>::new(), Vec::<f64>::new());
+    let meta_file = a.out.join("windows.jsonl");
+    let mut meta = std::io::BufWriter::new(
+        std::fs::File::create(&meta_file)
+            .with_context(|| format!("creating {}", meta_file.display()))?,
+    );
+    let mut n = 0u64;
+    for file in &a.tlog {
+        let log = flight_log::read_tlog_file(file)
+            .with_context(|| format!("reading {}", file.display()))?;
+        let w = flight_log::smoothed_windows(&log, a.stride, RATE_HZ, &base, &nav);
+        let name = file.display().to_string();
+        for (win, part) in w.windows.iter().zip(&w.part) {
+            for ch in &win.input {
+                inputs.extend_from_slice(ch);
+            }
+            labels_out.extend_from_slice(&[
+                win.d,
+                win.dh,
+                win.disp_h.x,
+                win.disp_h.y,
+                win.disp_h.z,
+            ]);
+            let row = serde_json::json!({
+                "dataset": "tlog", "path": format!("{name}#{part}"), "session": name, "imu": 0,
+                "start": win.start, "t_a": win.t_a, "t_b": win.t_b, "psi_a": win.psi_a, "label": "smoothed",
+            });
+            writeln!(meta, "{row}")?;
+            n += 1;
+        }
+        let dropped: u64 = w.dropped.values().sum();
+        println!(
+            "{name}: {} windows from {} part(s)",
+            w.windows.len(),
+            log.parts.len()
+        );
+        if dropped > 0 {
+            let why: Vec<String> = w.dropped.iter().map(|(r, c)| format!("{c} {r}")).collect();
+            println!("  {dropped} windows dropped: {}", why.join(", "));
+        }
+        for note in &w.notes {
+            println!("  note: {note}");
+        }
+    }
+    meta.flush()?;
+    write_npy(&a.out.join("inputs.npy"), &[n, 6, WINDOW as u64], &inputs)?;
+    write_npy(&a.out.join("labels.npy"), &[n, 5], &labels_out)?;
+    println!(
+        "{n} windows (stride {}, labels: smoothed) written to {}",
+        a.stride,
+        a.out.display()
+    );
     Ok(())
 }
 

@@ -8,10 +8,10 @@ use super::{gnss_sim, initial_state, EvalError};
 use crate::dataset::windows::{label_windows, reference_heading, Window};
 use crate::dataset::{interpolate_reference, FlightPath};
 use crate::earth::Origin;
-use crate::mqn::window::WINDOW;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
-use crate::nav::smoother::{self, Flight, Refusal, Smoothed};
+use crate::nav::smoother::{self, is_window_end, Flight, Refusal, Smoothed};
+pub use crate::nav::smoother::{label_estimator, LABEL_VIBRATION_FACTOR};
 use std::collections::BTreeMap;
 
 /// Sums of squared label errors against the reference, poolable across paths.
@@ -68,27 +68,6 @@ pub struct PathLabels {
     pub splits: Vec<smoother::Split>,
     /// Against the reference (windows it covers).
     pub errors: LabelErrors,
-}
-
-/// The vibration factor of the labelling filter (it multiplies the IMU's white-noise densities,
-/// [`crate::nav::config::ImuSpec`]). The shipped 10 suits a filter that must not be overconfident
-/// in an outage but makes this INS drift metres between 1-Hz fixes on the quadrotor paths while
-/// its velocity gate refuses the receiver's velocity (measured on the sample, draw 0: window
-/// displacement RMS 2.45 m at 10, 0.49 m at 100, 0.30 m at 300, 0.29 m at 500).
-pub const LABEL_VIBRATION_FACTOR: f64 = 300.0;
-
-/// The estimator configuration the labels are smoothed with: `base` with
-/// [`LABEL_VIBRATION_FACTOR`] (a user's `--config` is the base).
-pub fn label_estimator(base: &EstimatorConfig) -> EstimatorConfig {
-    let mut e = *base;
-    e.imu.vibration_factor = LABEL_VIBRATION_FACTOR;
-    e
-}
-
-/// Whether sample `k` of a stream is the first or last sample of a window of this stride.
-pub fn is_window_end(k: usize, stride: usize) -> bool {
-    let stride = stride.max(1);
-    k.is_multiple_of(stride) || (k + 1 >= WINDOW && (k + 1 - WINDOW).is_multiple_of(stride))
 }
 
 /// Smoothed labels of one IMU of a path for GNSS draw `draw`.

@@ -13,6 +13,7 @@ pub mod companion;
 pub mod config;
 pub mod decode;
 pub mod encode;
+pub mod flight_log;
 pub mod health;
 pub mod imu_stream;
 pub mod pose;

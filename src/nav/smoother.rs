@@ -26,8 +26,10 @@
 
 use crate::earth;
 use crate::frames::{ImuSample, Vec3};
+use crate::mqn::window::WINDOW;
 use crate::nav::aiding::baro::BaroSample;
 use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{perturbed, Cov, Ekf, FilterStats, IBB, IE, IP, N};
 use crate::nav::ins::NavState;
 use crate::nav::navigator::{Mode, NavStats, Navigator};
@@ -363,6 +365,27 @@ impl Smoothed {
         let yaw = crate::frames::Euler::from_quat(&a.q).yaw;
         Ok((earth::local_delta_ned(&b.pos, &a.pos), yaw))
     }
+}
+
+/// The vibration factor of the labelling filter (it multiplies the IMU's white-noise densities,
+/// [`crate::nav::config::ImuSpec`]). The shipped 10 suits a filter that must not be overconfident
+/// in an outage but makes this INS drift metres between 1-Hz fixes on the quadrotor paths while
+/// its velocity gate refuses the receiver's velocity (measured on the sample, draw 0: window
+/// displacement RMS 2.45 m at 10, 0.49 m at 100, 0.30 m at 300, 0.29 m at 500).
+pub const LABEL_VIBRATION_FACTOR: f64 = 300.0;
+
+/// The estimator configuration the labels are smoothed with: `base` with
+/// [`LABEL_VIBRATION_FACTOR`] (a user's `--config` is the base).
+pub fn label_estimator(base: &EstimatorConfig) -> EstimatorConfig {
+    let mut e = *base;
+    e.imu.vibration_factor = LABEL_VIBRATION_FACTOR;
+    e
+}
+
+/// Whether sample `k` of a stream is the first or last sample of a window of this stride.
+pub fn is_window_end(k: usize, stride: usize) -> bool {
+    let stride = stride.max(1);
+    k.is_multiple_of(stride) || (k + 1 >= WINDOW && (k + 1 - WINDOW).is_multiple_of(stride))
 }
 
 /// A flight to smooth: IMU samples and the measurements, each in time order on the IMU's clock.

@@ -1,0 +1,217 @@
+//! `mqnav windows --tlog`: smoothed labels from a tlog as the daemon records it, against the
+//! reference of the flight it was made from, and the defects it must drop and name.
+
+use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
+use mavlink::MavHeader;
+use mqnav::dataset::windows::reference_heading;
+use mqnav::dataset::{interpolate_reference, load_dir, FlightPath, Selection};
+use mqnav::earth::Origin;
+use mqnav::eval::gnss_sim::{self, FieldSensors};
+use mqnav::mavlink::decode::{GnssReading, InputConfig};
+use mqnav::mavlink::flight_log::{read_tlog, smoothed_windows, LogWindows};
+use mqnav::mavlink::tlog::{FrameVersion, TlogWriter};
+use mqnav::mqn::window::{heading_to_ned, RATE_HZ};
+use mqnav::nav::config::EstimatorConfig;
+use mqnav::nav::navigator::NavigatorConfig;
+use mqnav_sim::encode;
+
+/// The autopilot's boot clock reads dataset time + this.
+const BOOT_OFFSET_S: f64 = 20.0;
+
+fn sample_path() -> FlightPath {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ansfl-quadrotor-sample");
+    let sel = Selection {
+        paths: vec!["Horizontal/path_6".into()],
+        imus: vec![1],
+    };
+    load_dir(&dir, &sel).unwrap().remove(0)
+}
+
+#[derive(Clone, Copy)]
+struct Defects {
+    gnss: bool,
+    /// Keep one IMU sample in this many.
+    imu_every: usize,
+    /// From this dataset time on, the boot clock restarts at 5 s (a reboot).
+    reboot_at: Option<f64>,
+}
+
+const CLEAN: Defects = Defects {
+    gnss: true,
+    imu_every: 1,
+    reboot_at: None,
+};
+
+/// The path as an ArduPilot tlog: RAW_IMU at 120 Hz, GPS_RAW_INT with velocity (the S7
+/// receiver, draw 0), SCALED_PRESSURE (the S7 barometer) and ATTITUDE at 10 Hz from the reference.
+fn tlog(path: &FlightPath, d: Defects) -> Vec<u8> {
+    let o = Origin::protocol_default();
+    let imu = &path.imus[0];
+    let (t0, t1) = (path.reference[0].t, path.reference.last().unwrap().t);
+    let model = EstimatorConfig::default().gnss.simulation;
+    let f = &FieldSensors::PROTOCOL;
+    let boot = |t: f64| match d.reboot_at {
+        Some(r) if t >= r => t - r + 5.0,
+        _ => t + BOOT_OFFSET_S,
+    };
+    let mut msgs: Vec<(f64, MavMessage)> = Vec::new();
+    for s in imu.samples.iter().step_by(d.imu_every) {
+        if s.t >= t0 && s.t <= t1 {
+            msgs.push((
+                s.t,
+                encode::raw_imu((boot(s.t) * 1e6) as u64, &s.f_b, &s.w_b),
+            ));
+        }
+    }
+    if d.gnss {
+        for fix in gnss_sim::simulate_receiver(&model, Some(f), path, imu.id, 0, t0, t1) {
+            let v = fix.vel.unwrap().v_n;
+            let r = GnssReading {
+                pos: o.to_geodetic(&fix.p_n),
+                h_acc: fix.h_acc,
+                v_acc: fix.v_acc,
+                vel_n: Some(mqnav::frames::Vec3::new(v.x, v.y, 0.0)),
+                vel_acc: Some(f.vel_sigma_ne),
+            };
+            msgs.push((fix.t, encode::gps_raw_int((boot(fix.t) * 1e6) as u64, &r)));
+        }
+    }
+    for b in gnss_sim::simulate_baro(f, path, imu.id, 0, t0, t1) {
+        msgs.push((
+            b.t,
+            encode::scaled_pressure((boot(b.t) * 1e3) as u32, b.alt_m),
+        ));
+    }
+    for r in &path.reference {
+        let a = r.att.unwrap();
+        msgs.push((
+            r.t,
+            MavMessage::ATTITUDE(ap::ATTITUDE_DATA {
+                time_boot_ms: (boot(r.t) * 1e3) as u32,
+                roll: a.roll as f32,
+                pitch: a.pitch as f32,
+                yaw: a.yaw as f32,
+                ..Default::default()
+            }),
+        ));
+    }
+    msgs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut w = TlogWriter::new(Vec::new());
+    let h = MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: 0,
+    };
+    for (t, m) in &msgs {
+        let ts = 1_700_000_000_000_000 + (t * 1e6) as u64;
+        w.write_message(ts, FrameVersion::V2, h, m).unwrap();
+    }
+    w.into_inner()
+}
+
+fn labels(bytes: &[u8]) -> LogWindows {
+    let log = read_tlog(std::io::Cursor::new(bytes), InputConfig::default());
+    smoothed_windows(
+        &log,
+        120,
+        RATE_HZ,
+        &EstimatorConfig::default(),
+        &NavigatorConfig::default(),
+    )
+}
+
+#[test]
+fn smoothed_labels_of_a_tlog_match_the_reference_of_its_flight() {
+    let path = sample_path();
+    let w = labels(&tlog(&path, CLEAN));
+    assert!(
+        w.windows.len() >= 15,
+        "{} windows, {:?}",
+        w.windows.len(),
+        w.dropped
+    );
+    let mut sq = 0.0;
+    for win in &w.windows {
+        let (ta, tb) = (win.t_a - BOOT_OFFSET_S, win.t_b - BOOT_OFFSET_S);
+        let dp = interpolate_reference(&path.reference, tb).unwrap()
+            - interpolate_reference(&path.reference, ta).unwrap();
+        let got = heading_to_ned(&win.disp_h, win.psi_a);
+        sq += (got.xy() - dp.xy()).norm_squared();
+        // The heading the labels are resolved in is the smoothed one: within 10° of the reference.
+        let psi = reference_heading(&path, ta).unwrap();
+        assert!(mqnav::frames::wrap_pi(win.psi_a - psi).abs() < 10f64.to_radians());
+    }
+    let rms = (sq / w.windows.len() as f64).sqrt();
+    eprintln!(
+        "tlog labels: {} windows, displacement RMS {rms:.3} m",
+        w.windows.len()
+    );
+    assert!(rms < 0.5, "{rms}");
+}
+
+#[test]
+fn a_tlog_without_gnss_gives_no_windows_and_says_why() {
+    let path = sample_path();
+    let w = labels(&tlog(
+        &path,
+        Defects {
+            gnss: false,
+            ..CLEAN
+        },
+    ));
+    assert!(w.windows.is_empty());
+    assert!(
+        w.dropped.get("no GNSS fix").is_some_and(|n| *n > 10),
+        "{:?}",
+        w.dropped
+    );
+}
+
+#[test]
+fn an_imu_at_a_quarter_of_the_rate_is_refused_with_its_rate() {
+    let path = sample_path();
+    let w = labels(&tlog(
+        &path,
+        Defects {
+            imu_every: 4,
+            ..CLEAN
+        },
+    ));
+    assert!(w.windows.is_empty());
+    let why: Vec<&String> = w.dropped.keys().collect();
+    assert!(
+        why.len() == 1 && why[0].starts_with("IMU at 30 Hz"),
+        "{why:?}"
+    );
+}
+
+#[test]
+fn a_reboot_splits_the_flight_and_no_window_spans_it() {
+    let path = sample_path();
+    let clean = labels(&tlog(&path, CLEAN));
+    let w = labels(&tlog(
+        &path,
+        Defects {
+            reboot_at: Some(12.0),
+            ..CLEAN
+        },
+    ));
+    assert!(
+        w.notes
+            .iter()
+            .any(|n| n.contains("1 autopilot clock jumps")),
+        "{:?}",
+        w.notes
+    );
+    assert!(w.part.contains(&0) && w.part.contains(&1), "{:?}", w.part);
+    // Fewer windows than the clean log: those across the reboot and the new part's start.
+    assert!(w.windows.len() < clean.windows.len());
+    for (win, part) in w.windows.iter().zip(&w.part) {
+        assert!(
+            win.t_b > win.t_a && win.t_b - win.t_a < 1.0,
+            "part {part}: {} {}",
+            win.t_a,
+            win.t_b
+        );
+    }
+}
