@@ -34,12 +34,15 @@ struct Defects {
     imu_every: usize,
     /// From this dataset time on, the boot clock restarts at 5 s (a reboot).
     reboot_at: Option<f64>,
+    /// No IMU messages in this stretch of dataset time.
+    imu_gap: Option<(f64, f64)>,
 }
 
 const CLEAN: Defects = Defects {
     gnss: true,
     imu_every: 1,
     reboot_at: None,
+    imu_gap: None,
 };
 
 /// The path as an ArduPilot tlog: RAW_IMU at 120 Hz, GPS_RAW_INT with velocity (the S7
@@ -56,7 +59,8 @@ fn tlog(path: &FlightPath, d: Defects) -> Vec<u8> {
     };
     let mut msgs: Vec<(f64, MavMessage)> = Vec::new();
     for s in imu.samples.iter().step_by(d.imu_every) {
-        if s.t >= t0 && s.t <= t1 {
+        let in_gap = d.imu_gap.is_some_and(|(a, b)| s.t > a && s.t < b);
+        if s.t >= t0 && s.t <= t1 && !in_gap {
             msgs.push((
                 s.t,
                 encode::raw_imu((boot(s.t) * 1e6) as u64, &s.f_b, &s.w_b),
@@ -214,4 +218,33 @@ fn a_reboot_splits_the_flight_and_no_window_spans_it() {
             win.t_b
         );
     }
+}
+
+#[test]
+fn an_imu_gap_breaks_the_smoother_and_windows_across_it_are_dropped() {
+    let path = sample_path();
+    let clean = labels(&tlog(&path, CLEAN));
+    let w = labels(&tlog(
+        &path,
+        Defects {
+            imu_gap: Some((12.0, 12.6)),
+            ..CLEAN
+        },
+    ));
+    assert!(
+        w.notes.iter().any(|n| n.contains("IMU gap")),
+        "{:?}",
+        w.notes
+    );
+    let across = w
+        .dropped
+        .iter()
+        .find(|(r, _)| r.starts_with("across a break"))
+        .map(|(_, c)| *c);
+    assert!(across.is_some_and(|c| c >= 1), "{:?}", w.dropped);
+    for win in &w.windows {
+        let (a, b) = (win.t_a - BOOT_OFFSET_S, win.t_b - BOOT_OFFSET_S);
+        assert!(b < 12.0 || a > 12.6, "a window across the gap: {a} {b}");
+    }
+    assert!(w.windows.len() < clean.windows.len());
 }

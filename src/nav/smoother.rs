@@ -115,6 +115,10 @@ impl Recorder {
     /// GNSS-aided now.
     pub fn step(&mut self, ekf: &Ekf, keep: bool, split: Option<&str>, aided: bool) {
         let Some(prior) = ekf.prior() else { return };
+        // The break first: a sample after a coasted gap is not even propagated.
+        if let Some(why) = split {
+            self.split(ekf.state().t, why);
+        }
         if self.last_t == Some(prior.state.t) {
             // No propagation this time (a refused sample): nothing new to chain.
             return;
@@ -123,10 +127,7 @@ impl Recorder {
         self.phi_acc = prior.phi * self.phi_acc;
         let dx = difference(ekf.state(), ekf.baro_bias(), &prior.state, prior.baro_bias);
         let fused = ekf.covariance() != &prior.p || dx.iter().any(|x| *x != 0.0);
-        if let Some(why) = split {
-            self.split(prior.state.t, why);
-        }
-        if !(fused || keep || split.is_some() || self.cur.nodes.is_empty()) {
+        if !(fused || keep || self.cur.nodes.is_empty()) {
             return;
         }
         self.cur.aided &= aided;
@@ -147,6 +148,7 @@ impl Recorder {
             nodes: Vec::new(),
             aided: true,
         };
+        self.phi_acc = Cov::identity();
         let old = std::mem::replace(&mut self.cur, next);
         if !old.nodes.is_empty() {
             self.done.push(old);
