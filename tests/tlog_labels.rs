@@ -4,16 +4,18 @@
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
 use mavlink::MavHeader;
 use mqnav::dataset::windows::reference_heading;
+use mqnav::dataset::windows::{label_windows, Window};
 use mqnav::dataset::{interpolate_reference, load_dir, FlightPath, Selection};
 use mqnav::earth::Origin;
 use mqnav::eval::gnss_sim::{self, FieldSensors};
 use mqnav::mavlink::decode::{GnssReading, InputConfig};
-use mqnav::mavlink::flight_log::{read_tlog, smoothed_windows, LogWindows};
+use mqnav::mavlink::flight_log::{read_tlog, smooth_log};
 use mqnav::mavlink::tlog::{FrameVersion, TlogWriter};
 use mqnav::mqn::window::{heading_to_ned, RATE_HZ};
 use mqnav::nav::config::EstimatorConfig;
 use mqnav::nav::navigator::NavigatorConfig;
 use mqnav_sim::encode;
+use std::collections::BTreeMap;
 
 /// The autopilot's boot clock reads dataset time + this.
 const BOOT_OFFSET_S: f64 = 20.0;
@@ -113,15 +115,36 @@ fn tlog(path: &FlightPath, d: Defects) -> Vec<u8> {
     w.into_inner()
 }
 
+/// What `mqnav windows --tlog` makes of a log: windows with their part, drops by reason, notes.
+struct LogWindows {
+    windows: Vec<Window>,
+    part: Vec<usize>,
+    dropped: BTreeMap<String, u64>,
+    notes: Vec<String>,
+}
+
 fn labels(bytes: &[u8]) -> LogWindows {
     let log = read_tlog(std::io::Cursor::new(bytes), InputConfig::default());
-    smoothed_windows(
-        &log,
-        120,
-        RATE_HZ,
-        &EstimatorConfig::default(),
-        &NavigatorConfig::default(),
-    )
+    let est = EstimatorConfig::default();
+    let sl = smooth_log(&log, 120, RATE_HZ, &est, &NavigatorConfig::default());
+    let mut out = LogWindows {
+        windows: Vec::new(),
+        part: Vec::new(),
+        dropped: sl.dropped,
+        notes: sl.notes,
+    };
+    for sp in &sl.parts {
+        let mut refused = BTreeMap::new();
+        let samples = &log.parts[sp.part].samples;
+        for w in label_windows(samples, 120, sp.smoothed.labeller(&mut refused)) {
+            out.windows.push(w);
+            out.part.push(sp.part);
+        }
+        for (r, c) in refused {
+            *out.dropped.entry(r.describe().to_string()).or_default() += c;
+        }
+    }
+    out
 }
 
 #[test]

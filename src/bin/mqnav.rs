@@ -320,6 +320,7 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
 
 /// `mqnav windows --tlog FILE…`: smoothed windows of the daemon's own recordings.
 fn run_windows_tlog(a: &WindowsArgs) -> Result<()> {
+    use mqnav::dataset::windows::label_windows;
     use mqnav::mavlink::flight_log;
     use mqnav::mqn::window::{RATE_HZ, WINDOW};
     use std::io::Write as _;
@@ -339,32 +340,38 @@ fn run_windows_tlog(a: &WindowsArgs) -> Result<()> {
     for file in &a.tlog {
         let log = flight_log::read_tlog_file(file)
             .with_context(|| format!("reading {}", file.display()))?;
-        let w = flight_log::smoothed_windows(&log, a.stride, RATE_HZ, &base, &nav);
+        let mut w = flight_log::smooth_log(&log, a.stride, RATE_HZ, &base, &nav);
         let name = file.display().to_string();
-        for (win, part) in w.windows.iter().zip(&w.part) {
-            for ch in &win.input {
-                inputs.extend_from_slice(ch);
+        let mut count = 0u64;
+        for sp in &w.parts {
+            let mut refused = std::collections::BTreeMap::new();
+            let samples = &log.parts[sp.part].samples;
+            let part = sp.part;
+            for win in label_windows(samples, a.stride, sp.smoothed.labeller(&mut refused)) {
+                for ch in &win.input {
+                    inputs.extend_from_slice(ch);
+                }
+                labels_out.extend_from_slice(&[
+                    win.d,
+                    win.dh,
+                    win.disp_h.x,
+                    win.disp_h.y,
+                    win.disp_h.z,
+                ]);
+                let row = serde_json::json!({
+                    "dataset": "tlog", "path": format!("{name}#{part}"), "session": name, "imu": 0,
+                    "start": win.start, "t_a": win.t_a, "t_b": win.t_b, "psi_a": win.psi_a, "label": "smoothed",
+                });
+                writeln!(meta, "{row}")?;
+                count += 1;
             }
-            labels_out.extend_from_slice(&[
-                win.d,
-                win.dh,
-                win.disp_h.x,
-                win.disp_h.y,
-                win.disp_h.z,
-            ]);
-            let row = serde_json::json!({
-                "dataset": "tlog", "path": format!("{name}#{part}"), "session": name, "imu": 0,
-                "start": win.start, "t_a": win.t_a, "t_b": win.t_b, "psi_a": win.psi_a, "label": "smoothed",
-            });
-            writeln!(meta, "{row}")?;
-            n += 1;
+            for (r, c) in refused {
+                *w.dropped.entry(r.describe().to_string()).or_default() += c;
+            }
         }
+        n += count;
+        println!("{name}: {count} windows from {} part(s)", log.parts.len());
         let dropped: u64 = w.dropped.values().sum();
-        println!(
-            "{name}: {} windows from {} part(s)",
-            w.windows.len(),
-            log.parts.len()
-        );
         if dropped > 0 {
             let why: Vec<String> = w.dropped.iter().map(|(r, c)| format!("{c} {r}")).collect();
             println!("  {dropped} windows dropped: {}", why.join(", "));

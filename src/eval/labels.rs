@@ -120,13 +120,7 @@ fn label_and_score(
     let windows = label_windows(
         &path.imus[imu_index].samples,
         stride,
-        |_, t_a, t_b| match sm.displacement(t_a, t_b, false) {
-            Ok(x) => Some(x),
-            Err(r) => {
-                *refused.entry(r).or_insert(0) += 1;
-                None
-            }
-        },
+        sm.labeller(&mut refused),
     );
     for w in &windows {
         let (Some(pa), Some(pb)) = (

@@ -8,7 +8,6 @@
 
 use super::decode::{Input, InputConfig, InputDecoder};
 use super::tlog::TlogReader;
-use crate::dataset::windows::{label_windows, Window};
 use crate::earth::Origin;
 use crate::frames::{Euler, ImuSample, Vec3};
 use crate::nav::aiding::baro::BaroSample;
@@ -16,7 +15,7 @@ use crate::nav::aiding::gnss::{GnssFix, GnssVelocity};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::NavState;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
-use crate::nav::smoother::{self, is_window_end, Flight, Refusal};
+use crate::nav::smoother::{self, is_window_end, Flight, Smoothed};
 use std::collections::BTreeMap;
 use std::io::Read;
 
@@ -140,27 +139,33 @@ pub fn read_tlog<R: Read>(src: R, cfg: InputConfig) -> LoggedFlight {
     out
 }
 
-/// The labelled windows of a logged flight and what was dropped, by reason.
+/// A smoothed part of a log.
+#[derive(Debug, Clone)]
+pub struct SmoothedPart {
+    /// Index into [`LoggedFlight::parts`].
+    pub part: usize,
+    pub smoothed: Smoothed,
+}
+
+/// The smoothed parts of a logged flight, the windows refused before smoothing (a whole part's
+/// span) by reason, and notes on the log (no barometer, damaged records, reboots, breaks).
+/// Label the windows with [`Smoothed::labeller`].
 #[derive(Debug, Clone, Default)]
-pub struct LogWindows {
-    pub windows: Vec<Window>,
-    /// The part of the log each window comes from.
-    pub part: Vec<usize>,
-    /// Windows (or, for a refused part, its whole span in windows) dropped, by reason.
+pub struct SmoothedLog {
+    pub parts: Vec<SmoothedPart>,
     pub dropped: BTreeMap<String, u64>,
-    /// Notes on the log (no barometer, damaged records, reboots).
     pub notes: Vec<String>,
 }
 
-/// Smooth every part of the log and label its windows every `stride` samples.
-pub fn smoothed_windows(
+/// Smooth every part of the log, with nodes at the ends of the windows of this stride.
+pub fn smooth_log(
     log: &LoggedFlight,
     stride: usize,
     rate_hz: f64,
     estimator: &EstimatorConfig,
     navigator: &NavigatorConfig,
-) -> LogWindows {
-    let mut out = LogWindows::default();
+) -> SmoothedLog {
+    let mut out = SmoothedLog::default();
     if log.damaged_records > 0 {
         out.notes
             .push(format!("{} damaged records skipped", log.damaged_records));
@@ -231,27 +236,14 @@ pub fn smoothed_windows(
             },
             |i| is_window_end(k0 + i, stride),
         );
-        let mut refused: BTreeMap<Refusal, u64> = BTreeMap::new();
-        let before = out.windows.len();
-        out.windows
-            .extend(label_windows(&p.samples, stride, |_, t_a, t_b| {
-                match sm.displacement(t_a, t_b, false) {
-                    Ok(x) => Some(x),
-                    Err(r) => {
-                        *refused.entry(r).or_default() += 1;
-                        None
-                    }
-                }
-            }));
-        out.part.resize(out.windows.len(), k);
-        debug_assert!(out.part.len() >= before);
-        for (r, c) in refused {
-            *out.dropped.entry(r.describe().to_string()).or_default() += c;
-        }
         for s in &sm.splits {
             out.notes
                 .push(format!("part {k}: break at {:.2} s: {}", s.t, s.reason));
         }
+        out.parts.push(SmoothedPart {
+            part: k,
+            smoothed: sm,
+        });
     }
     out
 }

@@ -390,6 +390,23 @@ pub fn is_window_end(k: usize, stride: usize) -> bool {
     k.is_multiple_of(stride) || (k + 1 >= WINDOW && (k + 1 - WINDOW).is_multiple_of(stride))
 }
 
+impl Smoothed {
+    /// A window labeller for [`crate::dataset::windows::label_windows`] (the caller's, above this
+    /// layer): the smoothed displacement, refusals counted in `refused`.
+    pub fn labeller<'a>(
+        &'a self,
+        refused: &'a mut std::collections::BTreeMap<Refusal, u64>,
+    ) -> impl FnMut(usize, f64, f64) -> Option<(Vec3, f64)> + 'a {
+        move |_, t_a, t_b| match self.displacement(t_a, t_b, false) {
+            Ok(x) => Some(x),
+            Err(r) => {
+                *refused.entry(r).or_default() += 1;
+                None
+            }
+        }
+    }
+}
+
 /// A flight to smooth: IMU samples and the measurements, each in time order on the IMU's clock.
 #[derive(Debug, Clone, Copy)]
 pub struct Flight<'a> {

@@ -38,7 +38,7 @@ fn rts_equals_the_batch_least_squares_solution_on_a_linear_gaussian_model() {
         0.1 + rng.uniform()
     }));
     // Measurements at every other epoch (the others are pure propagation nodes).
-    let measured = |i: usize| i % 2 == 0 || i == k - 1;
+    let measured = |i: usize| i.is_multiple_of(2) || i == k - 1;
     let chol = |c: &Cov| c.cholesky().unwrap().l();
     let mut x = m0 + chol(&p0) * Err16::from_fn(|_, _| rng.normal());
     let mut zs = Vec::new();
