@@ -123,7 +123,11 @@ def m(x):
 
 
 def fig(f):
-    """A FIGURE of the eval report: mean ± sd over draws, the sd only where there are draws."""
+    """A FIGURE of the eval report: mean ± sd over draws, the sd only where there are draws; a
+    figure the report could not write as a number (a run whose error overflowed: null in the
+    JSON) says so."""
+    if f["rmse_m"] is None:
+        return "not finite (diverged)"
     return m(f["rmse_m"]) + (f" ± {m(f['rmse_sd_m'])}" if f["draws"] > 1 else "")
 
 
@@ -133,6 +137,8 @@ def paper(x):
 
 
 def pct(x, sd=None):
+    if x is None:
+        return "not finite"
     s = (f"{x:+,.0f} %" if abs(x) >= 100 else f"{x:+.1f} %").replace("-", "−")
     return s if sd is None else f"{s[:-2]} ± {sd:.1f} %"
 
