@@ -94,13 +94,8 @@ impl Recording {
             return Err(RecordingError::GnssRate(gnss_model.rate_hz));
         }
         let origin = Origin::protocol_default();
-        let (k0, init) = mqnav::eval::initial_state(path, imu, &origin)?;
+        let (k0, init, t_end) = mqnav::eval::run_span(path, imu, &origin)?;
         let t0 = init.t;
-        let t_end = imu
-            .samples
-            .last()
-            .map_or(t0, |s| s.t)
-            .min(path.reference.last().map_or(t0, |s| s.t));
         let samples: Vec<ImuSample> = imu.samples[k0..]
             .iter()
             .take_while(|s| s.t <= t_end + 1e-9)

@@ -4,7 +4,7 @@
 //! the windows labelled from it. The reference is used for the initial state (as in every
 //! scenario) and for scoring only.
 
-use super::{gnss_sim, initial_state, EvalError};
+use super::{gnss_sim, run_span, EvalError};
 use crate::dataset::windows::{label_windows, reference_heading, Window};
 use crate::dataset::{interpolate_reference, FlightPath};
 use crate::earth::Origin;
@@ -81,12 +81,8 @@ pub fn smoothed_windows(
 ) -> Result<PathLabels, EvalError> {
     let imu = &path.imus[imu_index];
     let origin = Origin::protocol_default();
-    let (k0, init) = initial_state(path, imu, &origin)?;
+    let (k0, init, t_end) = run_span(path, imu, &origin)?;
     let samples = &imu.samples[k0..];
-    let t_end = samples
-        .last()
-        .map_or(init.t, |s| s.t)
-        .min(path.reference.last().map_or(init.t, |s| s.t));
     let field = &gnss_sim::FieldSensors::PROTOCOL;
     let model = &estimator.gnss.simulation;
     let fixes = gnss_sim::simulate_receiver(model, Some(field), path, imu.id, draw, init.t, t_end);

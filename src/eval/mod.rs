@@ -193,6 +193,23 @@ impl Case {
 /// differences) come from the reference; attitude from the reference roll/pitch/heading where the
 /// dataset has them, otherwise roll/pitch by accelerometer levelling over the first 0.5 s and
 /// heading from the reference course.
+/// The span of one run: [`initial_state`] (its IMU sample index and state at the protocol's t0)
+/// and the end, that of the shorter of IMU and reference. Every driver of a path (the
+/// scenarios, the smoothed labels, the replay harness) runs over it.
+pub fn run_span(
+    path: &FlightPath,
+    imu: &ImuStream,
+    origin: &Origin,
+) -> Result<(usize, NavState, f64), EvalError> {
+    let (k0, init) = initial_state(path, imu, origin)?;
+    let t_end = imu
+        .samples
+        .last()
+        .map_or(init.t, |s| s.t)
+        .min(path.reference.last().map_or(init.t, |s| s.t));
+    Ok((k0, init, t_end))
+}
+
 pub fn initial_state(
     path: &FlightPath,
     imu: &ImuStream,
@@ -357,12 +374,8 @@ pub fn run(
     keep_track: bool,
 ) -> Result<RunOutput, EvalError> {
     let origin = Origin::protocol_default();
-    let (k0, init) = initial_state(path, imu, &origin)?;
+    let (k0, init, t_end) = run_span(path, imu, &origin)?;
     let samples = &imu.samples[k0..];
-    let t_end = samples
-        .last()
-        .map_or(init.t, |s| s.t)
-        .min(path.reference.last().map_or(init.t, |s| s.t));
     let unusable = |msg: &str| EvalError::Unusable {
         path: path.name.clone(),
         imu: imu.id,
