@@ -37,14 +37,11 @@ estimator:
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights
       sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted
-  outage:
-    # The floors of config/estimator.yaml are for the datasets' Movella DOT, aided for 10 s before
-    # the loss; a flight controller's IMU, aided for minutes, has learnt its biases (ArduCopter
-    # SITL, 60-s cut: with the floors ArduPilot was 9.4 m off at +30 s, NEES 1.9). The innovation
-    # check (match_innovations_s) still widens the covariance where the fixes showed it too small.
-    attitude_sigma_deg: 0.0
-    accel_bias_sigma_m_s2: 0.0
-    gyro_bias_sigma_deg_s: 0.0
+  imu:
+    # The default (50) is calibrated for the datasets' Movella DOT strapped to a quadrotor; a
+    # flight controller's IMU in ArduCopter SITL was honest at 10 (60-s cut: ArduPilot 3.2 / 5.0 /
+    # 5.8 m off at +10/+30/+60 s, mqnavd's NEES 1.6). Measure yours on a recorded flight.
+    vibration_factor: 10.0
   gnss:
     receiver_delay_ms: 100.0   # fixes are fused at GPS_RAW_INT's time_usec minus this: your
                                # GPS_DELAY_MS or receiver's lag (ArduPilot SITL: SIM_GPS1_LAG_MS 100)

@@ -50,9 +50,9 @@ estimator:                   # see config/estimator.yaml for the sensor model's 
     enabled: true            # where the autopilot streams its barometer
   outage:                    # the covariance's inflation in an outage (config/estimator.yaml)
     match_innovations_s: 10.0  # scaled by the last fixes' innovations where they were too large
-    attitude_sigma_deg: 2.0    # and widened by what the aided filter could not see (the DOT's)
-    accel_bias_sigma_m_s2: 0.5
-    gyro_bias_sigma_deg_s: 0.2
+    attitude_sigma_deg: 0.0    # and widened by what the aided filter could not see (0: none)
+    accel_bias_sigma_m_s2: 0.0
+    gyro_bias_sigma_deg_s: 0.0
     begin_after_s: 1.5         # no usable fix this long
 navigator:
   network_use: outages       # off | outages | always (also between fixes: the paper's MQN/INS/GNSS)

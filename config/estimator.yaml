@@ -7,8 +7,16 @@ imu:
   gyro_bias_instability_deg_per_h: 10.0
   accel_bias_instability_mg: 0.03
   bias_correlation_time_s: 100.0
-  # White noise seen on the airframe relative to the datasheet (propellers, motors).
-  vibration_factor: 10.0
+  # White noise seen on the airframe relative to the datasheet (propellers, motors). Calibrated
+  # on the quadrotor's training sessions: the DOT's specific force disagrees with the reference
+  # by 0.61 m/s per second RMS (`cargo run --example imu_vs_reference`), and at 10 the filter
+  # refused most S7 receiver velocities and entered outages overconfident. S7 (5 draws), training
+  # sessions 12.25/12.49 (H 3, 5-10), INS alone / INS + network, HRMSE and NEES_h: 10 181 m 8.9 /
+  # 79 m 7.9; 50 121 m 2.9 / 43 m 2.1; 150 81 m 1.0 / 46 m 0.9. Validation session 13.52
+  # (H 22-26): 10 72 m 3.2 / 6.3 m 1.9 (with the floors below at 2 deg, 0.5, 0.2); 50 48 m 2.7 /
+  # 5.7 m 1.4 (no floors). S1 4.61 -> 4.63 m, S5 ours 2.14 -> 2.15 m there.
+  # A flight controller on an airframe is another sensor: config/ardupilot.yaml sets its own.
+  vibration_factor: 50.0
   # Turn-on biases: the initial bias uncertainty (1 sigma).
   gyro_turn_on_bias_deg_s: 1.0
   accel_turn_on_bias_m_s2: 0.5
@@ -27,9 +35,10 @@ max_step_sigmas: 5.0
 outage:
   network_variance_scale: 1.0  # times navigator.network.variance_scale (network_use: outages)
   process_noise_scale: 1.0     # times the IMU's noise densities (Q by its square)
-  attitude_sigma_deg: 2.0      # 1-sigma added to each attitude axis as the outage begins
-  accel_bias_sigma_m_s2: 0.5   # 1-sigma added to each accelerometer bias axis as it begins
-  gyro_bias_sigma_deg_s: 0.2   # 1-sigma added to each gyroscope bias axis as it begins
+  attitude_sigma_deg: 0.0      # 1-sigma added to each attitude axis as the outage begins
+  accel_bias_sigma_m_s2: 0.0   # 1-sigma added to each accelerometer bias axis as it begins
+  gyro_bias_sigma_deg_s: 0.0   # 1-sigma added to each gyroscope bias axis as it begins
+                               # (0: with the calibrated vibration_factor they are not needed)
   match_innovations_s: 10.0    # covariance matching on the fixes of this many s before the loss (0: off)
   begin_after_s: 1.5           # no usable fix this long: the outage begins (capped by navigator.gnss_timeout_s)
 gnss:

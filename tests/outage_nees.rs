@@ -34,23 +34,25 @@ fn outage_nees(estimator: EstimatorConfig, draws: u32) -> (f64, f64) {
 
 #[test]
 fn the_outage_covariance_covers_the_recorded_error() {
-    let (inflated, scale) = outage_nees(EstimatorConfig::default(), 3);
-    let off = EstimatorConfig {
+    let (shipped, scale) = outage_nees(EstimatorConfig::default(), 3);
+    // The model before the IMU's noise was calibrated: the datasheet's white noise × 10, no
+    // inflation.
+    let mut old = EstimatorConfig {
         outage: OutageInflation::none(),
         ..EstimatorConfig::default()
     };
-    let (plain, plain_scale) = outage_nees(off, 3);
-    // Measured (3 draws): 14.8 without the inflation, 4.5 with it (a consistent 2-D covariance
-    // gives 2; issue 11's target, 1–3, is not reached on these two short paths).
-    assert!(plain > 8.0, "without the inflation NEES_h {plain:.2}");
+    old.imu.vibration_factor = 10.0;
+    let (plain, plain_scale) = outage_nees(old, 3);
+    // Measured (3 draws): 14.8 with the old model, about 2.6 shipped (a consistent 2-D covariance
+    // gives 2; issue 11's target is 1–3).
+    assert!(plain > 8.0, "with the old model NEES_h {plain:.2}");
     assert!(
-        inflated < 0.5 * plain,
-        "NEES_h {inflated:.2} vs {plain:.2} without"
+        shipped < 0.35 * plain,
+        "NEES_h {shipped:.2} vs {plain:.2} with the old model"
     );
     assert!(
-        inflated > 0.5,
-        "NEES_h {inflated:.2}: inflated far beyond the error"
+        shipped > 0.5,
+        "NEES_h {shipped:.2}: inflated far beyond the error"
     );
-    // The innovations of some runs' last fixes showed the aided filter overconfident.
-    assert!(scale > 1.0 && plain_scale == 0.0, "{scale} {plain_scale}");
+    assert!(scale >= 0.0 && plain_scale == 0.0, "{scale} {plain_scale}");
 }

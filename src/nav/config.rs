@@ -42,7 +42,7 @@ impl Default for ImuSpec {
             gyro_bias_instability_deg_per_h: 10.0,
             accel_bias_instability_mg: 0.03,
             bias_correlation_time_s: 100.0,
-            vibration_factor: 10.0,
+            vibration_factor: 50.0,
             gyro_turn_on_bias_deg_s: 1.0,
             accel_turn_on_bias_m_s2: 0.5,
         }
@@ -190,9 +190,9 @@ impl Default for OutageInflation {
         Self {
             network_variance_scale: 1.0,
             process_noise_scale: 1.0,
-            attitude_sigma_deg: 2.0,
-            accel_bias_sigma_m_s2: 0.5,
-            gyro_bias_sigma_deg_s: 0.2,
+            attitude_sigma_deg: 0.0,
+            accel_bias_sigma_m_s2: 0.0,
+            gyro_bias_sigma_deg_s: 0.0,
             match_innovations_s: 10.0,
             begin_after_s: 1.5,
         }
