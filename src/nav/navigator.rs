@@ -991,20 +991,21 @@ mod tests {
             nav
         };
         let none = crate::nav::config::OutageInflation::none();
+        // The floors as the DOT's were set before its noise was calibrated.
+        let floors = crate::nav::config::OutageInflation {
+            attitude_sigma_deg: 2.0,
+            accel_bias_sigma_m_s2: 0.5,
+            gyro_bias_sigma_deg_s: 0.2,
+            ..Default::default()
+        };
         // Fixes throughout (S1): the model is the paper's, to the bit.
-        let (mut a, mut b) = (
-            make(crate::nav::config::OutageInflation::default()),
-            make(none),
-        );
+        let (mut a, mut b) = (make(floors), make(none));
         fly(&mut a, 20.0, 20.0, false);
         fly(&mut b, 20.0, 20.0, false);
         assert_eq!(a.ekf().unwrap().covariance(), b.ekf().unwrap().covariance());
         // Fixes until 10 s: from 11.5 s the attitude and biases are widened, and σ_h after 10 s
         // of dead reckoning with them is larger (½·0.5 m/s²·t² alone is metres).
-        let (mut a, mut b) = (
-            make(crate::nav::config::OutageInflation::default()),
-            make(none),
-        );
+        let (mut a, mut b) = (make(floors), make(none));
         fly(&mut a, 20.0, 10.0, false);
         fly(&mut b, 20.0, 10.0, false);
         assert!(
@@ -1205,10 +1206,13 @@ mod tests {
     fn recovery(h_acc: f64, offset: f64, kick: f64) -> (Navigator, Vec<Transition>) {
         // The recovery rule itself: without the outage's inflation, which widens the covariance
         // enough for the kick that the first fix is fused as it is.
-        let est = EstimatorConfig {
+        // The IMU noise its offsets and kicks were sized for (vibration factor 10, a clean
+        // simulated IMU), not the DOT's calibrated default.
+        let mut est = EstimatorConfig {
             outage: crate::nav::config::OutageInflation::none(),
             ..EstimatorConfig::default()
         };
+        est.imu.vibration_factor = 10.0;
         let origin = Origin::protocol_default();
         let mut nav = Navigator::new(NavigatorConfig::default(), est, origin, None, Some(1));
         nav.initialise(initial_state(&origin));
