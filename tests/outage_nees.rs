@@ -54,5 +54,6 @@ fn the_outage_covariance_covers_the_recorded_error() {
         shipped > 0.5,
         "NEES_h {shipped:.2}: inflated far beyond the error"
     );
-    assert!(scale >= 0.0 && plain_scale == 0.0, "{scale} {plain_scale}");
+    // The innovations of some runs' last fixes showed the aided filter overconfident.
+    assert!(scale > 1.0 && plain_scale == 0.0, "{scale} {plain_scale}");
 }
