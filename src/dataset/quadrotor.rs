@@ -12,7 +12,7 @@ use super::{
     FlightPath, ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ,
     MAX_ACC_MPS2, MAX_GYR_DPS,
 };
-use crate::frames::{wrap_pi, Euler, ImuSample, RefSample, Vec3};
+use crate::frames::{wrap_pi, Euler, RefSample, Vec3};
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -454,15 +454,7 @@ fn load_path(pe: &PathEntry, sel: &Selection) -> Result<Option<FlightPath>, Data
         .map(|(id, file, c, mut report, lag)| {
             let g = resample(&c.t, &c.v, lag_s, IMU_RATE_HZ);
             report.interpolated_samples = g.filled;
-            let samples =
-                g.t.iter()
-                    .zip(&g.v)
-                    .map(|(&t, v)| ImuSample {
-                        t,
-                        f_b: Vec3::new(v[0], v[1], v[2]),
-                        w_b: Vec3::new(v[3], v[4], v[5]),
-                    })
-                    .collect();
+            let samples = g.imu_samples();
             let ahrs_yaw = Some(g.v.iter().map(|v| v[8]).collect());
             let (own, score) = lag.unwrap_or((f64::NAN, f64::NAN));
             if !(score >= WEAK_R2) {

@@ -16,7 +16,7 @@ use super::{
     FlightPath, ImuStage, ImuStream, LoadReport, Platform, Selection, Trajectory, IMU_RATE_HZ,
     MAX_ACC_MPS2, MAX_GYR_DPS,
 };
-use crate::frames::{ImuSample, RefSample, Vec3};
+use crate::frames::{RefSample, Vec3};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -301,15 +301,7 @@ fn load_mission(m: &Mission, sel: &Selection) -> Result<Option<FlightPath>, Data
             if let (Some(a), Some(b)) = (g.t.first(), g.t.last()) {
                 span = (span.0.min(*a), span.1.max(*b));
             }
-            let samples =
-                g.t.iter()
-                    .zip(&g.v)
-                    .map(|(&t, v)| ImuSample {
-                        t,
-                        f_b: Vec3::new(v[0], v[1], v[2]),
-                        w_b: Vec3::new(v[3], v[4], v[5]),
-                    })
-                    .collect();
+            let samples = g.imu_samples();
             let (own, score) = lag.unwrap_or((f64::NAN, f64::NAN));
             if !(score >= WEAK_R) {
                 tracing::warn!(file = %file.display(), lag_s = own, r = score,

@@ -6,6 +6,7 @@
 //! the grid `k / rate` of the reference clock).
 
 use super::{DatasetError, LoadReport};
+use crate::frames::{ImuSample, Vec3};
 use std::path::Path;
 
 /// 2^32 µs in seconds: the period of the Movella DOT's 32-bit microsecond counter (DATA.md pitfall 7).
@@ -136,6 +137,22 @@ pub(crate) struct Grid<const N: usize> {
     /// steps) and more than half a step from both of its ends: points made up by interpolation
     /// rather than merely re-timed. About one per missing sample.
     pub filled: usize,
+}
+
+impl<const N: usize> Grid<N> {
+    /// The grid as IMU samples, for rows laid out `[f_x, f_y, f_z, ω_x, ω_y, ω_z, …]` (body FRD,
+    /// SI: both loaders put the IMU's channels first; N ≥ 6).
+    pub(crate) fn imu_samples(&self) -> Vec<ImuSample> {
+        self.t
+            .iter()
+            .zip(&self.v)
+            .map(|(&t, v)| ImuSample {
+                t,
+                f_b: Vec3::new(v[0], v[1], v[2]),
+                w_b: Vec3::new(v[3], v[4], v[5]),
+            })
+            .collect()
+    }
 }
 
 /// Resample `(t, v)` (strictly increasing `t`) onto the grid `k / rate` after moving every sample
