@@ -49,6 +49,11 @@ navigator:
   # Off until the network's covariance is honest: in ArduCopter SITL, on a non-periodic box flight,
   # it engaged in a GPS cut with a mean horizontal NEES of 91 (the INS alone: 1.2). `outages` uses it.
   network_use: "off"
+  # The network's learnt error (scale, offset) must stay within 3 prior sigma for it to be
+  # trusted in an outage: beside ArduCopter SITL the shipped quadrotor network needed 33 % and
+  # 0.6 m/s (5 sigma) on a box flight, and made the cut worse (7.3-7.6 m at +30 s).
+  network_error:
+    max_error_sigmas: 3.0
 model:
   # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
   path: ../models/quadrotor-compact.onnx

@@ -84,6 +84,9 @@ navigator:
     agreement_windows: 30    # the agreement (NIS -> R inflation) over the last this many windows
     min_windows: 5           # once this many are measured, the network is trusted in an outage
     max_inflation: 10.0      #   only while the R inflation they call for is at most this
+    max_error_sigmas: 0.0    #   and its learnt error within this many prior sigma (norm of
+                             #   k/scale_sigma, u/offset_sigma); 0: unchecked. The autopilot
+                             #   configs set 3 (a network far off on this vehicle, issue 13)
   periodicity:               # the gate on periodic motion (src/mqn/periodicity.rs)
     horizon_s: 8.0
     min_period_s: 0.8

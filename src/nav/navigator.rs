@@ -545,7 +545,7 @@ impl Navigator {
     /// learning them.
     fn window_role(&mut self) -> Option<WindowRole> {
         if self.network_wanted() && (!self.cfg.require_periodic || self.periodic_gate()) {
-            if self.network.trusted() {
+            if self.ekf.as_ref().is_some_and(|e| self.network.trusted(e)) {
                 return Some(WindowRole::Aid);
             }
             self.stats.network_untrusted += 1;

@@ -183,6 +183,10 @@ pub struct Figures {
     /// mqnavd in the cut, one row a second: seconds after the cut, its north and east error
     /// (m), its σ_N and σ_E (m), its roll/pitch/yaw error (deg): where the drift comes from.
     pub ours_cut_series: Vec<[f64; 8]>,
+    /// From the take-off to the cut (or the end), one row every 2 s: flight time, mqnavd's
+    /// roll/pitch/yaw error, ArduPilot's (ATTITUDE), deg, and the true yaw, deg: where an
+    /// attitude error the cut carries was taken.
+    pub att_series: Vec<[f64; 8]>,
     /// The largest difference between the flight clock of a pose as our link heard it
     /// (forwarded by the autopilot) and as mqnavd's tlog gives it, s: the two clocks agree.
     pub clock_disagreement_s: Option<f64>,
@@ -326,6 +330,26 @@ impl Figures {
                 g.ours_err_cut_10 = at(&cut, c + 10.0);
                 g.ours_err_cut_30 = at(&cut, c + 30.0);
                 g.ours_err_cut_60 = at(&cut, c + 60.0);
+            }
+            let ap_att = |t: f64| {
+                let i = f.record.ap_att.partition_point(|a| a.0 < t);
+                let a = f.record.ap_att.get(i).filter(|a| a.0 - t < 0.2)?;
+                let (_, _, truth) = truth_at(&f.record.truth, a.0)?;
+                Some([0, 1, 2].map(|i| (wrap(a.1[i] - truth[i]) as f64).to_degrees()))
+            };
+            let mut next = f.takeoff_t;
+            for p in sc.iter().filter(|p| f.takeoff_t > 0.0 && p.t <= box_end) {
+                if p.t >= next {
+                    let (Some(a), Some((_, _, truth))) =
+                        (ap_att(p.t), truth_at(&f.record.truth, p.t))
+                    else {
+                        continue;
+                    };
+                    let [r, pi, y] = p.att_err_deg;
+                    let yaw = (truth[2] as f64).to_degrees();
+                    g.att_series.push([p.t, r, pi, y, a[0], a[1], a[2], yaw]);
+                    next += 2.0;
+                }
             }
             g.poses = d.poses.len();
             if let (Some(a), Some(b)) = (d.poses.first(), d.poses.last()) {

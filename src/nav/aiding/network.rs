@@ -203,9 +203,12 @@ impl NetworkAiding {
     }
 
     /// Whether the network may aid the INS: always without error states, else once its
-    /// agreement with GNSS earned it ([`Agreement::trusted`]).
-    pub fn trusted(&self) -> bool {
-        self.errors.as_ref().is_none_or(|(_, a)| a.trusted())
+    /// agreement with GNSS earned it ([`Agreement::trusted`], with the states `ekf` learnt).
+    pub fn trusted(&self, ekf: &Ekf) -> bool {
+        let e = ekf.network_error();
+        self.errors
+            .as_ref()
+            .is_none_or(|(_, a)| a.trusted(e.as_ref()))
     }
 
     /// The agreement measured so far, with error states.

@@ -33,6 +33,13 @@
 //!   trained on (a box flight for a network trained on periodic ones), and the INS carries the
 //!   outage alone. Learning starts after `learn_after_s` of GNSS aiding: before, the INS's own
 //!   errors dominate the residuals.
+//! * **The learnt error is bounded by its prior** (`max_error_sigmas`): the states' prior is the
+//!   error the network is expected to make on a vehicle it may meet. Windows whose NIS looks
+//!   fine can still be fine only because the states absorbed an error far outside that prior:
+//!   beside ArduCopter SITL the shipped quadrotor network read 33 % short with a 0.6 m/s
+//!   offset (‖(k/σ_k, u/σ_u)‖ ≈ 5) while λ stayed under 10 (issue 13). A network that needs
+//!   such a correction is outside what it was trained on, and the learnt correction (still
+//!   moving when the outage began) is no ground to aid the INS on: it is not trusted.
 
 use crate::config::{Problems, Validate};
 use crate::frames::Vec3;
@@ -74,6 +81,11 @@ pub struct NetworkErrorConfig {
     /// states' prior alone stands for what is not known).
     pub min_windows: usize,
     pub max_inflation: f64,
+    /// Once `min_windows` are measured, the network is trusted in an outage only while its
+    /// learnt error (k, u_x, u_y), normalised by the prior 1-σ (`scale_sigma`,
+    /// `offset_sigma_m_s`), has a norm within this (3: a χ²(3) tail of 3 %); 0 disables the
+    /// check (the datasets' evaluations, whose figures were made without it).
+    pub max_error_sigmas: f64,
 }
 
 impl Default for NetworkErrorConfig {
@@ -88,6 +100,7 @@ impl Default for NetworkErrorConfig {
             agreement_windows: 30,
             min_windows: 5,
             max_inflation: 10.0,
+            max_error_sigmas: 0.0,
         }
     }
 }
@@ -110,6 +123,7 @@ impl Validate for NetworkErrorConfig {
             self.max_inflation.is_finite() && self.max_inflation >= 1.0,
             || format!("must be ≥ 1 (got {})", self.max_inflation),
         );
+        p.non_negative("max_error_sigmas", self.max_error_sigmas);
     }
 }
 
@@ -119,6 +133,12 @@ impl NetworkErrorConfig {
         let (s, u) = (self.scale_sigma, self.offset_sigma_m_s);
         let (ws, wu) = (self.scale_walk_per_sqrt_s, self.offset_walk_m_s_per_sqrt_s);
         (Vec3::new(s, u, u), Vec3::new(ws, wu, wu))
+    }
+
+    /// The learnt error (k, u_x, u_y) in prior 1-σ: ‖(k/σ_k, u_x/σ_u, u_y/σ_u)‖.
+    pub fn error_sigmas(&self, error: &Vec3) -> f64 {
+        let (sigma, _) = self.sigma_and_walk();
+        error.component_div(&sigma).norm()
     }
 }
 
@@ -226,10 +246,19 @@ impl Agreement {
         self.inflation = (mean / 3.0).max(1.0);
     }
 
-    /// Whether the network may aid the INS now: not measured yet (the states' prior stands for
-    /// the unknown), or measured to agree with GNSS within the inflation bound.
-    pub fn trusted(&self) -> bool {
-        self.q.len() < self.cfg.min_windows || self.inflation <= self.cfg.max_inflation
+    /// Whether the network may aid the INS now, with `error` the error states' estimate: not
+    /// measured yet (the states' prior stands for the unknown), or measured to agree with GNSS
+    /// within the inflation bound and with a learnt error within `max_error_sigmas` of its prior.
+    pub fn trusted(&self, error: Option<&Vec3>) -> bool {
+        if self.q.len() < self.cfg.min_windows {
+            return true;
+        }
+        let m = self.cfg.max_error_sigmas;
+        let within = match error {
+            Some(e) if m > 0.0 => self.cfg.error_sigmas(e) <= m,
+            _ => true,
+        };
+        self.inflation <= self.cfg.max_inflation && within
     }
 }
 
@@ -452,7 +481,7 @@ mod tests {
         for _ in 0..cfg.min_windows {
             a.learnt(3.0);
         }
-        assert!(a.trusted());
+        assert!(a.trusted(None));
         assert_eq!(a.inflation(), 1.0);
         // A network four times noisier than it says: NIS ≈ 12 with R as given; once inflated by
         // 4 its NIS is 3 again, and λ stays at 4.
@@ -463,18 +492,44 @@ mod tests {
             b.learnt(3.0);
         }
         assert!((b.inflation() - 4.0).abs() < 1e-9, "{}", b.inflation());
-        assert!(b.trusted());
+        assert!(b.trusted(None));
         // One that disagrees by more than the bound is not trusted, once measured.
         let mut c = Agreement::new(cfg);
         for _ in 0..cfg.min_windows - 1 {
             c.learnt(100.0);
         }
-        assert!(c.trusted(), "not measured yet");
+        assert!(c.trusted(None), "not measured yet");
         for _ in 0..10 {
             c.learnt(100.0);
         }
-        assert!(!c.trusted());
+        assert!(!c.trusted(None));
         c.learnt(f64::NAN);
         assert_eq!(c.windows(), cfg.min_windows + 9);
+    }
+
+    #[test]
+    fn the_gate_refuses_a_network_whose_learnt_error_is_beyond_its_prior() {
+        // Consistent windows (NIS 3, λ 1): trusted on the inflation alone, whatever was learnt.
+        let off = NetworkErrorConfig::default();
+        let cfg = NetworkErrorConfig {
+            max_error_sigmas: 3.0,
+            ..off
+        };
+        let (mut a, mut b) = (Agreement::new(off), Agreement::new(cfg));
+        for _ in 0..cfg.min_windows {
+            a.learnt(3.0);
+            b.learnt(3.0);
+        }
+        // Issue 13's SITL flight: 33 % short, u = (−0.63, +0.44) m/s: 5.1 prior σ (σ 0.1, 0.2).
+        let far = Vec3::new(-0.33, -0.63, 0.44);
+        assert!((cfg.error_sigmas(&far) - 5.06).abs() < 0.01);
+        assert!(a.trusted(Some(&far)), "the check off");
+        assert!(!b.trusted(Some(&far)));
+        // Within the prior: 2 σ of scale and 1 σ of each offset (‖·‖ = 2.45).
+        let near = Vec3::new(0.2, 0.2, -0.2);
+        assert!(b.trusted(Some(&near)));
+        // Before min_windows nothing is measured: the prior stands.
+        let c = Agreement::new(cfg);
+        assert!(c.trusted(Some(&far)));
     }
 }
