@@ -79,6 +79,7 @@ constraints:           # motion constraints (src/nav/aiding/constraints.rs), off
   drag:                # multirotor: f_xy = -k v_xy
     enabled: true
     k_per_s: 0.25
+    quadratic_per_m: 0.0 # f_xy = -(k + quadratic_per_m |v_xy|) v_xy where the drag is not linear
     sigma_m_s2: 1.0
   zupt:                # at rest: zero velocity
     enabled: true

@@ -99,26 +99,28 @@ fn external_nav_as_the_primary_source_on_a_bench_autopilot() {
     assert_keeps_up(&g);
     assert_eq!(g.pose_steps_beyond_rule, 0);
     assert!(!g.ekf_failsafe);
-    // ArduPilot flies on our poses alone: its error is ours (target 0.3 m, lag removed, printed;
-    // 0.8-1.8 m on main, from the GNSS fixes fused at arrival: defect 3). A bound that still
-    // means it followed them around the 50-m box.
+    // ArduPilot flies on our poses alone: its error is ours (target 0.3 m, lag removed; 0.18 m
+    // since the fixes are fused at their measurement time, 0.8-1.8 m before: defect 3).
     let rmse = g.ap_rmse_box_lag_removed.expect("ArduPilot's RMSE");
     println!("target: ArduPilot RMSE <= 0.3 m (lag removed): {rmse:.2} m");
-    assert!(rmse < 4.0, "ArduPilot's RMSE on our poses {rmse:.2} m");
+    assert!(rmse <= 0.3, "ArduPilot's RMSE on our poses {rmse:.2} m");
 }
 
 /// SITL's copter's rotor drag, fitted on its own truth (SIMSTATE; `Figures::drag`, printed by
-/// `mqnav-sitl copter`): the ratio f/v at the box's 4.5 m/s was 0.449-0.458 1/s in seven
-/// flights (the drag is not linear: f = -0.25 v - 0.036 v|v|). It replaces the shipped
-/// configuration's k (0.25, the bundled quadrotor's) and 1-σ (2 m/s², for an airframe not
-/// fitted) as its comments tell a user to, once k is fitted.
-const SITL_DRAG_K: f64 = 0.45;
+/// `mqnav-sitl copter`): f = −0.249·v − 0.036·v|v| (the ratio f/v at the box's 4.5 m/s
+/// 0.449-0.460 1/s in nine flights). It replaces the shipped configuration's k (0.25, the
+/// bundled quadrotor's, linear) and 1-σ (2 m/s², for an airframe not fitted) as its comments
+/// tell a user to, once the drag is fitted. The one k of 4.5 m/s (0.45, linear) read the copter
+/// slowing through each corner too slow: 4.7-5.8 m at +30 s of the cut in six flights, against
+/// 1.7-2.1 m with the quadratic term.
+const SITL_DRAG_K: f64 = 0.25;
+const SITL_DRAG_K2: f64 = 0.036;
 
-/// Issue 13's GPS-cut flight: a 60-s cut of the 50-m box, network off, the shipped configuration
-/// (barometer, the drag constraint in outages) with SITL's fitted k.
-#[test]
-fn gps_cut_switches_to_our_poses_and_back() {
-    let Some(ap) = sitl(12, SPEEDUP) else { return };
+/// Issue 13's GPS-cut flight: a 60-s cut of the 50-m box, the shipped configuration
+/// (barometer, the drag constraint in outages) with SITL's fitted drag, and the network off or
+/// on (`model`): its targets hold either way.
+fn gps_cut_flight(name: &str, instance: u16, model: Option<PathBuf>) -> Option<(Flown, Figures)> {
+    let ap = sitl(instance, SPEEDUP)?;
     let plan = Plan {
         gps_cut_s: Some(60.0),
         after_s: 15.0,
@@ -126,22 +128,27 @@ fn gps_cut_switches_to_our_poses_and_back() {
     };
     let mut c = companion();
     c.fitted_drag_k = Some(SITL_DRAG_K);
-    let (_f, g) = fly("gps-cut", &ap, Some(&c), &plan);
+    c.fitted_drag_k2 = Some(SITL_DRAG_K2);
+    c.model = model;
+    let (f, g) = fly(name, &ap, Some(&c), &plan);
     assert_keeps_up(&g);
-    // The k configured is the one this flight's truth gives (10 %: a k 45 % low cost 4 m at
-    // +30 s and 12 m at +60 s).
+    // The drag configured is the one this flight's truth gives (10 % on the linear term, 20 %
+    // on the quadratic one).
     let drag = g.drag.expect("the drag fit");
     assert!(
-        (drag.k0_per_s / SITL_DRAG_K - 1.0).abs() < 0.1,
-        "SITL's drag ratio {:.3} 1/s, configured {SITL_DRAG_K}",
-        drag.k0_per_s
+        (drag.linear_per_s / SITL_DRAG_K - 1.0).abs() < 0.1
+            && (drag.quadratic_per_m / SITL_DRAG_K2 - 1.0).abs() < 0.2,
+        "SITL's drag f = -{:.3} v - {:.4} v|v|, configured {SITL_DRAG_K}, {SITL_DRAG_K2}",
+        drag.linear_per_s,
+        drag.quadratic_per_m
     );
     // mqnavd's loss detection (gnss_timeout_s 2.5 s) and its switch to set 2.
     let s2 = g
         .set2_after_cut_s
         .expect("no switch to source set 2 after the cut");
     assert!((2.0..5.0).contains(&s2), "set 2 at +{s2:.2} s of the cut");
-    // Issue 13's targets (measured in four flights: 3.0-3.5 / 4.7-5.6 / 3.8-5.9 m, NEES 1.5-1.8;
+    // Issue 13's targets (network off and on, measured in two flights each: 2.9-3.2 /
+    // 2.0-2.1 / 5.9-6.4 m, NEES 1.1-1.2; with the linear k 0.45 3.0-3.5 / 4.7-5.8 / 2.9-5.9 m;
     // without the constraint 3.3-3.5 / 10.7-11.9 / 51-54 m and an EKF failsafe at +58 s).
     let e = [g.ap_err_cut_10, g.ap_err_cut_30, g.ap_err_cut_60]
         .map(|x| x.expect("ArduPilot's error in the cut"));
@@ -149,15 +156,14 @@ fn gps_cut_switches_to_our_poses_and_back() {
         "targets: ArduPilot <= 5 m at +30 s, <= 20 m at +60 s: {:.2} / {:.2} / {:.2} m at +10/+30/+60 s",
         e[0], e[1], e[2]
     );
-    // +30 s: the target 5 m is met only just (a roll error of 0.35° carried into the cut drifts
-    // 3.4 m in its first 10 s); a bound that the INS alone (11 m) fails.
+    // +10 s has no target: a bound that the INS alone fails.
     assert!(
         e[0] < 5.0,
         "ArduPilot {:.2} m off at +10 s of the cut",
         e[0]
     );
     assert!(
-        e[1] < 7.0,
+        e[1] <= 5.0,
         "ArduPilot {:.2} m off at +30 s of the cut",
         e[1]
     );
@@ -182,6 +188,28 @@ fn gps_cut_switches_to_our_poses_and_back() {
         .ap_err_restore_5
         .expect("ArduPilot's error 5 s after the restore");
     assert!(e5 <= 1.0, "ArduPilot {e5:.2} m off 5 s after the restore");
+    Some((f, g))
+}
+
+#[test]
+fn gps_cut_switches_to_our_poses_and_back() {
+    gps_cut_flight("gps-cut", 12, None);
+}
+
+/// The same with the shipped quadrotor network (trained on another sensor and airframe, on
+/// periodic flights) in the outage. On this box it learnt a 33 % short scale and a 0.6 m/s
+/// offset (5 prior σ) while agreeing with GNSS within the R inflation bound, and aided the
+/// cut: 7.3-7.4 m at +30 s (NEES 2.4; 17 m and NEES 23 before the inflation was learnt). The
+/// learnt error beyond `max_error_sigmas` keeps it out: the INS and the drag carry the cut.
+#[test]
+fn gps_cut_with_the_network_on() {
+    let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/quadrotor-compact.onnx");
+    let Some((f, _)) = gps_cut_flight("gps-cut-network", 15, Some(model)) else {
+        return;
+    };
+    let log = f.daemon_log.as_deref().expect("mqnavd's log");
+    let n = mqnav_sitl::daemon::log_number(log, "mqnavd stopped", "network_updates");
+    assert_eq!(n, Some(0), "network updates in the cut");
 }
 
 #[test]

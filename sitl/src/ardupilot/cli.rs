@@ -55,6 +55,10 @@ pub struct CopterArgs {
     /// estimator.constraints.drag.k_per_s, and sigma_m_s2 1.0 for a fitted k.
     #[arg(long)]
     pub drag_k: Option<f64>,
+    /// With --drag-k: the quadratic term of f = −(k + k2·|v|)·v, 1/m (SITL's copter: --drag-k
+    /// 0.25 --drag-k2 0.036, the fit's "f = −a·v − b·v|v|"): drag.quadratic_per_m.
+    #[arg(long, requires = "drag_k")]
+    pub drag_k2: Option<f64>,
     /// mqnavd's configuration to start from (default: the shipped config/ardupilot.yaml); the
     /// flight sets the link, model, key and source switching over it (OUT/mqnavd.yaml).
     #[arg(long)]
@@ -118,6 +122,7 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         // ExternalNav in both source sets: nothing to switch.
         c.ekf_source_switching = !a.external_nav_primary;
         c.fitted_drag_k = a.drag_k;
+        c.fitted_drag_k2 = a.drag_k2;
         if let Some(x) = &a.daemon_config {
             c.config = x.clone();
         }

@@ -44,6 +44,9 @@ pub struct Companion {
     /// A rotor-drag k fitted for this airframe: `estimator.constraints.drag.k_per_s`, with the
     /// 1-σ for a fitted k (1 m/s²), as the shipped configuration's comments tell a user.
     pub fitted_drag_k: Option<f64>,
+    /// With it, the quadratic term of a drag that is not linear (f = −(k + k₂|v|)·v):
+    /// `estimator.constraints.drag.quadratic_per_m`.
+    pub fitted_drag_k2: Option<f64>,
 }
 
 impl Companion {
@@ -55,6 +58,7 @@ impl Companion {
             ekf_source_switching: true,
             signing_key_file: None,
             fitted_drag_k: None,
+            fitted_drag_k2: None,
         }
     }
 }
@@ -283,6 +287,7 @@ pub fn companion_config(c: &Companion) -> Result<DaemonConfig> {
     if let Some(k) = c.fitted_drag_k {
         let d = &mut cfg.estimator.constraints.drag;
         d.k_per_s = k;
+        d.quadratic_per_m = c.fitted_drag_k2.unwrap_or(0.0);
         d.sigma_m_s2 = 1.0;
     }
     Ok(cfg)

@@ -336,6 +336,7 @@ impl ConstraintAiding {
                     mounting: self.mounting,
                     f_b: f_mean,
                     k: self.cfg.drag.k_per_s,
+                    k2: self.cfg.drag.quadratic_per_m,
                     sigma: self.cfg.drag.sigma_m_s2,
                     gate: Some(GATE_2),
                 };

@@ -239,7 +239,9 @@ mod tests {
             Box::new(Model::<2, _>(drag::RotorDrag {
                 mounting: mounting(),
                 f_b: Vec3::new(-1.5, 0.8, -9.7),
-                k: 0.4,
+                // With the quadratic term (its Jacobian's −k₂ v vᵀ/|v| as well as −(k + k₂|v|) I).
+                k: 0.25,
+                k2: 0.036,
                 sigma: 0.5,
                 gate: None,
             })),
