@@ -32,7 +32,7 @@ estimator:
   # NEES 2.3 (that k at sigma 1: NEES 6.5). Fit k on a flight of yours (`cargo run
   # --example fit_drag`; in SITL `mqnav-sitl copter` prints it), then set sigma_m_s2 to 1.0.
   # A drag that is not linear (SITL's: f = -0.25 v - 0.036 v|v|) takes quadratic_per_m: with
-  # k 0.25 and 0.036, 2.9-3.2 / 2.0-2.1 / 5.9-6.4 m (k 0.45 alone: 4.7-5.8 m at +30 s).
+  # k 0.25 and 0.036, 2.8-3.2 / 2.0-2.1 / 5.9-6.9 m (k 0.45 alone: 4.7-5.8 m at +30 s).
   vehicle: multirotor
   constraints:
     use: outages
