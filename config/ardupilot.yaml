@@ -31,6 +31,8 @@ estimator:
   # mean NEES 1.5-1.8 in the cut; with k 45 % low (0.25) and sigma 2 (below) 4.0 / 20 / 18 m,
   # NEES 2.3 (that k at sigma 1: NEES 6.5). Fit k on a flight of yours (`cargo run
   # --example fit_drag`; in SITL `mqnav-sitl copter` prints it), then set sigma_m_s2 to 1.0.
+  # A drag that is not linear (SITL's: f = -0.25 v - 0.036 v|v|) takes quadratic_per_m: with
+  # k 0.25 and 0.036, 2.8-3.2 / 2.0-2.1 / 5.9-6.9 m (k 0.45 alone: 4.7-5.8 m at +30 s).
   vehicle: multirotor
   constraints:
     use: outages
@@ -49,6 +51,11 @@ navigator:
   # Off until the network's covariance is honest: in ArduCopter SITL, on a non-periodic box flight,
   # it engaged in a GPS cut with a mean horizontal NEES of 91 (the INS alone: 1.2). `outages` uses it.
   network_use: "off"
+  # The network's learnt error (scale, offset) must stay within 3 prior sigma for it to be
+  # trusted in an outage: beside ArduCopter SITL the shipped quadrotor network needed 33 % and
+  # 0.6 m/s (5 sigma) on a box flight, and made the cut worse (7.3-7.6 m at +30 s).
+  network_error:
+    max_error_sigmas: 3.0
 model:
   # Relative paths are read from this file's folder (the packaged copy: /usr/share/mqnav/models).
   path: ../models/quadrotor-compact.onnx
