@@ -671,6 +671,13 @@ impl Navigator {
             GnssOutcome::Reset | GnssOutcome::Recovered => {
                 self.stats.gnss_resets += 1;
                 self.last_good_fix_t = fix.t;
+                // The position and its covariance were replaced: the innovations before (the
+                // fixes refused up to here, tens of metres off an estimate that no longer
+                // exists) say nothing of the covariance now. Kept, they scaled the whole
+                // covariance by k ≈ 150 at the next outage after a long GNSS jump (soak --s7):
+                // attitude, biases and the barometer's bias with it (re-anchored 248 m off),
+                // and the filter diverged for minutes.
+                self.innovations.clear();
                 let why = if outcome == GnssOutcome::Recovered {
                     self.stats.gnss_recovery_resets += 1;
                     "re-anchored on a GNSS fix consistent with the outage's uncertainty"
@@ -1255,6 +1262,39 @@ mod tests {
             let e = (nav.position_ned().unwrap() - truth(50.0)).xy().norm();
             assert!(e < 1.0, "{kick}: error {e:.2} m after 10 s of fixes");
         }
+    }
+
+    #[test]
+    fn a_gnss_jump_re_anchored_on_does_not_scale_the_next_outage_covariance() {
+        // 1-Hz fixes at the truth, except 60 m north from 10 to 20 s (a long jump: refused for
+        // 3 s, re-anchored on, and again when it ends), none after 26 s. The refused fixes' 60-m
+        // residuals described the estimate the re-anchorings replaced; counted in the outage's
+        // covariance matching they scaled its whole covariance by k ≈ 100+ (the soak with the
+        // S7 sensors: the barometer's bias re-anchored 248 m off, minutes of divergence).
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        for k in 0..=(40.0 * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            nav.on_imu(&imu(t, false));
+            if k % 120 == 0 && k > 0 && t <= 26.0 {
+                let mut f = fix(t, 3.0);
+                if (10.0..20.0).contains(&t) {
+                    f.p_n.x += 60.0;
+                }
+                nav.on_gnss(&f);
+            }
+        }
+        let s = nav.stats();
+        assert!(
+            s.gnss_resets >= 2,
+            "both ends of the jump re-anchored: {s:?}"
+        );
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        // The fixes after the last re-anchoring agree with the filter: no scaling, or little.
+        assert!(
+            s.outage_covariance_scale < 3.0,
+            "scaled by {}",
+            s.outage_covariance_scale
+        );
     }
 
     #[test]
