@@ -255,6 +255,8 @@ pub struct Navigator {
     /// (fix time, excess ratio k = (|y_h|² − R_h)/σ_h²) of the recent GNSS fixes tried, for the
     /// covariance matching at the loss ([`crate::nav::config::OutageInflation::match_innovations_s`]).
     innovations: std::collections::VecDeque<(f64, f64)>,
+    /// Time of the first fix of the current run of refused fixes (None: the last was taken).
+    refused_since: Option<f64>,
     stats: NavStats,
     /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
     /// drains keeps the latest [`MAX_QUEUED_TRANSITIONS`]).
@@ -309,6 +311,7 @@ impl Navigator {
             last_usable_fix_t: f64::NEG_INFINITY,
             outage_inflated: false,
             innovations: std::collections::VecDeque::new(),
+            refused_since: None,
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
         }
@@ -339,6 +342,7 @@ impl Navigator {
         self.last_usable_fix_t = state.t;
         self.outage_inflated = false;
         self.innovations.clear();
+        self.refused_since = None;
         self.heading.reset(state.t);
         self.constraints.reset(state.t);
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
@@ -665,19 +669,23 @@ impl Navigator {
         match outcome {
             GnssOutcome::Fused { .. } => {
                 self.stats.gnss_fused += 1;
+                self.refused_since = None;
                 self.last_good_fix_t = fix.t;
                 self.set_mode(fix.t, Mode::GnssAided, "good GNSS fixes");
             }
             GnssOutcome::Reset | GnssOutcome::Recovered => {
                 self.stats.gnss_resets += 1;
                 self.last_good_fix_t = fix.t;
-                // The position and its covariance were replaced: the innovations before (the
-                // fixes refused up to here, tens of metres off an estimate that no longer
-                // exists) say nothing of the covariance now. Kept, they scaled the whole
-                // covariance by k ≈ 150 at the next outage after a long GNSS jump (soak --s7):
-                // attitude, biases and the barometer's bias with it (re-anchored 248 m off),
-                // and the filter diverged for minutes.
-                self.innovations.clear();
+                // The run of refused fixes this re-anchoring ends (and its own fix) measured an
+                // offset of the position that the re-anchoring has now removed, against a
+                // position covariance it replaced: not the overconfidence of the model the
+                // covariance matching looks for. Kept, the refused fixes of a long GNSS jump
+                // (30 m off) scaled the whole covariance of the next outage by k ≈ 150 (soak
+                // --s7): attitude, biases and the barometer's bias with it (re-anchored 248 m
+                // off), and the filter diverged for minutes. The fused fixes before the run
+                // still count.
+                let since = self.refused_since.take().unwrap_or(fix.t);
+                self.innovations.retain(|(t, _)| *t < since);
                 let why = if outcome == GnssOutcome::Recovered {
                     self.stats.gnss_recovery_resets += 1;
                     "re-anchored on a GNSS fix consistent with the outage's uncertainty"
@@ -686,7 +694,10 @@ impl Navigator {
                 };
                 self.set_mode(fix.t, Mode::GnssAided, why);
             }
-            GnssOutcome::Rejected { .. } => self.stats.gnss_rejected += 1,
+            GnssOutcome::Rejected { .. } => {
+                self.stats.gnss_rejected += 1;
+                self.refused_since.get_or_insert(fix.t);
+            }
             GnssOutcome::Invalid => self.stats.gnss_poor += 1,
         }
         // The velocity at the fix time too, against the past state as the position update left it.
