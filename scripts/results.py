@@ -85,6 +85,8 @@ RUNS = {
                   f"{OUT}/fly-rccar/report.json"),
     "soak": ("full", ["mqnav-sitl", "soak", "--hours", "1", "--daemon", "{bin}/mqnavd", "--out",
                       f"{OUT}/soak"], f"{OUT}/soak/soak.json"),
+    "soak-s7": ("full", ["mqnav-sitl", "soak", "--s7", "--hours", "1", "--daemon", "{bin}/mqnavd",
+                         "--out", f"{OUT}/soak-s7"], f"{OUT}/soak-s7/soak.json"),
 }
 
 
@@ -373,9 +375,10 @@ def held_out_outage():
                     for s in car) + ".")
 
 
-def soak():
-    r = report("soak")["report"]
+def soak(name="soak"):
+    r = report(name)["report"]
     sc = r["score"]
+    rec = {k: v for k, v in r["by_fault"].items() if v.get("worst_error_after_m") is not None}
     return table(["", ""], [
         ["flight time", f"{r['flight_h']:.2f} h ({r['paths']} paths × {r['loops']:.2f} loops)"],
         ["faults survived", f"**{r['faults_survived']} / {r['faults_injected']}** (daemon alive, "
@@ -390,7 +393,12 @@ def soak():
          f"**{sc['safety']['unjustified']}** in {n(sc['safety']['pairs'])} pose pairs"],
         ["accuracy under all that",
          f"aided RMSE {sc['aided']['rmse_m']:.1f} m (max {sc['aided']['max_m']:.0f} m), "
-         f"outage {sc['outage']['rmse_m']:.1f} m (max {sc['outage']['max_m']:.0f} m)"]])
+         f"outage {sc['outage']['rmse_m']:.1f} m (max {sc['outage']['max_m']:.0f} m)"],
+        ["after a GNSS outage or a reboot: worst error within 10 s of the first fix after it "
+         "(target 20 m); worst time to under 5 m; dead-reckoning error when it ended",
+         ", ".join(f"{k} **{v['worst_error_after_m']:.1f} m**, {v['worst_recovery_s']:.1f} s"
+                   for k, v in rec.items())
+         + f"; {r['worst_error_at_fault_end_m']:.0f} m"]])
 
 
 BLOCKS = {
@@ -405,6 +413,7 @@ BLOCKS = {
     "held-out-outage": ("full", held_out_outage),
     "replay": ("full", replay),
     "soak": ("full", soak),
+    "soak-s7": ("full", lambda: soak("soak-s7")),
 }
 
 

@@ -118,3 +118,41 @@ fn a_clean_soak_is_one_flight_without_resets_rejections_or_jumps() {
     assert_eq!(r.score.safety.unjustified, 0, "{:?}", r.score.safety);
     assert!(r.score.aided.rmse_m < 7.0, "{:?}", r.score.aided);
 }
+
+#[test]
+fn after_a_long_gnss_jump_the_next_outage_is_flown_and_recovered_from() {
+    // GNSS jumps and 20-s outages in turn with PROTOCOL.md's S7 sensors (barometer, receiver
+    // velocity): every other jump lasts 10 s and is re-anchored on, and the next segment's outage
+    // begins within seconds. The refused fixes of the jump once scaled the outage's whole
+    // covariance by k ≈ 100 (the barometer's bias with it): outage maximum 178 m, poses
+    // withheld through three of the nine outages and the recovery after them unmeasured.
+    let paths = sample();
+    let chosen: Vec<_> = paths.iter().map(|p| (p, 0usize)).collect();
+    let mut o = soak_options(
+        "jump-outage",
+        6.0,
+        Joins::Continuous,
+        vec![FaultKind::GnssJump, FaultKind::GnssOutage],
+    );
+    o.flight.scenario.barometer = true;
+    o.flight.scenario.receiver_velocity = true;
+    let r = soak::run(&chosen, &o, &|_, _| {}).expect("the soak runs");
+    eprint!("{}", soak::summary(&r));
+    assert_eq!(r.faults_survived, r.faults_injected, "{:#?}", r.segments);
+    let outages: Vec<_> = r
+        .segments
+        .iter()
+        .filter(|s| s.fault == FaultKind::GnssOutage)
+        .collect();
+    assert!(outages.len() >= 8, "{}", outages.len());
+    // Each recovery measured: estimates in the 10 s from the first fix after the outage.
+    assert!(
+        outages.iter().all(|s| s.worst_error_after_m.is_some()),
+        "{outages:#?}"
+    );
+    // Issue 11's soak target, and its outage bound (no outage maximum above 100 m).
+    let worst = r.worst_error_after_recovery_m.expect("measured");
+    assert!(worst <= 20.0, "{worst:.1} m");
+    assert!(r.score.outage.max_m < 100.0, "{:?}", r.score.outage);
+    assert_eq!(r.score.safety.unjustified, 0, "{:?}", r.score.safety);
+}

@@ -161,15 +161,26 @@ pub struct Segment {
     pub max_error_m: f64,
     /// After a GNSS outage or a reboot: from the fault's end until the first estimate with a
     /// horizontal error under [`RECOVERY_BOUND_M`] (None: never in the segment, or no such fault),
-    /// and the worst horizontal error within [`RECOVERY_WINDOW_S`] after the fault's end.
+    /// and the worst horizontal error within [`RECOVERY_WINDOW_S`] from the first fix the
+    /// autopilot sent after the fault's end (`fix_back_after_s`; before it the daemon is still
+    /// dead reckoning: that error is `error_at_end_m`).
     pub recovery_s: Option<f64>,
     pub worst_error_after_m: Option<f64>,
+    /// After a GNSS outage or a reboot, what the recovery started from and how it went: the
+    /// horizontal error of the first estimate after the fault's end, when in the window the
+    /// worst error was (s after the end), and the first reset_counter change (a re-anchoring) in
+    /// the window (s after the end; None: the fixes were fused, or refused throughout).
+    pub error_at_end_m: Option<f64>,
+    pub worst_error_at_s: Option<f64>,
+    pub reanchored_after_s: Option<f64>,
+    /// The first fix the autopilot sent after the fault's end, s after the end.
+    pub fix_back_after_s: Option<f64>,
 }
 
 /// The horizontal error an estimate is back under when it has recovered, m.
 pub const RECOVERY_BOUND_M: f64 = 5.0;
 /// The window after an outage or reboot over which the worst error is reported, s (issue 11's
-/// target: ≤ 20 m within 10 s).
+/// target: ≤ 20 m within 10 s), from the first fix sent after the fault's end.
 pub const RECOVERY_WINDOW_S: f64 = 10.0;
 
 /// A fault after which the estimate must recover onto GNSS.
@@ -205,6 +216,12 @@ pub struct KindSummary {
     pub expected: u64,
     pub longest_gap_s: f64,
     pub unjustified_jumps: u64,
+    /// After a GNSS outage or a reboot: the worst of the segments' recovery times (a fault never
+    /// recovered from counts as its segment's remaining time) and of their worst errors within
+    /// [`RECOVERY_WINDOW_S`], with the segment that had it (issue 11 item 5).
+    pub worst_recovery_s: Option<f64>,
+    pub worst_error_after_m: Option<f64>,
+    pub worst_error_segment: Option<usize>,
 }
 
 /// A stretch without estimates longer than [`GAP_REPORT_S`].
@@ -252,6 +269,9 @@ pub struct SoakReport {
     /// (a fault never recovered from counts as its segment's remaining time).
     pub worst_recovery_s: Option<f64>,
     pub worst_error_after_recovery_m: Option<f64>,
+    /// The worst horizontal error when the fault ended (the first estimate after its end, before
+    /// any fix: the outage's dead reckoning, not the recovery).
+    pub worst_error_at_fault_end_m: Option<f64>,
     pub withheld_statustexts: u64,
     pub statustexts: BTreeMap<String, u64>,
     pub daemon_health: BTreeMap<String, String>,

@@ -23,6 +23,11 @@ fn slope_per_h(samples: &[MemorySample], from_s: f64) -> f64 {
     }
 }
 
+/// A segment's recovery time; one never recovered from counts as its segment's remaining time.
+fn recovery_time(s: &Segment) -> f64 {
+    s.recovery_s.unwrap_or(s.start_s + s.dur_s - s.fault_to_s)
+}
+
 /// Run the soak over `paths` (each with its IMU index): one daemon, one flight.
 pub fn run(
     paths: &[(&mqnav::dataset::FlightPath, usize)],
@@ -156,6 +161,7 @@ pub fn run(
         (times.partition_point(|&t| t < b) - times.partition_point(|&t| t < a)) as u64
     };
     let first_fix = ap.stats().first_fix_t.map_or(0.0, |t| t - rec.t0);
+    let sent_fix_times: Vec<f64> = ap.stats().fixes.iter().map(|f| f.t - rec.t0).collect();
     let mut segments = Vec::new();
     let mut gaps = Vec::new();
     let mut edges = vec![first_fix];
@@ -213,21 +219,51 @@ pub fn run(
         let h_err = |p: &&score::ScoredPoint| (p.estimate - p.reference).xy().norm();
         let after: Vec<&score::ScoredPoint> =
             pts.iter().filter(|p| p.t - rec.t0 >= to - 1e-9).collect();
-        let (recovery_s, worst_error_after_m) = if needs_recovery(kind) {
-            (
-                after
+        // The fault is over for the daemon when the autopilot sends its first fix after it (up to
+        // a fix period later): the estimates before that are the outage's dead reckoning (its
+        // error is `error_at_end_m`, and the outage's figures), those from then on the recovery.
+        let fix_back = sent_fix_times[sent_fix_times.partition_point(|&t| t < to - 1e-9)..]
+            .first()
+            .copied()
+            .filter(|&t| t < end);
+        let within: Vec<&score::ScoredPoint> = after
+            .iter()
+            .copied()
+            .filter(|p| {
+                fix_back.is_some_and(|f| {
+                    p.t - rec.t0 >= f - 1e-9 && p.t - rec.t0 <= f + RECOVERY_WINDOW_S
+                })
+            })
+            .collect();
+        let since_end = |p: &score::ScoredPoint| p.t - rec.t0 - to;
+        let (recovery_s, worst_error_after_m, error_at_end_m, worst_error_at_s, reanchored_after_s) =
+            if needs_recovery(kind) {
+                let worst = within
                     .iter()
-                    .find(|p| h_err(p) < RECOVERY_BOUND_M)
-                    .map(|p| p.t - rec.t0 - to),
-                after
+                    .copied()
+                    .max_by(|a, b| h_err(a).total_cmp(&h_err(b)));
+                // The counter the estimates had when the fault ended (the last one before it).
+                let counter_before = pts
                     .iter()
-                    .filter(|p| p.t - rec.t0 <= to + RECOVERY_WINDOW_S)
-                    .map(h_err)
-                    .reduce(f64::max),
-            )
-        } else {
-            (None, None)
-        };
+                    .rev()
+                    .find(|p| p.t - rec.t0 < to - 1e-9)
+                    .map(|p| p.reset_counter);
+                (
+                    after
+                        .iter()
+                        .find(|p| h_err(p) < RECOVERY_BOUND_M)
+                        .map(|p| since_end(p)),
+                    worst.map(|p| h_err(&p)),
+                    after.first().map(h_err),
+                    worst.map(since_end),
+                    within
+                        .iter()
+                        .find(|p| counter_before.is_some_and(|c| p.reset_counter != c))
+                        .map(|p| since_end(p)),
+                )
+            } else {
+                (None, None, None, None, None)
+            };
         segments.push(Segment {
             index: k,
             path: names[k].clone(),
@@ -245,6 +281,10 @@ pub fn run(
             max_error_m,
             recovery_s,
             worst_error_after_m,
+            error_at_end_m,
+            worst_error_at_s,
+            reanchored_after_s,
+            fix_back_after_s: fix_back.filter(|_| needs_recovery(kind)).map(|f| f - to),
         });
     }
     let mut by_fault: BTreeMap<FaultKind, KindSummary> = BTreeMap::new();
@@ -256,6 +296,16 @@ pub fn run(
         e.expected += s.expected;
         e.longest_gap_s = e.longest_gap_s.max(s.longest_gap_s);
         e.unjustified_jumps += s.unjustified_jumps;
+        if needs_recovery(s.fault) {
+            let rs = recovery_time(s);
+            e.worst_recovery_s = Some(e.worst_recovery_s.map_or(rs, |w| w.max(rs)));
+            if let Some(err) = s.worst_error_after_m {
+                if e.worst_error_after_m.is_none_or(|w| err > w) {
+                    e.worst_error_after_m = Some(err);
+                    e.worst_error_segment = Some(s.index);
+                }
+            }
+        }
     }
     let injected: Vec<&Segment> = segments
         .iter()
@@ -294,18 +344,20 @@ pub fn run(
         .iter()
         .filter(|s| needs_recovery(s.fault))
         .collect();
-    let worst_recovery_s = recovering
-        .iter()
-        .map(|s| s.recovery_s.unwrap_or(s.start_s + s.dur_s - s.fault_to_s))
-        .reduce(f64::max);
+    let worst_recovery_s = recovering.iter().map(|s| recovery_time(s)).reduce(f64::max);
     let worst_error_after_recovery_m = recovering
         .iter()
         .filter_map(|s| s.worst_error_after_m)
+        .reduce(f64::max);
+    let worst_error_at_fault_end_m = recovering
+        .iter()
+        .filter_map(|s| s.error_at_end_m)
         .reduce(f64::max);
     let a = ap.stats();
     Ok(SoakReport {
         worst_recovery_s,
         worst_error_after_recovery_m,
+        worst_error_at_fault_end_m,
         joins: o.joins,
         flight_s,
         flight_h: flight_s / 3600.0,

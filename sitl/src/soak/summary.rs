@@ -71,12 +71,50 @@ pub fn summary(r: &SoakReport) -> String {
     );
     let _ = writeln!(
         s,
-        "recovery after a GNSS outage or a reboot: worst {} s until the horizontal error is under {} m, worst error within {} s after {} m",
+        "recovery after a GNSS outage or a reboot: worst {} s until the horizontal error is under {} m, worst error within {} s from the first fix after it {} m (dead-reckoning error when it ended, before that fix: worst {} m)",
         r.worst_recovery_s.map_or("–".into(), |v| format!("{v:.1}")),
         super::RECOVERY_BOUND_M,
         super::RECOVERY_WINDOW_S,
         r.worst_error_after_recovery_m.map_or("–".into(), |v| format!("{v:.1}")),
+        r.worst_error_at_fault_end_m.map_or("–".into(), |v| format!("{v:.1}")),
     );
+    let opt = |v: Option<f64>, prec: usize| v.map_or("–".into(), |v| format!("{v:.prec$}"));
+    for (k, v) in r
+        .by_fault
+        .iter()
+        .filter(|(_, v)| v.worst_recovery_s.is_some())
+    {
+        let _ = writeln!(
+            s,
+            "  after {}: worst {} s to under {} m, worst error within {} s from the first fix {} m (segment {})",
+            k.name(),
+            opt(v.worst_recovery_s, 1),
+            super::RECOVERY_BOUND_M,
+            super::RECOVERY_WINDOW_S,
+            opt(v.worst_error_after_m, 1),
+            v.worst_error_segment.map_or("–".into(), |i| i.to_string()),
+        );
+    }
+    for g in r
+        .segments
+        .iter()
+        .filter(|g| g.worst_error_after_m.is_some())
+    {
+        let _ = writeln!(
+            s,
+            "    {:>4} {:<12} {:<24} error at the end {:>6} m, first fix at +{} s, worst {:>6} m at +{} s, re-anchored at +{} s, under {} m at +{} s",
+            g.index,
+            g.fault.name(),
+            g.path,
+            opt(g.error_at_end_m, 1),
+            opt(g.fix_back_after_s, 1),
+            opt(g.worst_error_after_m, 1),
+            opt(g.worst_error_at_s, 1),
+            opt(g.reanchored_after_s, 1),
+            super::RECOVERY_BOUND_M,
+            opt(g.recovery_s, 1),
+        );
+    }
     let sf = &r.score.safety;
     let _ = writeln!(
         s,
