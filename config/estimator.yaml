@@ -17,6 +17,10 @@ imu:
   # 5.7 m 1.4 (no floors). S1 4.61 -> 4.63 m, S5 ours 2.14 -> 2.15 m there.
   # A flight controller on an airframe is another sensor: config/ardupilot.yaml sets its own.
   vibration_factor: 50.0
+  # A ground vehicle's (vehicle: ground, or a model whose platform is one; null: the above). The
+  # same DOT on the RC car: S1 on its training missions h, j-n (3 draws) 10 3.19 m, 20 3.29 m,
+  # 50 3.62 m; S7 INS alone NEES_h 10 1.16, 20 0.46, 50 0.26 (outage_nees_diag, 1 draw).
+  ground_vibration_factor: 10.0
   # Turn-on biases: the initial bias uncertainty (1 sigma).
   gyro_turn_on_bias_deg_s: 1.0
   accel_turn_on_bias_m_s2: 0.5
@@ -39,6 +43,8 @@ outage:
   accel_bias_sigma_m_s2: 0.0   # 1-sigma added to each accelerometer bias axis as it begins
   gyro_bias_sigma_deg_s: 0.0   # 1-sigma added to each gyroscope bias axis as it begins
                                # (0: with the calibrated vibration_factor they are not needed)
+  consider_unobservable: true  # updates of the motion alone neither learn the heading nor shrink
+                               #   the horizontal position (an AHRS heading still corrects it)
   match_innovations_s: 10.0    # covariance matching on the fixes of this many s before the loss (0: off)
   begin_after_s: 1.5           # no usable fix this long: the outage begins (capped by navigator.gnss_timeout_s)
 gnss:

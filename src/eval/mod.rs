@@ -17,6 +17,7 @@ use crate::frames::{Euler, Vec3};
 use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Model;
 use crate::mqn::window::WINDOW;
+use crate::nav::aiding::constraints::Vehicle;
 use crate::nav::aiding::gnss::GnssFix;
 use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
@@ -153,6 +154,8 @@ pub struct TrackPoint {
     pub t: f64,
     pub reference: Vec3,
     pub estimate: Vec3,
+    /// The estimate's horizontal position covariance (N, E), where the method has one.
+    pub cov_h: Option<Matrix2<f64>>,
 }
 
 /// Result of one scenario on one path, IMU and draw.
@@ -354,6 +357,7 @@ impl<'a> Scorer<'a> {
                     t: r.t,
                     reference: r.p_n,
                     estimate: est,
+                    cov_h: cov,
                 });
             }
             self.next += 1;
@@ -426,6 +430,14 @@ pub fn run(
     };
     let mut ncfg = ctx.navigator;
     let mut estimator = ctx.estimator;
+    // The platform is known from the dataset even where no model names it (S1, S2, S7 INS
+    // alone): it picks the IMU's noise profile and the constraints. A configured one stands.
+    if estimator.vehicle.is_none() {
+        estimator.vehicle = Some(match path.platform {
+            crate::dataset::Platform::Quadrotor => Vehicle::Multirotor,
+            crate::dataset::Platform::RcCar => Vehicle::Ground,
+        });
+    }
     ncfg.update_model = match variant {
         Variant::Paper => UpdateModel::Paper,
         _ => UpdateModel::Displacement,

@@ -23,8 +23,12 @@ pub struct ImuSpec {
     pub accel_bias_instability_mg: f64,
     /// Correlation time over which the bias wanders by its instability, s.
     pub bias_correlation_time_s: f64,
-    /// Multiplies the white-noise densities: the airframe's vibration seen by the sensor.
+    /// Multiplies the white-noise densities: the airframe's vibration seen by the sensor. A
+    /// multirotor's, and any platform's without a value of its own.
     pub vibration_factor: f64,
+    /// The factor on a ground vehicle (`vehicle: ground`, or a model whose platform is one),
+    /// where the sensor sees wheels and a chassis rather than propellers; None: `vibration_factor`.
+    pub ground_vibration_factor: Option<f64>,
     /// 1-σ turn-on gyroscope bias (the initial bias uncertainty), deg/s.
     pub gyro_turn_on_bias_deg_s: f64,
     /// 1-σ turn-on accelerometer bias, m/s².
@@ -43,6 +47,7 @@ impl Default for ImuSpec {
             accel_bias_instability_mg: 0.03,
             bias_correlation_time_s: 100.0,
             vibration_factor: 50.0,
+            ground_vibration_factor: Some(10.0),
             gyro_turn_on_bias_deg_s: 1.0,
             accel_turn_on_bias_m_s2: 0.5,
         }
@@ -50,6 +55,14 @@ impl Default for ImuSpec {
 }
 
 impl ImuSpec {
+    /// The profile of a platform class: the ground vehicle's vibration factor where it has one.
+    pub fn for_vehicle(mut self, vehicle: Option<Vehicle>) -> Self {
+        if let (Some(Vehicle::Ground), Some(k)) = (vehicle, self.ground_vibration_factor) {
+            self.vibration_factor = k;
+        }
+        self
+    }
+
     /// Continuous-time noise densities in SI. √h = 60 √s; a bias of instability B over a correlation
     /// time τ is driven as a random walk of density B·√(2/τ) (the first-order Gauss–Markov
     /// process with the same steady-state σ, Groves §4.4.3 / §14.2.6).
@@ -80,6 +93,9 @@ impl Validate for ImuSpec {
         p.positive("accel_bias_instability_mg", self.accel_bias_instability_mg);
         p.positive("bias_correlation_time_s", self.bias_correlation_time_s);
         p.positive("vibration_factor", self.vibration_factor);
+        if let Some(k) = self.ground_vibration_factor {
+            p.positive("ground_vibration_factor", k);
+        }
         p.positive("gyro_turn_on_bias_deg_s", self.gyro_turn_on_bias_deg_s);
         p.positive("accel_turn_on_bias_m_s2", self.accel_turn_on_bias_m_s2);
     }
@@ -179,6 +195,19 @@ pub struct OutageInflation {
     /// (k ≈ 1) is left alone, so it inflates only where the aided filter showed itself
     /// overconfident.
     pub match_innovations_s: f64,
+    /// In the outage, updates that see only the body's motion (the network's displacement, the
+    /// motion constraints, the barometer) neither learn the heading (a consider state: rotating
+    /// the whole solution about the vertical leaves them unchanged) nor make the horizontal
+    /// position more certain than it was; an absolute heading (an AHRS yaw) still corrects the
+    /// heading ([`crate::nav::ekf::Ekf::dead_reckoning`]). Inflation only. Measured on the RC
+    /// car's training missions h, j–n (S7, 1 draw, `cargo run --example outage_nees_diag`, the
+    /// ground vibration factor 10): INS + network NEES_h 267 → 25 (HRMSE 94.5 → 95.3 m), with
+    /// the constraints 689 → 16 (87.3 → 76.2 m): σ_h no longer collapses from 55 m to 13 m
+    /// when the network's windows begin 30 s into the outage; still above 3 after 60 s, where
+    /// the heading is lost. Quadrotor validation session 13.52 (H 22–26, 2 draws): INS alone
+    /// 2.46 → 2.17, INS + network 1.27 → 0.96 (5.75 → 5.25 m), with the constraints
+    /// 6.27 → 4.06 (16.3 → 17.7 m).
+    pub consider_unobservable: bool,
     /// The outage begins (for the covariance) when no usable fix came for this long, s: a 1-Hz
     /// receiver has missed a fix. At most `navigator.gnss_timeout_s`, when the navigator itself
     /// declares dead reckoning.
@@ -194,6 +223,7 @@ impl Default for OutageInflation {
             accel_bias_sigma_m_s2: 0.0,
             gyro_bias_sigma_deg_s: 0.0,
             match_innovations_s: 10.0,
+            consider_unobservable: true,
             begin_after_s: 1.5,
         }
     }
@@ -207,6 +237,7 @@ impl OutageInflation {
             accel_bias_sigma_m_s2: 0.0,
             gyro_bias_sigma_deg_s: 0.0,
             match_innovations_s: 0.0,
+            consider_unobservable: false,
             ..Self::default()
         }
     }
@@ -326,6 +357,22 @@ mod tests {
             e.contains("imu.vibration_factor") && e.contains("initial.tilt_deg"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_ground_vehicle_gets_its_own_vibration_factor() {
+        let spec = ImuSpec::default();
+        let k = |s: ImuSpec, v| s.for_vehicle(v).vibration_factor;
+        assert_eq!(k(spec, Some(Vehicle::Ground)), 10.0);
+        assert_eq!(k(spec, Some(Vehicle::Multirotor)), 50.0);
+        assert_eq!(k(spec, None), 50.0);
+        let same = ImuSpec {
+            ground_vibration_factor: None,
+            ..spec
+        };
+        assert_eq!(k(same, Some(Vehicle::Ground)), 50.0);
+        let q = |v| spec.for_vehicle(v).process_noise().accel.x;
+        assert!((q(Some(Vehicle::Multirotor)) / q(Some(Vehicle::Ground)) - 5.0).abs() < 1e-12);
     }
 
     #[test]

@@ -152,6 +152,12 @@ pub struct Measurement<const M: usize> {
     /// counts in S (Schmidt 1966; Simon 2006 §7.5). Any gain is valid in the Joseph form, and the
     /// rows of the optimal K are the Schmidt gain of the corrected states.
     pub only: Option<std::ops::Range<usize>>,
+    /// The measurement references the heading to the outside world (a compass, an AHRS yaw), so
+    /// it may correct the heading while [`Ekf::dead_reckoning`] holds.
+    pub absolute_heading: bool,
+    /// The measurement is of the position itself (a fix), so it may correct the horizontal
+    /// position while [`Ekf::dead_reckoning`] holds.
+    pub absolute_position: bool,
 }
 
 /// What an update did.
@@ -200,6 +206,18 @@ pub struct Ekf {
     pub max_step_sigmas: f64,
     /// Keep the latest propagation ([`Ekf::prior`]) for a smoother ([`crate::nav::smoother`]).
     pub record_prior: bool,
+    /// Heading is a consider state for every update not marked [`Measurement::absolute_heading`]:
+    /// they neither correct the heading error ε_D nor reduce its variance, while its uncertainty
+    /// still counts in S and its correlations are updated (a Schmidt update, as
+    /// [`Measurement::only`]). For dead reckoning on body-frame motion alone (the network's
+    /// displacement, the motion constraints, the barometer): rotating the whole solution about
+    /// the vertical leaves every one of them unchanged, so they carry no heading information,
+    /// and the heading variance an EKF gains from them is an artefact of linearising about a
+    /// wrong estimate (Huang, Mourikis & Roumeliotis 2008/2010, the observability-constrained
+    /// EKF). Measured on the RC car's training missions (S7 INS + network,
+    /// `cargo run --example outage_nees_diag`): without it σ_h collapsed from 55 m to 13 m when
+    /// the network's windows began, 30 s into the outage, while the error went on to 137 m.
+    pub dead_reckoning: bool,
     prior: Option<Box<Prior>>,
     stats: FilterStats,
 }
@@ -252,6 +270,7 @@ impl Ekf {
             max_imu_dt: 0.05,
             max_step_sigmas: 0.0,
             record_prior: false,
+            dead_reckoning: false,
             prior: None,
             stats: FilterStats::default(),
         }
@@ -603,6 +622,10 @@ impl Ekf {
                     k.row_mut(i).fill(0.0);
                 }
             }
+            if self.dead_reckoning && !m.absolute_heading {
+                k.row_mut(IE + 2).fill(0.0);
+            }
+
             if limit <= 0.0 {
                 break k;
             }
@@ -632,6 +655,21 @@ impl Ekf {
             // so the prior position block exceeds the posterior's in the PSD order and restoring
             // it keeps P⁺ positive semi-definite.
             pa.fixed_view_mut::<3, 3>(IP, IP).copy_from(&prior_pp);
+        }
+        if self.dead_reckoning && !m.absolute_position {
+            // A measurement of the motion cannot make the horizontal position more certain than
+            // it was ([`Ekf::dead_reckoning`]): add back the positive part of the decrease
+            // (a PSD matrix added to a diagonal block keeps P⁺ PSD).
+            let prior_h = prior_pp.fixed_view::<2, 2>(0, 0).into_owned();
+            let post_h = pa.fixed_view::<2, 2>(IP, IP).into_owned();
+            let d = (prior_h - post_h + (prior_h - post_h).transpose()) * 0.5;
+            let eig = d.symmetric_eigen();
+            let pos = eig.eigenvalues.map(|l| l.max(0.0));
+            let d_pos = eig.eigenvectors
+                * nalgebra::Matrix2::from_diagonal(&pos)
+                * eig.eigenvectors.transpose();
+            let mut block = pa.fixed_view_mut::<2, 2>(IP, IP);
+            block += d_pos;
         }
         if deweighted {
             self.stats.step_deweighted += 1;
@@ -927,6 +965,110 @@ pub(crate) mod tests {
         }
     }
 
+    /// A level car at 1 m/s heading north-east, its heading 10° uncertain and its velocity
+    /// 0.3 m/s (as after GNSS), 20 s at 120 Hz with the lateral/vertical no-slip constraint at
+    /// 10 Hz; every 5 s an AHRS heading. Returns (the heading variance after the constraints of
+    /// the first 5 s over its value before them, the largest shrink factor of the horizontal
+    /// position variance over one constraint update, the heading variance after the heading
+    /// measurement over before).
+    fn car_in_dead_reckoning(dead_reckoning: bool) -> (f64, f64, f64) {
+        use crate::nav::aiding::constraints::Mounting;
+        use crate::nav::aiding::fuse;
+        use crate::nav::aiding::heading::Heading;
+        use crate::nav::aiding::nhc::NonHolonomic;
+        let psi = std::f64::consts::FRAC_PI_4;
+        let state = NavState {
+            t: 0.0,
+            pos: Geodetic::from_degrees(32.77, 35.02, 10.0),
+            v_n: Vec3::new(psi.cos(), psi.sin(), 0.0),
+            q: Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: psi,
+            }
+            .to_quat(),
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        };
+        let sigma = InitialSigma {
+            vel: Vec3::repeat(0.3),
+            att: Vec3::new(0.01, 0.01, 10f64.to_radians()),
+            ..sigma()
+        };
+        let mut ekf = Ekf::new(state, &sigma, noise());
+        ekf.dead_reckoning = dead_reckoning;
+        let g = crate::earth::gravity(state.pos.lat, state.pos.h);
+        let nhc = NonHolonomic {
+            mounting: Mounting::default(),
+            sigma_lateral: 0.2,
+            sigma_vertical: 0.1,
+            gate: None,
+        };
+        let (mut heading_ratio, mut shrink, mut fix_ratio) = (f64::NAN, 1.0f64, f64::NAN);
+        let var_psi = |e: &Ekf| e.covariance()[(IE + 2, IE + 2)];
+        let var_h = |e: &Ekf| e.covariance()[(IP, IP)] + e.covariance()[(IP + 1, IP + 1)];
+        let start = var_psi(&ekf);
+        for k in 1..=2400 {
+            let t = k as f64 / 120.0;
+            let s = ImuSample {
+                t,
+                f_b: Vec3::new(0.0, 0.0, -g),
+                w_b: Vec3::zeros(),
+            };
+            ekf.propagate(&s).unwrap();
+            if k % 12 == 0 {
+                let before = var_h(&ekf);
+                assert!(matches!(
+                    fuse(&mut ekf, &nhc),
+                    UpdateOutcome::Accepted { .. }
+                ));
+                let r = var_h(&ekf) / before;
+                assert!(
+                    !dead_reckoning || r >= 1.0 - 1e-12,
+                    "a constraint shrank σ_h² by {r}"
+                );
+                shrink *= r.min(1.0);
+            }
+            if k == 600 {
+                heading_ratio = var_psi(&ekf) / start;
+                let before = var_psi(&ekf);
+                let m = Heading {
+                    psi,
+                    sigma: 2f64.to_radians(),
+                    gate: None,
+                };
+                assert!(matches!(fuse(&mut ekf, &m), UpdateOutcome::Accepted { .. }));
+                fix_ratio = var_psi(&ekf) / before;
+            }
+        }
+        (heading_ratio, shrink, fix_ratio)
+    }
+
+    #[test]
+    fn in_dead_reckoning_motion_alone_learns_neither_heading_nor_position() {
+        // Rotating the whole solution about the vertical leaves the body-frame velocity as it
+        // was: the no-slip constraint cannot tell the heading. The plain EKF learns it from
+        // the velocity's prior (and, far from the truth, from its linearisation).
+        let (plain_psi, plain_shrink, _) = car_in_dead_reckoning(false);
+        assert!(
+            plain_psi < 0.9,
+            "the plain EKF kept {plain_psi:.3} of the heading variance"
+        );
+        assert!(plain_shrink < 0.999, "{plain_shrink}");
+        let (psi, shrink, fix) = car_in_dead_reckoning(true);
+        // Only the gyroscope adds to it (its bias, 0.01 rad/s for 5 s: about +8 %).
+        assert!(
+            (1.0..1.15).contains(&psi),
+            "heading variance ratio {psi:.4}"
+        );
+        assert!(
+            shrink >= 1.0 - 1e-9,
+            "the constraints shrank σ_h² by {shrink}"
+        );
+        // An absolute heading still corrects it: 10° prior, 2° measurement.
+        assert!(fix < 0.1, "the AHRS heading left {fix:.3} of the variance");
+    }
+
     /// An ungated position measurement `d` metres north of the estimate, σ 1 m, through the
     /// generic update with the given step rule.
     fn north_fix(ekf: &mut Ekf, d: f64, step: StepRule) -> UpdateOutcome {
@@ -939,6 +1081,8 @@ pub(crate) mod tests {
             h_clone: None,
             r: Matrix3::identity(),
             gate: None,
+            absolute_heading: false,
+            absolute_position: true,
             step,
             only: None,
         })

@@ -279,6 +279,9 @@ impl Navigator {
                 tracing::error!(error = %e, "motion constraints off");
                 None
             });
+        // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
+        let mut est = est;
+        est.imu = est.imu.for_vehicle(vehicle);
         Self {
             constraints: ConstraintAiding::new(est.constraints, vehicle),
             gnss: est.gnss_aiding(),
@@ -419,6 +422,7 @@ impl Navigator {
             }
         }
         ekf.set_noise(self.est.imu.process_noise().scaled(o.process_noise_scale));
+        ekf.dead_reckoning = o.consider_unobservable;
         ekf.widen(0.0, 0.0, o.attitude_sigma_deg.to_radians());
         ekf.widen_biases(
             o.accel_bias_sigma_m_s2,
@@ -659,6 +663,7 @@ impl Navigator {
         if self.outage_inflated {
             self.outage_inflated = false;
             ekf.set_noise(self.est.imu.process_noise());
+            ekf.dead_reckoning = false;
         }
         let outcome = self.gnss.update_at(ekf, &self.origin, fix, past.as_ref());
         tracing::debug!(t = fix.t, ?outcome, "GNSS fix");

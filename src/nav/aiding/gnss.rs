@@ -40,6 +40,9 @@ impl MeasurementModel<3> for Position {
     fn gate(&self) -> Option<f64> {
         self.gate
     }
+    fn absolute_position(&self) -> bool {
+        true
+    }
 }
 
 /// A velocity measurement of the first M NED components (M = 3, or 2 for a receiver without a

@@ -50,6 +50,9 @@ impl MeasurementModel<1> for Heading {
     fn gate(&self) -> Option<f64> {
         self.gate
     }
+    fn absolute_heading(&self) -> bool {
+        true
+    }
 }
 
 /// Which headings are taken. The two callers have different clocks, hence two rules (each keeps

@@ -89,6 +89,19 @@ pub trait MeasurementModel<const M: usize> {
         None
     }
 
+    /// Whether the source references the heading to the outside world (a compass, an AHRS),
+    /// so that it corrects the heading even where body-frame motion cannot
+    /// ([`crate::nav::ekf::Ekf::heading_unobservable`]).
+    fn absolute_heading(&self) -> bool {
+        false
+    }
+
+    /// Whether the source measures the position itself (a GNSS fix, the paper's dead-reckoned
+    /// position), not only the motion ([`crate::nav::ekf::Ekf::dead_reckoning`]).
+    fn absolute_position(&self) -> bool {
+        false
+    }
+
     /// The linearised measurement at the nominal state, None where h(x) cannot be predicted.
     fn linearise(&self, x: &Nominal) -> Option<Measurement<M>> {
         let residual = self.residual(x)?;
@@ -101,6 +114,8 @@ pub trait MeasurementModel<const M: usize> {
             gate: self.gate(),
             step: self.step_rule(),
             only: self.only(),
+            absolute_heading: self.absolute_heading(),
+            absolute_position: self.absolute_position(),
         })
     }
 }
@@ -132,6 +147,12 @@ impl<const M: usize, T: MeasurementModel<M>> MeasurementModel<M> for Deweighted<
     }
     fn only(&self) -> Option<std::ops::Range<usize>> {
         self.0.only()
+    }
+    fn absolute_heading(&self) -> bool {
+        self.0.absolute_heading()
+    }
+    fn absolute_position(&self) -> bool {
+        self.0.absolute_position()
     }
 }
 

@@ -1,0 +1,175 @@
+//! Where an outage's covariance stops covering the error (issue 11 item 4): S7 through
+//! `mqnav::eval::run` (the navigator `mqnav eval` drives), and per bin of time since the loss the
+//! mean horizontal NEES split along and across the reference's direction of travel. An error
+//! across the track that outgrows its σ is a heading the filter believes it knows; one along the
+//! track is a distance (the network's scale, the forward speed).
+//!
+//! `cargo run --example outage_nees_diag -- DATA_DIR MODEL.onnx ins|net|netc [DRAWS] [PATHS]`
+//! (the estimator's configuration from `OUTAGE_CONFIG=file.yaml`, the navigator's from
+//! `OUTAGE_NAV_CONFIG=file.yaml`, else the defaults; only some IMUs with `OUTAGE_IMUS=1,2`).
+//! Use it on training and validation sessions only, never on a test session.
+
+use mqnav::dataset::{self, Selection};
+use mqnav::eval::{self, RunContext, Scenario, TrackPoint, Variant, OUTAGE_AFTER_S};
+use mqnav::mqn::model::Model;
+use mqnav::nav::config::EstimatorConfig;
+use mqnav::nav::navigator::NavigatorConfig;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Bin edges, s since the loss (the last bin is open).
+const BINS: [f64; 8] = [0.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 240.0];
+
+#[derive(Default, Clone, Copy)]
+struct Bin {
+    n: f64,
+    nees: f64,
+    along: f64,
+    across: f64,
+    e2: f64,
+    var_h: f64,
+}
+
+impl Bin {
+    fn add(&mut self, o: &Bin) {
+        self.n += o.n;
+        self.nees += o.nees;
+        self.along += o.along;
+        self.across += o.across;
+        self.e2 += o.e2;
+        self.var_h += o.var_h;
+    }
+}
+
+/// The bins of one run's track from the loss at `t_loss` on.
+fn bins(track: &[TrackPoint], t_loss: f64) -> [Bin; BINS.len()] {
+    let mut out = [Bin::default(); BINS.len()];
+    for w in track.windows(3) {
+        let (a, x, b) = (&w[0], &w[1], &w[2]);
+        let Some(c) = x.cov_h else { continue };
+        let dt = x.t - t_loss;
+        if dt < 0.0 {
+            continue;
+        }
+        let e = (x.estimate - x.reference).xy();
+        let dir = (b.reference - a.reference).xy();
+        let u = match dir.norm() {
+            l if l > 1e-3 => dir / l,
+            _ => continue,
+        };
+        let v = nalgebra::Vector2::new(-u.y, u.x);
+        let Some(ci) = c.try_inverse() else { continue };
+        let k = BINS.iter().rposition(|&e| dt >= e).unwrap_or(0);
+        let bin = &mut out[k];
+        bin.n += 1.0;
+        bin.nees += (e.transpose() * ci * e)[(0, 0)];
+        bin.along += e.dot(&u).powi(2) / (u.transpose() * c * u)[(0, 0)];
+        bin.across += e.dot(&v).powi(2) / (v.transpose() * c * v)[(0, 0)];
+        bin.e2 += e.norm_squared();
+        bin.var_h += c.trace();
+    }
+    out
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.len() < 3 {
+        return Err(
+            "usage: outage_nees_diag DATA MODEL.onnx ins|net|netc [draws] [paths,…]".into(),
+        );
+    }
+    let variant = match args[2].as_str() {
+        "ins" => Variant::Ins,
+        "net" => Variant::InsNetwork,
+        "netc" => Variant::InsNetworkConstraints,
+        v => return Err(format!("unknown configuration {v}").into()),
+    };
+    let draws: u32 = args.get(3).map_or(Ok(3), |s| s.parse())?;
+    let sel = Selection {
+        paths: args
+            .get(4)
+            .map(|s| s.split(',').map(String::from).collect())
+            .unwrap_or_default(),
+        imus: match std::env::var("OUTAGE_IMUS") {
+            Ok(v) => v.split(',').map(|s| s.parse()).collect::<Result<_, _>>()?,
+            Err(_) => vec![],
+        },
+    };
+    let estimator: EstimatorConfig = match std::env::var("OUTAGE_CONFIG") {
+        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
+        Err(_) => EstimatorConfig::default(),
+    };
+    let navigator: NavigatorConfig = match std::env::var("OUTAGE_NAV_CONFIG") {
+        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
+        Err(_) => NavigatorConfig::default(),
+    };
+    let ctx = RunContext {
+        estimator,
+        navigator,
+        model: Some(Arc::new(Model::load(std::path::Path::new(&args[1]))?)),
+    };
+    let paths = dataset::load_dir(std::path::Path::new(&args[0]), &sel)?;
+    let mut jobs = Vec::new();
+    for p in &paths {
+        for imu in &p.imus {
+            for d in 0..draws {
+                jobs.push((p, imu, d));
+            }
+        }
+    }
+    let runs: Vec<_> = jobs
+        .par_iter()
+        .filter_map(|&(p, imu, d)| {
+            let out = eval::run(Scenario::FieldOutage, variant, p, imu, d, &ctx, true).ok()?;
+            let t_loss = out.track.first()?.t + OUTAGE_AFTER_S;
+            Some((p.name.clone(), imu.id, bins(&out.track, t_loss), out.nav))
+        })
+        .collect();
+    println!("path\timu\tmean NEES_h\tnet upd/rej\tnhc fused/rej\tfwd fused/rej\tscale k");
+    let mut total = [Bin::default(); BINS.len()];
+    for (name, imu, b, nav) in &runs {
+        let mut all = Bin::default();
+        for (t, x) in total.iter_mut().zip(b) {
+            t.add(x);
+            all.add(x);
+        }
+        let c = &nav.constraints;
+        println!(
+            "{name}\t{imu}\t{:.2}\t{}/{}\t{}/{}\t{}/{}\t{:.2}",
+            all.nees / all.n.max(1.0),
+            nav.network_updates,
+            nav.network_rejected,
+            c.nhc.fused,
+            c.nhc.rejected,
+            c.forward_speed.fused,
+            c.forward_speed.rejected,
+            nav.outage_covariance_scale
+        );
+    }
+    println!("\nfrom s\tsamples\tNEES_h\talong\tacross\tRMS err m\tRMS sigma_h m");
+    let mut all = Bin::default();
+    for (e, b) in BINS.iter().zip(&total) {
+        all.add(b);
+        let n = b.n.max(1.0);
+        println!(
+            "{e:.0}\t{:.0}\t{:.2}\t{:.2}\t{:.2}\t{:.2}\t{:.2}",
+            b.n,
+            b.nees / n,
+            b.along / n,
+            b.across / n,
+            (b.e2 / n).sqrt(),
+            (b.var_h / n).sqrt()
+        );
+    }
+    let n = all.n.max(1.0);
+    println!(
+        "all\t{:.0}\t{:.2}\t{:.2}\t{:.2}\t{:.2}\t{:.2}",
+        all.n,
+        all.nees / n,
+        all.along / n,
+        all.across / n,
+        (all.e2 / n).sqrt(),
+        (all.var_h / n).sqrt()
+    );
+    Ok(())
+}
