@@ -57,3 +57,58 @@ fn the_outage_covariance_covers_the_recorded_error() {
     // The innovations of some runs' last fixes showed the aided filter overconfident.
     assert!(scale > 1.0 && plain_scale == 0.0, "{scale} {plain_scale}");
 }
+
+/// The RC car's training mission h (`../shared/data`, else `MQNAV_SHARED_DATA`; skipped, with a
+/// line, where neither has it), S7 with the network: the mean horizontal NEES over the outage
+/// (about 235 s) pooled over its five IMUs, one draw.
+fn car_outage_nees(variant: Variant, consider: bool) -> Option<f64> {
+    let root = std::env::var_os("MQNAV_SHARED_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    let dir = root.join("morpinet-rccar");
+    if !dir.is_dir() {
+        println!("skipped: {} not found", dir.display());
+        return None;
+    }
+    let sel = Selection {
+        paths: vec!["h".into()],
+        ..Selection::default()
+    };
+    let paths = dataset::load_dir(&dir, &sel).unwrap();
+    let model = mqnav::mqn::model::Model::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("models/rccar-compact.onnx"),
+    )
+    .unwrap();
+    let mut estimator = EstimatorConfig::default();
+    estimator.outage.consider_unobservable = consider;
+    let ctx = RunContext {
+        estimator,
+        navigator: NavigatorConfig::default(),
+        model: Some(std::sync::Arc::new(model)),
+    };
+    let mut all = ErrorStats::default();
+    for p in &paths {
+        for imu in &p.imus {
+            let o = eval::run(Scenario::FieldOutage, variant, p, imu, 0, &ctx, false).unwrap();
+            all.merge(&o.errors);
+        }
+    }
+    all.mean_nees()
+}
+
+#[test]
+fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
+    for variant in [Variant::InsNetwork, Variant::InsNetworkConstraints] {
+        let (Some(old), Some(new)) = (
+            car_outage_nees(variant, false),
+            car_outage_nees(variant, true),
+        ) else {
+            return;
+        };
+        println!("{variant:?}: NEES_h {old:.1} -> {new:.1}");
+        // Before, σ_h collapsed once the network's windows began (the heading and the position
+        // learnt from body-frame motion): NEES_h in the hundreds on the car's missions.
+        assert!(old > 30.0, "{variant:?} without: {old:.1}");
+        assert!(new < 0.3 * old, "{variant:?}: {new:.1} vs {old:.1}");
+    }
+}

@@ -1123,12 +1123,16 @@ mod tests {
         // The step rule's own test: without the learnt gate, which refuses this network outright
         // (`a_network_that_disagreed_with_gnss_is_not_trusted_in_the_outage`).
         cfg.network_error.enabled = false;
+        // And without the outage's consider rule, which on its own keeps σ_h from shrinking
+        // (`OutageInflation::consider_unobservable`).
+        let mut est = EstimatorConfig::default();
+        est.outage.consider_unobservable = false;
         let origin = Origin::protocol_default();
         let reg: Box<dyn Regressor> = Box::new(Wrong {
             side_m: 8.0,
             calls: Default::default(),
         });
-        let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), None);
+        let mut nav = Navigator::new(cfg, est, origin, Some(reg), None);
         nav.initialise(initial_state(&origin));
         let mut out = Vec::new();
         for k in 0..=(50.0 * 120.0) as usize {
