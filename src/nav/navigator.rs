@@ -281,6 +281,9 @@ impl Navigator {
                 tracing::error!(error = %e, "motion constraints off");
                 None
             });
+        // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
+        let mut est = est;
+        est.imu = est.imu.for_vehicle(vehicle);
         Self {
             constraints: ConstraintAiding::new(est.constraints, vehicle),
             gnss: est.gnss_aiding(),
@@ -423,6 +426,7 @@ impl Navigator {
             }
         }
         ekf.set_noise(self.est.imu.process_noise().scaled(o.process_noise_scale));
+        ekf.dead_reckoning = o.consider_unobservable;
         ekf.widen(0.0, 0.0, o.attitude_sigma_deg.to_radians());
         ekf.widen_biases(
             o.accel_bias_sigma_m_s2,
@@ -663,6 +667,7 @@ impl Navigator {
         if self.outage_inflated {
             self.outage_inflated = false;
             ekf.set_noise(self.est.imu.process_noise());
+            ekf.dead_reckoning = false;
         }
         let outcome = self.gnss.update_at(ekf, &self.origin, fix, past.as_ref());
         tracing::debug!(t = fix.t, ?outcome, "GNSS fix");
@@ -1136,12 +1141,16 @@ mod tests {
         // The step rule's own test: without the learnt gate, which refuses this network outright
         // (`a_network_that_disagreed_with_gnss_is_not_trusted_in_the_outage`).
         cfg.network_error.enabled = false;
+        // And without the outage's consider rule, which on its own keeps σ_h from shrinking
+        // (`OutageInflation::consider_unobservable`).
+        let mut est = EstimatorConfig::default();
+        est.outage.consider_unobservable = false;
         let origin = Origin::protocol_default();
         let reg: Box<dyn Regressor> = Box::new(Wrong {
             side_m: 8.0,
             calls: Default::default(),
         });
-        let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), None);
+        let mut nav = Navigator::new(cfg, est, origin, Some(reg), None);
         nav.initialise(initial_state(&origin));
         let mut out = Vec::new();
         for k in 0..=(50.0 * 120.0) as usize {
