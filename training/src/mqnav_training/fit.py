@@ -73,10 +73,19 @@ def load_compact_from_onnx(path: str | Path) -> tuple[Compact, dict]:
     return model, meta
 
 
-def fine_tune(model: Compact, x: np.ndarray, y: np.ndarray, epochs: int, lr: float, seed: int) -> dict:
-    """Adam on the beta-NLL of the shipped recipe; BatchNorm statistics frozen (they were folded)."""
+def fine_tune(model: Compact, x: np.ndarray, y: np.ndarray, epochs: int, lr: float, seed: int,
+              on_epoch=None, head_only: bool = False) -> dict:
+    """Adam on the beta-NLL of the shipped recipe; BatchNorm statistics frozen (they were folded).
+
+    ``on_epoch(epoch, model)`` (1-based), if given, is called after each epoch (early stopping);
+    ``head_only`` trains the fully connected head alone (the convolutions keep the base's features)."""
     engine.set_seed(seed)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    trained = model.head if head_only else model
+    for q in model.parameters():
+        q.requires_grad_(not head_only)
+    for q in trained.parameters():
+        q.requires_grad_(True)
+    opt = torch.optim.Adam(trained.parameters(), lr=lr)
     xt, yt = torch.as_tensor(x), torch.as_tensor(y)
     g = torch.Generator().manual_seed(seed)
     hist = {"loss": []}
@@ -96,6 +105,9 @@ def fine_tune(model: Compact, x: np.ndarray, y: np.ndarray, epochs: int, lr: flo
             opt.step()
             tot += float(loss.detach())
         hist["loss"].append(tot / max(nb, 1))
+        if on_epoch is not None:
+            model.eval()
+            on_epoch(len(hist["loss"]), model)
     model.eval()
     return hist
 
@@ -107,6 +119,39 @@ def flights(w: Windows) -> list[str]:
 def label_source(w: Windows) -> str:
     src = sorted({str(m.get("label", "reference")) for m in w.meta})
     return ",".join(src)
+
+
+def base_record(path: str | Path) -> dict:
+    """How a fitted model names the model it was fine-tuned from."""
+    meta = json.loads(Path(path).with_suffix(".json").read_text())
+    return {"name": meta.get("name"), "onnx": str(path), "sha256": sha256_file(path)}
+
+
+def export_fitted(model: Compact, out: Path, *, platform: str, norm: dict, base: dict | None, train_w: Windows,
+                  data_w: Windows, val: Windows, before: dict | None, epochs: int, lr: float, seed: int,
+                  hist: dict, wall_s: float, recipe: str | None = None, extra: dict | None = None) -> dict:
+    """ONNX + mqnav-model/1 metadata of a fitted model: the base model, the flights, the label
+    source and the validation figures (issue 12 item 2). ``extra`` is merged into ``training``."""
+    validation = None
+    if len(val):
+        validation = metrics("compact", predict(model, normalise(val.inputs, val.imus, norm)), val.labels)
+        validation["windows"] = len(val)
+        validation["labels"] = label_source(val)
+        validation["flights"] = flights(val)
+        validation["trivial"] = trivial_metrics(train_w.labels, val.labels)
+        if before is not None:
+            validation["base_model"] = before
+    datasets = sorted({str(m.get("dataset")) for m in data_w.meta})
+    training = {"data": [CITATIONS.get(d, d) for d in datasets], "base_model": base,
+                "flights": flights(train_w), "sessions": sorted({str(m.get("session")) for m in train_w.meta}),
+                "label_source": label_source(train_w), "windows": len(train_w), "epochs": epochs, "lr": lr,
+                "seed": seed, "torch": torch.__version__,
+                "recipe": recipe or ("fine-tune (BatchNorm frozen), beta-NLL" if base else
+                                     "from no model, shipped recipe"),
+                "loss": hist["loss"], "wall_s": wall_s}
+    training.update(extra or {})
+    return write_model(model, out, dict(name=out.stem, architecture="compact", platform=platform, norm=norm,
+                                        training=training, validation=validation))
 
 
 def main(argv=None):
@@ -146,11 +191,10 @@ def main(argv=None):
         epochs, lr = a.epochs or 15, a.lr or 3e-4
         hist = fine_tune(model, x, y, epochs, lr, a.seed)
         platform = a.platform or base_meta.get("platform")
-        base = {"name": base_meta.get("name"), "onnx": str(a.base), "sha256": sha256_file(a.base)}
+        base = base_record(a.base)
     else:
         norm = compute_normalisation(train_w)
         x = normalise(train_w.inputs, train_w.imus, norm)
-        xv = normalise(val.inputs, val.imus, norm)
         before = None
         epochs, lr = a.epochs or 40, a.lr or 2e-3
         cfg = TrainConfig(name="compact", lr=lr, dropout=0.1, epochs=epochs, seed=a.seed, progress=False,
@@ -158,25 +202,10 @@ def main(argv=None):
         model, hist = engine.train(cfg, x, y)
         platform = a.platform or str(train_w.meta[0].get("platform"))
         base = None
-    validation = None
-    if len(val):
-        validation = metrics("compact", predict(model, xv), val.labels)
-        validation["windows"] = len(val)
-        validation["labels"] = label_source(val)
-        validation["flights"] = flights(val)
-        validation["trivial"] = trivial_metrics(train_w.labels, val.labels)
-        if before is not None:
-            validation["base_model"] = before
-    datasets = sorted({str(m.get("dataset")) for m in w.meta})
-    out = Path(a.out)
-    meta = write_model(model, out, dict(
-        name=out.stem, architecture="compact", platform=platform, norm=norm,
-        training={"data": [CITATIONS.get(d, d) for d in datasets], "base_model": base,
-                  "flights": flights(train_w), "label_source": label_source(train_w), "windows": len(train_w),
-                  "epochs": epochs, "lr": lr, "seed": a.seed, "torch": torch.__version__,
-                  "recipe": "fine-tune (BatchNorm frozen), beta-NLL" if base else "from no model, shipped recipe",
-                  "loss": hist["loss"], "wall_s": time.perf_counter() - t0},
-        validation=validation))
+    meta = export_fitted(model, Path(a.out), platform=platform, norm=norm, base=base, train_w=train_w,
+                         data_w=w, val=val, before=before, epochs=epochs, lr=lr, seed=a.seed, hist=hist,
+                         wall_s=time.perf_counter() - t0)
+    out, validation = Path(a.out), meta["validation"]
     print(json.dumps({"onnx": str(out), "training_windows": len(train_w), "validation": validation,
                       "wall_s": round(time.perf_counter() - t0, 1), "sha256": meta["sha256"]}, indent=2))
 
