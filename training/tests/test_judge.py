@@ -77,13 +77,15 @@ def _eval_report():
                 "time_to_10m_median_s": t10, "never_reach_10m": never, "under_10m_30s_pct": 25.0,
                 "hrmse_m": 9.5, "mean_nees": 2.2, "curve": [{"t_s": 0.0, "median_m": 0.7}]}
 
-    def scen(sid, variant, rmse, out=None):
-        return {"id": sid, "variant": variant, "datasets": [{"rmse_m": rmse, "mean_nees": 1.5, "outage": out}]}
+    def scen(sid, variant, rmse, out=None, net=None):
+        return {"id": sid, "variant": variant,
+                "datasets": [{"rmse_m": rmse, "mean_nees": 1.5, "outage": out, "network": net}]}
 
     return {"draws": 3, "scenarios": [
         scen("S4", "paper", 99.0), scen("S4", "ours", 7.25),
         scen("S7", "ins", 50.0, outage(4.5, 30.0, 0)),
-        scen("S7", "ins+network", 8.0, outage(13.5, 6.0, 3)),
+        scen("S7", "ins+network", 8.0, outage(13.5, 6.0, 3), {"updates": 5, "periodic_checks": 40,
+                                                                "periodic_fired": 6}),
         scen("S7", "ins+network+constraints", 9.0, outage(11.0, 7.0, 2))],
         "tables": {"mqn_ins_gnss": [{"ins_gnss": {"rmse_m": 4.0}, "with_mqn_ours": {"rmse_m": 3.0},
                                      "improvement_ours_pct": 24.5, "improvement_ours_sd_pct": 3.5}]}}
@@ -97,6 +99,7 @@ def test_the_eval_figures_are_read_from_evals_json():
     net, ins = f["s7_ins_network"], f["s7_ins"]
     assert net["h_err_median_m"] == {"at_loss": 0.7, "10s": 6.0, "20s": 12.0, "30s": None}
     assert (net["time_to_10m_median_s"], net["never_reach_10m"]) == (13.5, 3)
+    assert (net["network_updates"], net["periodic_checks"], net["periodic_fired"]) == (5, 40, 6)
     assert ins["time_to_10m_median_s"] == 4.5 and ins["h_err_median_m"]["10s"] == 30.0
     assert f["s7_ins_network_constraints"]["time_to_10m_median_s"] == 11.0
 

@@ -142,7 +142,11 @@ def eval_figures(ev: dict) -> dict:
         marks = {f"{int(m['after_s'])}s": m["median_m"] for m in o["marks"]}
         curve = o.get("curve") or [{}]
         # at_loss: the median error when GNSS goes; above 10 m the time to 10 m is 0 by definition
+        net = d.get("network") or {}
         return {"h_err_median_m": {"at_loss": curve[0].get("median_m"), **{k: marks.get(k) for k in ("10s", "20s", "30s")}},
+                # how much the network could matter: the periodicity gate decides which windows are fused
+                "network_updates": net.get("updates"), "periodic_checks": net.get("periodic_checks"),
+                "periodic_fired": net.get("periodic_fired"),
                 "time_to_10m_median_s": o["time_to_10m_median_s"], "never_reach_10m": o["never_reach_10m"],
                 "runs": o["runs"], "under_10m_30s_pct": o["under_10m_30s_pct"], "hrmse_m": o["hrmse_m"],
                 "mean_nees_h": o["mean_nees"]}
@@ -171,9 +175,12 @@ def mqnav_bin(explicit: str | None) -> str:
     return shutil.which("mqnav") or "mqnav"
 
 
-def run_eval(binary: str, data: str, model: Path, paths: list[str], draws: int, out: Path) -> dict:
+def run_eval(binary: str, data: str, model: Path, paths: list[str], draws: int, out: Path,
+             config: str | None = None) -> dict:
     cmd = [binary, "eval", "--data", data, "--model", str(model), "--paths", ",".join(paths), "--scenario",
            "S1,S4,S5,S7", "--draws", str(draws), "--threads", "1", "--plots", "none", "--json", str(out)]
+    if config:
+        cmd += ["--config", config]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text())
 
@@ -185,14 +192,15 @@ def md_report(rep: dict) -> str:
              f"Base model `{rep['base']}`; fine-tuning {'the fully connected head' if rep['head_only'] else 'all layers'}, "
              f"{rep['epochs']} epochs max, lr {rep['lr']}, early stop "
              f"{'on' if rep['early_stop'] else 'off'}; `mqnav eval` with {rep['draws']} GNSS noise draws "
-             f"(PROTOCOL.md: 20). DRMSE on the held-out paths' stride-120 reference windows; S4 RMSE, S5 "
+             f"(PROTOCOL.md: 20), configuration {rep.get('config') or 'the documented default'}. DRMSE on the held-out paths' stride-120 reference windows; S4 RMSE, S5 "
              "improvement over S1 (paired by draw) and S7 read from eval's JSON. S7: INS + S7 receiver velocity "
              "+ barometer for 10 s, then the outage; h-err = median horizontal error 0 (at the loss), 10, 20, 30 s after "
              "the loss; "
              "t→10 m = median time to 10 m (a run that never reaches it counts its outage length).", "",
-             "| session | test paths | row | fit windows | epochs | DRMSE [m] | S4 RMSE [m] | S5 vs S1 [%] | "
-             "S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | ratio | fit wall [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| session | test paths | row | fit windows | epochs | DRMSE [m] | S4 RMSE [m] | S5 vs S1 [%] (± sd over draws) | "
+             "S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | ratio | "
+             "S7 net updates / gate checks | fit wall [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["sessions"]:
         for row in ROWS:
             x = r[row]
@@ -204,10 +212,12 @@ def md_report(rep: dict) -> str:
             lines.append(
                 f"| {r['session']} | {', '.join(r['test_paths'])} | {row.replace('_', '-')}{mark} | "
                 f"{x.get('windows', '–')} | {x.get('epochs', '–')} | {f(x['drmse_m'], 3)} | {f(e.get('s4_rmse_m'))} | "
-                f"{f(e.get('s5_improvement_pct'), 1)} | {' / '.join(f(h.get(k), 1) for k in ('at_loss', '10s', '20s', '30s'))} | "
-                f"{f(t, 1)} | {f(t0, 1)} | {f(t / t0 if t and t0 else None)} | {f(x.get('wall_s'), 0)} |")
+                f"{f(e.get('s5_improvement_pct'), 1)} ± {f(e.get('s5_improvement_sd_pct'), 1)} | {' / '.join(f(h.get(k), 1) for k in ('at_loss', '10s', '20s', '30s'))} | "
+                f"{f(t, 1)} | {f(t0, 1)} | {f(t / t0 if t and t0 else None)} | "
+                f"{s7.get('network_updates', '–')} / {s7.get('periodic_checks', '–')} | {f(x.get('wall_s'), 0)} |")
     lines += ["", "ratio: S7 INS + network time to 10 m over the INS alone's (target >= 1.5 for the self-fitted "
-              "row). Models: " + ", ".join(sorted({r[row]["onnx"] for r in rep["sessions"]
+              "row). S7 net updates / gate checks: network updates fused in S7 INS + network over the "
+              "periodicity gate's checks (all runs): where it is small the three rows fly the same S7. Models: " + ", ".join(sorted({r[row]["onnx"] for r in rep["sessions"]
                                                       for row in ROWS[1:]})), ""]
     return "\n".join(lines)
 
@@ -232,6 +242,7 @@ def main(argv=None):
                    help="fine-tune every layer (default: the fully connected head alone)")
     p.add_argument("--draws", type=int, default=10)
     p.add_argument("--no-eval", dest="eval", action="store_false", help="DRMSE only")
+    p.add_argument("--config", help="estimator configuration for mqnav eval (default: the documented one)")
     p.add_argument("--mqnav", help="mqnav binary (default: $MQNAV_BIN/mqnav, else on PATH)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (the fitting budget is one thread)")
@@ -288,7 +299,8 @@ def main(argv=None):
         if a.eval:
             for label in ROWS:
                 ej = models_dir / f"eval-{a.platform}-{session.replace(' ', '_')}-{label}.json"
-                row[label]["eval"] = eval_figures(run_eval(binary, a.data, models[label], held, a.draws, ej))
+                row[label]["eval"] = eval_figures(run_eval(binary, a.data, models[label], held, a.draws, ej,
+                                                            a.config))
                 if label != "generic":  # the metadata's validation figures gain the eval's
                     mp = models[label].with_suffix(".json")
                     meta = json.loads(mp.read_text())
@@ -303,7 +315,7 @@ def main(argv=None):
     rep = {"tool": "mqnav_training.judge", "platform": a.platform,
            "command": "python -m mqnav_training.judge " + " ".join(argv if argv is not None else sys.argv[1:]),
            "base": base, "base_sha256": base_record(base)["sha256"], "epochs": a.epochs, "lr": a.lr,
-           "early_stop": a.early_stop, "head_only": a.head_only, "seed": a.seed, "draws": a.draws if a.eval else None,
+           "early_stop": a.early_stop, "head_only": a.head_only, "config": a.config, "seed": a.seed, "draws": a.draws if a.eval else None,
            "groups": groups or None, "never_fit": never_fit,
            "metric": "DRMSE [m] against reference labels of the held-out paths; eval figures from mqnav eval --json",
            "sessions": rows}
