@@ -107,3 +107,11 @@ def test_the_eval_figures_are_read_from_evals_json():
 def test_missing_scenarios_read_as_none():
     f = judge.eval_figures({"scenarios": [], "tables": {}})
     assert f["s4_rmse_m"] is None and f["s5_improvement_pct"] is None and f["s7_ins"] is None
+
+
+def test_the_report_table_has_one_row_per_session_and_model(tiny_windows, tmp_path):
+    rep = _run(tiny_windows, tmp_path)
+    md = (tmp_path / "judge.md").read_text()
+    assert md == judge.md_report(rep)
+    rows = [line for line in md.splitlines() if line.startswith(("| s1 ", "| s2 "))]
+    assert [line.split(" | ")[2] for line in rows] == ["generic", "self-fitted", "oracle"] * 2

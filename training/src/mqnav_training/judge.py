@@ -143,7 +143,8 @@ def eval_figures(ev: dict) -> dict:
         curve = o.get("curve") or [{}]
         # at_loss: the median error when GNSS goes; above 10 m the time to 10 m is 0 by definition
         net = d.get("network") or {}
-        return {"h_err_median_m": {"at_loss": curve[0].get("median_m"), **{k: marks.get(k) for k in ("10s", "20s", "30s")}},
+        h = {"at_loss": curve[0].get("median_m"), **{k: marks.get(k) for k in ("10s", "20s", "30s")}}
+        return {"h_err_median_m": h,
                 # how much the network could matter: the periodicity gate decides which windows are fused
                 "network_updates": net.get("updates"), "periodic_checks": net.get("periodic_checks"),
                 "periodic_fired": net.get("periodic_fired"),
@@ -187,20 +188,20 @@ def run_eval(binary: str, data: str, model: Path, paths: list[str], draws: int, 
 
 def md_report(rep: dict) -> str:
     f = lambda v, n=2: "–" if v is None else f"{v:.{n}f}"  # noqa: E731
-    lines = [f"# Judgement by recording session: {rep['platform']}", "",
-             f"Command: `{rep['command']}`", "",
-             f"Base model `{rep['base']}`; fine-tuning {'the fully connected head' if rep['head_only'] else 'all layers'}, "
-             f"{rep['epochs']} epochs max, lr {rep['lr']}, early stop "
-             f"{'on' if rep['early_stop'] else 'off'}; `mqnav eval` with {rep['draws']} GNSS noise draws "
-             f"(PROTOCOL.md: 20), configuration {rep.get('config') or 'the documented default'}. DRMSE on the held-out paths' stride-120 reference windows; S4 RMSE, S5 "
-             "improvement over S1 (paired by draw) and S7 read from eval's JSON. S7: INS + S7 receiver velocity "
-             "+ barometer for 10 s, then the outage; h-err = median horizontal error 0 (at the loss), 10, 20, 30 s after "
-             "the loss; "
-             "t→10 m = median time to 10 m (a run that never reaches it counts its outage length).", "",
-             "| session | test paths | row | fit windows | epochs | DRMSE [m] | S4 RMSE [m] | S5 vs S1 [%] (± sd over draws) | "
-             "S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | ratio | "
-             "S7 net updates / gate checks | fit wall [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    layers = "the fully connected head" if rep["head_only"] else "all layers"
+    lines = [
+        f"# Judgement by recording session: {rep['platform']}", "", f"Command: `{rep['command']}`", "",
+        f"Base model `{rep['base']}`; fine-tuning {layers}, {rep['epochs']} epochs max, lr {rep['lr']}, early stop "
+        f"{'on' if rep['early_stop'] else 'off'}; `mqnav eval` with {rep['draws']} GNSS noise draws (PROTOCOL.md: "
+        f"20), configuration {rep.get('config') or 'the documented default'}. DRMSE on the held-out paths' "
+        "stride-120 reference windows; S4 RMSE, S5 improvement over S1 (paired by draw) and S7 read from eval's "
+        "JSON. S7: INS + S7 receiver velocity + barometer for 10 s, then the outage; h-err = median horizontal "
+        "error 0 (at the loss), 10, 20, 30 s after the loss; t→10 m = median time to 10 m (a run that never "
+        "reaches it counts its outage length).", "",
+        "| session | test paths | row | fit windows | epochs | DRMSE [m] | S4 RMSE [m] | S5 vs S1 [%] (± sd over "
+        "draws) | S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | ratio | "
+        "S7 net updates / gate checks | fit wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["sessions"]:
         for row in ROWS:
             x = r[row]
@@ -209,16 +210,19 @@ def md_report(rep: dict) -> str:
             h = s7.get("h_err_median_m") or {}
             t, t0 = s7.get("time_to_10m_median_s"), ins.get("time_to_10m_median_s")
             mark = " (in-sample)" if row == "generic" and r["generic_in_sample"] else ""
+            curve = " / ".join(f(h.get(k), 1) for k in ("at_loss", "10s", "20s", "30s"))
+            s5 = f"{f(e.get('s5_improvement_pct'), 1)} ± {f(e.get('s5_improvement_sd_pct'), 1)}"
             lines.append(
                 f"| {r['session']} | {', '.join(r['test_paths'])} | {row.replace('_', '-')}{mark} | "
-                f"{x.get('windows', '–')} | {x.get('epochs', '–')} | {f(x['drmse_m'], 3)} | {f(e.get('s4_rmse_m'))} | "
-                f"{f(e.get('s5_improvement_pct'), 1)} ± {f(e.get('s5_improvement_sd_pct'), 1)} | {' / '.join(f(h.get(k), 1) for k in ('at_loss', '10s', '20s', '30s'))} | "
-                f"{f(t, 1)} | {f(t0, 1)} | {f(t / t0 if t and t0 else None)} | "
-                f"{s7.get('network_updates', '–')} / {s7.get('periodic_checks', '–')} | {f(x.get('wall_s'), 0)} |")
+                f"{x.get('windows', '–')} | {x.get('epochs', '–')} | {f(x['drmse_m'], 3)} | "
+                f"{f(e.get('s4_rmse_m'))} | {s5} | {curve} | {f(t, 1)} | {f(t0, 1)} | "
+                f"{f(t / t0 if t and t0 else None)} | {s7.get('network_updates', '–')} / "
+                f"{s7.get('periodic_checks', '–')} | {f(x.get('wall_s'), 0)} |")
+    models = sorted({r[row]["onnx"] for r in rep["sessions"] for row in ROWS[1:]})
     lines += ["", "ratio: S7 INS + network time to 10 m over the INS alone's (target >= 1.5 for the self-fitted "
               "row). S7 net updates / gate checks: network updates fused in S7 INS + network over the "
-              "periodicity gate's checks (all runs): where it is small the three rows fly the same S7. Models: " + ", ".join(sorted({r[row]["onnx"] for r in rep["sessions"]
-                                                      for row in ROWS[1:]})), ""]
+              "periodicity gate's checks (all runs): where it is small the three rows fly the same S7. Models: "
+              + ", ".join(models), ""]
     return "\n".join(lines)
 
 
@@ -287,8 +291,9 @@ def main(argv=None):
                                  train_w=fit["train"], data_w=fit["train"], val=te, before=None,
                                  epochs=fit["epochs"], lr=a.lr, seed=a.seed, hist=fit["hist"], wall_s=wall,
                                  recipe="fine-tune (BatchNorm frozen), beta-NLL, "
-                                        + ("fully connected head alone" if a.head_only else "all layers")
-                                        + (", early stop on the last quarter of each fitting path" if fit["early_stop"] else ""),
+                                 + ("fully connected head alone" if a.head_only else "all layers")
+                                 + (", early stop on the last quarter of each fitting path" if fit["early_stop"]
+                                    else ""),
                                  extra={"judgement": {"session": session, "test_paths": held,
                                                       "early_stop": fit["early_stop"]}})
             row[label] = {"onnx": str(out), "sha256": meta["sha256"], "drmse_m": meta["validation"]["drmse_m"],
@@ -315,7 +320,8 @@ def main(argv=None):
     rep = {"tool": "mqnav_training.judge", "platform": a.platform,
            "command": "python -m mqnav_training.judge " + " ".join(argv if argv is not None else sys.argv[1:]),
            "base": base, "base_sha256": base_record(base)["sha256"], "epochs": a.epochs, "lr": a.lr,
-           "early_stop": a.early_stop, "head_only": a.head_only, "config": a.config, "seed": a.seed, "draws": a.draws if a.eval else None,
+           "early_stop": a.early_stop, "head_only": a.head_only, "config": a.config, "seed": a.seed,
+           "draws": a.draws if a.eval else None,
            "groups": groups or None, "never_fit": never_fit,
            "metric": "DRMSE [m] against reference labels of the held-out paths; eval figures from mqnav eval --json",
            "sessions": rows}
