@@ -41,6 +41,7 @@ def test_each_fitted_model_records_its_base_flights_and_label_source(tiny_window
             assert t["base_model"]["sha256"] == sha256_file(BASE)
             assert t["flights"] == ["synthetic/p0", "synthetic/p1"]  # the held-out path is not among them
             assert t["sessions"] == [r["session"]]
+            assert t["train_sessions"] == sorted({r["session"], "12.23", "12.25", "12.49", "13.52"})
             assert t["label_source"] == source
             assert meta["validation"]["flights"] == ["synthetic/p2"]
             assert meta["validation"]["labels"] == "reference"

@@ -124,7 +124,8 @@ def label_source(w: Windows) -> str:
 def base_record(path: str | Path) -> dict:
     """How a fitted model names the model it was fine-tuned from."""
     meta = json.loads(Path(path).with_suffix(".json").read_text())
-    return {"name": meta.get("name"), "onnx": str(path), "sha256": sha256_file(path)}
+    return {"name": meta.get("name"), "onnx": str(path), "sha256": sha256_file(path),
+            "train_sessions": (meta.get("training") or {}).get("train_sessions") or []}
 
 
 def export_fitted(model: Compact, out: Path, *, platform: str, norm: dict, base: dict | None, train_w: Windows,
@@ -142,8 +143,11 @@ def export_fitted(model: Compact, out: Path, *, platform: str, norm: dict, base:
         if before is not None:
             validation["base_model"] = before
     datasets = sorted({str(m.get("dataset")) for m in data_w.meta})
+    sessions = sorted({str(m.get("session")) for m in train_w.meta})
     training = {"data": [CITATIONS.get(d, d) for d in datasets], "base_model": base,
-                "flights": flights(train_w), "sessions": sorted({str(m.get("session")) for m in train_w.meta}),
+                "flights": flights(train_w), "sessions": sessions,
+                # every session the weights have seen (the base's too): `mqnav eval` tells held-out paths by it
+                "train_sessions": sorted(set(sessions) | set((base or {}).get("train_sessions", []))),
                 "label_source": label_source(train_w), "windows": len(train_w), "epochs": epochs, "lr": lr,
                 "seed": seed, "torch": torch.__version__,
                 "recipe": recipe or ("fine-tune (BatchNorm frozen), beta-NLL" if base else
