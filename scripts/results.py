@@ -302,6 +302,31 @@ def distance():
         f"({len(folds)} folds): DRMSE {min(folds):.2f}–{max(folds):.2f} m.")
 
 
+def judgement():
+    """The per-session judgement (issue 12 item 4) from the committed reports that
+    `python -m mqnav_training.judge` writes (training/README.md; read, not rerun: it fine-tunes
+    and evaluates 18 models, ~15 min)."""
+    rows = []
+    for platform in ("quadrotor", "rc-car"):
+        rep = json.load(open(ROOT / f"training/reports/judge-{platform}.json"))
+        for s in rep["sessions"]:
+            cells = {k: s[k] for k in ("generic", "self_fitted", "oracle")}
+            ev = {k: c["eval"] for k, c in cells.items()}
+            t10 = lambda e, k="s7_ins_network": f"{e[k]['time_to_10m_median_s']:.1f}"  # noqa: E731
+            rows.append([
+                f"{platform} {s['session']}" + (" (generic in-sample)" if s["generic_in_sample"] else ""),
+                ", ".join(p.split("/")[-1] for p in s["test_paths"]),
+                " / ".join(f"{c['drmse_m']:.3f}" for c in cells.values()),
+                " / ".join(f"{e['s4_rmse_m']:.1f}" for e in ev.values()),
+                " / ".join(pct(e["s5_improvement_pct"]) for e in ev.values()),
+                " / ".join(t10(e) for e in ev.values()) + f" (INS alone {t10(ev['generic'], 's7_ins')})",
+            ])
+    return table(["session", "held-out paths", "DRMSE [m]", "S4 RMSE [m]", "S5 vs S1",
+                  "S7 INS + network: median time to 10 m [s]"], rows) + (
+        "\n\nEach cell: generic (shipped) / self-fitted (smoothed labels, no ground truth) / oracle "
+        "(reference labels); draws as the reports state (quadrotor 10, RC car 5).")
+
+
 def held_out():
     cols = []
     for name in ("val-quadrotor", "val-rccar"):
@@ -408,6 +433,7 @@ BLOCKS = {
     "s1": ("full", s1),
     "s2": ("full", s2),
     "distance": ("sample", distance),
+    "judgement": ("sample", judgement),
     "held-out": ("full", held_out),
     "sample-outage": ("sample", sample_outage),
     "held-out-outage": ("full", held_out_outage),
