@@ -20,6 +20,7 @@ autopilot:
   gnss_source_set: 1
   external_nav_source_set: 2
   baro_rate_hz: 10.0           # SCALED_PRESSURE, asked with SET_MESSAGE_INTERVAL
+  reassert_origin_after_reboot: true
 input:
   imu_source: RAW_IMU          # milli-g, milli-rad/s
   baro_source: SCALED_PRESSURE # the primary barometer (BARO_PRIMARY); never mixed with 2/3

@@ -28,6 +28,7 @@ autopilot:
   set_origin_after_s: 0.0    # >0: set the EKF origin to our first fix if the autopilot has none
   origin_hold_s: 1.0         # no pose until this long after the autopilot reports its origin
                              #   (GPS_GLOBAL_ORIGIN; also after a reboot, and after we set it)
+  reassert_origin_after_reboot: false  # after a reboot, send the origin it had before at once
 input:
   imu_source: RAW_IMU        # RAW_IMU | SCALED_IMU | SCALED_IMU2 | SCALED_IMU3 | HIGHRES_IMU
   imu_rate_hz: 120.0         # the networks' sample rate: the IMU is resampled to it

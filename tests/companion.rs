@@ -925,3 +925,48 @@ fn after_a_reboot_of_an_autopilot_that_streams_on_request_poses_resume_within_se
         "first pose after the reboot at {first:?}"
     );
 }
+
+// SET_GPS_GLOBAL_ORIGIN is deprecated in the XML; ArduPilot handles it (AUTOPILOTS.md).
+#[allow(deprecated)]
+#[test]
+fn a_rebooted_autopilot_is_told_its_origin_again_and_poses_resume_once_it_echoes_it() {
+    // Issue 13: a rebooted EKF3 sets an origin of its own only after its GPS checks (15–20 s in
+    // ArduCopter SITL), and no pose goes out before it. The autopilot here is back at 9 s and
+    // would set its own 15 s later; told the flight's origin, it echoes it at once.
+    let rec = recording(16.0);
+    let sc = Scenario {
+        reboots: vec!["8+1".parse().unwrap()],
+        ..Scenario::clean()
+    };
+    let autopilot = AutopilotConfig {
+        origin_after_reboot_s: 15.0,
+        ..Default::default()
+    };
+    let first_after_reboot = |reassert: bool| {
+        let mut cfg = config();
+        cfg.autopilot.reassert_origin_after_reboot = reassert;
+        let mut p = pair(&rec, &sc, autopilot, cfg);
+        p.run();
+        let told = p
+            .sent
+            .iter()
+            .filter(|(_, m)| matches!(m, MavMessage::SET_GPS_GLOBAL_ORIGIN(_)))
+            .count();
+        let first = poses(&p, (9.0, f64::INFINITY))
+            .first()
+            .map(|v| p.autopilot.dataset_time(v.usec, 16.0).unwrap());
+        (told, first, p.companion.stats().origin_changes)
+    };
+    // Without it: nothing until the autopilot's own origin (after the end of the recording).
+    let (told, first, _) = first_after_reboot(false);
+    assert_eq!((told, first), (0, None));
+    // With it: told once it is heard again (within a heartbeat of its first IMU sample), the
+    // same origin echoed (no frame change), poses a heartbeat period and the hold (1 s) later.
+    let (told, first, moved) = first_after_reboot(true);
+    assert!((1..=2).contains(&told), "told {told} times");
+    assert_eq!(moved, 0, "the frame moved");
+    assert!(
+        first.is_some_and(|t| t < 11.5),
+        "first pose after the reboot at {first:?}"
+    );
+}

@@ -23,7 +23,7 @@ use crate::recording::Recording;
 use crate::scenario::Scenario;
 use mavlink::dialects::ardupilotmega::{self as ap, MavCmd, MavMessage, MavResult};
 use mavlink::{MavHeader, Message, MessageData};
-use mqnav::earth::Origin;
+use mqnav::earth::{Geodetic, Origin};
 use mqnav::frames::Vec3;
 use std::collections::BTreeMap;
 
@@ -82,6 +82,10 @@ pub struct AutopilotConfig {
     /// Seconds after the replay start before the EKF has an origin (as an autopilot waiting for
     /// its GPS lock): until then GPS_GLOBAL_ORIGIN is neither sent nor given when asked for.
     pub origin_after_s: f64,
+    /// Seconds after coming back from a reboot before the EKF sets an origin of its own (as
+    /// ArduPilot's EKF3, which waits for its GPS checks: 15–20 s in SITL); until then it takes
+    /// one told with SET_GPS_GLOBAL_ORIGIN, as EKF3 does while it has none.
+    pub origin_after_reboot_s: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -95,6 +99,7 @@ impl Default for AutopilotConfig {
             streams_at_boot: false,
             default_attitude_hz: 10.0,
             origin_after_s: 0.0,
+            origin_after_reboot_s: 0.0,
         }
     }
 }
@@ -166,6 +171,8 @@ pub struct Autopilot<'a> {
     reboots_done: usize,
     streams: BTreeMap<u32, Stream>,
     origin_due: bool,
+    /// Replay time from which the EKF has an origin.
+    origin_at: f64,
     seq: u8,
     now: f64,
     stats: AutopilotStats,
@@ -199,6 +206,7 @@ impl<'a> Autopilot<'a> {
             reboots_done: 0,
             streams: BTreeMap::new(),
             origin_due: true,
+            origin_at: rec.t0 + cfg.origin_after_s,
             seq: 0,
             now: rec.t0,
             stats: AutopilotStats::default(),
@@ -234,7 +242,7 @@ impl<'a> Autopilot<'a> {
     }
     /// Whether the EKF has its origin at replay time t.
     pub fn origin_known(&self, t: f64) -> bool {
-        t - self.rec.t0 >= self.cfg.origin_after_s - 1e-9
+        t >= self.origin_at - 1e-9
     }
     /// The EKF origin moves by `offset_n` (NED, m; as when the autopilot's EKF is reset to a new
     /// origin): GPS_GLOBAL_ORIGIN is sent again at the next tick. The fixes stay where they are.
@@ -425,6 +433,18 @@ impl<'a> Autopilot<'a> {
                     self.emit(t, m, out);
                 }
             }
+            // Taken only while the EKF has no origin (EKF3's setOriginLLH refuses one otherwise).
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(o)
+                if o.target_system == self.cfg.system_id && !self.origin_known(t) =>
+            {
+                self.origin = Origin::new(Geodetic {
+                    lat: (o.latitude as f64 * 1e-7).to_radians(),
+                    lon: (o.longitude as f64 * 1e-7).to_radians(),
+                    h: o.altitude as f64 * 1e-3,
+                });
+                self.origin_at = t;
+                self.origin_due = true;
+            }
             MavMessage::REQUEST_DATA_STREAM(r) if for_me(r.target_system, r.target_component) => {
                 self.data_stream(t, r);
             }
@@ -575,6 +595,9 @@ impl<'a> Autopilot<'a> {
         self.boots.push(at);
         self.up_at = at + downtime;
         self.origin_due = true;
+        self.origin_at = self
+            .origin_at
+            .max(self.up_at + self.cfg.origin_after_reboot_s);
         self.boot_streams(self.up_at);
     }
 

@@ -229,6 +229,18 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
     assert!(b.len() >= 2, "mqnavd saw {} boots", b.len());
     let after = b[b.len() - 1].expect("no pose after the reboot");
     println!("target: poses within 5 s of the rebooted autopilot's first HEARTBEAT: {after:.2} s");
+    // The shipped configuration tells the rebooted EKF the flight's origin at once
+    // (`autopilot.reassert_origin_after_reboot`) rather than wait 15–20 s for its GPS checks:
+    // 5.04 s in two runs (20.0 s without), from ArduPilot's boot to "ArduPilot Ready" (2.4 s),
+    // its EKF taking an origin (1.6 s more) and the hold (1 s). Not the 5 s target yet.
+    assert!(after <= 7.0, "first pose {after:.2} s after the reboot");
+    // Both cores took that origin (no "GPS and AHRS differ"), and it stayed when the GPS checks
+    // passed: mqnavd never saw the frame move.
+    assert!(
+        !g.statustexts.iter().any(|t| t.contains("differ")),
+        "{:?}",
+        g.statustexts
+    );
     // Poses wait until the rebooted EKF reports its origin again (a pose before it put EKF3's core
     // 0 thousands of km away: issue 13 defect 6), which SITL does 15–20 s after its boot; from
     // that report, the origin hold (1 s) and the next pose.
@@ -260,6 +272,7 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         drops, 1,
         "the link was lost {drops} times across one reboot"
     );
+    assert!(!log.contains("EKF origin changed"), "the frame moved");
 }
 
 fn key_file(dir: &std::path::Path, key: [u8; 32]) -> PathBuf {

@@ -183,6 +183,9 @@ pub struct Companion {
     /// A GPS_GLOBAL_ORIGIN arrived since the last IMU sample (after a reboot it comes before the
     /// new boot's first sample, which is what reveals the reboot).
     origin_since_imu: bool,
+    /// The origin told to a rebooted autopilot, until it reports one
+    /// (`autopilot.reassert_origin_after_reboot`).
+    reassert_origin: Option<Origin>,
     /// Navigator time of the last barometer sample fed.
     last_baro_t: Option<f64>,
     output: OutputBuilder,
@@ -233,6 +236,7 @@ impl Companion {
             ap_origin: None,
             origin_echo: OriginEcho::Awaiting,
             origin_since_imu: false,
+            reassert_origin: None,
             last_baro_t: None,
             autopilot: None,
             last_fix: None,
@@ -531,6 +535,11 @@ impl Companion {
         match input {
             Input::Heartbeat(kind) => {
                 let silent_imu = self.streams.heartbeat();
+                // A rebooted EKF refuses an origin until its cores run: told again each heartbeat
+                // until it echoes one.
+                if let (Some(o), OriginEcho::Awaiting) = (self.reassert_origin, self.origin_echo) {
+                    self.send_origin(&o.geo);
+                }
                 if self.autopilot.is_none() {
                     tracing::info!(sysid, compid, autopilot = ?kind, "autopilot found");
                     self.autopilot = Some(Autopilot {
@@ -604,6 +613,7 @@ impl Companion {
             }
             Input::Origin(g) => {
                 self.origin_since_imu = true;
+                self.reassert_origin = None;
                 if self.origin_echo == OriginEcho::Awaiting {
                     self.origin_echo = self
                         .clock
@@ -716,6 +726,17 @@ impl Companion {
             } else {
                 OriginEcho::Awaiting
             };
+            if let (true, OriginEcho::Awaiting, Some(o)) = (
+                self.cfg.autopilot.reassert_origin_after_reboot,
+                self.origin_echo,
+                self.ap_origin,
+            ) {
+                // The flight's frame, not one the rebooted EKF would choose from its first GPS
+                // checks: the poses continue in it once the autopilot echoes it.
+                tracing::info!("autopilot rebooted: telling it the EKF origin it had");
+                self.send_origin(&o.geo);
+                self.reassert_origin = Some(o);
+            }
         } else if self.origin_echo == OriginEcho::BeforeImu {
             self.origin_echo = OriginEcho::At(s.t);
         }
@@ -744,6 +765,18 @@ impl Companion {
     // SET_GPS_GLOBAL_ORIGIN is deprecated in the XML, but both autopilots still handle it and
     // not all handle its successor (AUTOPILOTS.md).
     #[allow(deprecated)]
+    fn send_origin(&mut self, g: &Geodetic) {
+        self.send(MavMessage::SET_GPS_GLOBAL_ORIGIN(
+            ap::SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: (g.lat.to_degrees() * 1e7).round() as i32,
+                longitude: (g.lon.to_degrees() * 1e7).round() as i32,
+                altitude: (g.h * 1e3).round() as i32,
+                target_system: self.system_id(),
+                time_usec: 0,
+            },
+        ));
+    }
+
     fn try_initialise(&mut self, now: f64, t: f64) {
         if self.ap_origin.is_none() {
             let after = self.cfg.autopilot.set_origin_after_s;
@@ -751,15 +784,7 @@ impl Companion {
                 (Some(fix), Some(t0)) if after > 0.0 && now - t0 >= after => {
                     let g = fix.value;
                     tracing::warn!("no EKF origin from the autopilot: setting it to the first fix");
-                    self.send(MavMessage::SET_GPS_GLOBAL_ORIGIN(
-                        ap::SET_GPS_GLOBAL_ORIGIN_DATA {
-                            latitude: (g.pos.lat.to_degrees() * 1e7).round() as i32,
-                            longitude: (g.pos.lon.to_degrees() * 1e7).round() as i32,
-                            altitude: (g.pos.h * 1e3).round() as i32,
-                            target_system: self.system_id(),
-                            time_usec: 0,
-                        },
-                    ));
+                    self.send_origin(&g.pos);
                     self.on_origin(g.pos);
                 }
                 _ => return,

@@ -147,6 +147,10 @@ pub struct AutopilotSettings {
     /// origin (GPS_GLOBAL_ORIGIN), at the start and after a reboot: ArduPilot's second EKF core
     /// sets its origin later, and a pose before that put it thousands of km away (issue 13).
     pub origin_hold_s: f64,
+    /// After a reboot, tell the autopilot at once the EKF origin it had before
+    /// (SET_GPS_GLOBAL_ORIGIN), rather than wait for its GPS checks to set one (ArduCopter SITL:
+    /// 15–20 s); poses resume when it echoes that origin, after `origin_hold_s` (issue 13).
+    pub reassert_origin_after_reboot: bool,
 }
 
 impl Default for AutopilotSettings {
@@ -164,6 +168,7 @@ impl Default for AutopilotSettings {
             statustext: true,
             set_origin_after_s: 0.0,
             origin_hold_s: 1.0,
+            reassert_origin_after_reboot: false,
         }
     }
 }
