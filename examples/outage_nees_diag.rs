@@ -28,6 +28,10 @@ struct Bin {
     across: f64,
     e2: f64,
     var_h: f64,
+    /// Samples with a yaw, Σ (Δ(yaw − course) since the loss)², Σ σ_ψ² (rad²).
+    n_psi: f64,
+    dpsi2: f64,
+    var_psi: f64,
 }
 
 impl Bin {
@@ -38,13 +42,26 @@ impl Bin {
         self.across += o.across;
         self.e2 += o.e2;
         self.var_h += o.var_h;
+        self.n_psi += o.n_psi;
+        self.dpsi2 += o.dpsi2;
+        self.var_psi += o.var_psi;
     }
 }
 
 /// The bins of one run's track from the loss at `t_loss` on.
 fn bins(track: &[TrackPoint], t_loss: f64) -> [Bin; BINS.len()] {
     let mut out = [Bin::default(); BINS.len()];
-    for w in track.windows(3) {
+    let psi = yaw_minus_course(track);
+    // The slip and the mounting make yaw − course nonzero in truth: its 10-s mean over the 30 s
+    // before the loss (GNSS-aided) is the reference the heading error is counted from.
+    let before: Vec<f64> = track
+        .iter()
+        .zip(&psi)
+        .filter(|(x, _)| x.t < t_loss && x.t >= t_loss - 30.0)
+        .filter_map(|(_, p)| *p)
+        .collect();
+    let psi0 = circular_mean(&before);
+    for (i, w) in track.windows(3).enumerate() {
         let (a, x, b) = (&w[0], &w[1], &w[2]);
         let Some(c) = x.cov_h else { continue };
         let dt = x.t - t_loss;
@@ -67,8 +84,47 @@ fn bins(track: &[TrackPoint], t_loss: f64) -> [Bin; BINS.len()] {
         bin.across += e.dot(&v).powi(2) / (v.transpose() * c * v)[(0, 0)];
         bin.e2 += e.norm_squared();
         bin.var_h += c.trace();
+        if let (Some(p0), Some(p), Some((_, sp))) = (psi0, psi[i + 1], x.yaw_sigma) {
+            bin.n_psi += 1.0;
+            bin.dpsi2 += wrap(p - p0).powi(2);
+            bin.var_psi += sp * sp;
+        }
     }
     out
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+fn circular_mean(a: &[f64]) -> Option<f64> {
+    let (s, c) = a
+        .iter()
+        .fold((0.0, 0.0), |(s, c), x| (s + x.sin(), c + x.cos()));
+    (!a.is_empty()).then(|| s.atan2(c))
+}
+
+/// Per track point, the estimated yaw less the reference's course, averaged over ±5 s (the
+/// slalom's slip averages out; what is left is the heading error plus a constant offset).
+fn yaw_minus_course(track: &[TrackPoint]) -> Vec<Option<f64>> {
+    let raw: Vec<Option<f64>> = (0..track.len())
+        .map(|i| {
+            let (a, b) = (track.get(i.checked_sub(1)?)?, track.get(i + 1)?);
+            let d = (b.reference - a.reference).xy();
+            let (yaw, _) = track[i].yaw_sigma?;
+            (d.norm() > 1e-3).then(|| wrap(yaw - d.y.atan2(d.x)))
+        })
+        .collect();
+    (0..track.len())
+        .map(|i| {
+            let t = track[i].t;
+            let w: Vec<f64> = (0..track.len())
+                .filter(|&j| (track[j].t - t).abs() <= 5.0)
+                .filter_map(|j| raw[j])
+                .collect();
+            circular_mean(&w)
+        })
+        .collect()
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -146,19 +202,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             nav.outage_covariance_scale
         );
     }
-    println!("\nfrom s\tsamples\tNEES_h\talong\tacross\tRMS err m\tRMS sigma_h m");
+    println!("\nfrom s\tsamples\tNEES_h\talong\tacross\tRMS err m\tRMS sigma_h m\tRMS dpsi deg\tRMS sigma_psi deg");
     let mut all = Bin::default();
     for (e, b) in BINS.iter().zip(&total) {
         all.add(b);
         let n = b.n.max(1.0);
+        let np = b.n_psi.max(1.0);
         println!(
-            "{e:.0}\t{:.0}\t{:.2}\t{:.2}\t{:.2}\t{:.2}\t{:.2}",
+            "{e:.0}\t{:.0}\t{:.2}\t{:.2}\t{:.2}\t{:.2}\t{:.2}\t{:.1}\t{:.1}",
             b.n,
             b.nees / n,
             b.along / n,
             b.across / n,
             (b.e2 / n).sqrt(),
-            (b.var_h / n).sqrt()
+            (b.var_h / n).sqrt(),
+            (b.dpsi2 / np).sqrt().to_degrees(),
+            (b.var_psi / np).sqrt().to_degrees()
         );
     }
     let n = all.n.max(1.0);

@@ -112,3 +112,33 @@ fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
         assert!(new < 0.3 * old, "{variant:?}: {new:.1} vs {old:.1}");
     }
 }
+
+/// The track carries the filter's yaw and σ_ψ (the outage diagnostics compare them with the
+/// reference's course): with the INS alone nothing observes the heading in the outage, so σ_ψ
+/// may only grow there (gyro noise and bias, Groves §14.2.4), and it is the filter's own entry.
+#[test]
+fn the_track_carries_the_heading_sigma_which_grows_unaided() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ansfl-quadrotor-sample");
+    let paths = dataset::load_dir(&dir, &Selection::default()).unwrap();
+    let ctx = RunContext {
+        estimator: EstimatorConfig::default(),
+        navigator: NavigatorConfig::default(),
+        model: None,
+    };
+    let (p, imu) = (&paths[0], &paths[0].imus[0]);
+    let o = eval::run(Scenario::FieldOutage, Variant::Ins, p, imu, 0, &ctx, true).unwrap();
+    let t_loss = o.track[0].t + eval::OUTAGE_AFTER_S;
+    let sig: Vec<f64> = o
+        .track
+        .iter()
+        .filter(|x| x.t > t_loss + 2.0)
+        .map(|x| x.yaw_sigma.expect("the filter's yaw and σ_ψ").1)
+        .collect();
+    assert!(sig.len() > 10, "{} samples in the outage", sig.len());
+    assert!(sig.iter().all(|s| s.is_finite() && *s > 0.0));
+    assert!(
+        sig.windows(2).all(|w| w[1] >= w[0] * (1.0 - 1e-9)),
+        "σ_ψ shrank without heading information"
+    );
+    assert!(sig[sig.len() - 1] > sig[0], "σ_ψ did not grow: {sig:?}");
+}

@@ -156,6 +156,8 @@ pub struct TrackPoint {
     pub estimate: Vec3,
     /// The estimate's horizontal position covariance (N, E), where the method has one.
     pub cov_h: Option<Matrix2<f64>>,
+    /// The estimate's yaw and its σ (rad), where the method has them (the outage diagnostics).
+    pub yaw_sigma: Option<(f64, f64)>,
 }
 
 /// Result of one scenario on one path, IMU and draw.
@@ -330,7 +332,7 @@ impl<'a> Scorer<'a> {
     }
 
     /// The estimate `p` at time `t`, with its horizontal covariance where the method has one.
-    fn at(&mut self, t: f64, p: Vec3, p_h: Option<Matrix2<f64>>) {
+    fn at(&mut self, t: f64, p: Vec3, p_h: Option<Matrix2<f64>>, yaw_sigma: Option<(f64, f64)>) {
         while self.next < self.refs.len() && self.refs[self.next].t <= t + 1e-9 {
             let r = &self.refs[self.next];
             let (est, cov) = match self.prev {
@@ -358,6 +360,7 @@ impl<'a> Scorer<'a> {
                     reference: r.p_n,
                     estimate: est,
                     cov_h: cov,
+                    yaw_sigma,
                 });
             }
             self.next += 1;
@@ -502,7 +505,9 @@ pub fn run(
                 .covariance()
                 .fixed_view::<2, 2>(crate::nav::ekf::IP, crate::nav::ekf::IP)
                 .into_owned();
-            scorer.at(s.t, p, Some(p_h));
+            let yaw = ekf.state().q.euler_angles().2;
+            let var_psi = ekf.covariance()[(crate::nav::ekf::IE + 2, crate::nav::ekf::IE + 2)];
+            scorer.at(s.t, p, Some(p_h), Some((yaw, var_psi.max(0.0).sqrt())));
         }
     }
     let ekf = nav.ekf().expect("initialised");
@@ -547,7 +552,7 @@ fn dead_reckon(
         ins.step(s);
         yaw_at.push(Euler::from_quat(&ins.state.q).yaw);
     }
-    scorer.at(samples[k0].t, p, None);
+    scorer.at(samples[k0].t, p, None, None);
     while k + WINDOW <= samples.len() && samples[k + WINDOW - 1].t <= t_end + 1e-9 {
         let input = crate::mqn::window::pack(&samples[k..k + WINDOW]);
         nav.windows += 1;
@@ -564,7 +569,7 @@ fn dead_reckon(
                     .enumerate()
                     .skip(1)
                 {
-                    scorer.at(x.t, p_start + dp * (j as f64 / WINDOW as f64), None);
+                    scorer.at(x.t, p_start + dp * (j as f64 / WINDOW as f64), None, None);
                 }
                 p = p_start + dp;
                 nav.network_updates += 1;
@@ -573,7 +578,7 @@ fn dead_reckon(
         }
         k += WINDOW;
         if let Some(x) = samples.get(k) {
-            scorer.at(x.t, p, None);
+            scorer.at(x.t, p, None, None);
         }
     }
     RunOutput {
