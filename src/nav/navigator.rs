@@ -222,6 +222,10 @@ pub struct NavStats {
 /// One window as the network takes it.
 type NetworkInput = [[f32; WINDOW]; 6];
 
+/// A second re-anchoring this soon after one is a GNSS jump's return, s (a jump lasts seconds;
+/// the soak's longest is 10 s).
+const JUMP_RETURN_S: f64 = 30.0;
+
 pub struct Navigator {
     cfg: NavigatorConfig,
     est: EstimatorConfig,
@@ -255,6 +259,11 @@ pub struct Navigator {
     /// (fix time, excess ratio k = (|y_h|² − R_h)/σ_h²) of the recent GNSS fixes tried, for the
     /// covariance matching at the loss ([`crate::nav::config::OutageInflation::match_innovations_s`]).
     innovations: std::collections::VecDeque<(f64, f64)>,
+    /// The refused run the last re-anchoring took out of `innovations`, with that re-anchoring's
+    /// time: a GNSS jump, if a second re-anchoring (its return) follows within
+    /// [`JUMP_RETURN_S`]; else the evidence of an overconfident filter, counted again when an
+    /// outage begins.
+    suspect: (f64, Vec<(f64, f64)>),
     /// Time of the first fix of the current run of refused fixes (None: the last was taken).
     refused_since: Option<f64>,
     stats: NavStats,
@@ -314,6 +323,7 @@ impl Navigator {
             last_usable_fix_t: f64::NEG_INFINITY,
             outage_inflated: false,
             innovations: std::collections::VecDeque::new(),
+            suspect: (f64::NEG_INFINITY, Vec::new()),
             refused_since: None,
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
@@ -345,6 +355,7 @@ impl Navigator {
         self.last_usable_fix_t = state.t;
         self.outage_inflated = false;
         self.innovations.clear();
+        self.suspect = (f64::NEG_INFINITY, Vec::new());
         self.refused_since = None;
         self.heading.reset(state.t);
         self.constraints.reset(state.t);
@@ -412,9 +423,15 @@ impl Navigator {
         let o = self.est.outage;
         let Some(ekf) = self.ekf.as_mut() else { return };
         self.outage_inflated = true;
-        if o.match_innovations_s > 0.0 && !self.innovations.is_empty() {
-            let n = self.innovations.len() as f64;
-            let k = self.innovations.iter().map(|(_, k)| k).sum::<f64>() / n;
+        let (_, suspect) = std::mem::take(&mut self.suspect);
+        let since = self.last_usable_fix_t - o.match_innovations_s;
+        let ks: Vec<f64> = (self.innovations.iter())
+            .chain(suspect.iter().filter(|(t, _)| *t >= since))
+            .map(|(_, k)| *k)
+            .collect();
+        if o.match_innovations_s > 0.0 && !ks.is_empty() {
+            let n = ks.len() as f64;
+            let k = ks.iter().sum::<f64>() / n;
             if k > 1.0 {
                 tracing::info!(
                     k,
@@ -681,16 +698,25 @@ impl Navigator {
             GnssOutcome::Reset | GnssOutcome::Recovered => {
                 self.stats.gnss_resets += 1;
                 self.last_good_fix_t = fix.t;
-                // The run of refused fixes this re-anchoring ends (and its own fix) measured an
-                // offset of the position that the re-anchoring has now removed, against a
-                // position covariance it replaced: not the overconfidence of the model the
-                // covariance matching looks for. Kept, the refused fixes of a long GNSS jump
-                // (30 m off) scaled the whole covariance of the next outage by k ≈ 150 (soak
-                // --s7): attitude, biases and the barometer's bias with it (re-anchored 248 m
-                // off), and the filter diverged for minutes. The fused fixes before the run
-                // still count.
+                // The run of refused fixes this re-anchoring ends (and its own fix) measured
+                // either a GNSS jump or an overconfident filter. A jump (30 m off) counted in
+                // the covariance matching scaled the whole covariance of the next outage by
+                // k ≈ 150 (soak --s7): attitude, biases and the barometer's bias with it
+                // (re-anchored 248 m off), and the filter diverged for minutes. A jump returns:
+                // a second re-anchoring soon after marks both runs as one and drops them. A run
+                // not followed by one is an overconfident filter's, and counts again when an
+                // outage begins (dropped, the sample's S7 INS-alone NEES rose 2.9 -> 3.6).
                 let since = self.refused_since.take().unwrap_or(fix.t);
+                let run: Vec<(f64, f64)> = (self.innovations.iter())
+                    .filter(|(t, _)| *t >= since)
+                    .copied()
+                    .collect();
                 self.innovations.retain(|(t, _)| *t < since);
+                self.suspect = if fix.t - self.suspect.0 <= JUMP_RETURN_S {
+                    (f64::NEG_INFINITY, Vec::new())
+                } else {
+                    (fix.t, run)
+                };
                 let why = if outcome == GnssOutcome::Recovered {
                     self.stats.gnss_recovery_resets += 1;
                     "re-anchored on a GNSS fix consistent with the outage's uncertainty"
@@ -1282,6 +1308,34 @@ mod tests {
             let e = (nav.position_ned().unwrap() - truth(50.0)).xy().norm();
             assert!(e < 1.0, "{kick}: error {e:.2} m after 10 s of fixes");
         }
+    }
+
+    #[test]
+    fn a_re_anchoring_without_a_return_still_counts_at_the_outage() {
+        // The same, but the fixes stay 60 m off from 20 s (no return): one re-anchoring at
+        // ~23 s, then none after 26 s. To the navigator that is an overconfident filter's
+        // refused run, and the outage's covariance matching must count it (inflate, never
+        // deflate); dropped as a jump, the scale was ~1.
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        for k in 0..=(40.0 * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            nav.on_imu(&imu(t, false));
+            if k % 120 == 0 && k > 0 && t <= 26.0 {
+                let mut f = fix(t, 3.0);
+                if t >= 20.0 {
+                    f.p_n.x += 60.0;
+                }
+                nav.on_gnss(&f);
+            }
+        }
+        let s = nav.stats();
+        assert_eq!(s.gnss_resets, 1, "{s:?}");
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        assert!(
+            s.outage_covariance_scale > 10.0,
+            "scaled by {}",
+            s.outage_covariance_scale
+        );
     }
 
     #[test]
