@@ -1310,24 +1310,31 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_re_anchoring_without_a_return_still_counts_at_the_outage() {
-        // The same, but the fixes stay 60 m off from 20 s (no return): one re-anchoring at
-        // ~23 s, then none after 26 s. To the navigator that is an overconfident filter's
-        // refused run, and the outage's covariance matching must count it (inflate, never
-        // deflate); dropped as a jump, the scale was ~1.
+    /// 40 s of level flight with 1-Hz fixes at the truth until 26 s (then none: an outage),
+    /// except those for which `off(t)` holds, 60 m north.
+    fn fly_with_fixes_off_by_60_m(off: impl Fn(f64) -> bool) -> Navigator {
         let (mut nav, _) = start(NavigatorConfig::default(), false);
         for k in 0..=(40.0 * 120.0) as usize {
             let t = k as f64 / 120.0;
             nav.on_imu(&imu(t, false));
             if k % 120 == 0 && k > 0 && t <= 26.0 {
                 let mut f = fix(t, 3.0);
-                if t >= 20.0 {
+                if off(t) {
                     f.p_n.x += 60.0;
                 }
                 nav.on_gnss(&f);
             }
         }
+        nav
+    }
+
+    #[test]
+    fn a_re_anchoring_without_a_return_still_counts_at_the_outage() {
+        // The same, but the fixes stay 60 m off from 20 s (no return): one re-anchoring at
+        // ~23 s, then none after 26 s. To the navigator that is an overconfident filter's
+        // refused run, and the outage's covariance matching must count it (inflate, never
+        // deflate); dropped as a jump, the scale was ~1.
+        let nav = fly_with_fixes_off_by_60_m(|t| t >= 20.0);
         let s = nav.stats();
         assert_eq!(s.gnss_resets, 1, "{s:?}");
         assert_eq!(nav.mode(), Mode::DeadReckoning);
@@ -1345,18 +1352,7 @@ mod tests {
         // residuals described the estimate the re-anchorings replaced; counted in the outage's
         // covariance matching they scaled its whole covariance by k ≈ 100+ (the soak with the
         // S7 sensors: the barometer's bias re-anchored 248 m off, minutes of divergence).
-        let (mut nav, _) = start(NavigatorConfig::default(), false);
-        for k in 0..=(40.0 * 120.0) as usize {
-            let t = k as f64 / 120.0;
-            nav.on_imu(&imu(t, false));
-            if k % 120 == 0 && k > 0 && t <= 26.0 {
-                let mut f = fix(t, 3.0);
-                if (10.0..20.0).contains(&t) {
-                    f.p_n.x += 60.0;
-                }
-                nav.on_gnss(&f);
-            }
-        }
+        let nav = fly_with_fixes_off_by_60_m(|t| (10.0..20.0).contains(&t));
         let s = nav.stats();
         assert!(
             s.gnss_resets >= 2,
