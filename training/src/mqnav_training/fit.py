@@ -4,10 +4,13 @@
         --val out/windows/mine-val-s120 --out models/mine-compact.onnx
 
 ``--windows``: windows from ``mqnav windows`` (``--labels smoothed`` for a vehicle without a
-reference system). ``--base``: a shipped ``*-compact.onnx`` to fine-tune (its weights are read
+reference system). ``--base``: a shipped ``*-compact.onnx`` to fit (its weights are read
 back from the ONNX, where the exporter folded each BatchNorm into its convolution: the BatchNorm
 layers are restored as the identity plus that bias and kept frozen), or omit it to start from no
-model. ``--val``: windows to score on (e.g. the held-out paths, any label source); without it, a
+model. With a base, ``--method cv`` (default) is ``cvfit.py``'s leave-one-path-out choice among
+the base itself, a scale + offset and the head shrunk toward the base, refused (the base kept,
+its variance recalibrated) unless the flights' own held-out paths say it helps; ``--method
+finetune`` is the plain fine-tuning of every layer (``--epochs``, ``--lr``). ``--val``: windows to score on (e.g. the held-out paths, any label source); without it, a
 held-out 20 % of the flights. Too few windows: refused, with the count needed. The ONNX metadata
 records the base model, the flights, the label source and the validation figures.
 """
@@ -25,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import engine
+from . import cvfit, engine
 from .data import CITATIONS, Windows, compute_normalisation, load_windows, normalise
 from .engine import TrainConfig, beta_nll, metrics, predict, targets_for, trivial_metrics
 from .export import sha256_file, write_model
@@ -112,6 +115,11 @@ def fine_tune(model: Compact, x: np.ndarray, y: np.ndarray, epochs: int, lr: flo
     return hist
 
 
+def paths_of(w: Windows) -> np.ndarray:
+    """The flight of each window (dataset/path): the cross-validation's folds."""
+    return np.array([f"{m.get('dataset')}/{m.get('path')}" for m in w.meta])
+
+
 def flights(w: Windows) -> list[str]:
     return sorted({f"{m.get('dataset')}/{m.get('path')}" for m in w.meta})
 
@@ -165,6 +173,8 @@ def main(argv=None):
     p.add_argument("--base", help="ONNX model to fine-tune (default: start from no model)")
     p.add_argument("--out", required=True, help="output .onnx (its .json beside it)")
     p.add_argument("--platform", default=None, help="default: the base model's, else the windows'")
+    p.add_argument("--method", choices=("cv", "finetune"), default="cv",
+                   help="with --base: cross-validated fit with refusal (default) or plain fine-tuning")
     p.add_argument("--epochs", type=int, default=None, help="default 15 fine-tuning, 40 from no model")
     p.add_argument("--lr", type=float, default=None, help="default 3e-4 fine-tuning, 2e-3 from no model")
     p.add_argument("--min-windows", type=int, default=MIN_WINDOWS)
@@ -178,7 +188,7 @@ def main(argv=None):
     else:
         fl = flights(w)
         held = set(fl[:: 5]) if len(fl) >= 2 else set()
-        key = np.array([f"{m.get('dataset')}/{m.get('path')}" for m in w.meta])
+        key = paths_of(w)
         is_val = np.isin(key, sorted(held))
         train_w, val = w.subset(~is_val), w.subset(is_val)
     if len(train_w) < a.min_windows:
@@ -193,7 +203,13 @@ def main(argv=None):
         xv = normalise(val.inputs, val.imus, norm)
         before = metrics("compact", predict(model, xv), val.labels) if len(val) else None
         epochs, lr = a.epochs or 15, a.lr or 3e-4
-        hist = fine_tune(model, x, y, epochs, lr, a.seed)
+        cv, recipe = None, None
+        if a.method == "cv":
+            model, cv = cvfit.fit_vehicle(model, x, y, train_w.labels, paths_of(train_w),
+                                          np.array([m.get("start", 0) for m in train_w.meta], float), a.seed)
+            epochs, lr, hist, recipe = cv["epochs"] or 0, cvfit.LR, {"loss": []}, cvfit.RECIPE
+        else:
+            hist = fine_tune(model, x, y, epochs, lr, a.seed)
         platform = a.platform or base_meta.get("platform")
         base = base_record(a.base)
     else:
@@ -205,12 +221,14 @@ def main(argv=None):
                           desc="fit")
         model, hist = engine.train(cfg, x, y)
         platform = a.platform or str(train_w.meta[0].get("platform"))
-        base = None
+        base, cv, recipe = None, None, None
     meta = export_fitted(model, Path(a.out), platform=platform, norm=norm, base=base, train_w=train_w,
                          data_w=w, val=val, before=before, epochs=epochs, lr=lr, seed=a.seed, hist=hist,
-                         wall_s=time.perf_counter() - t0)
+                         wall_s=time.perf_counter() - t0, recipe=recipe, extra={"cv": cv} if cv else None)
     out, validation = Path(a.out), meta["validation"]
     print(json.dumps({"onnx": str(out), "training_windows": len(train_w), "validation": validation,
+                      "cv_choice": cv and {"chosen": cv["chosen"], "refused": cv["refused"],
+                                           "variance_factor": cv["variance"]["factor"]},
                       "wall_s": round(time.perf_counter() - t0, 1), "sha256": meta["sha256"]}, indent=2))
 
 

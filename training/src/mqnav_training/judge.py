@@ -46,6 +46,7 @@ import torch
 
 from .data import Windows, load_windows, normalise
 from .engine import metrics, predict, targets_for
+from . import cvfit
 from .fit import base_record, export_fitted, fine_tune, load_compact_from_onnx
 
 PLATFORM_DEFAULTS = {
@@ -97,8 +98,18 @@ def select(w: Windows, groups: dict[str, str], session: str, paths: list[str]) -
 
 
 def fit_one(base: str, norm: dict, src: Windows, fit_paths: list[str], epochs: int, lr: float, seed: int,
-            early_stop: bool, head_only: bool = False) -> tuple[object, dict]:
-    """Fine-tune the base on ``fit_paths`` of ``src``; with early stopping as in the module doc."""
+            early_stop: bool, head_only: bool = False, method: str = "cv") -> tuple[object, dict]:
+    """Fit the base on ``fit_paths`` of ``src``: ``cv`` = cvfit's cross-validated choice (refusal and
+    variance recalibration included); ``finetune`` = plain fine-tuning, with early stopping as in the
+    module doc."""
+    if method == "cv":
+        tr = src.subset(np.isin(paths_of(src), fit_paths))
+        model, _ = load_compact_from_onnx(base)
+        model, rec = cvfit.fit_vehicle(model, normalise(tr.inputs, tr.imus, norm), targets_for("compact", tr.labels),
+                                       tr.labels, paths_of(tr), np.array([m["start"] for m in tr.meta], float),
+                                       seed)
+        return model, {"train": tr, "epochs": rec["epochs"] or 0, "hist": {"loss": []}, "early_stop": None,
+                       "cv": rec}
     chosen, inner = epochs, None
     if early_stop:
         # the last quarter of each fitting path (in time) is split off: a split by path would put a
@@ -122,7 +133,7 @@ def fit_one(base: str, norm: dict, src: Windows, fit_paths: list[str], epochs: i
     model, _ = load_compact_from_onnx(base)
     hist = fine_tune(model, normalise(tr.inputs, tr.imus, norm), targets_for("compact", tr.labels), chosen, lr,
                      seed, head_only=head_only)
-    return model, {"train": tr, "epochs": chosen, "hist": hist, "early_stop": inner}
+    return model, {"train": tr, "epochs": chosen, "hist": hist, "early_stop": inner, "cv": None}
 
 
 def eval_figures(ev: dict) -> dict:
@@ -189,19 +200,28 @@ def run_eval(binary: str, data: str, model: Path, paths: list[str], draws: int, 
 def md_report(rep: dict) -> str:
     f = lambda v, n=2: "–" if v is None else f"{v:.{n}f}"  # noqa: E731
     layers = "the fully connected head" if rep["head_only"] else "all layers"
+    if rep.get("method", "finetune") == "cv":
+        how = ("Fitting: cvfit.py's cross-validated procedure (leave-one-path-out within the fitting paths: the "
+               "base, a scale + offset, or the head with L2 to the base, whichever beats the base by 3 % on the "
+               "mean and on most folds, else the fit is refused and the base kept; the variance inflated to the "
+               "held-out z RMS of the folds)")
+    else:
+        how = (f"Fine-tuning {layers}, {rep['epochs']} epochs max, lr {rep['lr']}, early stop "
+               f"{'on' if rep['early_stop'] else 'off'}")
     lines = [
         f"# Judgement by recording session: {rep['platform']}", "", f"Command: `{rep['command']}`", "",
-        f"Base model `{rep['base']}`; fine-tuning {layers}, {rep['epochs']} epochs max, lr {rep['lr']}, early stop "
-        f"{'on' if rep['early_stop'] else 'off'}; `mqnav eval` with {rep['draws']} GNSS noise draws (PROTOCOL.md: "
+        f"Base model `{rep['base']}`. {how}; `mqnav eval` with {rep['draws']} GNSS noise draws (PROTOCOL.md: "
         f"20), configuration {rep.get('config') or 'the documented default'}. DRMSE on the held-out paths' "
         "stride-120 reference windows; S4 RMSE, S5 improvement over S1 (paired by draw) and S7 read from eval's "
         "JSON. S7: INS + S7 receiver velocity + barometer for 10 s, then the outage; h-err = median horizontal "
         "error 0 (at the loss), 10, 20, 30 s after the loss; t→10 m = median time to 10 m (a run that never "
-        "reaches it counts its outage length).", "",
-        "| session | test paths | row | fit windows | epochs | DRMSE [m] | S4 RMSE [m] | S5 vs S1 [%] (± sd over "
+        "reaches it counts its outage length). CV choice: the candidate the inner validation chose (base = the "
+        "fit refused). z RMS x/y: the held-out residual over the predicted sigma per axis (1 = honest, > 1 = "
+        "overconfident).", "",
+        "| session | test paths | row | fit windows | CV choice | epochs | DRMSE [m] | z RMS x/y | S4 RMSE [m] | S5 vs S1 [%] (± sd over "
         "draws) | S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | ratio | "
         "S7 net updates / gate checks | fit wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["sessions"]:
         for row in ROWS:
             x = r[row]
@@ -214,7 +234,8 @@ def md_report(rep: dict) -> str:
             s5 = f"{f(e.get('s5_improvement_pct'), 1)} ± {f(e.get('s5_improvement_sd_pct'), 1)}"
             lines.append(
                 f"| {r['session']} | {', '.join(r['test_paths'])} | {row.replace('_', '-')}{mark} | "
-                f"{x.get('windows', '–')} | {x.get('epochs', '–')} | {f(x['drmse_m'], 3)} | "
+                f"{x.get('windows', '–')} | {x.get('chosen') or '–'} | {x.get('epochs', '–')} | {f(x['drmse_m'], 3)} | "
+                f"{' / '.join(f(v) for v in (x.get('z_rms') or [None, None])[:2])} | "
                 f"{f(e.get('s4_rmse_m'))} | {s5} | {curve} | {f(t, 1)} | {f(t0, 1)} | "
                 f"{f(t / t0 if t and t0 else None)} | {s7.get('network_updates', '–')} / "
                 f"{s7.get('periodic_checks', '–')} | {f(x.get('wall_s'), 0)} |")
@@ -241,6 +262,9 @@ def main(argv=None):
     p.add_argument("--sessions", help="only these sessions (comma-separated)")
     p.add_argument("--epochs", type=int, default=15)
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--method", choices=("cv", "finetune"), default="cv",
+                   help="cv: cvfit's cross-validated choice with refusal and variance recalibration (default); "
+                   "finetune: the plain fine-tuning of --epochs/--lr/--early-stop/--all-layers")
     p.add_argument("--early-stop", action="store_true", help="pick the epoch count on a split of the fitting paths")
     p.add_argument("--all-layers", dest="head_only", action="store_false",
                    help="fine-tune every layer (default: the fully connected head alone)")
@@ -279,27 +303,30 @@ def main(argv=None):
         row = {"session": session, "fit_paths": fit_paths, "test_paths": held, "test_windows": len(te),
                "generic_in_sample": bool(seen & {str(m.get("session")) for m in te.meta})}
         model, _ = load_compact_from_onnx(base)
-        row["generic"] = {"onnx": base, "drmse_m": metrics("compact", predict(model, xt), te.labels)["drmse_m"]}
+        m = metrics("compact", predict(model, xt), te.labels)
+        row["generic"] = {"onnx": base, "drmse_m": m["drmse_m"], "z_rms": m.get("z_rms")}
         models = {"generic": Path(base)}
         for label, src in (("self_fitted", sm), ("oracle", ref)):
             t0 = time.perf_counter()
             model, fit = fit_one(base, norm, select(src, groups, session, fit_paths), fit_paths, a.epochs, a.lr,
-                                 a.seed, a.early_stop, a.head_only)
+                                 a.seed, a.early_stop, a.head_only, a.method)
             wall = time.perf_counter() - t0
             out = models_dir / f"{a.platform}-{session.replace(' ', '_')}-{label.replace('_', '-')}.onnx"
             meta = export_fitted(model, out, platform=base_meta.get("platform"), norm=norm, base=base_record(base),
                                  train_w=fit["train"], data_w=fit["train"], val=te, before=None,
                                  epochs=fit["epochs"], lr=a.lr, seed=a.seed, hist=fit["hist"], wall_s=wall,
-                                 recipe="fine-tune (BatchNorm frozen), beta-NLL, "
-                                 + ("fully connected head alone" if a.head_only else "all layers")
-                                 + (", early stop on the last quarter of each fitting path" if fit["early_stop"]
-                                    else ""),
+                                 recipe=(cvfit.RECIPE if fit["cv"] else "fine-tune (BatchNorm frozen), beta-NLL, "
+                                         + ("fully connected head alone" if a.head_only else "all layers")
+                                         + (", early stop on the last quarter of each fitting path"
+                                            if fit["early_stop"] else "")),
                                  extra={"judgement": {"session": session, "test_paths": held,
-                                                      "early_stop": fit["early_stop"]}})
+                                                      "early_stop": fit["early_stop"]}, "cv": fit["cv"]})
             row[label] = {"onnx": str(out), "sha256": meta["sha256"], "drmse_m": meta["validation"]["drmse_m"],
                           "windows": len(fit["train"]), "epochs": fit["epochs"],
                           "label_source": meta["training"]["label_source"], "wall_s": round(wall, 1),
-                          "early_stop": fit["early_stop"]}
+                          "early_stop": fit["early_stop"], "z_rms": meta["validation"].get("z_rms"),
+                          "chosen": (fit["cv"] or {}).get("chosen"),
+                          "var_factor": ((fit["cv"] or {}).get("variance") or {}).get("factor")}
             models[label] = out
         if a.eval:
             for label in ROWS:
@@ -320,7 +347,7 @@ def main(argv=None):
     rep = {"tool": "mqnav_training.judge", "platform": a.platform,
            "command": "python -m mqnav_training.judge " + " ".join(argv if argv is not None else sys.argv[1:]),
            "base": base, "base_sha256": base_record(base)["sha256"], "epochs": a.epochs, "lr": a.lr,
-           "early_stop": a.early_stop, "head_only": a.head_only, "config": a.config, "seed": a.seed,
+           "method": a.method, "early_stop": a.early_stop, "head_only": a.head_only, "config": a.config, "seed": a.seed,
            "draws": a.draws if a.eval else None,
            "groups": groups or None, "never_fit": never_fit,
            "metric": "DRMSE [m] against reference labels of the held-out paths; eval figures from mqnav eval --json",
