@@ -5,9 +5,11 @@
         --data ../shared/data/ansfl-quadrotor --out training/reports/judge-quadrotor
 
 For each recording session: held-out paths (the paths listed in ``--never-fit`` that belong to it,
-else its last third, at least one); the shipped model is fine-tuned on the session's other paths
+else its last third, at least one); the shipped model is fitted on the session's other paths
 with smoothed labels (self-fitted: what a user without a reference system has) and with reference
-labels (oracle, the upper bound). Each fitted model is exported (ONNX + mqnav-model/1 metadata:
+labels (oracle, the upper bound), by ``cvfit.py``'s cross-validated procedure (``--method cv``, the
+default: leave-one-path-out within the fitting paths, refusal, variance recalibration) or by the
+plain fine-tuning below (``--method finetune``). Each fitted model is exported (ONNX + mqnav-model/1 metadata:
 base model, flights, sessions, label source, validation figures) and all three rows - generic,
 self-fitted, oracle - are scored on the held-out paths: DRMSE on their stride-120 reference
 windows here, and S1/S4/S5/S7 by ``mqnav eval --model FILE --paths HELD-OUT`` whose JSON is read
@@ -16,7 +18,7 @@ after the loss, median time to 10 m) for the INS + network and for the INS alone
 
 Overfitting on few paths, measured on the training sessions 12.25 / 12.49 (DRMSE self-fitted,
 15 epochs): all layers 0.243 / 0.336 m, all layers with early stopping 0.222 / 0.381 m, 8 epochs
-0.220 / 0.348 m, the fully connected head alone 0.202 / 0.320 m. The head alone is the default
+0.220 / 0.348 m, the fully connected head alone 0.202 / 0.320 m. The head alone is finetune's default
 (``--all-layers`` to fit every layer). With ``--early-stop`` the last
 quarter of each fitting path is split off, the fine-tuning runs on the rest and the epoch count
 with the lowest DRMSE on that quarter (its own label source, so the self-fitted row never sees the
