@@ -36,3 +36,17 @@ def test_fit_from_no_model_records_its_provenance(tiny_windows, tmp_path):
     t = meta["training"]
     assert t["base_model"] is None and t["label_source"] == "reference"
     assert t["flights"] and meta["validation"]["windows"] > 0
+
+
+def test_fitting_a_base_is_cross_validated_and_records_the_choice(tiny_windows, tmp_path):
+    import json
+
+    out = tmp_path / "m.onnx"
+    fit.main(["--windows", str(tiny_windows), "--base", str(REPO / "models" / "quadrotor-compact.onnx"),
+              "--out", str(out), "--min-windows", "10"])
+    meta = json.loads(out.with_suffix(".json").read_text())
+    cv = meta["training"]["cv"]
+    # the folds are the training flights (one of the three is held out for validation by default)
+    assert cv["folds"] == meta["training"]["flights"] and len(cv["folds"]) == 2
+    assert cv["chosen"] in cv["candidates"] and cv["refused"] == (cv["chosen"] == "base")
+    assert meta["training"]["base_model"]["sha256"] and all(k >= 1.0 for k in cv["variance"]["factor"])
