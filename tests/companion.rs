@@ -932,7 +932,8 @@ fn after_a_reboot_of_an_autopilot_that_streams_on_request_poses_resume_within_se
 fn a_rebooted_autopilot_is_told_its_origin_again_and_poses_resume_once_it_echoes_it() {
     // Issue 13: a rebooted EKF3 sets an origin of its own only after its GPS checks (15–20 s in
     // ArduCopter SITL), and no pose goes out before it. The autopilot here is back at 9 s and
-    // would set its own 15 s later; told the flight's origin, it echoes it at once.
+    // would set its own 15 s later; it takes a told origin 2.5 s after it is back (EKF3's cores
+    // starting) and echoes it at once.
     let rec = recording(16.0);
     let sc = Scenario {
         reboots: vec!["8+1".parse().unwrap()],
@@ -940,11 +941,13 @@ fn a_rebooted_autopilot_is_told_its_origin_again_and_poses_resume_once_it_echoes
     };
     let autopilot = AutopilotConfig {
         origin_after_reboot_s: 15.0,
+        told_origin_after_reboot_s: 2.5,
         ..Default::default()
     };
-    let first_after_reboot = |reassert: bool| {
+    let first_after_reboot = |reassert: bool, own_hold: f64| {
         let mut cfg = config();
         cfg.autopilot.reassert_origin_after_reboot = reassert;
+        cfg.autopilot.own_origin_hold_s = own_hold;
         let mut p = pair(&rec, &sc, autopilot, cfg);
         p.run();
         let told = p
@@ -958,15 +961,66 @@ fn a_rebooted_autopilot_is_told_its_origin_again_and_poses_resume_once_it_echoes
         (told, first, p.companion.stats().origin_changes)
     };
     // Without it: nothing until the autopilot's own origin (after the end of the recording).
-    let (told, first, _) = first_after_reboot(false);
+    let (told, first, _) = first_after_reboot(false, 0.2);
     assert_eq!((told, first), (0, None));
-    // With it: told once it is heard again (within a heartbeat of its first IMU sample), the
-    // same origin echoed (no frame change), poses a heartbeat period and the hold (1 s) later.
-    let (told, first, moved) = first_after_reboot(true);
-    assert!((1..=2).contains(&told), "told {told} times");
+    // With it: told from its first IMU sample (10.3 s, asked for again at its second heartbeat)
+    // every 0.2 s until it takes it (11.5 s), the same origin echoed (no frame change), poses
+    // `own_origin_hold_s` (0.2 s) after the echo: 11.8 s. Told at each 1-Hz heartbeat and held
+    // the 1 s of an origin of its own (before), the first pose came at 12.5-13.5 s.
+    let (told, first, moved) = first_after_reboot(true, 0.2);
+    assert!((6..=10).contains(&told), "told {told} times");
     assert_eq!(moved, 0, "the frame moved");
     assert!(
-        first.is_some_and(|t| t < 11.5),
+        first.is_some_and(|t| t < 12.1),
         "first pose after the reboot at {first:?}"
     );
+    // The hold after an echo of our own origin is its own key: at the 1 s of an origin the
+    // autopilot chose, 0.8 s later.
+    let (_, later, _) = first_after_reboot(true, 1.0);
+    let (a, b) = (first.unwrap(), later.unwrap());
+    assert!(
+        (b - a - 0.8).abs() < 0.05,
+        "first pose {a} s, with a 1-s hold {b} s"
+    );
+}
+
+#[test]
+fn after_a_reboot_the_gnss_source_set_waits_for_the_autopilots_gps_checks() {
+    // Issue 13: a rebooted ArduPilot checks its GPS for 10 s after its first fix before EKF3
+    // uses it; mqnavd's own GNSS is good at the first fixes. Selected then, EKF3 had no
+    // horizontal aiding and said "GPS Glitch or Compass error" for 10 s (ArduCopter SITL). The
+    // GNSS here is lost at 8 s, the autopilot reboots at 8 s (up at 9 s) and its GPS has a fix
+    // again at 14 s: set 2 (ours) from the reboot, set 1 no sooner than 14 + 12 s.
+    let rec = recording(30.0);
+    let with_reboot = |reboot: bool| {
+        let sc = Scenario {
+            outages: vec!["8+6".parse().unwrap()],
+            reboots: if reboot {
+                vec!["8+1".parse().unwrap()]
+            } else {
+                vec![]
+            },
+            ..Scenario::clean()
+        };
+        let mut cfg = config();
+        cfg.autopilot.reassert_origin_after_reboot = true;
+        let mut p = pair(&rec, &sc, AutopilotConfig::default(), cfg);
+        p.run();
+        assert_eq!(p.companion.mode(), Mode::GnssAided);
+        p.autopilot.stats().ekf_source_sets.clone()
+    };
+    // Set 2 then set 1 once each, within these spans of the replay time.
+    let switched = |reboot: bool, set2: std::ops::Range<f64>, set1: std::ops::Range<f64>| {
+        let sets = with_reboot(reboot);
+        assert!(
+            matches!(&sets[..], [(t2, 2), (t1, 1)] if set2.contains(t2) && set1.contains(t1)),
+            "reboot {reboot}: {sets:?}"
+        );
+    };
+    // Set 2 at the rebooted autopilot's first IMU sample (asked for again at its second
+    // heartbeat, 10.3 s).
+    switched(true, 9.0..11.0, 26.0..27.0);
+    // Without a reboot the GPS returns within a boot whose checks passed long ago: set 1 within
+    // a second of the first fixes (issue 13's target), once.
+    switched(false, 10.0..12.0, 14.0..15.0);
 }

@@ -86,6 +86,9 @@ pub struct AutopilotConfig {
     /// ArduPilot's EKF3, which waits for its GPS checks: 15–20 s in SITL); until then it takes
     /// one told with SET_GPS_GLOBAL_ORIGIN, as EKF3 does while it has none.
     pub origin_after_reboot_s: f64,
+    /// Seconds after coming back from a reboot before the EKF takes a told origin (ArduCopter
+    /// SITL: EKF3's cores run about 1.6 s after "ArduPilot Ready"); one told sooner is ignored.
+    pub told_origin_after_reboot_s: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -100,6 +103,7 @@ impl Default for AutopilotConfig {
             default_attitude_hz: 10.0,
             origin_after_s: 0.0,
             origin_after_reboot_s: 0.0,
+            told_origin_after_reboot_s: 0.0,
         }
     }
 }
@@ -435,7 +439,9 @@ impl<'a> Autopilot<'a> {
             }
             // Taken only while the EKF has no origin (EKF3's setOriginLLH refuses one otherwise).
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o)
-                if o.target_system == self.cfg.system_id && !self.origin_known(t) =>
+                if o.target_system == self.cfg.system_id
+                    && !self.origin_known(t)
+                    && t >= self.up_at + self.cfg.told_origin_after_reboot_s =>
             {
                 self.origin = Origin::new(Geodetic {
                     lat: (o.latitude as f64 * 1e-7).to_radians(),

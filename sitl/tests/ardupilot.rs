@@ -230,10 +230,13 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
     let after = b[b.len() - 1].expect("no pose after the reboot");
     println!("target: poses within 5 s of the rebooted autopilot's first HEARTBEAT: {after:.2} s");
     // The shipped configuration tells the rebooted EKF the flight's origin at once
-    // (`autopilot.reassert_origin_after_reboot`) rather than wait 15–20 s for its GPS checks:
-    // 5.04 s in two runs (20.0 s without), from ArduPilot's boot to "ArduPilot Ready" (2.4 s),
-    // its EKF taking an origin (1.6 s more) and the hold (1 s). Not the 5 s target yet.
-    assert!(after <= 7.0, "first pose {after:.2} s after the reboot");
+    // (`autopilot.reassert_origin_after_reboot`) rather than wait 15–20 s for its GPS checks
+    // (20.0 s without). From ArduPilot's boot to "ArduPilot Ready" 2.4 s, mqnavd's reconnect
+    // 1 s after its first heartbeat; EKF3 takes a told origin ~1.6 s after "Ready" and echoes
+    // it only once the AHRS uses EKF3 (~0.4 s later). Told at each 1-Hz heartbeat and held 1 s
+    // after the echo: 5.04 s in three runs. Told every 0.2 s and held `own_origin_hold_s`
+    // (0.2 s), the echo being of our origin: see the target line.
+    assert!(after <= 4.5, "first pose {after:.2} s after the reboot");
     // Both cores took that origin (no "GPS and AHRS differ"), and it stayed when the GPS checks
     // passed: mqnavd never saw the frame move.
     assert!(
@@ -273,6 +276,23 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         "the link was lost {drops} times across one reboot"
     );
     assert!(!log.contains("EKF origin changed"), "the frame moved");
+    // The source sets after the reboot: ours (set 2) from it, the GPS (set 1) only once EKF3's
+    // checks of the new boot's GPS have passed. Set 1 at mqnavd's first good fixes (before)
+    // left EKF3 without horizontal aiding: "GPS Glitch or Compass error" from +8 to +18 s.
+    let reboot_t = f.reboot_t.expect("the reboot");
+    let sw = f.daemon.as_ref().unwrap().switches();
+    let after: Vec<u8> = sw
+        .iter()
+        .filter(|s| s.0 >= reboot_t - 1.0)
+        .map(|s| s.1)
+        .collect();
+    println!("source sets from the reboot: {sw:?}");
+    assert_eq!(after, [2, 1], "source sets after the reboot: {sw:?}");
+    assert!(
+        !g.statustexts.iter().any(|t| t.contains("Glitch")),
+        "{:?}",
+        g.statustexts
+    );
 }
 
 fn key_file(dir: &std::path::Path, key: [u8; 32]) -> PathBuf {

@@ -57,6 +57,12 @@ const MIN_HEALTH_INTERVAL_S: f64 = 0.1;
 /// which kept a tiny configured value from flooding the link with requests.
 const MIN_PERIOD_S: f64 = 0.05;
 
+/// How often a rebooted autopilot is told its EKF origin until it echoes it, s of host time.
+/// EKF3 takes a told origin once its cores run and echoes it once the AHRS uses EKF3, about
+/// 0.5 s apart in ArduCopter SITL: at the 1-Hz heartbeat each waited up to a second more
+/// (issue 13: 5.04 s from the reboot to the first pose).
+const REASSERT_ORIGIN_INTERVAL_S: f64 = 0.2;
+
 /// Counters for the health line and the tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct CompanionStats {
@@ -156,8 +162,11 @@ enum OriginEcho {
     Awaiting,
     /// Heard before the first IMU sample: the hold counts from that sample.
     BeforeImu,
-    /// Heard at this navigator time.
-    At(f64),
+    /// Heard at this navigator time; `own`: the origin we had told it.
+    At {
+        t: f64,
+        own: bool,
+    },
 }
 
 /// Whether the autopilot is heard: the silence clock and what was said about it.
@@ -186,6 +195,18 @@ pub struct Companion {
     /// The origin told to a rebooted autopilot, until it reports one
     /// (`autopilot.reassert_origin_after_reboot`).
     reassert_origin: Option<Origin>,
+    /// The last origin we told the autopilot (SET_GPS_GLOBAL_ORIGIN): an echo of it is ours.
+    told_origin: Option<Geodetic>,
+    /// Whether the origin heard since the last IMU sample was the one we told.
+    origin_since_imu_own: bool,
+    /// Navigator time of the first 3-D fix of the autopilot's current boot (ArduPilot's GPS
+    /// checks count from it: `autopilot.gps_checks_after_boot_s`).
+    boot_first_fix_t: Option<f64>,
+    /// The EKF source set last selected (None: not since the autopilot's boot).
+    source_set: Option<u8>,
+    /// GNSS is back but the autopilot's GPS checks may not have passed: the GNSS source set is
+    /// selected once they have.
+    gnss_set_pending: bool,
     /// Navigator time of the last barometer sample fed.
     last_baro_t: Option<f64>,
     output: OutputBuilder,
@@ -237,6 +258,11 @@ impl Companion {
             origin_echo: OriginEcho::Awaiting,
             origin_since_imu: false,
             reassert_origin: None,
+            told_origin: None,
+            origin_since_imu_own: false,
+            boot_first_fix_t: None,
+            source_set: None,
+            gnss_set_pending: false,
             last_baro_t: None,
             autopilot: None,
             last_fix: None,
@@ -508,6 +534,9 @@ impl Companion {
         if self.timers.expire(Timer::Request, now) {
             self.request(now);
         }
+        if self.timers.expire(Timer::Origin, now) {
+            self.reassert_origin_now(now);
+        }
         if self.timers.expire(Timer::Silence, now) {
             let silent_s = now - self.silence.since.unwrap_or(now);
             self.silence.reported = true;
@@ -535,11 +564,6 @@ impl Companion {
         match input {
             Input::Heartbeat(kind) => {
                 let silent_imu = self.streams.heartbeat();
-                // A rebooted EKF refuses an origin until its cores run: told again each heartbeat
-                // until it echoes one.
-                if let (Some(o), OriginEcho::Awaiting) = (self.reassert_origin, self.origin_echo) {
-                    self.send_origin(&o.geo);
-                }
                 if self.autopilot.is_none() {
                     tracing::info!(sysid, compid, autopilot = ?kind, "autopilot found");
                     self.autopilot = Some(Autopilot {
@@ -573,6 +597,9 @@ impl Companion {
                 // The receiver's own lag before it reports the fix (ArduPilot's GPS_DELAY_MS).
                 let t = t - self.cfg.estimator.gnss.receiver_delay_ms * 1e-3;
                 self.last_fix = Some(Stamped { t, value: g });
+                if self.boot_first_fix_t.is_none() {
+                    self.boot_first_fix_t = self.clock.last();
+                }
                 if let (Some(nav), Some(o)) = (self.nav.as_mut(), self.nav_origin) {
                     // GPS_RAW_INT has no vertical velocity.
                     let vel = g.vel_n.zip(g.vel_acc).map(|(v_n, sigma)| GnssVelocity {
@@ -590,6 +617,7 @@ impl Companion {
                     });
                     self.report_transitions();
                 }
+                self.select_gnss_set_when_checked();
             }
             Input::Heading { psi, time_s } => {
                 let Some(t) = self.measurement_time(time_s) else {
@@ -612,13 +640,20 @@ impl Companion {
                 }
             }
             Input::Origin(g) => {
+                // Ours if it is the one we told, to the 1e-7° and mm of the message.
+                let own = self.told_origin.is_some_and(|o| {
+                    let d = |a: f64, b: f64| ((a - b).to_degrees() * 1e7).abs() < 1.0;
+                    d(o.lat, g.lat) && d(o.lon, g.lon) && ((o.h - g.h) * 1e3).abs() < 1.0
+                });
                 self.origin_since_imu = true;
+                self.origin_since_imu_own = own;
                 self.reassert_origin = None;
+                self.timers.stop(Timer::Origin);
                 if self.origin_echo == OriginEcho::Awaiting {
                     self.origin_echo = self
                         .clock
                         .last()
-                        .map_or(OriginEcho::BeforeImu, OriginEcho::At);
+                        .map_or(OriginEcho::BeforeImu, |t| OriginEcho::At { t, own });
                 }
                 self.on_origin(g);
             }
@@ -649,7 +684,18 @@ impl Companion {
 
     /// Whether the autopilot's EKF has had its origin long enough for a pose at navigator time t.
     fn origin_settled(&self, t: f64) -> bool {
-        matches!(self.origin_echo, OriginEcho::At(t0) if t >= t0 + self.cfg.autopilot.origin_hold_s - 1e-9)
+        let a = &self.cfg.autopilot;
+        match self.origin_echo {
+            OriginEcho::At { t: t0, own } => {
+                let hold = if own {
+                    a.own_origin_hold_s
+                } else {
+                    a.origin_hold_s
+                };
+                t >= t0 + hold - 1e-9
+            }
+            _ => false,
+        }
     }
 
     /// A fix's or an attitude's own time on the navigator's clock, or its arrival time (the latest
@@ -722,10 +768,25 @@ impl Companion {
             // A rebooted EKF sets its origin again: poses wait for it (or from now, if the new
             // boot already reported it).
             self.origin_echo = if self.origin_since_imu {
-                OriginEcho::At(s.t)
+                OriginEcho::At {
+                    t: s.t,
+                    own: self.origin_since_imu_own,
+                }
             } else {
                 OriginEcho::Awaiting
             };
+            // A new boot: its GPS checks start again, and its source set is its default, which
+            // is the GNSS one: in dead reckoning ours is selected again.
+            self.boot_first_fix_t = None;
+            self.source_set = None;
+            self.gnss_set_pending = false;
+            let a = self.cfg.autopilot;
+            if a.ekf_source_switching
+                && self.autopilot() == Some(AutopilotKind::ArduPilot)
+                && self.mode() == Mode::DeadReckoning
+            {
+                self.select_source_set(a.external_nav_source_set);
+            }
             if let (true, OriginEcho::Awaiting, Some(o)) = (
                 self.cfg.autopilot.reassert_origin_after_reboot,
                 self.origin_echo,
@@ -734,11 +795,14 @@ impl Companion {
                 // The flight's frame, not one the rebooted EKF would choose from its first GPS
                 // checks: the poses continue in it once the autopilot echoes it.
                 tracing::info!("autopilot rebooted: telling it the EKF origin it had");
-                self.send_origin(&o.geo);
                 self.reassert_origin = Some(o);
+                self.reassert_origin_now(now);
             }
         } else if self.origin_echo == OriginEcho::BeforeImu {
-            self.origin_echo = OriginEcho::At(s.t);
+            self.origin_echo = OriginEcho::At {
+                t: s.t,
+                own: self.origin_since_imu_own,
+            };
         }
         self.origin_since_imu = false;
         if let (Some(last), Some(nav)) = (m.prev, self.nav.as_mut()) {
@@ -762,10 +826,21 @@ impl Companion {
         }
     }
 
+    /// Tell a rebooted autopilot its origin, and again after REASSERT_ORIGIN_INTERVAL_S until it
+    /// echoes one.
+    fn reassert_origin_now(&mut self, now: f64) {
+        if let (Some(o), OriginEcho::Awaiting) = (self.reassert_origin, self.origin_echo) {
+            self.send_origin(&o.geo);
+            self.timers
+                .set_after(Timer::Origin, now, REASSERT_ORIGIN_INTERVAL_S);
+        }
+    }
+
     // SET_GPS_GLOBAL_ORIGIN is deprecated in the XML, but both autopilots still handle it and
     // not all handle its successor (AUTOPILOTS.md).
     #[allow(deprecated)]
     fn send_origin(&mut self, g: &Geodetic) {
+        self.told_origin = Some(*g);
         self.send(MavMessage::SET_GPS_GLOBAL_ORIGIN(
             ap::SET_GPS_GLOBAL_ORIGIN_DATA {
                 latitude: (g.lat.to_degrees() * 1e7).round() as i32,
@@ -870,14 +945,47 @@ impl Companion {
             let a = self.cfg.autopilot;
             let ardupilot = self.autopilot() == Some(AutopilotKind::ArduPilot);
             if a.ekf_source_switching && ardupilot && from != Mode::Initialising {
-                let set = if to == Mode::DeadReckoning {
-                    a.external_nav_source_set
+                self.gnss_set_pending = to == Mode::GnssAided;
+                if to == Mode::DeadReckoning {
+                    self.select_source_set(a.external_nav_source_set);
                 } else {
-                    a.gnss_source_set
-                };
-                self.command(ap::MavCmd::MAV_CMD_SET_EKF_SOURCE_SET, [set as f32, 0.0]);
+                    self.select_gnss_set_when_checked();
+                    if self.gnss_set_pending {
+                        tracing::info!(
+                            after_first_fix_s = a.gps_checks_after_boot_s,
+                            "GNSS back: the GNSS source set waits for the autopilot's GPS checks"
+                        );
+                    }
+                }
             }
         }
+    }
+
+    /// The GNSS source set, once GNSS is back and the autopilot's own GPS checks of this boot
+    /// have had `autopilot.gps_checks_after_boot_s` since its first fix (until then ArduPilot
+    /// flies on our GNSS-aided poses in the external-navigation set).
+    fn select_gnss_set_when_checked(&mut self) {
+        if !self.gnss_set_pending {
+            return;
+        }
+        let (Some(now), Some(first)) = (self.clock.last(), self.boot_first_fix_t) else {
+            return;
+        };
+        let due = first + self.cfg.autopilot.gps_checks_after_boot_s;
+        if now + 1e-9 < due {
+            return;
+        }
+        self.gnss_set_pending = false;
+        self.select_source_set(self.cfg.autopilot.gnss_source_set);
+    }
+
+    /// MAV_CMD_SET_EKF_SOURCE_SET, unless `set` is already selected in this boot.
+    fn select_source_set(&mut self, set: u8) {
+        if self.source_set == Some(set) {
+            return;
+        }
+        self.source_set = Some(set);
+        self.command(ap::MavCmd::MAV_CMD_SET_EKF_SOURCE_SET, [set as f32, 0.0]);
     }
 
     fn statustext(&mut self, severity: ap::MavSeverity, text: &str) {

@@ -149,8 +149,23 @@ pub struct AutopilotSettings {
     pub origin_hold_s: f64,
     /// After a reboot, tell the autopilot at once the EKF origin it had before
     /// (SET_GPS_GLOBAL_ORIGIN), rather than wait for its GPS checks to set one (ArduCopter SITL:
-    /// 15–20 s); poses resume when it echoes that origin, after `origin_hold_s` (issue 13).
+    /// 15–20 s); poses resume when it echoes that origin, after `own_origin_hold_s` (issue 13).
+    /// It is told again every 0.2 s until it echoes it: EKF3 takes an origin only once its cores
+    /// run, and echoes it only once the AHRS has switched to EKF3 (ArduCopter SITL: 2 s and
+    /// 2.5 s after "ArduPilot Ready").
     pub reassert_origin_after_reboot: bool,
+    /// The hold in place of `origin_hold_s` when the origin the autopilot reports is the one we
+    /// told it (SET_GPS_GLOBAL_ORIGIN), s: EKF3 sets a told origin in every core in the same call
+    /// (`NavEKF3::setOriginLLH`; SITL logs "EKF3 IMU0/IMU1 origin set" in the same millisecond),
+    /// so the later second core that `origin_hold_s` waits for does not arise.
+    pub own_origin_hold_s: f64,
+    /// ArduPilot: after a boot of the autopilot, the GNSS source set is selected no sooner than
+    /// this long after the boot's first 3-D fix, s. EKF3 checks a new boot's GPS for 10 s before
+    /// it uses it (`calcGpsGoodToAlign`, and `calcGpsGoodForFlight`'s 10 s of passing
+    /// innovations); selected sooner, it has no horizontal aiding and says "GPS Glitch or Compass
+    /// error" until then (ArduCopter SITL, issue 13). A GPS that returns after an outage within
+    /// a boot is selected at once.
+    pub gps_checks_after_boot_s: f64,
 }
 
 impl Default for AutopilotSettings {
@@ -169,6 +184,8 @@ impl Default for AutopilotSettings {
             set_origin_after_s: 0.0,
             origin_hold_s: 1.0,
             reassert_origin_after_reboot: false,
+            own_origin_hold_s: 0.2,
+            gps_checks_after_boot_s: 12.0,
         }
     }
 }
@@ -190,6 +207,15 @@ impl Validate for AutopilotSettings {
         p.non_negative("set_origin_after_s", self.set_origin_after_s);
         p.non_negative("origin_hold_s", self.origin_hold_s);
         p.within("origin_hold_s", self.origin_hold_s, 0.0, 60.0);
+        p.non_negative("own_origin_hold_s", self.own_origin_hold_s);
+        p.within("own_origin_hold_s", self.own_origin_hold_s, 0.0, 60.0);
+        p.non_negative("gps_checks_after_boot_s", self.gps_checks_after_boot_s);
+        p.within(
+            "gps_checks_after_boot_s",
+            self.gps_checks_after_boot_s,
+            0.0,
+            600.0,
+        );
         for (k, v) in [
             ("gnss_source_set", self.gnss_source_set),
             ("external_nav_source_set", self.external_nav_source_set),

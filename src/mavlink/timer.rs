@@ -11,6 +11,8 @@ pub enum Timer {
     Heartbeat,
     /// Stream and origin requests while they are unanswered.
     Request,
+    /// The EKF origin told again to a rebooted autopilot until it echoes it.
+    Origin,
     /// The autopilot silent for `link.silence_timeout_s`.
     Silence,
     /// The periodic health snapshot.
@@ -18,10 +20,11 @@ pub enum Timer {
 }
 
 impl Timer {
-    const ALL: [Timer; 5] = [
+    const ALL: [Timer; 6] = [
         Timer::Deferred,
         Timer::Heartbeat,
         Timer::Request,
+        Timer::Origin,
         Timer::Silence,
         Timer::Health,
     ];
