@@ -29,7 +29,7 @@ autopilot:
   origin_hold_s: 1.0         # no pose until this long after the autopilot reports its origin
                              #   (GPS_GLOBAL_ORIGIN; also after a reboot, and after we set it)
   reassert_origin_after_reboot: false  # after a reboot, send the origin it had before at once
-  own_origin_hold_s: 0.2     # the hold when the origin reported is the one we told it
+  own_origin_hold_s: 0.2     # ArduPilot: the hold when the origin reported is the one we told it
   gps_checks_after_boot_s: 12.0  # ArduPilot: GNSS source set no sooner after a boot's first fix
 input:
   imu_source: RAW_IMU        # RAW_IMU | SCALED_IMU | SCALED_IMU2 | SCALED_IMU3 | HIGHRES_IMU

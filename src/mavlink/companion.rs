@@ -640,11 +640,14 @@ impl Companion {
                 }
             }
             Input::Origin(g) => {
-                // Ours if it is the one we told, to the 1e-7° and mm of the message.
-                let own = self.told_origin.is_some_and(|o| {
-                    let d = |a: f64, b: f64| ((a - b).to_degrees() * 1e7).abs() < 1.0;
-                    d(o.lat, g.lat) && d(o.lon, g.lon) && ((o.h - g.h) * 1e3).abs() < 1.0
-                });
+                // Ours if it is the one we told, to the 1e-7° and mm of the message, and EKF3's
+                // (`own_origin_hold_s` is what its cores do with a told origin).
+                let ardupilot = self.autopilot() == Some(AutopilotKind::ArduPilot);
+                let own = ardupilot
+                    && self.told_origin.is_some_and(|o| {
+                        let d = |a: f64, b: f64| ((a - b).to_degrees() * 1e7).abs() < 1.0;
+                        d(o.lat, g.lat) && d(o.lon, g.lon) && ((o.h - g.h) * 1e3).abs() < 1.0
+                    });
                 self.origin_since_imu = true;
                 self.origin_since_imu_own = own;
                 self.reassert_origin = None;

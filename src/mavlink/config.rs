@@ -154,8 +154,8 @@ pub struct AutopilotSettings {
     /// run, and echoes it only once the AHRS has switched to EKF3 (ArduCopter SITL: 2 s and
     /// 2.5 s after "ArduPilot Ready").
     pub reassert_origin_after_reboot: bool,
-    /// The hold in place of `origin_hold_s` when the origin the autopilot reports is the one we
-    /// told it (SET_GPS_GLOBAL_ORIGIN), s: EKF3 sets a told origin in every core in the same call
+    /// ArduPilot: the hold in place of `origin_hold_s` when the origin the autopilot reports is
+    /// the one we told it (SET_GPS_GLOBAL_ORIGIN), s: EKF3 sets a told origin in every core in the same call
     /// (`NavEKF3::setOriginLLH`; SITL logs "EKF3 IMU0/IMU1 origin set" in the same millisecond),
     /// so the later second core that `origin_hold_s` waits for does not arise.
     pub own_origin_hold_s: f64,
@@ -164,7 +164,8 @@ pub struct AutopilotSettings {
     /// it uses it (`calcGpsGoodToAlign`, and `calcGpsGoodForFlight`'s 10 s of passing
     /// innovations); selected sooner, it has no horizontal aiding and says "GPS Glitch or Compass
     /// error" until then (ArduCopter SITL, issue 13). A GPS that returns after an outage within
-    /// a boot is selected at once.
+    /// a boot is selected at once. At mqnavd's start the boot's first fix is the first it sees
+    /// (the autopilot's own may have been earlier: the wait errs long).
     pub gps_checks_after_boot_s: f64,
 }
 
