@@ -244,6 +244,12 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         "{:?}",
         g.statustexts
     );
+    // That message is a pre-arm report, printed every few seconds at most: ArduPilot's own
+    // position says it directly. On the ground, on our poses and then its GPS, within metres.
+    let e = g
+        .ap_max_err_after_reboot
+        .expect("ArduPilot's position after the reboot");
+    assert!(e < 5.0, "ArduPilot {e:.1} m off after the reboot");
     // Poses wait until the rebooted EKF reports its origin again (a pose before it put EKF3's core
     // 0 thousands of km away: issue 13 defect 6), which SITL does 15–20 s after its boot; from
     // that report, the origin hold (1 s) and the next pose.

@@ -180,6 +180,10 @@ pub struct Figures {
     /// The autopilot's first report of its EKF origin to the first pose after each boot, wall s
     /// (poses wait for that report and `autopilot.origin_hold_s`).
     pub poses_after_origin_wall_s: Vec<Option<f64>>,
+    /// ArduPilot's largest horizontal error from mqnavd's first pose after the reboot to the
+    /// end, m: an EKF core put far from its origin by an early pose (issue 13 defect 6, "GPS and
+    /// AHRS differ by 5225098 m") shows here whether or not a pre-arm report said so.
+    pub ap_max_err_after_reboot: Option<f64>,
     /// mqnavd in the cut, one row a second: seconds after the cut, its north and east error
     /// (m), its σ_N and σ_E (m), its roll/pitch/yaw error (deg): where the drift comes from.
     pub ours_cut_series: Vec<[f64; 8]>,
@@ -378,6 +382,15 @@ impl Figures {
                 .iter()
                 .map(|b| b.first_pose_s.zip(b.first_origin_s).map(|(p, o)| p - o))
                 .collect();
+            if let Some(r) = f.reboot_t {
+                if let Some(p) = d.poses.iter().find(|p| p.t > r) {
+                    g.ap_max_err_after_reboot = ap
+                        .iter()
+                        .filter(|x| x.0 >= p.t)
+                        .map(|x| x.1)
+                        .reduce(f64::max);
+                }
+            }
         }
         g
     }
@@ -452,6 +465,12 @@ impl Figures {
                 "first pose after each boot's first GPS_GLOBAL_ORIGIN (wall s): {:?}\n",
                 self.poses_after_origin_wall_s
             );
+            if self.ap_max_err_after_reboot.is_some() {
+                s += &format!(
+                    "ArduPilot's largest horizontal error from the first pose after the reboot: {} m\n",
+                    m(self.ap_max_err_after_reboot)
+                );
+            }
         }
         s += &format!(
             "a pose's flight time, our link against mqnavd's tlog: {} s apart at most\n",
