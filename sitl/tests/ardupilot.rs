@@ -293,6 +293,14 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         .map(|s| s.1)
         .collect();
     println!("source sets from the reboot: {sw:?}");
+    let flags: Vec<String> = f
+        .record
+        .ekf_flag_changes
+        .iter()
+        .filter(|c| c.0 >= reboot_t - 1.0)
+        .map(|c| format!("{:.2} {:#06x}", c.0, c.1))
+        .collect();
+    println!("EKF_STATUS_REPORT flags from the reboot: {flags:?}");
     assert_eq!(after, [2, 1], "source sets after the reboot: {sw:?}");
     assert!(
         !g.statustexts.iter().any(|t| t.contains("Glitch")),

@@ -90,6 +90,9 @@ pub struct Record {
     pub gps_fix_type: u8,
     /// EKF_STATUS_REPORT flags, latest.
     pub ekf_flags: u16,
+    /// (flight time, flags) at each change of the EKF_STATUS_REPORT flags: what the autopilot
+    /// says of its own solution (e.g. across a reboot, while its GPS checks run).
+    pub ekf_flag_changes: Vec<(f64, u16)>,
 }
 
 /// ArduCopter's custom modes used here.
@@ -192,7 +195,13 @@ impl Record {
                 ))
             }
             MavMessage::GPS_RAW_INT(g) => self.gps_fix_type = g.fix_type as u8,
-            MavMessage::EKF_STATUS_REPORT(e) => self.ekf_flags = e.flags.bits(),
+            MavMessage::EKF_STATUS_REPORT(e) => {
+                let flags = e.flags.bits();
+                if self.ekf_flag_changes.last().map(|c| c.1) != Some(flags) {
+                    self.ekf_flag_changes.push((self.now(), flags));
+                }
+                self.ekf_flags = flags;
+            }
             MavMessage::PARAM_VALUE(p) => {
                 if let Ok(name) = p.param_id.to_str() {
                     self.params
