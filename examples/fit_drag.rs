@@ -88,9 +88,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("training sessions {train:?}: {} paths", paths.len());
     // Per group (path × IMU × axis): demeaned (v, f) pairs, so that each group has its intercept.
     let mut groups: Vec<Group> = Vec::new();
+    let mut raw: Vec<(u32, Vec<Point>)> = Vec::new();
     for p in &paths {
         for imu in &p.imus {
             let pts = means(&points(p, imu), m.max(1));
+            raw.push((imu.id, pts.clone()));
             for axis in 0..2 {
                 let n = pts.len() as f64;
                 if n < 10.0 {
@@ -136,5 +138,90 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for id in ids.keys() {
         show(&format!("IMU_{id}"), fit(&|i, _| i == *id));
     }
+    let (k, ..) = fit(&|_, _| true);
+    intercepts(&raw, k);
+    correlation(&raw, k, m.max(1));
     Ok(())
+}
+
+/// The intercept c = mean(f + k·v) of each path × IMU and axis (what the filter's drag relation
+/// must explain by the accelerometer bias: the bias itself, the IMU's tilt against the thrust
+/// axis times g, a steady wind times k), per IMU: mean and spread across paths.
+fn intercepts(raw: &[(u32, Vec<Point>)], k: f64) {
+    let mut per: BTreeMap<u32, Vec<[f64; 2]>> = BTreeMap::new();
+    for (id, pts) in raw {
+        if pts.len() < 10 {
+            continue;
+        }
+        let n = pts.len() as f64;
+        let mut c = [0.0; 2];
+        for q in pts {
+            for a in 0..2 {
+                c[a] += (q.1[a] + k * q.0[a]) / n;
+            }
+        }
+        per.entry(*id).or_default().push(c);
+        if std::env::var("FIT_DRAG_PER_PATH").is_ok() {
+            let mut mv = [0.0; 2];
+            let mut mf = [0.0; 2];
+            let mut sp = 0.0;
+            for q in pts {
+                for a in 0..2 {
+                    mv[a] += q.0[a] / n;
+                    mf[a] += q.1[a] / n;
+                }
+                sp += q.0[0].hypot(q.0[1]) / n;
+            }
+            println!(
+                "  IMU_{id}: mean v_b ({:+.2}, {:+.2}) m/s, speed {sp:.2}, mean f ({:+.3}, {:+.3}), c ({:+.3}, {:+.3})",
+                mv[0], mv[1], mf[0], mf[1], c[0], c[1]
+            );
+        }
+    }
+    for (id, cs) in &per {
+        let n = cs.len() as f64;
+        let stat = |a: usize| {
+            let m = cs.iter().map(|c| c[a]).sum::<f64>() / n;
+            let sd = (cs.iter().map(|c| (c[a] - m).powi(2)).sum::<f64>() / n).sqrt();
+            let max = cs.iter().map(|c| c[a].abs()).fold(0.0, f64::max);
+            (m, sd, max)
+        };
+        let (mx, sx, ax) = stat(0);
+        let (my, sy, ay) = stat(1);
+        println!(
+            "IMU_{id} intercept over {} paths: x {mx:+.3} ± {sx:.3} (|max| {ax:.3}), y {my:+.3} ± {sy:.3} (|max| {ay:.3}) m/s²",
+            cs.len()
+        );
+    }
+}
+
+/// The autocorrelation of the drag residual f + k·v − c (each path × IMU's own intercept c) at a
+/// few lags: a residual that stays correlated for many updates is not the white noise the
+/// filter's per-update 1-σ assumes.
+fn correlation(raw: &[(u32, Vec<Point>)], k: f64, m: usize) {
+    let dt = 0.1 * m as f64;
+    for lag_s in [0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0] {
+        let lag = (lag_s / dt).round() as usize;
+        if lag == 0 {
+            continue;
+        }
+        let (mut sxy, mut sxx, mut n) = (0.0, 0.0, 0usize);
+        for (_, pts) in raw {
+            if pts.len() <= lag + 10 {
+                continue;
+            }
+            for a in 0..2 {
+                let r: Vec<f64> = pts.iter().map(|q| q.1[a] + k * q.0[a]).collect();
+                let c = r.iter().sum::<f64>() / r.len() as f64;
+                for i in 0..r.len() - lag {
+                    sxy += (r[i] - c) * (r[i + lag] - c);
+                    sxx += (r[i] - c).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            println!("residual autocorrelation at {lag_s:>4} s: {:.2}", sxy / sxx);
+        }
+    }
 }

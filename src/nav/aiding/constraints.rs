@@ -16,7 +16,7 @@
 use crate::config::{Problems, Validate};
 use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mqn::model::Prediction;
-use crate::nav::aiding::drag::{DragConfig, RotorDrag};
+use crate::nav::aiding::drag::{DragConfig, DragOffset, RotorDrag};
 use crate::nav::aiding::fuse;
 use crate::nav::aiding::nhc::{ForwardSpeed, ForwardSpeedConfig, NhcConfig, NonHolonomic};
 use crate::nav::aiding::zupt::{ZeroVelocity, ZuptConfig, ZuptDetector};
@@ -214,6 +214,9 @@ pub struct ConstraintStats {
     pub zupt: Counts,
     /// Intervals the zero-velocity detector called at rest.
     pub at_rest: u64,
+    /// Aided intervals the drag offset learnt from, and those it refused as outliers.
+    pub drag_offset_learnt: u64,
+    pub drag_offset_refused: u64,
 }
 
 /// χ² gates at 99.9 % (1, 2, 3 dof): a constraint that disagrees this much with the state is a
@@ -229,6 +232,7 @@ pub struct ConstraintAiding {
     vehicle: Option<Vehicle>,
     mounting: Mounting,
     zupt: ZuptDetector,
+    drag_offset: DragOffset,
     /// Time of the next constraint update.
     next_t: f64,
     /// Sum and count of the specific force since the last update (the drag measurement is
@@ -246,6 +250,7 @@ impl ConstraintAiding {
             vehicle,
             mounting: Mounting::from_rpy_deg(cfg.mounting_rpy_deg),
             zupt: ZuptDetector::new(cfg.zupt),
+            drag_offset: DragOffset::new(cfg.drag),
             next_t: f64::NEG_INFINITY,
             f_sum: Vec3::zeros(),
             f_n: 0,
@@ -308,6 +313,9 @@ impl ConstraintAiding {
         let f_mean = self.f_sum / f64::from(self.f_n.max(1));
         self.f_sum = Vec3::zeros();
         self.f_n = 0;
+        if vehicle == Vehicle::Multirotor && self.cfg.drag.enabled && !dead_reckoning {
+            self.learn_drag_offset(ekf, s.t, f_mean, stats);
+        }
         if !self.active(s.t, dead_reckoning) {
             return;
         }
@@ -332,17 +340,41 @@ impl ConstraintAiding {
                 stats.nhc.add(fuse(ekf, &m));
             }
             Vehicle::Multirotor if self.cfg.drag.enabled => {
+                let (offset, _) = self.drag_offset.estimate();
                 let m = RotorDrag {
-                    mounting: self.mounting,
-                    f_b: f_mean,
-                    k: self.cfg.drag.k_per_s,
-                    k2: self.cfg.drag.quadratic_per_m,
-                    sigma: self.cfg.drag.sigma_m_s2,
-                    gate: Some(GATE_2),
+                    sigma: self.drag_offset.update_variance(self.cfg.rate_hz).sqrt(),
+                    ..self.rotor_drag(f_mean, offset)
                 };
                 stats.drag.add(fuse(ekf, &m));
             }
             _ => {}
+        }
+    }
+
+    fn rotor_drag(&self, f_b: Vec3, offset: nalgebra::Vector2<f64>) -> RotorDrag {
+        RotorDrag {
+            mounting: self.mounting,
+            f_b,
+            k: self.cfg.drag.k_per_s,
+            k2: self.cfg.drag.quadratic_per_m,
+            offset,
+            sigma: self.cfg.drag.sigma_m_s2,
+            gate: Some(GATE_2),
+        }
+    }
+
+    /// While GNSS aids, the drag relation's residual with the filter's velocity is its offset
+    /// ([`DragOffset`]).
+    fn learn_drag_offset(&mut self, ekf: &Ekf, t: f64, f_b: Vec3, stats: &mut ConstraintStats) {
+        use crate::nav::aiding::MeasurementModel;
+        let m = self.rotor_drag(f_b, nalgebra::Vector2::zeros());
+        let Some(r) = m.residual(&Nominal::of(ekf)) else {
+            return;
+        };
+        match self.drag_offset.learn(t, r) {
+            Some(true) => stats.drag_offset_learnt += 1,
+            Some(false) => stats.drag_offset_refused += 1,
+            None => {}
         }
     }
 
@@ -431,13 +463,15 @@ mod tests {
     /// down until its drag balances: g·tan θ = −k·v, and then reads f_b,x = g sin θ = −k·v_b,x.
     /// The IMU adds an accelerometer bias (what makes the free INS drift) and a vibration that
     /// averages out within a few samples (so that the vehicle is not at rest).
-    fn truth(vehicle: Vehicle) -> (Euler, impl Fn(f64) -> ImuSample) {
+    /// `imu_pitch_deg`: the IMU pitched against the thrust axis (or the car's body).
+    fn truth(vehicle: Vehicle, imu_pitch_deg: f64) -> (Euler, impl Fn(f64) -> ImuSample) {
         let lat = 32.77f64.to_radians();
         let g = earth::gravity(lat, 0.0);
-        let pitch = match vehicle {
-            Vehicle::Ground => 0.0,
-            Vehicle::Multirotor => (-K * SPEED / g).atan(),
-        };
+        let pitch = imu_pitch_deg.to_radians()
+            + match vehicle {
+                Vehicle::Ground => 0.0,
+                Vehicle::Multirotor => (-K * SPEED / g).atan(),
+            };
         let att = Euler {
             roll: 0.0,
             pitch,
@@ -473,6 +507,28 @@ mod tests {
         )
     }
 
+    /// A multirotor's [`outage`] with its IMU pitched against the thrust axis and the drag's
+    /// settings `drag`.
+    fn tilted_outage(imu_pitch_deg: f64, drag: DragConfig) -> (f64, Navigator) {
+        let est = EstimatorConfig {
+            vehicle: Some(Vehicle::Multirotor),
+            constraints: ConstraintConfig {
+                apply: ConstraintUse::Outages,
+                drag,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let (a, c, nav) = fly(
+            Vehicle::Multirotor,
+            imu_pitch_deg,
+            est,
+            None,
+            NetworkUse::Off,
+        );
+        (a.hypot(c), nav)
+    }
+
     /// [`outage`] of a `vehicle` configured as `configured`, with a network for `net`'s platform.
     fn outage_with(
         vehicle: Vehicle,
@@ -482,8 +538,6 @@ mod tests {
         network_use: NetworkUse,
         var: f64,
     ) -> (f64, f64, Navigator) {
-        let origin = Origin::protocol_default();
-        let (att, imu) = truth(vehicle);
         let est = EstimatorConfig {
             vehicle: configured,
             constraints: ConstraintConfig {
@@ -492,12 +546,25 @@ mod tests {
             },
             ..Default::default()
         };
+        let reg: Option<Box<dyn Regressor>> = net.map(|p| Box::new(Truthful(p, var)) as _);
+        fly(vehicle, 0.0, est, reg, network_use)
+    }
+
+    /// The flight of [`outage`] with the estimator's configuration `est`.
+    fn fly(
+        vehicle: Vehicle,
+        imu_pitch_deg: f64,
+        est: EstimatorConfig,
+        reg: Option<Box<dyn Regressor>>,
+        network_use: NetworkUse,
+    ) -> (f64, f64, Navigator) {
+        let origin = Origin::protocol_default();
+        let (att, imu) = truth(vehicle, imu_pitch_deg);
         let cfg = NavigatorConfig {
             network_use,
             require_periodic: false,
             ..Default::default()
         };
-        let reg: Option<Box<dyn Regressor>> = net.map(|p| Box::new(Truthful(p, var)) as _);
         let mut nav = Navigator::new(cfg, est, origin, reg, None);
         nav.initialise(NavState {
             t: 0.0,
@@ -624,6 +691,44 @@ mod tests {
         );
         let s = nav.stats().constraints;
         assert!(s.drag.fused > 500 && s.nhc.fused == 0, "{s:?}");
+    }
+
+    /// An IMU pitched 10° nose-down against the thrust axis (the bundled quadrotor's DOTs sit
+    /// so: `examples/fit_drag`) reads g·sin 10° = 1.7 m/s² of forward specific force that is no
+    /// drag: taken as drag it is 7 m/s of velocity. Learnt as the relation's offset in the 10 s
+    /// of GNSS, the drag bounds the drift as it does for a square IMU; unlearnt, it is worse than
+    /// no constraint at all.
+    #[test]
+    fn an_imu_tilted_against_the_thrust_axis_is_learnt_while_gnss_aids() {
+        let (free, _) = tilted_outage(
+            -10.0,
+            DragConfig {
+                enabled: false,
+                ..Default::default()
+            },
+        );
+        let (learnt, nav) = tilted_outage(-10.0, DragConfig::default());
+        // The relation as it was: no offset, and sure of it.
+        let (unlearnt, _) = tilted_outage(
+            -10.0,
+            DragConfig {
+                learn_offset: false,
+                offset_sigma_m_s2: 1e-3,
+                ..Default::default()
+            },
+        );
+        assert!(free > 40.0, "free {free:.1}");
+        assert!(
+            learnt < 0.25 * free,
+            "learnt {learnt:.1} m against {free:.1} m free"
+        );
+        assert!(
+            unlearnt > 4.0 * learnt,
+            "unlearnt {unlearnt:.1} m, learnt {learnt:.1} m"
+        );
+        let s = nav.stats().constraints;
+        // 10 Hz in the first 11.5 s (GNSS until 10 s, the outage declared 1.5 s later).
+        assert!(s.drag_offset_learnt > 100 && s.drag.fused > 500, "{s:?}");
     }
 
     #[test]

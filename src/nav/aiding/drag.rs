@@ -32,6 +32,19 @@ pub struct DragConfig {
     /// 1-σ of the relation per update (the mean specific force over one constraint interval),
     /// m/s²: vibration, wind, the airframe's uncertainty in k.
     pub sigma_m_s2: f64,
+    /// The relation's offset f_xy + k·v_xy not explained by the accelerometer bias state
+    /// ([`DragOffset`]), vehicle frame, m/s²: its prior (an airframe's measured value), ...
+    pub offset_m_s2: [f64; 2],
+    /// ... the prior's 1-σ per axis, m/s² ...
+    pub offset_sigma_m_s2: f64,
+    /// ... learnt while GNSS aids (false: the prior stands) ...
+    pub learn_offset: bool,
+    /// ... over about this much of the latest aided flight, s (wind and trim change) ...
+    pub offset_memory_s: f64,
+    /// ... and in an outage its remaining error counted as constant over this long, s: each
+    /// update's variance gains rate·this·σ_offset², so that the updates of that span together
+    /// know the velocity no better than σ_offset/k (a constant error does not average out).
+    pub offset_correlation_s: f64,
 }
 
 impl Default for DragConfig {
@@ -40,12 +53,26 @@ impl Default for DragConfig {
     /// same to 0.001 on each of the four DOTs), residual 1-σ 0.66 m/s², R² 0.29; on 1-s means
     /// k = 0.251, residual 0.23 m/s² (R² 0.75), close to white. 1-σ 1.0 m/s² at 10 Hz: 1.5× the
     /// residual, for another airframe's k (±30 % at 3 m/s is 0.2 m/s² on a 1-s mean) and wind.
+    ///
+    /// The offset: on the same sessions f_xy + k·v_xy has a mean of (−1.5…−1.9, +0.5…+0.6)
+    /// m/s² per DOT (the IMUs sit ~10° nose-down and ~3.5° rolled against the rotors' thrust
+    /// axis, g·sin 10° = 1.7 m/s²), 0.18–0.23 m/s² from path to path (`FIT_DRAG_PER_PATH=1`).
+    /// Unmodelled, the filter read 1.7 m/s² as 7 m/s of velocity. The prior's 1-σ 2.0 m/s²
+    /// covers it (an airframe nobody measured); 60 s of memory; its error counted constant for
+    /// 60 s, longer than the quadrotor's outages (16–45 s): S7 on the validation session 13.52
+    /// (H 22-26, 2 draws), INS + network + constraints 17.8 m, NEES 4.07 without the offset;
+    /// 6.20 m, 1.04 with it at 30 s; 5.80 m, 1.00 at 60 s (INS + network 5.27 m, 0.96).
     fn default() -> Self {
         Self {
             enabled: true,
             k_per_s: 0.25,
             quadratic_per_m: 0.0,
             sigma_m_s2: 1.0,
+            offset_m_s2: [0.0; 2],
+            offset_sigma_m_s2: 2.0,
+            learn_offset: true,
+            offset_memory_s: 60.0,
+            offset_correlation_s: 60.0,
         }
     }
 }
@@ -55,6 +82,78 @@ impl Validate for DragConfig {
         p.positive("k_per_s", self.k_per_s);
         p.non_negative("quadratic_per_m", self.quadratic_per_m);
         p.positive("sigma_m_s2", self.sigma_m_s2);
+        for (i, c) in self.offset_m_s2.iter().enumerate() {
+            p.check(&format!("offset_m_s2[{i}]"), c.is_finite(), || {
+                format!("must be finite (got {c})")
+            });
+        }
+        p.positive("offset_sigma_m_s2", self.offset_sigma_m_s2);
+        p.positive("offset_memory_s", self.offset_memory_s);
+        p.non_negative("offset_correlation_s", self.offset_correlation_s);
+    }
+}
+
+/// The drag relation's offset, learnt while GNSS aids: the mean of the residual
+/// f_xy − (−k·v_xy + b_a,xy) with the filter's (then GNSS-held) velocity and bias, each
+/// update's 1-σ [`DragConfig::sigma_m_s2`], combined with the configured prior by precision and
+/// forgotten over [`DragConfig::offset_memory_s`]. Multirotor IMUs are seldom square to the
+/// thrust axis: a tilt δ puts g·δ into the horizontal specific force, which the relation's
+/// accelerometer-bias term cannot carry (the INS would apply it to every sample). Outside the
+/// EKF (it is a constant of the airframe and the weather, not of the INS), its uncertainty
+/// enters each update's variance ([`DragOffset::update_variance`]). A residual more than 4 σ
+/// from the estimate (a manoeuvre, a velocity not yet converged) is refused.
+#[derive(Debug, Clone, Copy)]
+pub struct DragOffset {
+    cfg: DragConfig,
+    /// Forgetting-weighted sum of the residuals and their weight (samples).
+    sum: Vector2<f64>,
+    n: f64,
+    last_t: Option<f64>,
+}
+
+impl DragOffset {
+    pub fn new(cfg: DragConfig) -> Self {
+        Self {
+            cfg,
+            sum: Vector2::zeros(),
+            n: 0.0,
+            last_t: None,
+        }
+    }
+
+    /// One aided interval's residual at time `t`: whether it was learnt (false: refused as an
+    /// outlier or not finite; None: learning is off).
+    pub fn learn(&mut self, t: f64, residual: Vector2<f64>) -> Option<bool> {
+        if !self.cfg.learn_offset {
+            return None;
+        }
+        let (c, var) = self.estimate();
+        let lim = 4.0 * (self.cfg.sigma_m_s2.powi(2) + var).sqrt();
+        if !residual.iter().all(|r| r.is_finite()) || (residual - c).amax() > lim {
+            return Some(false);
+        }
+        let dt = self.last_t.map_or(0.0, |t0| (t - t0).max(0.0));
+        let keep = (-dt / self.cfg.offset_memory_s).exp();
+        self.sum = self.sum * keep + residual;
+        self.n = self.n * keep + 1.0;
+        self.last_t = Some(t);
+        Some(true)
+    }
+
+    /// The offset and its variance per axis, m/s² and (m/s²)².
+    pub fn estimate(&self) -> (Vector2<f64>, f64) {
+        let p0 = self.cfg.offset_sigma_m_s2.powi(-2);
+        let pd = self.n / self.cfg.sigma_m_s2.powi(2);
+        let c0 = Vector2::from(self.cfg.offset_m_s2);
+        let c = (c0 * p0 + self.sum / self.cfg.sigma_m_s2.powi(2)) / (p0 + pd);
+        (c, 1.0 / (p0 + pd))
+    }
+
+    /// Each update's variance at `rate_hz`: the white part plus the offset's error, which
+    /// stays for [`DragConfig::offset_correlation_s`], spread over that span's updates.
+    pub fn update_variance(&self, rate_hz: f64) -> f64 {
+        let (_, var) = self.estimate();
+        self.cfg.sigma_m_s2.powi(2) + rate_hz * self.cfg.offset_correlation_s * var
     }
 }
 
@@ -67,6 +166,8 @@ pub struct RotorDrag {
     pub k: f64,
     /// The quadratic term, 1/m ([`DragConfig::quadratic_per_m`]).
     pub k2: f64,
+    /// The relation's offset ([`DragOffset`]), vehicle frame, m/s².
+    pub offset: Vector2<f64>,
     pub sigma: f64,
     pub gate: Option<f64>,
 }
@@ -89,7 +190,7 @@ impl MeasurementModel<2> for RotorDrag {
         let b = self.mounting.c_vb * x.state.b_a;
         let v = Vector2::new(v.x, v.y);
         let f = v * -(self.k + self.k2 * v.norm());
-        Some(Vector2::new(f.x + b.x, f.y + b.y))
+        Some(Vector2::new(f.x + b.x, f.y + b.y) + self.offset)
     }
     fn residual(&self, x: &Nominal) -> Option<Vector2<f64>> {
         let f = self.mounting.c_vb * self.f_b;
@@ -134,6 +235,7 @@ mod tests {
             f_b: Vec3::new(-1.6, 0.0, -9.8),
             k: 0.4,
             k2: 0.0,
+            offset: Vector2::zeros(),
             sigma: 0.2,
             gate: None,
         };
@@ -142,6 +244,60 @@ mod tests {
         // Prior σ_v = 3, measurement σ_v = 0.2/0.4 = 0.5: the estimate moves 9/9.25 of the way.
         assert!((v.x - 4.0 * 9.0 / 9.25).abs() < 0.02, "{v}");
         assert!(v.y.abs() < 1e-9 && v.z.abs() < 1e-9, "{v}");
+    }
+
+    /// A constant offset is learnt to the precision of its samples (σ²/n against the prior),
+    /// forgotten over the memory, refuses a sample 4 σ away, and leaves the prior where
+    /// learning is off; the update variance counts the remaining error for the whole span.
+    #[test]
+    fn the_drag_offset_is_learnt_with_the_variance_of_a_mean() {
+        let cfg = DragConfig {
+            sigma_m_s2: 0.5,
+            offset_sigma_m_s2: 2.0,
+            offset_memory_s: 1e9,
+            ..Default::default()
+        };
+        let truth = Vector2::new(-1.7, 0.6);
+        let mut o = DragOffset::new(cfg);
+        assert_eq!(o.estimate(), (Vector2::zeros(), 4.0));
+        // ±σ alternately: the mean is the truth.
+        for i in 0..100 {
+            let e = if i % 2 == 0 { 0.5 } else { -0.5 };
+            assert_eq!(
+                o.learn(0.1 * i as f64, truth + Vector2::repeat(e)),
+                Some(true)
+            );
+        }
+        let (c, var) = o.estimate();
+        let p = 1.0 / 4.0 + 100.0 / 0.25;
+        // (The memory of 1e9 s forgets 1e-10 per step.)
+        assert!((var * p - 1.0).abs() < 1e-6, "{var}");
+        assert!((c - truth * (400.0 / p)).norm() < 1e-6, "{c}");
+        // 60 s at 10 Hz of that variance on top of the white 0.25.
+        let u = o.update_variance(10.0);
+        assert!((u - (0.25 + 600.0 / p)).abs() < 1e-6, "{u}");
+        assert_eq!(o.learn(10.0, truth + Vector2::new(2.5, 0.0)), Some(false));
+        assert_eq!(o.learn(10.0, Vector2::new(f64::NAN, 0.0)), Some(false));
+        assert_eq!(o.estimate().1, var);
+        // With a 1-s memory, 10 s later the old samples weigh e^-10: the new value takes over.
+        let mut o = DragOffset::new(DragConfig {
+            offset_memory_s: 1.0,
+            ..cfg
+        });
+        for i in 0..50 {
+            o.learn(0.1 * i as f64, truth);
+        }
+        for i in 0..50 {
+            o.learn(15.0 + 0.1 * i as f64, Vector2::zeros());
+        }
+        assert!(o.estimate().0.norm() < 0.01, "{}", o.estimate().0);
+        let mut off = DragOffset::new(DragConfig {
+            learn_offset: false,
+            offset_m_s2: [0.3, -0.2],
+            ..cfg
+        });
+        assert_eq!(off.learn(0.0, truth), None);
+        assert_eq!(off.estimate(), (Vector2::new(0.3, -0.2), 4.0));
     }
 
     /// The quadratic model's prediction against f = −(k + k₂|v|)·v evaluated by hand (its
@@ -158,6 +314,7 @@ mod tests {
             f_b: Vec3::zeros(),
             k: 0.25,
             k2: 0.036,
+            offset: Vector2::zeros(),
             sigma: 0.2,
             gate: None,
         };

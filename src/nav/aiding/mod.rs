@@ -263,6 +263,7 @@ mod tests {
                 // With the quadratic term (its Jacobian's −k₂ v vᵀ/|v| as well as −(k + k₂|v|) I).
                 k: 0.25,
                 k2: 0.036,
+                offset: nalgebra::Vector2::new(-1.6, 0.6),
                 sigma: 0.5,
                 gate: None,
             })),
