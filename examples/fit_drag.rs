@@ -139,6 +139,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         show(&format!("IMU_{id}"), fit(&|i, _| i == *id));
     }
     let (k, ..) = fit(&|_, _| true);
+    quadratic(&raw);
     intercepts(&raw, k);
     correlation(&raw, k, m.max(1));
     Ok(())
@@ -223,5 +224,50 @@ fn correlation(raw: &[(u32, Vec<Point>)], k: f64, m: usize) {
         if n > 0 {
             println!("residual autocorrelation at {lag_s:>4} s: {:.2}", sxy / sxx);
         }
+    }
+}
+
+/// f = −(k + k₂|v|)·v + c (c per path × IMU × axis) by least squares on the demeaned regressors
+/// v and v|v| (|v| the horizontal speed): whether the drag is measurably not linear.
+fn quadratic(raw: &[(u32, Vec<Point>)]) {
+    let (mut a, mut b) = (nalgebra::Matrix2::<f64>::zeros(), nalgebra::Vector2::<f64>::zeros());
+    let mut sff = 0.0;
+    let mut n = 0usize;
+    for (_, pts) in raw {
+        if pts.len() < 10 {
+            continue;
+        }
+        for ax in 0..2 {
+            let x: Vec<[f64; 2]> = pts
+                .iter()
+                .map(|q| {
+                    let s = q.0[0].hypot(q.0[1]);
+                    [q.0[ax], q.0[ax] * s]
+                })
+                .collect();
+            let m = x.len() as f64;
+            let mx = [
+                x.iter().map(|r| r[0]).sum::<f64>() / m,
+                x.iter().map(|r| r[1]).sum::<f64>() / m,
+            ];
+            let mf = pts.iter().map(|q| q.1[ax]).sum::<f64>() / m;
+            for (r, q) in x.iter().zip(pts) {
+                let u = nalgebra::Vector2::new(r[0] - mx[0], r[1] - mx[1]);
+                let f = q.1[ax] - mf;
+                a += u * u.transpose();
+                b += u * f;
+                sff += f * f;
+                n += 1;
+            }
+        }
+    }
+    if let Some(sol) = a.try_inverse().map(|ai| ai * b) {
+        let res = (sff - sol.dot(&b)) / n as f64;
+        println!(
+            "quadratic      k = {:.3} 1/s, k2 = {:.4} 1/m   residual σ = {:.3} m/s²",
+            -sol.x,
+            -sol.y,
+            res.sqrt()
+        );
     }
 }
