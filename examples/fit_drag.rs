@@ -173,9 +173,25 @@ fn intercepts(raw: &[(u32, Vec<Point>)], k: f64) {
                 }
                 sp += q.0[0].hypot(q.0[1]) / n;
             }
+            // The first 10 s (S7's GNSS phase) against the rest (its outage).
+            let part = |q: &[Point]| {
+                let n = q.len().max(1) as f64;
+                let mut c = [0.0; 2];
+                for p in q {
+                    for a in 0..2 {
+                        c[a] += (p.1[a] + k * p.0[a]) / n;
+                    }
+                }
+                c
+            };
+            let cut = (10.0 / (0.1 * pts.len().max(1) as f64 / n)).round() as usize;
+            let (c0, c1) = (
+                part(&pts[..cut.min(pts.len())]),
+                part(&pts[cut.min(pts.len())..]),
+            );
             println!(
-                "  IMU_{id}: mean v_b ({:+.2}, {:+.2}) m/s, speed {sp:.2}, mean f ({:+.3}, {:+.3}), c ({:+.3}, {:+.3})",
-                mv[0], mv[1], mf[0], mf[1], c[0], c[1]
+                "  IMU_{id}: mean v_b ({:+.2}, {:+.2}) m/s, speed {sp:.2}, mean f ({:+.3}, {:+.3}), c ({:+.3}, {:+.3}); first 10 s ({:+.3}, {:+.3}), after ({:+.3}, {:+.3})",
+                mv[0], mv[1], mf[0], mf[1], c[0], c[1], c0[0], c0[1], c1[0], c1[1]
             );
         }
     }
@@ -230,7 +246,10 @@ fn correlation(raw: &[(u32, Vec<Point>)], k: f64, m: usize) {
 /// f = −(k + k₂|v|)·v + c (c per path × IMU × axis) by least squares on the demeaned regressors
 /// v and v|v| (|v| the horizontal speed): whether the drag is measurably not linear.
 fn quadratic(raw: &[(u32, Vec<Point>)]) {
-    let (mut a, mut b) = (nalgebra::Matrix2::<f64>::zeros(), nalgebra::Vector2::<f64>::zeros());
+    let (mut a, mut b) = (
+        nalgebra::Matrix2::<f64>::zeros(),
+        nalgebra::Vector2::<f64>::zeros(),
+    );
     let mut sff = 0.0;
     let mut n = 0usize;
     for (_, pts) in raw {
