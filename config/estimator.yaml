@@ -87,6 +87,15 @@ constraints:           # motion constraints (src/nav/aiding/constraints.rs), off
     k_per_s: 0.25
     quadratic_per_m: 0.0 # f_xy = -(k + quadratic_per_m |v_xy|) v_xy where the drag is not linear
     sigma_m_s2: 1.0
+    # The relation's offset (the IMU's tilt against the thrust axis times g, a steady wind
+    # times k; the bundled quadrotor's DOTs: about (-1.7, +0.6) m/s², 10 deg nose-down), learnt
+    # while GNSS aids (src/nav/aiding/drag.rs, DragOffset), from this prior:
+    offset_m_s2: [0.0, 0.0]
+    offset_sigma_m_s2: 2.0
+    learn_offset: true
+    offset_memory_s: 60.0       # learnt over about the latest minute of aided flight
+    offset_correlation_s: 60.0  # in an outage its error counts as constant this long
+    network_weak_only: true     # only where the network gives no confident update
   zupt:                # at rest: zero velocity
     enabled: true
     window_s: 0.5

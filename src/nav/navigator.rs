@@ -520,8 +520,9 @@ impl Navigator {
         }
         if let Some(ekf) = self.ekf.as_mut() {
             let dr = self.mode == Mode::DeadReckoning;
+            let aided = self.mode == Mode::GnssAided && !self.outage_inflated;
             self.constraints
-                .on_imu(ekf, s, dr, &mut self.stats.constraints);
+                .on_imu(ekf, s, dr, aided, &mut self.stats.constraints);
         }
         if self.regressor.is_some() {
             self.window_step(s);

@@ -271,6 +271,12 @@ impl ConstraintAiding {
         self.last_confident_t = t;
     }
 
+    /// Whether the network gave no confident update lately.
+    fn network_weak(&self, t: f64) -> bool {
+        // A window lasts 1 s: a confident update less than 1.5 s ago covers the present.
+        t - self.last_confident_t > 1.5
+    }
+
     /// Whether the constraints apply now (`dead_reckoning`: the navigator has no GNSS).
     fn active(&self, t: f64, dead_reckoning: bool) -> bool {
         if self.vehicle.is_none() {
@@ -278,8 +284,7 @@ impl ConstraintAiding {
         }
         match self.cfg.apply {
             ConstraintUse::Off => false,
-            // A window lasts 1 s: a confident update less than 1.5 s ago covers the present.
-            ConstraintUse::NetworkWeak => dead_reckoning && t - self.last_confident_t > 1.5,
+            ConstraintUse::NetworkWeak => dead_reckoning && self.network_weak(t),
             ConstraintUse::Outages => dead_reckoning,
             ConstraintUse::Always => true,
         }
@@ -295,11 +300,14 @@ impl ConstraintAiding {
     }
 
     /// One IMU sample, after the filter propagated it: the rate policy and the updates.
+    /// `aided`: a usable GNSS fix was fused lately (the filter's velocity is held, and the drag
+    /// relation's offset is learnt against it).
     pub fn on_imu(
         &mut self,
         ekf: &mut Ekf,
         s: &ImuSample,
         dead_reckoning: bool,
+        aided: bool,
         stats: &mut ConstraintStats,
     ) {
         let Some(vehicle) = self.vehicle else { return };
@@ -313,7 +321,7 @@ impl ConstraintAiding {
         let f_mean = self.f_sum / f64::from(self.f_n.max(1));
         self.f_sum = Vec3::zeros();
         self.f_n = 0;
-        if vehicle == Vehicle::Multirotor && self.cfg.drag.enabled && !dead_reckoning {
+        if vehicle == Vehicle::Multirotor && self.cfg.drag.enabled && aided && !dead_reckoning {
             self.learn_drag_offset(ekf, s.t, f_mean, stats);
         }
         if !self.active(s.t, dead_reckoning) {
@@ -339,7 +347,10 @@ impl ConstraintAiding {
                 };
                 stats.nhc.add(fuse(ekf, &m));
             }
-            Vehicle::Multirotor if self.cfg.drag.enabled => {
+            Vehicle::Multirotor
+                if self.cfg.drag.enabled
+                    && (!self.cfg.drag.network_weak_only || self.network_weak(s.t)) =>
+            {
                 let (offset, _) = self.drag_offset.estimate();
                 let m = RotorDrag {
                     sigma: self.drag_offset.update_variance(self.cfg.rate_hz).sqrt(),
@@ -368,10 +379,14 @@ impl ConstraintAiding {
     fn learn_drag_offset(&mut self, ekf: &Ekf, t: f64, f_b: Vec3, stats: &mut ConstraintStats) {
         use crate::nav::aiding::MeasurementModel;
         let m = self.rotor_drag(f_b, nalgebra::Vector2::zeros());
-        let Some(r) = m.residual(&Nominal::of(ekf)) else {
+        let x = Nominal::of(ekf);
+        let Some(r) = m.residual(&x) else {
             return;
         };
-        match self.drag_offset.learn(t, r) {
+        // The prediction's variance from the filter's state (the clone plays no part).
+        let (h, _) = m.jacobian(&x);
+        let hph = h * ekf.covariance() * h.transpose();
+        match self.drag_offset.learn(t, r, hph[(0, 0)].max(hph[(1, 1)])) {
             Some(true) => stats.drag_offset_learnt += 1,
             Some(false) => stats.drag_offset_refused += 1,
             None => {}
@@ -676,6 +691,28 @@ mod tests {
         // σ 2 m > weak_sigma_m: the constraints run throughout dead reckoning.
         let (unsure, _) = weak(4.0);
         assert!(unsure.constraints.nhc.fused > 500, "{unsure:?}");
+    }
+
+    /// The drag relation is fused where the network is unsure, not beside a confident one
+    /// (`drag.network_weak_only`), even with the constraints on throughout the outage.
+    #[test]
+    fn rotor_drag_fills_in_only_where_the_network_is_unsure() {
+        let drag = |var: f64| {
+            let (_, _, nav) = outage_with(
+                Vehicle::Multirotor,
+                None,
+                Some(Some("quadrotor")),
+                ConstraintUse::Outages,
+                NetworkUse::Outages,
+                var,
+            );
+            *nav.stats()
+        };
+        let sure = drag(0.01);
+        assert!(sure.network_updates > 50, "{sure:?}");
+        assert!(sure.constraints.drag.fused <= 20, "{sure:?}");
+        let unsure = drag(4.0);
+        assert!(unsure.constraints.drag.fused > 500, "{unsure:?}");
     }
 
     #[test]

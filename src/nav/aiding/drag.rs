@@ -45,6 +45,11 @@ pub struct DragConfig {
     /// update's variance gains rate·this·σ_offset², so that the updates of that span together
     /// know the velocity no better than σ_offset/k (a constant error does not average out).
     pub offset_correlation_s: f64,
+    /// Fused only where the network gives no confident update (as `use: network-weak`
+    /// decides), whichever `use:` the constraints have: where the network is confident the
+    /// relation adds its offset's error for little information (after S7's 10 s of GNSS the
+    /// offset is known to ~0.1 m/s², a velocity floor of 0.4 m/s).
+    pub network_weak_only: bool,
 }
 
 impl Default for DragConfig {
@@ -62,6 +67,8 @@ impl Default for DragConfig {
     /// 60 s, longer than the quadrotor's outages (16–45 s): S7 on the validation session 13.52
     /// (H 22-26, 2 draws), INS + network + constraints 17.8 m, NEES 4.07 without the offset;
     /// 6.20 m, 1.04 with it at 30 s; 5.80 m, 1.00 at 60 s (INS + network 5.27 m, 0.96).
+    /// Only where the network is weak: 5.69 -> 5.24 m there, and on the training sessions
+    /// 12.25/12.49 (H 3, 5-10) 17.4 -> 16.4 m (INS + network 37.1 m).
     fn default() -> Self {
         Self {
             enabled: true,
@@ -73,6 +80,7 @@ impl Default for DragConfig {
             learn_offset: true,
             offset_memory_s: 60.0,
             offset_correlation_s: 60.0,
+            network_weak_only: true,
         }
     }
 }
@@ -95,7 +103,8 @@ impl Validate for DragConfig {
 
 /// The drag relation's offset, learnt while GNSS aids: the mean of the residual
 /// f_xy − (−k·v_xy + b_a,xy) with the filter's (then GNSS-held) velocity and bias, each
-/// update's 1-σ [`DragConfig::sigma_m_s2`], combined with the configured prior by precision and
+/// weighed by its variance (the relation's [`DragConfig::sigma_m_s2`]² and the filter's
+/// uncertainty of the prediction), combined with the configured prior by precision and
 /// forgotten over [`DragConfig::offset_memory_s`]. Multirotor IMUs are seldom square to the
 /// thrust axis: a tilt δ puts g·δ into the horizontal specific force, which the relation's
 /// accelerometer-bias term cannot carry (the INS would apply it to every sample). Outside the
@@ -105,9 +114,9 @@ impl Validate for DragConfig {
 #[derive(Debug, Clone, Copy)]
 pub struct DragOffset {
     cfg: DragConfig,
-    /// Forgetting-weighted sum of the residuals and their weight (samples).
+    /// Forgetting-weighted sums of the residuals over their variance and of 1/variance.
     sum: Vector2<f64>,
-    n: f64,
+    precision: f64,
     last_t: Option<f64>,
 }
 
@@ -116,26 +125,32 @@ impl DragOffset {
         Self {
             cfg,
             sum: Vector2::zeros(),
-            n: 0.0,
+            precision: 0.0,
             last_t: None,
         }
     }
 
-    /// One aided interval's residual at time `t`: whether it was learnt (false: refused as an
-    /// outlier or not finite; None: learning is off).
-    pub fn learn(&mut self, t: f64, residual: Vector2<f64>) -> Option<bool> {
+    /// One aided interval's residual at time `t`, whose prediction the filter's own
+    /// uncertainty (its velocity, attitude and bias: H P Hᵀ) makes uncertain by `state_var`
+    /// (m/s²)² on top of the relation's: whether it was learnt (false: refused as an outlier or
+    /// not finite; None: learning is off). A filter still converging weighs little.
+    pub fn learn(&mut self, t: f64, residual: Vector2<f64>, state_var: f64) -> Option<bool> {
         if !self.cfg.learn_offset {
             return None;
         }
         let (c, var) = self.estimate();
-        let lim = 4.0 * (self.cfg.sigma_m_s2.powi(2) + var).sqrt();
-        if !residual.iter().all(|r| r.is_finite()) || (residual - c).amax() > lim {
+        let var_r = self.cfg.sigma_m_s2.powi(2) + state_var.max(0.0);
+        let lim = 4.0 * (var_r + var).sqrt();
+        if !residual.iter().all(|r| r.is_finite())
+            || !var_r.is_finite()
+            || (residual - c).amax() > lim
+        {
             return Some(false);
         }
         let dt = self.last_t.map_or(0.0, |t0| (t - t0).max(0.0));
         let keep = (-dt / self.cfg.offset_memory_s).exp();
-        self.sum = self.sum * keep + residual;
-        self.n = self.n * keep + 1.0;
+        self.sum = self.sum * keep + residual / var_r;
+        self.precision = self.precision * keep + 1.0 / var_r;
         self.last_t = Some(t);
         Some(true)
     }
@@ -143,10 +158,9 @@ impl DragOffset {
     /// The offset and its variance per axis, m/s² and (m/s²)².
     pub fn estimate(&self) -> (Vector2<f64>, f64) {
         let p0 = self.cfg.offset_sigma_m_s2.powi(-2);
-        let pd = self.n / self.cfg.sigma_m_s2.powi(2);
         let c0 = Vector2::from(self.cfg.offset_m_s2);
-        let c = (c0 * p0 + self.sum / self.cfg.sigma_m_s2.powi(2)) / (p0 + pd);
-        (c, 1.0 / (p0 + pd))
+        let c = (c0 * p0 + self.sum) / (p0 + self.precision);
+        (c, 1.0 / (p0 + self.precision))
     }
 
     /// Each update's variance at `rate_hz`: the white part plus the offset's error, which
@@ -264,7 +278,7 @@ mod tests {
         for i in 0..100 {
             let e = if i % 2 == 0 { 0.5 } else { -0.5 };
             assert_eq!(
-                o.learn(0.1 * i as f64, truth + Vector2::repeat(e)),
+                o.learn(0.1 * i as f64, truth + Vector2::repeat(e), 0.0),
                 Some(true)
             );
         }
@@ -276,19 +290,32 @@ mod tests {
         // 60 s at 10 Hz of that variance on top of the white 0.25.
         let u = o.update_variance(10.0);
         assert!((u - (0.25 + 600.0 / p)).abs() < 1e-6, "{u}");
-        assert_eq!(o.learn(10.0, truth + Vector2::new(2.5, 0.0)), Some(false));
-        assert_eq!(o.learn(10.0, Vector2::new(f64::NAN, 0.0)), Some(false));
+        assert_eq!(
+            o.learn(10.0, truth + Vector2::new(2.5, 0.0), 0.0),
+            Some(false)
+        );
+        assert_eq!(o.learn(10.0, Vector2::new(f64::NAN, 0.0), 0.0), Some(false));
         assert_eq!(o.estimate().1, var);
+        // A sample the filter's state makes 4x as uncertain (0.75 on top of 0.25) weighs 1/4.
+        let before = o.estimate().0;
+        let far = truth + Vector2::new(1.5, 0.0);
+        assert_eq!(o.learn(10.0, far, 0.75), Some(true));
+        let expect = (before * p + far) / (p + 1.0);
+        assert!(
+            (o.estimate().0 - expect).norm() < 1e-6,
+            "{}",
+            o.estimate().0
+        );
         // With a 1-s memory, 10 s later the old samples weigh e^-10: the new value takes over.
         let mut o = DragOffset::new(DragConfig {
             offset_memory_s: 1.0,
             ..cfg
         });
         for i in 0..50 {
-            o.learn(0.1 * i as f64, truth);
+            o.learn(0.1 * i as f64, truth, 0.0);
         }
         for i in 0..50 {
-            o.learn(15.0 + 0.1 * i as f64, Vector2::zeros());
+            o.learn(15.0 + 0.1 * i as f64, Vector2::zeros(), 0.0);
         }
         assert!(o.estimate().0.norm() < 0.01, "{}", o.estimate().0);
         let mut off = DragOffset::new(DragConfig {
@@ -296,7 +323,7 @@ mod tests {
             offset_m_s2: [0.3, -0.2],
             ..cfg
         });
-        assert_eq!(off.learn(0.0, truth), None);
+        assert_eq!(off.learn(0.0, truth, 0.0), None);
         assert_eq!(off.estimate(), (Vector2::new(0.3, -0.2), 4.0));
     }
 
