@@ -140,7 +140,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let (k, ..) = fit(&|_, _| true);
     quadratic(&raw);
-    intercepts(&raw, k);
+    intercepts(&raw, k, 0.1 * m.max(1) as f64);
     correlation(&raw, k, m.max(1));
     Ok(())
 }
@@ -148,47 +148,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 /// The intercept c = mean(f + k·v) of each path × IMU and axis (what the filter's drag relation
 /// must explain by the accelerometer bias: the bias itself, the IMU's tilt against the thrust
 /// axis times g, a steady wind times k), per IMU: mean and spread across paths.
-fn intercepts(raw: &[(u32, Vec<Point>)], k: f64) {
+fn intercepts(raw: &[(u32, Vec<Point>)], k: f64, dt: f64) {
     let mut per: BTreeMap<u32, Vec<[f64; 2]>> = BTreeMap::new();
     for (id, pts) in raw {
         if pts.len() < 10 {
             continue;
         }
-        let n = pts.len() as f64;
-        let mut c = [0.0; 2];
-        for q in pts {
-            for a in 0..2 {
-                c[a] += (q.1[a] + k * q.0[a]) / n;
-            }
-        }
+        let offset = |q: &[Point]| mean(q, |p| [p.1[0] + k * p.0[0], p.1[1] + k * p.0[1]]);
+        let c = offset(pts);
         per.entry(*id).or_default().push(c);
         if std::env::var("FIT_DRAG_PER_PATH").is_ok() {
-            let mut mv = [0.0; 2];
-            let mut mf = [0.0; 2];
-            let mut sp = 0.0;
-            for q in pts {
-                for a in 0..2 {
-                    mv[a] += q.0[a] / n;
-                    mf[a] += q.1[a] / n;
-                }
-                sp += q.0[0].hypot(q.0[1]) / n;
-            }
+            let mv = mean(pts, |p| p.0);
+            let mf = mean(pts, |p| p.1);
+            let sp = mean(pts, |p| [p.0[0].hypot(p.0[1]), 0.0])[0];
             // The first 10 s (S7's GNSS phase) against the rest (its outage).
-            let part = |q: &[Point]| {
-                let n = q.len().max(1) as f64;
-                let mut c = [0.0; 2];
-                for p in q {
-                    for a in 0..2 {
-                        c[a] += (p.1[a] + k * p.0[a]) / n;
-                    }
-                }
-                c
-            };
-            let cut = (10.0 / (0.1 * pts.len().max(1) as f64 / n)).round() as usize;
-            let (c0, c1) = (
-                part(&pts[..cut.min(pts.len())]),
-                part(&pts[cut.min(pts.len())..]),
-            );
+            let cut = ((10.0 / dt).round() as usize).min(pts.len());
+            let (c0, c1) = (offset(&pts[..cut]), offset(&pts[cut..]));
             println!(
                 "  IMU_{id}: mean v_b ({:+.2}, {:+.2}) m/s, speed {sp:.2}, mean f ({:+.3}, {:+.3}), c ({:+.3}, {:+.3}); first 10 s ({:+.3}, {:+.3}), after ({:+.3}, {:+.3})",
                 mv[0], mv[1], mf[0], mf[1], c[0], c[1], c0[0], c0[1], c1[0], c1[1]
@@ -289,4 +264,13 @@ fn quadratic(raw: &[(u32, Vec<Point>)]) {
             res.sqrt()
         );
     }
+}
+
+/// The mean of `f` over `pts` (zeros for none).
+fn mean(pts: &[Point], f: impl Fn(&Point) -> [f64; 2]) -> [f64; 2] {
+    let n = pts.len().max(1) as f64;
+    pts.iter().fold([0.0; 2], |acc, p| {
+        let v = f(p);
+        [acc[0] + v[0] / n, acc[1] + v[1] / n]
+    })
 }
