@@ -671,42 +671,48 @@ mod tests {
 
     #[test]
     fn network_weak_constraints_fill_in_only_where_the_network_is_unsure() {
-        let weak = |var: f64| {
-            let (_, _, nav) = outage_with(
-                Vehicle::Ground,
-                None,
-                Some(Some("rc-car")),
-                ConstraintUse::NetworkWeak,
-                NetworkUse::Outages,
-                var,
-            );
-            (*nav.stats(), nav)
-        };
+        let weak =
+            |var| beside_a_network(Vehicle::Ground, "rc-car", ConstraintUse::NetworkWeak, var);
         // A confident network (σ 0.1 m per window): the constraints only bridge the 1.5 s after
         // the loss before its first update, and no forward speed is taken from fused windows.
-        let (sure, _) = weak(0.01);
+        let sure = weak(0.01);
         assert!(sure.network_updates > 50, "{sure:?}");
         assert!(sure.constraints.nhc.fused <= 20, "{sure:?}");
         assert_eq!(sure.constraints.forward_speed, Counts::default());
         // σ 2 m > weak_sigma_m: the constraints run throughout dead reckoning.
-        let (unsure, _) = weak(4.0);
+        let unsure = weak(4.0);
         assert!(unsure.constraints.nhc.fused > 500, "{unsure:?}");
+    }
+
+    /// The counters of an [`outage`] with a network of variance `var` per axis used in it.
+    fn beside_a_network(
+        vehicle: Vehicle,
+        platform: &'static str,
+        apply: ConstraintUse,
+        var: f64,
+    ) -> crate::nav::navigator::NavStats {
+        let (_, _, nav) = outage_with(
+            vehicle,
+            None,
+            Some(Some(platform)),
+            apply,
+            NetworkUse::Outages,
+            var,
+        );
+        *nav.stats()
     }
 
     /// The drag relation is fused where the network is unsure, not beside a confident one
     /// (`drag.network_weak_only`), even with the constraints on throughout the outage.
     #[test]
     fn rotor_drag_fills_in_only_where_the_network_is_unsure() {
-        let drag = |var: f64| {
-            let (_, _, nav) = outage_with(
+        let drag = |var| {
+            beside_a_network(
                 Vehicle::Multirotor,
-                None,
-                Some(Some("quadrotor")),
+                "quadrotor",
                 ConstraintUse::Outages,
-                NetworkUse::Outages,
                 var,
-            );
-            *nav.stats()
+            )
         };
         let sure = drag(0.01);
         assert!(sure.network_updates > 50, "{sure:?}");
