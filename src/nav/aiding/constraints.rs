@@ -321,7 +321,12 @@ impl ConstraintAiding {
         let f_mean = self.f_sum / f64::from(self.f_n.max(1));
         self.f_sum = Vec3::zeros();
         self.f_n = 0;
-        if vehicle == Vehicle::Multirotor && self.cfg.drag.enabled && aided && !dead_reckoning {
+        if vehicle == Vehicle::Multirotor
+            && self.cfg.drag.enabled
+            && self.cfg.apply != ConstraintUse::Off
+            && aided
+            && !dead_reckoning
+        {
             self.learn_drag_offset(ekf, s.t, f_mean, stats);
         }
         if !self.active(s.t, dead_reckoning) {
