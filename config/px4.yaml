@@ -22,8 +22,9 @@ estimator:
   # network off, ArduPilot's error at +10/+30/+60 s: without it 3.3-3.5 / 10.7-11.9 / 51-54 m
   # and an EKF failsafe at +58 s; with k fitted (0.45, sigma 1) 3.0-3.5 / 4.7-5.6 / 3.8-5.9 m,
   # mean NEES 1.5-1.8 in the cut; with k 45 % low (0.25) and sigma 2 (below) 4.0 / 20 / 18 m,
-  # NEES 2.3 (that k at sigma 1: NEES 6.5). Fit k on a flight of yours (`cargo run
-  # --example fit_drag`; in SITL `mqnav-sitl copter` prints it), then set sigma_m_s2 to 1.0.
+  # NEES 2.3 (that k at sigma 1: NEES 6.5). Fit k on a flight of yours with a velocity
+  # reference (README: `fit_drag` reads the bundled quadrotor dataset's format; in SITL
+  # `mqnav-sitl copter` prints it), then set sigma_m_s2 to 1.0.
   vehicle: multirotor
   constraints:
     use: outages
