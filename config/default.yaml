@@ -51,6 +51,7 @@ estimator:                   # see config/estimator.yaml for the sensor model's 
     enabled: true            # where the autopilot streams its barometer
   outage:                    # the covariance's inflation in an outage (config/estimator.yaml)
     consider_unobservable: true  # motion-only updates learn neither heading nor position
+    heading_chord_floor: ground  # sigma_h at least the chord a heading error of sigma_psi turns the track through (off | ground | always)
     match_innovations_s: 10.0  # scaled by the last fixes' innovations where they were too large
     attitude_sigma_deg: 0.0    # and widened by what the aided filter could not see (0: none)
     accel_bias_sigma_m_s2: 0.0

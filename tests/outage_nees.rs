@@ -4,7 +4,7 @@
 
 use mqnav::dataset::{self, Selection};
 use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, Variant};
-use mqnav::nav::config::{EstimatorConfig, OutageInflation};
+use mqnav::nav::config::{EstimatorConfig, HeadingChordFloor, OutageInflation};
 use mqnav::nav::navigator::NavigatorConfig;
 use std::path::Path;
 
@@ -58,10 +58,10 @@ fn the_outage_covariance_covers_the_recorded_error() {
     assert!(scale > 1.0 && plain_scale == 0.0, "{scale} {plain_scale}");
 }
 
-/// The RC car's training mission h (`../shared/data`, else `MQNAV_SHARED_DATA`; skipped, with a
+/// The RC car's training missions (`../shared/data`, else `MQNAV_SHARED_DATA`; skipped, with a
 /// line, where neither has it), S7 with the network: the mean horizontal NEES over the outage
 /// (about 235 s) pooled over its five IMUs, one draw.
-fn car_outage_nees(variant: Variant, consider: bool) -> Option<f64> {
+fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
     let root = std::env::var_os("MQNAV_SHARED_DATA")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
@@ -71,7 +71,7 @@ fn car_outage_nees(variant: Variant, consider: bool) -> Option<f64> {
         return None;
     }
     let sel = Selection {
-        paths: vec!["h".into()],
+        paths: missions.iter().map(|m| m.to_string()).collect(),
         ..Selection::default()
     };
     let paths = dataset::load_dir(&dir, &sel).unwrap();
@@ -80,7 +80,7 @@ fn car_outage_nees(variant: Variant, consider: bool) -> Option<f64> {
     )
     .unwrap();
     let mut estimator = EstimatorConfig::default();
-    estimator.outage.consider_unobservable = consider;
+    estimator.outage = outage;
     let ctx = RunContext {
         estimator,
         navigator: NavigatorConfig::default(),
@@ -98,10 +98,16 @@ fn car_outage_nees(variant: Variant, consider: bool) -> Option<f64> {
 
 #[test]
 fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
+    // The consider rule alone (the heading-chord floor, which also keeps σ_h up, off in both).
+    let with = |consider_unobservable| OutageInflation {
+        consider_unobservable,
+        heading_chord_floor: HeadingChordFloor::Off,
+        ..OutageInflation::default()
+    };
     for variant in [Variant::InsNetwork, Variant::InsNetworkConstraints] {
         let (Some(old), Some(new)) = (
-            car_outage_nees(variant, false),
-            car_outage_nees(variant, true),
+            car_outage_nees(variant, with(false), &["h"]),
+            car_outage_nees(variant, with(true), &["h"]),
         ) else {
             return;
         };
@@ -110,6 +116,37 @@ fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
         // learnt from body-frame motion): NEES_h in the hundreds on the car's missions.
         assert!(old > 30.0, "{variant:?} without: {old:.1}");
         assert!(new < 0.3 * old, "{variant:?}: {new:.1} vs {old:.1}");
+    }
+}
+
+#[test]
+fn a_ground_vehicles_outage_covariance_covers_the_chord_of_its_heading_error() {
+    // Linearised about one wrong heading, P_h grows as (distance)·σ_ψ at best, and on mission h
+    // its cross-covariance with the heading is a fifth of that (issue 11 item 4): σ_ψ tens of
+    // degrees, σ_h a quarter of the error after 60 s. The floor covers the chord.
+    let without = OutageInflation {
+        heading_chord_floor: HeadingChordFloor::Off,
+        ..OutageInflation::default()
+    };
+    // The network alone on mission j (on h it is already within 3 there), with the constraints
+    // on h.
+    for (variant, mission) in [
+        (Variant::InsNetwork, "j"),
+        (Variant::InsNetworkConstraints, "h"),
+    ] {
+        let (Some(old), Some(new)) = (
+            car_outage_nees(variant, without, &[mission]),
+            car_outage_nees(variant, OutageInflation::default(), &[mission]),
+        ) else {
+            return;
+        };
+        println!("{variant:?}: NEES_h {old:.2} -> {new:.2}");
+        assert!(old > 5.0, "{variant:?} without the floor: {old:.2}");
+        assert!(new < 0.4 * old, "{variant:?}: {new:.2} vs {old:.2}");
+        assert!(
+            new > 0.1,
+            "{variant:?}: NEES_h {new:.2}, inflated far beyond the error"
+        );
     }
 }
 

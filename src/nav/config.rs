@@ -208,6 +208,18 @@ pub struct OutageInflation {
     /// 2.46 → 2.17, INS + network 1.27 → 0.96 (5.75 → 5.25 m), with the constraints
     /// 6.27 → 4.06 (16.3 → 17.7 m).
     pub consider_unobservable: bool,
+    /// In the outage, a floor on the horizontal position covariance from the heading's
+    /// uncertainty and the track since the loss ([`crate::nav::heading_chord`]): the second
+    /// moment of the chord a heading error of the filter's own σ_ψ turns the track through, which
+    /// the linearised P (distance × σ_ψ about one wrong heading) falls far below once σ_ψ is tens
+    /// of degrees. Inflation only, and only with the network (whose displacement makes the
+    /// track right in the body's frame, the floor's premise). `ground` (the default): for a
+    /// ground vehicle, whose heading nothing observes in an outage for minutes; `always`; `off`.
+    /// Measured on the RC car's training missions h, j–n (S7, 1 draw, `cargo run --example
+    /// outage_nees_diag`): INS + network NEES_h 25.1 → 3.75, with the constraints 16.4 → 1.78
+    /// (RMSE unchanged, 95.3 and 76.2 m): σ_h 77 m against a 131-m error after 120 s before,
+    /// 127 m after.
+    pub heading_chord_floor: HeadingChordFloor,
     /// The outage begins (for the covariance) when no usable fix came for this long, s: a 1-Hz
     /// receiver has missed a fix. At most `navigator.gnss_timeout_s`, when the navigator itself
     /// declares dead reckoning.
@@ -224,7 +236,29 @@ impl Default for OutageInflation {
             gyro_bias_sigma_deg_s: 0.0,
             match_innovations_s: 10.0,
             consider_unobservable: true,
+            heading_chord_floor: HeadingChordFloor::Ground,
             begin_after_s: 1.5,
+        }
+    }
+}
+
+/// Which platforms get [`OutageInflation::heading_chord_floor`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HeadingChordFloor {
+    Off,
+    Ground,
+    Always,
+}
+
+impl HeadingChordFloor {
+    /// Whether the floor applies to this platform (None: the configuration and the model name
+    /// none).
+    pub fn applies(self, vehicle: Option<Vehicle>) -> bool {
+        match self {
+            Self::Off => false,
+            Self::Ground => vehicle == Some(Vehicle::Ground),
+            Self::Always => true,
         }
     }
 }
@@ -238,6 +272,7 @@ impl OutageInflation {
             gyro_bias_sigma_deg_s: 0.0,
             match_innovations_s: 0.0,
             consider_unobservable: false,
+            heading_chord_floor: HeadingChordFloor::Off,
             ..Self::default()
         }
     }

@@ -662,14 +662,8 @@ impl Ekf {
             // (a PSD matrix added to a diagonal block keeps P⁺ PSD).
             let prior_h = prior_pp.fixed_view::<2, 2>(0, 0).into_owned();
             let post_h = pa.fixed_view::<2, 2>(IP, IP).into_owned();
-            let d = (prior_h - post_h + (prior_h - post_h).transpose()) * 0.5;
-            let eig = d.symmetric_eigen();
-            let pos = eig.eigenvalues.map(|l| l.max(0.0));
-            let d_pos = eig.eigenvectors
-                * nalgebra::Matrix2::from_diagonal(&pos)
-                * eig.eigenvectors.transpose();
             let mut block = pa.fixed_view_mut::<2, 2>(IP, IP);
-            block += d_pos;
+            block += positive_part(&(prior_h - post_h));
         }
         if deweighted {
             self.stats.step_deweighted += 1;
@@ -796,6 +790,29 @@ impl Ekf {
         }
     }
 
+    /// Raise the horizontal position covariance to at least `floor` (N, E, m²) in the PSD order:
+    /// P_h ← P_h + ΔP with ΔP = (floor − P_h)₊ ⪰ 0, so P_h ⪰ floor and P_h ⪰ its old self
+    /// ([`crate::nav::heading_chord`]). ΔP is added as a random offset common to the current
+    /// position and the clone (to P_cc and to the clone's cross-covariance with the position too):
+    /// the floor is on where the track lies, not on the motion since the clone, so a displacement
+    /// measured against the clone is weighed as before. Inflation only; returns tr ΔP.
+    pub fn floor_horizontal_position(&mut self, floor: &nalgebra::Matrix2<f64>) -> f64 {
+        let p_h = self.p.fixed_view::<2, 2>(IP, IP).into_owned();
+        let dp = positive_part(&(floor - p_h));
+        if !dp.iter().all(|x| x.is_finite()) {
+            return 0.0;
+        }
+        let mut block = self.p.fixed_view_mut::<2, 2>(IP, IP);
+        block += dp;
+        if let Some(cl) = &mut self.clone {
+            let mut cc = cl.p_cc.fixed_view_mut::<2, 2>(0, 0);
+            cc += dp;
+            let mut cx = cl.p_cx.fixed_view_mut::<2, 2>(0, IP);
+            cx += dp;
+        }
+        dp.trace()
+    }
+
     /// Multiply the whole covariance (and the clone's) by `k` ≥ 1: correlations kept, P stays
     /// positive semi-definite. For a filter whose innovations showed it overconfident by `k`
     /// ([`crate::nav::config::OutageInflation::match_innovations_s`]).
@@ -820,6 +837,14 @@ impl Ekf {
             self.p[(IBG + j, IBG + j)] += gyro_sigma * gyro_sigma;
         }
     }
+}
+
+/// The positive part of a symmetric 2×2 matrix (its negative eigenvalues set to zero): the
+/// smallest PSD matrix D with D ⪰ `d`, what an inflation adds to reach a target.
+fn positive_part(d: &nalgebra::Matrix2<f64>) -> nalgebra::Matrix2<f64> {
+    let eig = ((d + d.transpose()) * 0.5).symmetric_eigen();
+    let pos = eig.eigenvalues.map(|l| l.max(0.0));
+    eig.eigenvectors * nalgebra::Matrix2::from_diagonal(&pos) * eig.eigenvectors.transpose()
 }
 
 /// The truth a given error state stands for: truth = estimate + δx in this file's convention
@@ -1127,6 +1152,43 @@ pub(crate) mod tests {
         assert_eq!(after, before);
         assert_eq!(ekf.stats().step_deweighted, 1);
         assert!(ekf.covariance().cholesky().is_some());
+    }
+
+    #[test]
+    fn the_position_floor_only_inflates_and_moves_the_clone_with_the_position() {
+        let mut ekf = Ekf::new(moving_state(), &sigma(), noise());
+        // A correlated horizontal block, σ 3 m north and 1 m east.
+        ekf.p[(IP, IP)] = 9.0;
+        ekf.p[(IP, IP + 1)] = 1.0;
+        ekf.p[(IP + 1, IP)] = 1.0;
+        ekf.clone_position();
+        let before = ekf.p;
+        let disp_var = |e: &Ekf| {
+            let cl = e.clone.as_ref().unwrap();
+            let p = e.p.fixed_view::<2, 2>(IP, IP).into_owned();
+            let c = cl.p_cc.fixed_view::<2, 2>(0, 0).into_owned();
+            let x = cl.p_cx.fixed_view::<2, 2>(0, IP).into_owned();
+            p + c - x - x.transpose()
+        };
+        let d0 = disp_var(&ekf);
+        // 25 m² isotropic: above the east variance, below the north one.
+        let floor = nalgebra::Matrix2::identity() * 25.0;
+        let added = ekf.floor_horizontal_position(&floor);
+        let p_h = ekf.p.fixed_view::<2, 2>(IP, IP).into_owned();
+        let min_eig = |m: nalgebra::Matrix2<f64>| m.symmetric_eigen().eigenvalues.min();
+        assert!(min_eig(p_h - floor) > -1e-9, "{p_h}");
+        let old_h = before.fixed_view::<2, 2>(IP, IP).into_owned();
+        assert!(min_eig(p_h - old_h) > -1e-9 && added > 0.0, "{p_h}");
+        // The smallest such inflation: P_h reaches the floor exactly (25 I ⪰ old block).
+        assert!((p_h - floor).abs().max() < 1e-9, "{p_h}");
+        // Nothing else changed, and the displacement since the clone is as uncertain as before.
+        let mut rest = ekf.p - before;
+        rest.fixed_view_mut::<2, 2>(IP, IP).fill(0.0);
+        assert_eq!(rest.abs().max(), 0.0);
+        assert!((disp_var(&ekf) - d0).abs().max() < 1e-9);
+        // A floor already met adds nothing.
+        assert!(ekf.floor_horizontal_position(&floor) < 1e-12);
+        assert_eq!(ekf.floor_horizontal_position(&(floor * 0.5)), 0.0);
     }
 
     #[test]

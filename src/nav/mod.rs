@@ -8,6 +8,7 @@
 pub mod aiding;
 pub mod config;
 pub mod ekf;
+pub mod heading_chord;
 pub mod history;
 pub mod ins;
 pub mod navigator;

@@ -23,7 +23,8 @@ pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
 use crate::nav::aiding::network_error::{NetworkErrorConfig, WindowRole};
 use crate::nav::config::EstimatorConfig;
-use crate::nav::ekf::{Ekf, UpdateOutcome, IP};
+use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP};
+use crate::nav::heading_chord::HeadingChord;
 use crate::nav::history::{History, Past};
 use crate::nav::ins::NavState;
 
@@ -256,6 +257,10 @@ pub struct Navigator {
     last_usable_fix_t: f64,
     /// Whether this outage's inflation was applied ([`Navigator::begin_outage`]).
     outage_inflated: bool,
+    /// This outage's heading-chord floor, from its loss on (None: off for the platform, or no
+    /// outage; [`crate::nav::config::OutageInflation::heading_chord_floor`]).
+    heading_chord: Option<HeadingChord>,
+    heading_chord_on: bool,
     /// (fix time, excess ratio k = (|y_h|² − R_h)/σ_h²) of the recent GNSS fixes tried, for the
     /// covariance matching at the loss ([`crate::nav::config::OutageInflation::match_innovations_s`]).
     innovations: std::collections::VecDeque<(f64, f64)>,
@@ -293,6 +298,12 @@ impl Navigator {
         // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);
+        // The floor's premise is a track that is right in the body's frame, which the network's
+        // displacement measures; the INS alone drifts in every direction (its error is not a
+        // chord), and its covariance covers that without the floor (car S7 INS alone NEES_h
+        // 1.16 on the training missions, 0.66 with it).
+        let heading_chord_on =
+            est.outage.heading_chord_floor.applies(vehicle) && regressor.is_some();
         Self {
             constraints: ConstraintAiding::new(est.constraints, vehicle),
             gnss: est.gnss_aiding(),
@@ -322,6 +333,8 @@ impl Navigator {
             aided_since: f64::INFINITY,
             last_usable_fix_t: f64::NEG_INFINITY,
             outage_inflated: false,
+            heading_chord: None,
+            heading_chord_on,
             innovations: std::collections::VecDeque::new(),
             suspect: (f64::NEG_INFINITY, Vec::new()),
             refused_since: None,
@@ -354,6 +367,7 @@ impl Navigator {
         self.last_good_fix_t = state.t;
         self.last_usable_fix_t = state.t;
         self.outage_inflated = false;
+        self.heading_chord = None;
         self.innovations.clear();
         self.suspect = (f64::NEG_INFINITY, Vec::new());
         self.refused_since = None;
@@ -444,6 +458,7 @@ impl Navigator {
         }
         ekf.set_noise(self.est.imu.process_noise().scaled(o.process_noise_scale));
         ekf.dead_reckoning = o.consider_unobservable;
+        self.heading_chord = self.heading_chord_on.then(HeadingChord::default);
         ekf.widen(0.0, 0.0, o.attitude_sigma_deg.to_radians());
         ekf.widen_biases(
             o.accel_bias_sigma_m_s2,
@@ -501,9 +516,18 @@ impl Navigator {
     /// sample first (the network's update then shows in the next one).
     pub fn on_imu_deferred(&mut self, s: &ImuSample) {
         let Some(ekf) = self.ekf.as_mut() else { return };
+        let before = ekf.state().t;
         if ekf.propagate(s).is_err() {
             self.stats.imu_refused += 1;
             return;
+        }
+        if let Some(hc) = &mut self.heading_chord {
+            // The increment the estimate travelled in this step, under the heading uncertainty
+            // it had.
+            let dt = ekf.state().t - before;
+            let dr = ekf.state().v_n.xy() * dt;
+            hc.step(dr, ekf.covariance()[(IE + 2, IE + 2)]);
+            ekf.floor_horizontal_position(&hc.bound());
         }
         self.history.record(ekf, Some(s));
         self.periodic.push(s);
@@ -683,6 +707,7 @@ impl Navigator {
         self.last_usable_fix_t = fix.t;
         if self.outage_inflated {
             self.outage_inflated = false;
+            self.heading_chord = None;
             ekf.set_noise(self.est.imu.process_noise());
             ekf.dead_reckoning = false;
         }
