@@ -79,8 +79,10 @@ fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str])
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("models/rccar-compact.onnx"),
     )
     .unwrap();
-    let mut estimator = EstimatorConfig::default();
-    estimator.outage = outage;
+    let estimator = EstimatorConfig {
+        outage,
+        ..EstimatorConfig::default()
+    };
     let ctx = RunContext {
         estimator,
         navigator: NavigatorConfig::default(),
