@@ -301,9 +301,12 @@ impl Navigator {
         // The floor's premise is a track that is right in the body's frame, which the network's
         // displacement measures; the INS alone drifts in every direction (its error is not a
         // chord), and its covariance covers that without the floor (car S7 INS alone NEES_h
-        // 1.16 on the training missions, 0.66 with it).
-        let heading_chord_on =
-            est.outage.heading_chord_floor.applies(vehicle) && regressor.is_some();
+        // 1.16 on the training missions, 0.66 with it). The paper's update (an absolute position
+        // of fixed σ) stays the paper's: a wider P_h moved its estimate (car S6 paper's method,
+        // 20 s median 8.9 -> 15.8 m).
+        let heading_chord_on = est.outage.heading_chord_floor.applies(vehicle)
+            && regressor.is_some()
+            && cfg.update_model == UpdateModel::Displacement;
         Self {
             constraints: ConstraintAiding::new(est.constraints, vehicle),
             gnss: est.gnss_aiding(),
