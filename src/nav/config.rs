@@ -213,12 +213,12 @@ pub struct OutageInflation {
     /// moment of the chord a heading error of the filter's own σ_ψ turns the track through, which
     /// the linearised P (distance × σ_ψ about one wrong heading) falls far below once σ_ψ is tens
     /// of degrees. Inflation only, and only with the network's displacement update (which
-    /// makes the track right in the body's frame, the floor's premise; not the paper's update). `ground` (the default): for a
-    /// ground vehicle, whose heading nothing observes in an outage for minutes; `always`; `off`.
-    /// Measured on the RC car's training missions h, j–n (S7, 1 draw, `cargo run --example
-    /// outage_nees_diag`): INS + network NEES_h 25.1 → 3.75, with the constraints 16.4 → 1.78
-    /// (RMSE unchanged, 95.3 and 76.2 m): σ_h 77 m against a 131-m error after 120 s before,
-    /// 127 m after.
+    /// makes the track right in the body's frame, the floor's premise; not the paper's update).
+    /// `ground` (the default): for a ground vehicle, whose heading nothing observes in an outage
+    /// for minutes; `always`; `off`. Measured on the RC car's training missions h, j–n (S7,
+    /// 1 draw, `cargo run --example outage_nees_diag`): INS + network NEES_h 25.1 → 3.75, with
+    /// the constraints 16.4 → 1.78 (RMSE unchanged, 95.3 and 76.2 m): σ_h 77 m against a 131-m
+    /// error after 120 s before, 127 m after. The multirotor is left as it was.
     pub heading_chord_floor: HeadingChordFloor,
     /// The outage begins (for the covariance) when no usable fix came for this long, s: a 1-Hz
     /// receiver has missed a fix. At most `navigator.gnss_timeout_s`, when the navigator itself
