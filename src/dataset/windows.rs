@@ -36,12 +36,19 @@ pub fn reference_heading(path: &FlightPath, t: f64) -> Option<f64> {
 /// reference. Windows whose span is not covered by the reference are skipped.
 pub fn windows(path: &FlightPath, imu_index: usize, stride: usize) -> Vec<Window> {
     label_windows(&path.imus[imu_index].samples, stride, |_, t_a, t_b| {
-        let pa = interpolate_reference(&path.reference, t_a)?;
-        let pb = interpolate_reference(&path.reference, t_b)?;
-        let dp = pb - pa;
-        let psi_a = reference_heading(path, t_a).unwrap_or(dp.y.atan2(dp.x));
-        Some((dp, psi_a))
+        reference_label(path, t_a, t_b)
     })
+}
+
+/// The reference's label of the window from `t_a` to `t_b`: its NED displacement and the heading
+/// at t_a (the reference's, else the course over the window); None where the reference does not
+/// cover the span.
+pub fn reference_label(path: &FlightPath, t_a: f64, t_b: f64) -> Option<(Vec3, f64)> {
+    let pa = interpolate_reference(&path.reference, t_a)?;
+    let pb = interpolate_reference(&path.reference, t_b)?;
+    let dp = pb - pa;
+    let psi_a = reference_heading(path, t_a).unwrap_or(dp.y.atan2(dp.x));
+    Some((dp, psi_a))
 }
 
 /// The windows of an IMU stream (120-Hz grid) every `stride` samples, labelled by `label(start,

@@ -11,6 +11,7 @@ pub mod plan;
 pub mod plot;
 pub mod report;
 
+use crate::dataset::windows::reference_label;
 use crate::dataset::{FlightPath, ImuStream};
 use crate::earth::Origin;
 use crate::frames::{Euler, Vec3};
@@ -25,6 +26,7 @@ use crate::nav::ins::{NavState, Strapdown};
 use crate::nav::navigator::{
     NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel,
 };
+use crate::nav::window_log::{WindowFate, WindowRecord};
 use metrics::ErrorStats;
 use nalgebra::Matrix2;
 use std::sync::Arc;
@@ -475,6 +477,9 @@ pub fn run(
     };
     let mut nav = Navigator::new(ncfg, estimator, origin, regressor, Some(imu.id))
         .with_heading_rate(HeadingRate::WholeSeconds);
+    if scenario.has_outage() && uses_network {
+        nav = nav.with_window_log();
+    }
     nav.initialise(init);
     let feed_heading = uses_network && ahrs.is_some();
     let (mut next_fix, mut next_baro) = (0, 0);
@@ -511,14 +516,43 @@ pub fn run(
         }
     }
     let ekf = nav.ekf().expect("initialised");
+    let mut outage = scorer.finish_outage();
+    if let (Some(o), Some(log)) = (outage.as_mut(), nav.window_log()) {
+        o.windows = score_windows(path, log, score_from);
+        o.agreement = nav.network_agreement();
+    }
     Ok(RunOutput {
-        outage: scorer.finish_outage(),
+        outage,
         errors: scorer.errors,
         nav: *nav.stats(),
         filter: *ekf.stats(),
         track: scorer.track.unwrap_or_default(),
         fixes,
     })
+}
+
+/// The fate of each network window that ended after the loss at `from_t`, with the horizontal
+/// error of the network's displacement against the reference's label of the same span (the
+/// DRMSE's labels, [`crate::dataset::windows::reference_label`]).
+fn score_windows(
+    path: &FlightPath,
+    log: &[WindowRecord],
+    from_t: f64,
+) -> Vec<(WindowFate, Option<f64>)> {
+    log.iter()
+        .filter(|w| w.t_b >= from_t - 1e-9)
+        .map(|w| {
+            let e = w
+                .disp_h
+                .zip(reference_label(path, w.t_a, w.t_b))
+                .map(|(m, (dp, psi))| {
+                    (m - crate::mqn::window::ned_to_heading(&dp, psi))
+                        .xy()
+                        .norm()
+                });
+            (w.fate, e)
+        })
+        .collect()
 }
 
 /// S3: the network alone. Heading: the calibrated AHRS yaw where the IMU has one, otherwise the yaw

@@ -4,6 +4,7 @@
 //! Percentiles interpolate linearly between order statistics (Hyndman & Fan 1996, type 7, as
 //! numpy's default), so that another tool gives the same figures from the same errors.
 
+use crate::nav::window_log::WindowFate;
 use serde::Serialize;
 
 /// Marks after the loss at which the horizontal error is reported, s.
@@ -26,6 +27,12 @@ pub struct OutageSeries {
     pub length_s: f64,
     /// Horizontal distance travelled by the reference over the outage, m.
     pub distance_m: f64,
+    /// The network windows the outage wanted: their fate and the horizontal error of the
+    /// network's displacement against the reference's label, m (None where unscored).
+    pub windows: Vec<(WindowFate, Option<f64>)>,
+    /// The learnt gate at the end of the run (learning stops at the loss): the R inflation λ,
+    /// the learning windows measured, and the learnt error in prior σ (None without error states).
+    pub agreement: Option<(f64, usize, Option<f64>)>,
 }
 
 impl OutageSeries {
@@ -129,6 +136,101 @@ pub struct OutageFigures {
     /// Median over runs of each run's mean horizontal NEES (the mean is dominated by the worst
     /// runs; this says whether most runs are consistent).
     pub median_run_nees: Option<f64>,
+    /// The network windows of the outages: how many the filter used, and the error of those
+    /// used and of those left out, by reason (None without a network).
+    pub network_windows: Option<WindowFigures>,
+}
+
+/// Windows of one kind and the RMS of their displacement error (per 1-s window).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct WindowShare {
+    pub windows: usize,
+    /// Of all the outage's network windows, %.
+    pub share_pct: f64,
+    /// RMS over the scored windows of the horizontal error of the network's displacement
+    /// against the reference, m (None if none is scored).
+    pub rms_error_m: Option<f64>,
+    pub scored: usize,
+}
+
+/// The fates of the outage's network windows (issue 12 item 5: does each gate keep out the
+/// windows that would hurt?).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WindowFigures {
+    pub windows: usize,
+    /// Fused (at full weight or down-weighted by the step rule).
+    pub used: WindowShare,
+    pub left_out: WindowShare,
+    /// Per [`WindowFate`] (every one, in its order).
+    pub by_fate: Vec<FateShare>,
+    /// Over the runs with error states: the learnt inflation λ at the loss (median, largest),
+    /// the runs whose λ was measured (at least one learning window), and the learnt error in
+    /// prior σ (median, largest).
+    pub inflation_median: Option<f64>,
+    pub inflation_max: Option<f64>,
+    pub runs_measured: usize,
+    pub error_sigmas_median: Option<f64>,
+    pub error_sigmas_max: Option<f64>,
+}
+
+/// The windows of one [`WindowFate`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FateShare {
+    pub fate: WindowFate,
+    #[serde(flatten)]
+    pub share: WindowShare,
+}
+
+impl WindowFigures {
+    pub fn of(runs: &[&OutageSeries]) -> Option<Self> {
+        let all: Vec<(WindowFate, Option<f64>)> = runs
+            .iter()
+            .flat_map(|r| r.windows.iter().copied())
+            .collect();
+        if all.is_empty() {
+            return None;
+        }
+        let share = |keep: &dyn Fn(WindowFate) -> bool| {
+            let errors: Vec<f64> = all
+                .iter()
+                .filter(|(f, _)| keep(*f))
+                .filter_map(|(_, e)| *e)
+                .collect();
+            let windows = all.iter().filter(|(f, _)| keep(*f)).count();
+            WindowShare {
+                windows,
+                share_pct: 100.0 * windows as f64 / all.len() as f64,
+                rms_error_m: (!errors.is_empty()).then(|| {
+                    (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+                }),
+                scored: errors.len(),
+            }
+        };
+        let measured: Vec<_> = runs
+            .iter()
+            .filter_map(|r| r.agreement)
+            .filter(|a| a.1 > 0)
+            .collect();
+        let lambda = sorted(measured.iter().map(|a| a.0).collect());
+        let sig = sorted(measured.iter().filter_map(|a| a.2).collect());
+        Some(Self {
+            inflation_median: percentile(&lambda, 0.5),
+            inflation_max: lambda.last().copied(),
+            runs_measured: measured.len(),
+            error_sigmas_median: percentile(&sig, 0.5),
+            error_sigmas_max: sig.last().copied(),
+            windows: all.len(),
+            used: share(&|f| f.used()),
+            left_out: share(&|f| !f.used()),
+            by_fate: WindowFate::ALL
+                .iter()
+                .map(|&fate| FateShare {
+                    fate,
+                    share: share(&|f| f == fate),
+                })
+                .collect(),
+        })
+    }
 }
 
 /// Edges of the NEES-by-time bins, s since the loss (the last bin is open).
@@ -230,6 +332,7 @@ impl OutageFigures {
             curve: curve(runs),
             nees_by_time: nees_by_time(runs),
             median_run_nees: median_run_nees(runs),
+            network_windows: WindowFigures::of(runs),
         })
     }
 }
@@ -336,6 +439,57 @@ mod tests {
         assert!((f.median_run_nees.unwrap() - 14.75).abs() < 1e-4);
         let last = *f.nees_by_time.last().unwrap();
         assert_eq!((last.to_s, last.samples, last.mean_nees), (None, 0, None));
+    }
+
+    #[test]
+    fn window_figures_split_the_error_by_fate() {
+        // Run a: 3 used windows with errors 0.1, 0.2, 0.2 (RMS 0.1732) and 1 kept out by
+        // periodicity with 1.0; run b: 1 deweighted 0.3 (used), 1 refused, not scored, and a
+        // learnt λ of 4 over 10 windows with an error of 2 prior σ.
+        let mut a = ramp(0.1, 5.0);
+        a.windows = vec![
+            (WindowFate::Used, Some(0.1)),
+            (WindowFate::Used, Some(0.2)),
+            (WindowFate::Used, Some(0.2)),
+            (WindowFate::Periodicity, Some(1.0)),
+        ];
+        let mut b = ramp(0.1, 5.0);
+        b.windows = vec![
+            (WindowFate::Deweighted, Some(0.3)),
+            (WindowFate::Refused, None),
+        ];
+        b.agreement = Some((4.0, 10, Some(2.0)));
+        let w = OutageFigures::of(&[&a, &b], None)
+            .unwrap()
+            .network_windows
+            .unwrap();
+        assert_eq!(w.windows, 6);
+        assert_eq!((w.used.windows, w.used.scored), (4, 4));
+        assert!((w.used.share_pct - 100.0 * 4.0 / 6.0).abs() < 1e-9);
+        let rms_used = ((0.01 + 0.04 + 0.04 + 0.09) / 4.0f64).sqrt();
+        assert!((w.used.rms_error_m.unwrap() - rms_used).abs() < 1e-12);
+        assert_eq!((w.left_out.windows, w.left_out.scored), (2, 1));
+        assert!((w.left_out.rms_error_m.unwrap() - 1.0).abs() < 1e-12);
+        let refused = w
+            .by_fate
+            .iter()
+            .find(|f| f.fate == WindowFate::Refused)
+            .unwrap();
+        assert_eq!(
+            (refused.share.windows, refused.share.rms_error_m),
+            (1, None)
+        );
+        assert_eq!(w.by_fate.len(), WindowFate::ALL.len());
+        assert_eq!(w.runs_measured, 1);
+        assert_eq!(
+            (w.inflation_max, w.error_sigmas_median),
+            (Some(4.0), Some(2.0))
+        );
+        // Without a network, no window figures.
+        assert!(OutageFigures::of(&[&ramp(0.1, 5.0)], None)
+            .unwrap()
+            .network_windows
+            .is_none());
     }
 
     #[test]

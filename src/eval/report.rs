@@ -2,7 +2,7 @@
 //! (schema in the README, "eval JSON report").
 
 use super::metrics::{paired_improvement, ErrorStats, Figure};
-use super::outage::{OutageFigures, OutageSeries, MARKS_S};
+use super::outage::{OutageFigures, OutageSeries, WindowShare, MARKS_S};
 use super::{Scenario, Variant};
 use crate::dataset::{FlightPath, Platform, Trajectory};
 use crate::nav::ekf::FilterStats;
@@ -593,6 +593,61 @@ fn render_outages(s: &mut String, r: &Report) {
             s,
             "(t→10 m: median time to a horizontal error above 10 m, a run that never exceeds it counting as its outage length; <10 m 30s: share of runs under 10 m for their first 30 s or whole outage; HRMSE and max over every outage sample)"
         );
+        render_window_fates(s, r, ds);
+    }
+}
+
+/// The outage table's footnote on the network windows: the share used and the RMS error of the
+/// network's displacement (per 1-s window, against the reference) of those used and of those
+/// left out, by reason.
+fn render_window_fates(s: &mut String, r: &Report, ds: &str) {
+    let rms = |w: &WindowShare| {
+        w.rms_error_m
+            .map_or_else(|| "–".to_string(), |e| format!("{e:.2} m"))
+    };
+    for sc in &r.scenarios {
+        for d in sc.datasets.iter().filter(|d| d.dataset == ds) {
+            let Some(w) = d.outage.as_ref().and_then(|o| o.network_windows.as_ref()) else {
+                continue;
+            };
+            let v = sc.variant.map(|v| format!(" ({v})")).unwrap_or_default();
+            let reasons: Vec<String> = w
+                .by_fate
+                .iter()
+                .filter(|f| !f.fate.used() && f.share.windows > 0)
+                .map(|f| {
+                    format!(
+                        "{} {:.0}% ({})",
+                        f.fate.name(),
+                        f.share.share_pct,
+                        rms(&f.share)
+                    )
+                })
+                .collect();
+            let opt = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{x:.2}"));
+            let learnt = match w.runs_measured {
+                0 => String::new(),
+                n => format!(
+                    "; learnt gate over {n} runs: λ median {} max {}, error median {} max {} prior σ",
+                    opt(w.inflation_median),
+                    opt(w.inflation_max),
+                    opt(w.error_sigmas_median),
+                    opt(w.error_sigmas_max)
+                ),
+            };
+            let _ = writeln!(
+                s,
+                "({}{v}: {} network windows; used {:.0}% (RMS displacement error {}), left out {:.0}% ({}){}{}{learnt})",
+                sc.id,
+                w.windows,
+                w.used.share_pct,
+                rms(&w.used),
+                w.left_out.share_pct,
+                rms(&w.left_out),
+                if reasons.is_empty() { "" } else { ": " },
+                reasons.join(", ")
+            );
+        }
     }
 }
 

@@ -12,3 +12,4 @@ pub mod history;
 pub mod ins;
 pub mod navigator;
 pub mod smoother;
+pub mod window_log;

@@ -21,11 +21,12 @@ use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome, VelocityOutcome
 use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
-use crate::nav::aiding::network_error::{NetworkErrorConfig, WindowRole};
+use crate::nav::aiding::network_error::{NetworkErrorConfig, Trust, WindowRole};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, UpdateOutcome, IP};
 use crate::nav::history::{History, Past};
 use crate::nav::ins::NavState;
+use crate::nav::window_log::{WindowFate, WindowRecord};
 
 /// Anything that turns a window into a prediction: the tract [`Model`], or a stand-in in tests.
 pub trait Regressor: Send + Sync {
@@ -222,6 +223,18 @@ pub struct NavStats {
 /// One window as the network takes it.
 type NetworkInput = [[f32; WINDOW]; 6];
 
+/// A complete window waiting for the network.
+struct Pending {
+    input: Box<NetworkInput>,
+    /// What its update is for (None: not fused).
+    role: Option<WindowRole>,
+    /// Whether the constraints see it ([`ConstraintAiding::on_network`]): not for a window
+    /// queued only for the log.
+    constraints: bool,
+    /// With the log: the window's span and, if a gate kept it out, why.
+    log: Option<(f64, f64, Option<WindowFate>)>,
+}
+
 /// A second re-anchoring this soon after one is a GNSS jump's return, s (a jump lasts seconds;
 /// the soak's longest is 10 s).
 const JUMP_RETURN_S: f64 = 30.0;
@@ -245,9 +258,10 @@ pub struct Navigator {
     next_window_t: Option<f64>,
     /// The last heading taken (what the paper's dead reckoning uses).
     last_heading: Option<f64>,
-    /// A complete window waiting for the network, and what its update is for (None: only the
-    /// constraints use it).
-    pending: Option<(Box<NetworkInput>, Option<WindowRole>)>,
+    /// A complete window waiting for the network.
+    pending: Option<Pending>,
+    /// The outage windows' fates, when kept ([`Navigator::with_window_log`]).
+    window_log: Option<Vec<WindowRecord>>,
     last_good_fix_t: f64,
     /// Since when the filter is GNSS-aided without a break (the network's error is learnt only
     /// after `network_error.learn_after_s` of it).
@@ -318,6 +332,7 @@ impl Navigator {
             next_window_t: None,
             last_heading: None,
             pending: None,
+            window_log: None,
             last_good_fix_t: f64::NEG_INFINITY,
             aided_since: f64::INFINITY,
             last_usable_fix_t: f64::NEG_INFINITY,
@@ -328,6 +343,28 @@ impl Navigator {
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
         }
+    }
+
+    /// Keep the fate of every window the network was wanted for ([`Navigator::window_log`]):
+    /// the gated ones are then run through the network too, for the record only (the filter
+    /// sees what it would have without the log).
+    pub fn with_window_log(mut self) -> Self {
+        self.window_log = Some(Vec::new());
+        self
+    }
+
+    /// The learnt gate's measure so far, with error states: the R inflation λ, the learning
+    /// windows it is measured over, and the learnt error in prior σ (None before the filter).
+    pub fn network_agreement(&self) -> Option<(f64, usize, Option<f64>)> {
+        let a = self.network.agreement()?;
+        let e = self.ekf.as_ref()?.network_error();
+        let sigmas = e.map(|e| self.cfg.network_error.error_sigmas(&e));
+        Some((a.inflation(), a.windows(), sigmas))
+    }
+
+    /// The windows' fates so far, when kept.
+    pub fn window_log(&self) -> Option<&[WindowRecord]> {
+        self.window_log.as_deref()
     }
 
     /// Which headings [`Navigator::on_heading`] takes (before [`Navigator::initialise`]; the
@@ -554,32 +591,55 @@ impl Navigator {
         }
         self.stats.windows += 1;
         let input = window::pack(&self.window);
+        let span = (self.window[0].t, self.window[WINDOW - 1].t);
         self.window.clear();
-        let role = self.window_role();
-        if role.is_some()
+        let (role, gated) = match self.window_role() {
+            Ok(role) => (role, None),
+            Err(fate) => (None, Some(fate)),
+        };
+        let constraints = role.is_some()
             || self
                 .constraints
-                .wants_windows(self.mode == Mode::DeadReckoning)
-        {
-            self.pending = Some((Box::new(input), role));
+                .wants_windows(self.mode == Mode::DeadReckoning);
+        let log = (self.window_log.is_some() && (gated.is_some() || role == Some(WindowRole::Aid)))
+            .then_some((span.0, span.1, gated));
+        if constraints || log.is_some() {
+            self.pending = Some(Pending {
+                input: Box::new(input),
+                role,
+                constraints,
+                log,
+            });
         }
     }
 
     /// What a window that just ended is for: aiding where the network is wanted and its gates
     /// (periodicity, the learnt agreement) let it in; else, with error states while GNSS aids,
-    /// learning them.
-    fn window_role(&mut self) -> Option<WindowRole> {
-        if self.network_wanted() && (!self.cfg.require_periodic || self.periodic_gate()) {
-            if self.ekf.as_ref().is_some_and(|e| self.network.trusted(e)) {
-                return Some(WindowRole::Aid);
+    /// learning them. Err: wanted, and kept out by the gate named.
+    fn window_role(&mut self) -> Result<Option<WindowRole>, WindowFate> {
+        if self.network_wanted() {
+            if self.cfg.require_periodic && !self.periodic_gate() {
+                return Err(WindowFate::Periodicity);
             }
-            self.stats.network_untrusted += 1;
-            return None;
+            let trust = self.ekf.as_ref().map(|e| self.network.trust(e));
+            return match trust {
+                Some(Trust::Trusted) => Ok(Some(WindowRole::Aid)),
+                Some(Trust::Disagrees) => Err(self.untrusted(WindowFate::Agreement)),
+                Some(Trust::ErrorOutOfBounds) | None => Err(self.untrusted(WindowFate::ErrorBound)),
+            };
         }
         let t = self.ekf.as_ref().map_or(f64::NAN, |e| e.state().t);
         let settled = t - self.aided_since >= self.cfg.network_error.learn_after_s;
-        (self.network.learns() && self.mode == Mode::GnssAided && settled)
-            .then_some(WindowRole::Learn)
+        Ok(
+            (self.network.learns() && self.mode == Mode::GnssAided && settled)
+                .then_some(WindowRole::Learn),
+        )
+    }
+
+    /// A window the learnt gate kept out, counted.
+    fn untrusted(&mut self, fate: WindowFate) -> WindowFate {
+        self.stats.network_untrusted += 1;
+        fate
     }
 
     /// The periodicity gate, counted.
@@ -593,7 +653,13 @@ impl Navigator {
     /// Run the network on the window queued by [`Navigator::on_imu_deferred`], if any, and
     /// update the filter with it.
     pub fn run_network(&mut self) {
-        let Some((input, role)) = self.pending.take() else {
+        let Some(Pending {
+            input,
+            role,
+            constraints,
+            log,
+        }) = self.pending.take()
+        else {
             return;
         };
         let Some(regressor) = self.regressor.as_ref() else {
@@ -604,6 +670,15 @@ impl Navigator {
             Err(e) => {
                 self.stats.network_errors += 1;
                 tracing::warn!(error = %e, "network inference failed");
+                if let (Some(w), Some((t_a, t_b, gated))) = (self.window_log.as_mut(), log) {
+                    let fate = gated.unwrap_or(WindowFate::Refused);
+                    w.push(WindowRecord {
+                        t_a,
+                        t_b,
+                        disp_h: None,
+                        fate,
+                    });
+                }
                 return;
             }
         };
@@ -625,7 +700,7 @@ impl Navigator {
         }
         // A learning window is no aiding update: the constraints see it as one not wanted.
         let outcome = outcome.filter(|_| role == Some(WindowRole::Aid));
-        match outcome {
+        let fate = match outcome {
             Some(UpdateOutcome::Accepted { .. }) => {
                 self.stats.network_updates += 1;
                 if ekf.stats().step_deweighted > deweighted {
@@ -634,11 +709,31 @@ impl Navigator {
                         t = ekf.state().t,
                         "network window moved the pose beyond its covariance: down-weighted"
                     );
+                    WindowFate::Deweighted
+                } else {
+                    WindowFate::Used
                 }
             }
-            Some(UpdateOutcome::Rejected { .. }) => self.stats.network_rejected += 1,
-            Some(UpdateOutcome::Invalid) => self.stats.network_errors += 1,
-            None => {}
+            Some(UpdateOutcome::Rejected { .. }) => {
+                self.stats.network_rejected += 1;
+                WindowFate::Refused
+            }
+            Some(UpdateOutcome::Invalid) => {
+                self.stats.network_errors += 1;
+                WindowFate::Refused
+            }
+            None => WindowFate::Refused,
+        };
+        if let (Some(w), Some((t_a, t_b, gated))) = (self.window_log.as_mut(), log) {
+            w.push(WindowRecord {
+                t_a,
+                t_b,
+                disp_h: pred.disp_h,
+                fate: gated.unwrap_or(fate),
+            });
+        }
+        if !constraints {
+            return;
         }
         // A distance-only network has no variance head: the paper's fixed 1-σ.
         let var_fwd = match pred.var_h {
@@ -1101,6 +1196,68 @@ mod tests {
             "{s:?}"
         );
         assert!(s.network_updates > 20, "{s:?}");
+    }
+
+    #[test]
+    fn the_window_log_names_the_gate_that_kept_each_outage_window_out() {
+        // Straight flight: the periodicity gate keeps every outage window out, and the log
+        // says so (with the network run on them for the record); the filter is as without it.
+        let (mut plain, _) = start(NavigatorConfig::default(), true);
+        let (mut logged, _) = start(NavigatorConfig::default(), true);
+        logged = logged.with_window_log();
+        fly(&mut plain, 40.0, 10.0, false);
+        fly(&mut logged, 40.0, 10.0, false);
+        assert_eq!(plain.position_ned(), logged.position_ned());
+        assert_eq!(plain.stats(), logged.stats());
+        assert!(plain.window_log().is_none());
+        let log = logged.window_log().unwrap();
+        assert_eq!(log.len() as u64, logged.stats().periodic_checks);
+        assert!(log.len() > 20);
+        assert!(log
+            .iter()
+            .all(|w| w.fate == WindowFate::Periodicity && w.disp_h.is_some()));
+        assert!(log
+            .iter()
+            .all(|w| (w.t_b - w.t_a - 119.0 / 120.0).abs() < 1e-9 && w.t_a > 10.0));
+        // Weaving: the windows go in, logged as used.
+        let (mut weave, _) = start(NavigatorConfig::default(), true);
+        weave = weave.with_window_log();
+        fly(&mut weave, 40.0, 10.0, true);
+        let log = weave.window_log().unwrap();
+        let used = log.iter().filter(|w| w.fate.used()).count() as u64;
+        assert_eq!(used, weave.stats().network_updates);
+        assert!(used > 20);
+    }
+
+    #[test]
+    fn a_network_that_disagreed_with_gnss_is_logged_as_kept_out_by_the_agreement() {
+        // A network reading 2.5 times the distance flown, learnt from for 20 s of GNSS aiding
+        // (learn_after_s 10): its NIS calls for λ far above max_inflation, and the outage's
+        // windows are kept out by the agreement, not by periodicity (off here).
+        let cfg = NavigatorConfig {
+            require_periodic: false,
+            network_error: NetworkErrorConfig {
+                learn_after_s: 10.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let origin = Origin::protocol_default();
+        let reg: Box<dyn Regressor> = Box::new(Truthful { speed: 2.5 * SPEED });
+        let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), Some(1))
+            .with_window_log();
+        nav.initialise(initial_state(&origin));
+        fly(&mut nav, 45.0, 30.0, true);
+        let (lambda, measured, _) = nav.network_agreement().unwrap();
+        assert!(measured >= 5 && lambda > 10.0, "λ {lambda} over {measured}");
+        let log = nav.window_log().unwrap();
+        assert!(log.len() > 10);
+        assert!(
+            log.iter().all(|w| w.fate == WindowFate::Agreement),
+            "{:?}",
+            log.iter().map(|w| w.fate).collect::<Vec<_>>()
+        );
+        assert_eq!(nav.stats().network_untrusted, log.len() as u64);
     }
 
     #[test]

@@ -19,7 +19,7 @@ use crate::mqn::model::Prediction;
 use crate::mqn::window::{ned_to_heading, WINDOW};
 use crate::nav::aiding::gnss::Position;
 use crate::nav::aiding::network_error::{
-    Agreement, ErrorAwareDisplacement, NetworkErrorConfig, WindowRole,
+    Agreement, ErrorAwareDisplacement, NetworkErrorConfig, Trust, WindowRole,
 };
 use crate::nav::aiding::{fuse, Deweighted, MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP, N};
@@ -205,10 +205,15 @@ impl NetworkAiding {
     /// Whether the network may aid the INS: always without error states, else once its
     /// agreement with GNSS earned it ([`Agreement::trusted`], with the states `ekf` learnt).
     pub fn trusted(&self, ekf: &Ekf) -> bool {
+        self.trust(ekf) == Trust::Trusted
+    }
+
+    /// [`NetworkAiding::trusted`], with the reason where not.
+    pub fn trust(&self, ekf: &Ekf) -> Trust {
         let e = ekf.network_error();
         self.errors
             .as_ref()
-            .is_none_or(|(_, a)| a.trusted(e.as_ref()))
+            .map_or(Trust::Trusted, |(_, a)| a.verdict(e.as_ref()))
     }
 
     /// The agreement measured so far, with error states.

@@ -250,16 +250,35 @@ impl Agreement {
     /// measured yet (the states' prior stands for the unknown), or measured to agree with GNSS
     /// within the inflation bound and with a learnt error within `max_error_sigmas` of its prior.
     pub fn trusted(&self, error: Option<&Vec3>) -> bool {
+        self.verdict(error) == Trust::Trusted
+    }
+
+    /// [`Agreement::trusted`], with the reason where not (the inflation bound is checked first).
+    pub fn verdict(&self, error: Option<&Vec3>) -> Trust {
         if self.q.len() < self.cfg.min_windows {
-            return true;
+            return Trust::Trusted;
         }
         let m = self.cfg.max_error_sigmas;
         let within = match error {
             Some(e) if m > 0.0 => self.cfg.error_sigmas(e) <= m,
             _ => true,
         };
-        self.inflation <= self.cfg.max_inflation && within
+        match (self.inflation <= self.cfg.max_inflation, within) {
+            (false, _) => Trust::Disagrees,
+            (true, false) => Trust::ErrorOutOfBounds,
+            (true, true) => Trust::Trusted,
+        }
     }
+}
+
+/// Whether the network's agreement with GNSS earned it trust ([`Agreement::verdict`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Trust {
+    Trusted,
+    /// λ above `max_inflation`.
+    Disagrees,
+    /// The learnt error beyond `max_error_sigmas` of its prior.
+    ErrorOutOfBounds,
 }
 
 #[cfg(test)]
