@@ -358,3 +358,112 @@ fn cli_rejects_bad_arguments_with_a_clear_message() {
     ]);
     assert!(!ok && err.contains("path_99"), "{err}");
 }
+
+/// `--navigator` sets the navigator's keys (here: the periodicity gate off), the JSON records
+/// them, and the outage's network windows are accounted for by fate (issue 12 item 5).
+#[test]
+fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
+    let dir = std::env::temp_dir().join(format!("mqnav-eval-nav-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |nav: Option<&str>, name: &str| -> serde_json::Value {
+        let json = dir.join(format!("{name}.json"));
+        let mut args: Vec<String> = [
+            "eval",
+            "--data",
+            sample_dir().to_str().unwrap(),
+            "--paths",
+            "StraightLine/path_2",
+            "--imus",
+            "1",
+            "--scenario",
+            "S7",
+            "--draws",
+            "1",
+            "--plots",
+            "none",
+            "--threads",
+            "1",
+            "--json",
+            json.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        if let Some(text) = nav {
+            let f = dir.join(format!("{name}.yaml"));
+            std::fs::write(&f, text).unwrap();
+            args.extend(["--navigator".to_string(), f.display().to_string()]);
+        }
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav"))
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+    };
+    // The S7 INS + network row's window figures.
+    let windows = |v: &serde_json::Value| {
+        let sc = v["scenarios"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["id"] == "S7" && s["variant"] == "ins+network")
+            .unwrap()
+            .clone();
+        sc["datasets"][0]["outage"]["network_windows"].clone()
+    };
+    let fate = |w: &serde_json::Value, f: &str| {
+        w["by_fate"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["fate"] == f)
+            .unwrap()["windows"]
+            .as_u64()
+            .unwrap()
+    };
+    let gated = run(None, "default");
+    assert_eq!(gated["navigator"]["require_periodic"], true);
+    let w = windows(&gated);
+    let n = w["windows"].as_u64().unwrap();
+    assert!(n >= 2, "{w}");
+    assert_eq!(
+        w["used"]["windows"].as_u64().unwrap() + w["left_out"]["windows"].as_u64().unwrap(),
+        n
+    );
+    // A straight line is what the periodicity detector is for: it keeps every window out.
+    assert_eq!(fate(&w, "periodicity"), n, "{w}");
+    let open = run(Some("require_periodic: false\n"), "open");
+    assert_eq!(open["navigator"]["require_periodic"], false);
+    let w = windows(&open);
+    assert_eq!(w["windows"].as_u64().unwrap(), n);
+    assert_eq!(fate(&w, "periodicity"), 0, "{w}");
+    assert!(w["used"]["windows"].as_u64().unwrap() > 0, "{w}");
+    // An unknown key is refused with its name.
+    let f = dir.join("bad.yaml");
+    std::fs::write(&f, "require_periodik: false\n").unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_mqnav"))
+        .args([
+            "eval",
+            "--data",
+            sample_dir().to_str().unwrap(),
+            "--scenario",
+            "S7",
+        ])
+        .args([
+            "--draws",
+            "1",
+            "--plots",
+            "none",
+            "--navigator",
+            f.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("require_periodik"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

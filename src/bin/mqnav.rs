@@ -118,6 +118,11 @@ struct EvalArgs {
     /// Estimator configuration (YAML); defaults are the documented ones (config/estimator.yaml).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Navigator configuration (YAML: the keys of the daemon file's `navigator` section, e.g.
+    /// `require_periodic: false`); defaults are the documented ones (config/default.yaml). The
+    /// scenarios still set what they define (network use, update model).
+    #[arg(long)]
+    navigator: Option<PathBuf>,
     /// Write the JSON report here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -416,7 +421,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let paths = load_all(&a.data, &a.paths, &a.imus)?;
     let needs_net = scenarios.iter().any(|s| s.uses_network());
     let models = Models::choose(&a.model, &paths, needs_net)?;
-    let navigator = NavigatorConfig::default();
+    let navigator = match &a.navigator {
+        Some(p) => config::load::<NavigatorConfig>(p)?,
+        None => NavigatorConfig::default(),
+    };
     println!(
         "Loaded {} paths. IMU-vs-reference lag L found (reference time = IMU time − L):",
         paths.len()

@@ -544,6 +544,13 @@ mod tests {
         assert!((cfg.error_sigmas(&far) - 5.06).abs() < 0.01);
         assert!(a.trusted(Some(&far)), "the check off");
         assert!(!b.trusted(Some(&far)));
+        assert_eq!(b.verdict(Some(&far)), Trust::ErrorOutOfBounds);
+        // Disagreeing too: the inflation is named first.
+        let mut d = b.clone();
+        for _ in 0..10 {
+            d.learnt(100.0);
+        }
+        assert_eq!(d.verdict(Some(&far)), Trust::Disagrees);
         // Within the prior: 2 σ of scale and 1 σ of each offset (‖·‖ = 2.45).
         let near = Vec3::new(0.2, 0.2, -0.2);
         assert!(b.trusted(Some(&near)));
