@@ -24,7 +24,7 @@ use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::{NavState, Strapdown};
 use crate::nav::navigator::{
-    NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel,
+    Mode, NavStats, Navigator, NavigatorConfig, NetworkUse, Regressor, UpdateModel,
 };
 use crate::nav::window_log::{WindowFate, WindowRecord};
 use metrics::ErrorStats;
@@ -487,11 +487,16 @@ pub fn run(
     if scenario.has_outage() {
         scorer = scorer.with_outage();
     }
+    // The learnt gate as the outage found it (its error states move with the outage's windows).
+    let mut agreement_at_loss = None;
     for (j, s) in samples.iter().enumerate() {
         if s.t > t_end + 1e-9 {
             break;
         }
         nav.on_imu(s);
+        if agreement_at_loss.is_none() && nav.mode() == Mode::DeadReckoning && s.t >= score_from {
+            agreement_at_loss = nav.network_agreement();
+        }
         while next_fix < fixes.len() && fixes[next_fix].t <= s.t + 1e-9 {
             nav.on_gnss(&fixes[next_fix]);
             next_fix += 1;
@@ -519,7 +524,7 @@ pub fn run(
     let mut outage = scorer.finish_outage();
     if let (Some(o), Some(log)) = (outage.as_mut(), nav.window_log()) {
         o.windows = score_windows(path, log, score_from);
-        o.agreement = nav.network_agreement();
+        o.agreement = agreement_at_loss;
     }
     Ok(RunOutput {
         outage,

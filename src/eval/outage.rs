@@ -30,8 +30,9 @@ pub struct OutageSeries {
     /// The network windows the outage wanted: their fate and the horizontal error of the
     /// network's displacement against the reference's label, m (None where unscored).
     pub windows: Vec<(WindowFate, Option<f64>)>,
-    /// The learnt gate at the end of the run (learning stops at the loss): the R inflation λ,
-    /// the learning windows measured, and the learnt error in prior σ (None without error states).
+    /// The learnt gate when the outage began (dead reckoning after the loss): the R inflation
+    /// λ, the learning windows measured, and the learnt error in prior σ (None without error
+    /// states).
     pub agreement: Option<(f64, usize, Option<f64>)>,
 }
 
