@@ -13,3 +13,4 @@ pub mod history;
 pub mod ins;
 pub mod navigator;
 pub mod smoother;
+pub mod window_log;
