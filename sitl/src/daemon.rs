@@ -86,6 +86,12 @@ pub struct GeneratedConfig {
     pub health_interval_s: f64,
     /// `estimator.gnss.receiver_delay_ms` (the simulated receiver's lag).
     pub gnss_receiver_delay_ms: f64,
+    /// The replay's ATTITUDE yaw is the IMU's gyro integrated (a recording without a reference
+    /// attitude: the RC car), which drifts like the daemon's own heading and measures nothing
+    /// absolute: `navigator.heading_sigma_deg: 0` (not fused). Fused at the default 3°, it held
+    /// σ_ψ small while the heading drifted (car missions j-m, r: outage NEES_h 30.0, 2.35
+    /// without it).
+    pub yaw_not_a_heading: bool,
 }
 
 impl Default for GeneratedConfig {
@@ -100,6 +106,7 @@ impl Default for GeneratedConfig {
             signing_key_file: None,
             health_interval_s: 10.0,
             gnss_receiver_delay_ms: 0.0,
+            yaw_not_a_heading: false,
         }
     }
 }
@@ -142,6 +149,9 @@ pub fn write_config(file: &Path, g: &GeneratedConfig) -> Result<()> {
         y += &format!("link: {{signing_key_file: '{}'}}\n", k.display());
     }
     y += &format!("health: {{interval_s: {}}}\n", g.health_interval_s);
+    if g.yaw_not_a_heading {
+        y += "navigator: {heading_sigma_deg: 0.0}   # ATTITUDE's yaw is gyro-integrated here\n";
+    }
     if g.gnss_receiver_delay_ms > 0.0 {
         let d = g.gnss_receiver_delay_ms;
         y += &format!("estimator: {{gnss: {{receiver_delay_ms: {d}}}}}\n");

@@ -92,12 +92,14 @@ pub struct Prepared {
 }
 
 /// Start the daemon of `o.target` for a replay named `name` of a recording of `platform`
-/// (IMU `imu`), with the generated configuration unless one is given.
+/// (IMU `imu`, the ATTITUDE it is sent from `attitude`), with the generated configuration unless
+/// one is given.
 pub fn prepare_daemon(
     o: &FlightOptions,
     name: &str,
     platform: mqnav::dataset::Platform,
     imu: u32,
+    attitude: AttitudeSource,
 ) -> Result<Prepared> {
     std::fs::create_dir_all(&o.work_dir)
         .with_context(|| format!("creating {}", o.work_dir.display()))?;
@@ -133,6 +135,7 @@ pub fn prepare_daemon(
                             signing_key_file: o.daemon_signing_key.clone(),
                             health_interval_s: o.health_interval_s,
                             gnss_receiver_delay_ms: o.scenario.gnss_lag_s * 1e3,
+                            yaw_not_a_heading: attitude == AttitudeSource::LevelledGyroYaw,
                         },
                     )?;
                     f
@@ -229,7 +232,7 @@ pub fn replay_flight(
         addr,
         config: config_used,
         daemon_tlog,
-    } = prepare_daemon(o, &name, rec.platform, rec.imu)?;
+    } = prepare_daemon(o, &name, rec.platform, rec.imu, rec.attitude_source)?;
     let seed = format!(
         "mqnav-sitl/{}/{}/{}/{}/{}",
         rec.dataset, rec.path, rec.imu, rec.draw, o.scenario.seed

@@ -443,3 +443,33 @@ fn an_s7_replay_feeds_the_barometer_and_velocity_and_reports_the_outage_curve() 
     assert!(c.samples > 300 && c.mean_h_nees.is_some(), "{c:?}");
     assert!((c.h_rmse_m - r.score.outage.hrmse_m).abs() < 1e-6, "{c:?}");
 }
+
+/// The RC car's recordings have no reference attitude, so the harness sends an ATTITUDE whose
+/// yaw is the IMU's gyro integrated: it drifts like the daemon's own heading. Fused as an
+/// absolute heading (the old generated config: `heading_sigma_deg` 3°), it held σ_ψ small while
+/// the heading drifted, and the outage covariance of the training mission l was NEES_h 4.42
+/// (0.17 with the yaw not fused; missions j-m and r pooled 30.0 -> 2.35).
+#[test]
+fn a_gyro_integrated_attitude_yaw_is_not_taken_as_a_heading_in_the_car_replay() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/morpinet-rccar");
+    if !dir.exists() {
+        eprintln!("skipped: {} is absent", dir.display());
+        return;
+    }
+    let sel = Selection {
+        paths: vec!["l".into()],
+        imus: vec![1],
+    };
+    let car = load_dir(&dir, &sel).expect("mission l loads").remove(0);
+    let o = options(Scenario::default(), "car-yaw");
+    let r = replay_flight(&car, 0, &o, &|_, _| {}).expect("the replay runs");
+    assert_eq!(
+        r.attitude_source,
+        mqnav_sitl::recording::AttitudeSource::LevelledGyroYaw
+    );
+    let cfg = std::fs::read_to_string(o.work_dir.join("l-imu1-mqnavd.yaml")).unwrap();
+    assert!(cfg.contains("heading_sigma_deg: 0.0"), "{cfg}");
+    let p = mqnav_sitl::harness::pool(std::slice::from_ref(&r));
+    let nees = p.curve.mean_h_nees.expect("the outage has covariance");
+    assert!(nees < 2.0, "outage NEES_h {nees:.2}");
+}

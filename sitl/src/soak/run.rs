@@ -80,7 +80,7 @@ pub fn run(
     fo.scenario = sc.clone();
     let Prepared {
         mut daemon, addr, ..
-    } = harness::prepare_daemon(&fo, "soak", rec.platform, rec.imu)?;
+    } = harness::prepare_daemon(&fo, "soak", rec.platform, rec.imu, rec.attitude_source)?;
     let pid = daemon.as_ref().map(|d| d.pid());
     let seed = format!("mqnav-sitl/soak/{}/{}", rec.imu, sc.seed);
     let link = Impairment::new(LinkFaults::default(), &sc.link_drops, rec.t0, &seed)
