@@ -10,7 +10,9 @@
 //! IMUs with `OUTAGE_IMUS=1,2`)
 //! e.g. `… ../shared/data/morpinet-rccar models/rccar-compact.onnx ground outages 3`.
 
-use mqnav::dataset::{self, FlightPath, Selection};
+mod common;
+
+use mqnav::dataset::{self, FlightPath};
 use mqnav::eval::{self, RunContext, Scenario, Variant, OUTAGE_AFTER_S};
 use mqnav::mqn::model::Model;
 use mqnav::nav::aiding::constraints::{ConstraintUse, Vehicle};
@@ -53,22 +55,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         u => return Err(format!("unknown use {u}").into()),
     };
     let draws: u32 = args.get(4).map_or(Ok(3), |s| s.parse())?;
-    let sel = Selection {
-        paths: args
-            .get(5)
-            .map(|s| s.split(',').map(String::from).collect())
-            .unwrap_or_default(),
-        // OUTAGE_IMUS=1,2: only those IMUs.
-        imus: match std::env::var("OUTAGE_IMUS") {
-            Ok(v) => v.split(',').map(|s| s.parse()).collect::<Result<_, _>>()?,
-            Err(_) => vec![],
-        },
-    };
-    // The estimator's configuration (the constraints' settings): OUTAGE_CONFIG=file.yaml.
-    let base: EstimatorConfig = match std::env::var("OUTAGE_CONFIG") {
-        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
-        Err(_) => EstimatorConfig::default(),
-    };
+    // OUTAGE_IMUS=1,2: only those IMUs; OUTAGE_CONFIG=file.yaml: the constraints' settings.
+    let sel = common::selection(args.get(5))?;
+    let base = common::estimator_config()?;
     let model = Arc::new(Model::load(std::path::Path::new(&args[1]))?);
     let sessions = |key: &str| -> Vec<String> {
         model.metadata_json["training"][key]

@@ -9,10 +9,11 @@
 //! `OUTAGE_NAV_CONFIG=file.yaml`, else the defaults; only some IMUs with `OUTAGE_IMUS=1,2`).
 //! Use it on training and validation sessions only, never on a test session.
 
-use mqnav::dataset::{self, Selection};
+mod common;
+
+use mqnav::dataset;
 use mqnav::eval::{self, RunContext, Scenario, TrackPoint, Variant, OUTAGE_AFTER_S};
 use mqnav::mqn::model::Model;
-use mqnav::nav::config::EstimatorConfig;
 use mqnav::nav::navigator::NavigatorConfig;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -141,20 +142,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         v => return Err(format!("unknown configuration {v}").into()),
     };
     let draws: u32 = args.get(3).map_or(Ok(3), |s| s.parse())?;
-    let sel = Selection {
-        paths: args
-            .get(4)
-            .map(|s| s.split(',').map(String::from).collect())
-            .unwrap_or_default(),
-        imus: match std::env::var("OUTAGE_IMUS") {
-            Ok(v) => v.split(',').map(|s| s.parse()).collect::<Result<_, _>>()?,
-            Err(_) => vec![],
-        },
-    };
-    let estimator: EstimatorConfig = match std::env::var("OUTAGE_CONFIG") {
-        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
-        Err(_) => EstimatorConfig::default(),
-    };
+    let sel = common::selection(args.get(4))?;
+    let estimator = common::estimator_config()?;
     let navigator: NavigatorConfig = match std::env::var("OUTAGE_NAV_CONFIG") {
         Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
         Err(_) => NavigatorConfig::default(),
