@@ -13,7 +13,7 @@ use mqnav::mavlink::config::{self as daemon_config, DaemonConfig};
 use mqnav::mavlink::tlog::TlogWriter;
 use mqnav::mavlink::transmit::Signing;
 use mqnav::mqn::model::{Model, ModelError};
-use mqnav::nav::navigator::Regressor;
+use mqnav::nav::navigator::{NetworkUse, Regressor};
 use std::future::Future;
 use std::path::PathBuf;
 use std::pin::Pin;
@@ -199,7 +199,15 @@ fn main() {
             "  network     {}",
             c.model.path.as_ref().map_or(
                 "none (inertial dead reckoning only)".into(),
-                |p| format!("{} ({:?} in outages)", p.display(), c.navigator.network_use)
+                |p| format!(
+                    "{} ({})",
+                    p.display(),
+                    match c.navigator.network_use {
+                        NetworkUse::Off => "loaded, off: navigator.network_use is off",
+                        NetworkUse::Outages => "used in GNSS outages, behind its gates",
+                        NetworkUse::Always => "used throughout (navigator.network_use: always)",
+                    }
+                )
             )
         );
         println!(
@@ -488,6 +496,16 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         gnss_rejected = nav.gnss_rejected,
         gnss_resets = nav.gnss_resets,
         network_updates = nav.network_updates,
+        // What became of the network's windows wanted in outages (`navigator.network_use`):
+        // checked and passed by the periodicity gate, kept out by the learnt agreement or error
+        // bound, refused by the filter; and those learnt from while GNSS aided.
+        network_periodic_checks = nav.periodic_checks,
+        network_periodic_passed = nav.periodic_fired,
+        network_untrusted = nav.network_untrusted,
+        network_rejected = nav.network_rejected,
+        network_learned = nav.network_learned,
+        drag_fused = nav.constraints.drag.fused,
+        drag_rejected = nav.constraints.drag.rejected,
         initialisations = st.initialisations,
         clock_restarts = st.clock_restarts,
         estimator_failures = st.estimator_failures,
@@ -496,6 +514,9 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         held_for_origin = st.poses_held,
         baro_samples = st.baro_samples,
         baro_refused = core.link_stats().baro_refused,
+        baro_fused = nav.baro_fused,
+        baro_frozen = nav.baro_frozen,
+        gnss_velocity_fused = nav.gnss_vel_fused,
         gnss_velocity_refused = core.link_stats().gnss_velocity_refused,
         frames = st.frames,
         lost_frames = st.frames_lost,
