@@ -40,12 +40,15 @@ estimator:
     receiver_delay_ms: 110.0   # fixes are fused at GPS_RAW_INT's time_usec minus this
                                # (EKF2_GPS_DELAY's default); a UNIX time_usec: at arrival, counted
 navigator:
-  # Off until the network's covariance is honest: in ArduCopter SITL, on a non-periodic box flight,
-  # it engaged in a GPS cut with a mean horizontal NEES of 91 (the INS alone: 1.2). `outages` uses it.
-  network_use: "off"
+  # The shipped network (model.path) is used in GNSS outages only, and only behind its gates:
+  # periodic motion (require_periodic, the default), its agreement with GNSS while aided, and the
+  # error it learnt against GNSS on this vehicle (below). "off" turns it off (the INS, barometer
+  # and drag constraint still carry an outage); `model: {path: null}` does not load it at all.
+  network_use: outages
   # The network's learnt error (scale, offset) must stay within 3 prior sigma for it to be
   # trusted in an outage: beside ArduCopter SITL the shipped quadrotor network needed 33 % and
-  # 0.6 m/s (5 sigma) on a box flight, and made the cut worse (7.3-7.6 m at +30 s).
+  # 0.6 m/s (5 sigma) on a box flight, and made the cut worse (7.3-7.6 m at +30 s); kept out by
+  # this bound, the cut is as with the network off (sitl/tests/ardupilot.rs).
   network_error:
     max_error_sigmas: 3.0
 model:

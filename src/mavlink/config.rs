@@ -428,6 +428,75 @@ mod tests {
         }
     }
 
+    /// Issue 11 item 6: the autopilot configs use every aid by default. Each is read as the
+    /// daemon reads it; its stream requests are the companion's own ([`StreamRequests`] from the
+    /// same keys), its model is loaded and checked against the vehicle as at start-up.
+    #[test]
+    fn the_autopilot_configs_ask_for_and_use_every_aid() {
+        use crate::mavlink::decode::BaroSource;
+        use crate::mavlink::streams::StreamRequests;
+        use crate::nav::aiding::constraints::{ConstraintUse, Vehicle};
+        use crate::nav::navigator::NetworkUse;
+        use mavlink::dialects::ardupilotmega as ap;
+        use mavlink::MessageData;
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        // The message that carries each autopilot's barometer.
+        for (f, baro, baro_message) in [
+            (
+                "ardupilot.yaml",
+                BaroSource::ScaledPressure,
+                ap::SCALED_PRESSURE_DATA::ID,
+            ),
+            ("px4.yaml", BaroSource::HighresImu, ap::HIGHRES_IMU_DATA::ID),
+        ] {
+            let c = load_daemon(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+            c.validate().unwrap_or_else(|e| panic!("{f}: {e}"));
+            // The streams asked for at the start: the barometer's and the receiver's (position
+            // and velocity: GPS_RAW_INT) among them.
+            assert!(c.autopilot.request_streams, "{f}");
+            assert_eq!(c.input.baro_source, baro, "{f}");
+            let (first, _) =
+                StreamRequests::new(c.input.imu_source, c.input.baro_source, &c.autopilot)
+                    .requests(0.0, false);
+            let asked: Vec<u32> = first
+                .iter()
+                .filter(|(cmd, _)| *cmd == ap::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                .map(|(_, p)| p[0] as u32)
+                .collect();
+            for id in [
+                baro_message,
+                ap::GPS_RAW_INT_DATA::ID,
+                ap::ATTITUDE_DATA::ID,
+            ] {
+                assert!(
+                    asked.contains(&id),
+                    "{f}: message {id} not asked for: {asked:?}"
+                );
+            }
+            // Fused: the barometer, the receiver's velocity (where it reports its accuracy).
+            assert!(c.estimator.baro.enabled, "{f}");
+            assert!(c.estimator.gnss.fuse_velocity, "{f}");
+            // The platform's constraints in outages.
+            assert_eq!(c.estimator.vehicle, Some(Vehicle::Multirotor), "{f}");
+            assert_eq!(c.estimator.constraints.apply, ConstraintUse::Outages, "{f}");
+            assert!(c.estimator.constraints.drag.k_per_s > 0.0, "{f}");
+            // The shipped network, in outages, behind the periodicity gate and the learnt bound.
+            assert_eq!(c.navigator.network_use, NetworkUse::Outages, "{f}");
+            assert!(c.navigator.require_periodic, "{f}");
+            assert!(c.navigator.network_error.enabled, "{f}");
+            assert!(c.navigator.network_error.max_error_sigmas > 0.0, "{f}");
+            let path = c
+                .model
+                .path
+                .as_ref()
+                .unwrap_or_else(|| panic!("{f}: no model"));
+            let model = crate::mqn::model::Model::load(path)
+                .unwrap_or_else(|e| panic!("{f}: {}: {e}", path.display()));
+            let v = Vehicle::resolve(c.estimator.vehicle, Some(&model.meta.platform));
+            assert_eq!(v, Ok(Some(Vehicle::Multirotor)), "{f}");
+        }
+    }
+
     #[test]
     fn daemon_defaults_are_valid_and_errors_name_keys() {
         let c: DaemonConfig = from_yaml_str("{}", "d.yaml").unwrap();
