@@ -117,6 +117,10 @@ struct SoakArgs {
     /// The daemon binary (default as for `fly`).
     #[arg(long)]
     daemon: Option<PathBuf>,
+    /// Daemon configuration to use (default: generated, documented defaults plus the shipped
+    /// model, the IMU source and a health line every second, which the soak's counts read).
+    #[arg(long, conflicts_with_all = ["model", "max_sigma"])]
+    daemon_config: Option<PathBuf>,
     /// Model for the generated configuration.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -591,6 +595,7 @@ fn fly(a: FlyArgs) -> Result<()> {
 fn soak(a: SoakArgs) -> Result<()> {
     use mqnav_sitl::soak::{self, FaultKind, SoakOptions};
     check_model(&a.model)?;
+    check_daemon_config(&a.daemon_config)?;
     if !(a.hours > 0.0 && a.hours <= 100.0) {
         bail!("--hours must be in (0, 100]");
     }
@@ -616,7 +621,7 @@ fn soak(a: SoakArgs) -> Result<()> {
             Some(d) => d.clone(),
             None => mqnav_sitl::daemon::locate()?,
         },
-        config: None,
+        config: a.daemon_config.clone(),
         model: a.model.clone(),
     };
     let mut flight = FlightOptions::new(target, a.out.clone());

@@ -3,7 +3,8 @@
 //! as a bench autopilot would be; GPS in set 1 and our poses in set 2 across a 60-s GPS cut and
 //! its restore, with issue 13's targets; an autopilot reboot on the TCP link; signing on both
 //! sides with the right and a wrong key. Truth is the simulator's SIMSTATE. mqnavd runs the
-//! shipped `config/ardupilot.yaml` with the flight's link, model and key over it.
+//! shipped `config/ardupilot.yaml` with the flight's link and key over it, its network (the
+//! shipped quadrotor model in outages, behind its gates) as shipped unless a test turns it off.
 //!
 //! Each test starts its own SITL instance (distinct `-I`, so they may run two at a time) at
 //! `--speedup 5` where the figures do not depend on mqnavd's wall-clock timers: its poses and
@@ -13,7 +14,7 @@
 //! Where `../shared/ardupilot-sitl/arducopter` is absent every test says so and passes.
 
 use mqnav_sitl::ardupilot::figures::Figures;
-use mqnav_sitl::ardupilot::flight::{self, Autopilot, Companion, Flown, Plan};
+use mqnav_sitl::ardupilot::flight::{self, Autopilot, Companion, Flown, Network, Plan};
 use mqnav_sitl::ardupilot::process::{self, Sitl, SitlOptions};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -118,8 +119,8 @@ const SITL_DRAG_K2: f64 = 0.036;
 
 /// Issue 13's GPS-cut flight: a 60-s cut of the 50-m box, the shipped configuration
 /// (barometer, the drag constraint in outages) with SITL's fitted drag, and the network off or
-/// on (`model`): its targets hold either way.
-fn gps_cut_flight(name: &str, instance: u16, model: Option<PathBuf>) -> Option<(Flown, Figures)> {
+/// as shipped (`network`): its targets hold either way.
+fn gps_cut_flight(name: &str, instance: u16, network: Network) -> Option<(Flown, Figures)> {
     let ap = sitl(instance, SPEEDUP)?;
     let plan = Plan {
         gps_cut_s: Some(60.0),
@@ -129,7 +130,7 @@ fn gps_cut_flight(name: &str, instance: u16, model: Option<PathBuf>) -> Option<(
     let mut c = companion();
     c.fitted_drag_k = Some(SITL_DRAG_K);
     c.fitted_drag_k2 = Some(SITL_DRAG_K2);
-    c.model = model;
+    c.network = network;
     let (f, g) = fly(name, &ap, Some(&c), &plan);
     assert_keeps_up(&g);
     // The drag configured is the one this flight's truth gives (10 % on the linear term, 20 %
@@ -192,25 +193,55 @@ fn gps_cut_flight(name: &str, instance: u16, model: Option<PathBuf>) -> Option<(
     Some((f, g))
 }
 
+/// The network off: the INS, the barometer and the drag carry the cut.
 #[test]
 fn gps_cut_switches_to_our_poses_and_back() {
-    gps_cut_flight("gps-cut", 12, None);
+    gps_cut_flight("gps-cut", 12, Network::Off);
 }
 
-/// The same with the shipped quadrotor network (trained on another sensor and airframe, on
-/// periodic flights) in the outage. On this box it learnt a 33 % short scale and a 0.6 m/s
-/// offset (5 prior σ) while agreeing with GNSS within the R inflation bound, and aided the
-/// cut: 7.3-7.4 m at +30 s (NEES 2.4; 17 m and NEES 23 before the inflation was learnt). The
-/// learnt error beyond `max_error_sigmas` keeps it out: the INS and the drag carry the cut.
+/// The same with the network as `config/ardupilot.yaml` ships it: the quadrotor network
+/// (trained on another sensor and airframe, on periodic flights), in outages, behind the
+/// periodicity gate and the learnt agreement and error bound. On this box it learnt a 33 %
+/// short scale and a 0.6 m/s offset (5 prior σ) while agreeing with GNSS within the R
+/// inflation bound, and aided the cut: 7.3-7.4 m at +30 s (NEES 2.4; 17 m and NEES 23 before
+/// the inflation was learnt). The learnt error beyond `max_error_sigmas` keeps it out: the INS
+/// and the drag carry the cut.
 #[test]
-fn gps_cut_with_the_network_on() {
-    let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/quadrotor-compact.onnx");
-    let Some((f, _)) = gps_cut_flight("gps-cut-network", 15, Some(model)) else {
+fn gps_cut_with_the_network_as_shipped() {
+    // What CI flies is what a user installs: the shipped file's model and navigator settings.
+    let shipped = mqnav::mavlink::config::load_daemon(&flight::shipped_config()).unwrap();
+    let model = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../models/quadrotor-compact.onnx")
+        .canonicalize()
+        .unwrap();
+    assert_eq!(shipped.model.path.as_ref(), Some(&model));
+    let c = companion();
+    let flown = flight::companion_config(&c).unwrap();
+    assert_eq!(flown.navigator, shipped.navigator);
+    assert_eq!(flown.model.path, shipped.model.path);
+    assert_eq!(
+        shipped.navigator.network_use,
+        mqnav::nav::navigator::NetworkUse::Outages
+    );
+    let Some((f, _)) = gps_cut_flight("gps-cut-network", 15, Network::AsConfigured) else {
         return;
     };
     let log = f.daemon_log.as_deref().expect("mqnavd's log");
-    let n = mqnav_sitl::daemon::log_number(log, "mqnavd stopped", "network_updates");
-    assert_eq!(n, Some(0), "network updates in the cut");
+    let n = |k| mqnav_sitl::daemon::log_number(log, "mqnavd stopped", k);
+    // The fate of the network's windows in the cut (the only outage of the flight).
+    let (checks, passed, untrusted, used, refused) = (
+        n("network_periodic_checks"),
+        n("network_periodic_passed"),
+        n("network_untrusted"),
+        n("network_updates"),
+        n("network_rejected"),
+    );
+    println!(
+        "network windows in the cut: {checks:?} wanted, {passed:?} periodic, {untrusted:?} kept out by the learnt gate, {used:?} used, {refused:?} refused by the filter; {:?} learnt from while aided",
+        n("network_learned")
+    );
+    assert!(checks.is_some_and(|c| c > 40), "windows wanted: {checks:?}");
+    assert_eq!(used, Some(0), "network updates in the cut");
 }
 
 #[test]

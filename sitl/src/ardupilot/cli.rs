@@ -1,7 +1,7 @@
 //! `mqnav-sitl copter`: the flight driver from the command line.
 
 use super::figures::Figures;
-use super::flight::{self, Autopilot, Companion, Plan};
+use super::flight::{self, Autopilot, Companion, Network, Plan, Shape};
 use super::process::{self, SitlOptions};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -12,15 +12,15 @@ use std::path::PathBuf;
 (../shared/ardupilot-sitl/arducopter, by PID, in a temporary folder; killed at the end) or connect to \
 a running autopilot (--connection, and --companion for mqnavd's link to it), set the parameters \
 (verified by PARAM_VALUE) and reboot, start mqnavd on the companion's port (SITL's SERIAL1, TCP \
-5762 + 10*instance) with the shipped config/ardupilot.yaml (or --daemon-config), arm in GUIDED, take off to 10 m, fly a 50-m box at 4.5 m/s, cut the GPS \
+5762 + 10*instance) with the shipped config/ardupilot.yaml (or --daemon-config), arm in GUIDED, take off to 10 m, fly a 50-m box at 4.5 m/s (--shape, --side, --speed), cut the GPS \
 (SIM_GPS1_ENABLE = 0) for --cut s and restore it. Truth from SIMSTATE. Prints ArduPilot's \
 horizontal error at +10/+30/+60 s of the cut, its RMSE in the box (lag removed), mqnavd's errors \
 and mean horizontal NEES, pose steps beyond the jump rule, EKF failsafe, the source-set switch \
 times, the simulated copter's rotor drag fitted on SIMSTATE (the ratio k0 is the \
 estimator.constraints.drag.k_per_s to configure), every STATUSTEXT; writes OUT/figures.json, \
 mqnavd's config, log and tlog.\n\n\
-Example (the issue's GPS-cut flight, network off, SITL's fitted drag):\n  mqnav-sitl copter --speedup 5 --drag-k 0.45\n\
-ArduPilot alone: --no-mqnavd. ExternalNav as the primary source: --external-nav-primary --cut 0.\n\n\
+Example (the issue's GPS-cut flight, the shipped config's network, SITL's fitted drag):\n  mqnav-sitl copter --speedup 5 --drag-k 0.25 --drag-k2 0.036\n\
+Network off: --no-network. ArduPilot alone: --no-mqnavd. ExternalNav as the primary source: --external-nav-primary --cut 0.\n\n\
 A bench autopilot (--connection, --companion): the same parameters and reboot; SIM_GPS1_ENABLE and \
 SIMSTATE exist only in SITL, so fly it with --cut 0 (truth-based figures stay empty; mqnavd's \
 side is still recorded). Keep props off."
@@ -48,9 +48,13 @@ pub struct CopterArgs {
     /// mqnavd binary (default as for `fly`).
     #[arg(long)]
     pub daemon: Option<PathBuf>,
-    /// The network model, used in outages (default: none, inertial dead reckoning only).
-    #[arg(long)]
+    /// Another network model, used in outages (default: the configuration's, as it says: the
+    /// shipped config's quadrotor network in outages behind its gates).
+    #[arg(long, conflicts_with = "no_network")]
     pub model: Option<PathBuf>,
+    /// No network: inertial dead reckoning, the barometer and the constraints only.
+    #[arg(long)]
+    pub no_network: bool,
     /// A rotor-drag k fitted for the airframe (SITL's copter: 0.45, the ratio k0 printed):
     /// estimator.constraints.drag.k_per_s, and sigma_m_s2 1.0 for a fitted k.
     #[arg(long)]
@@ -69,9 +73,18 @@ pub struct CopterArgs {
     /// GPS cut, s (0: none).
     #[arg(long, default_value_t = 60.0)]
     pub cut: f64,
-    /// Box laps before the cut.
+    /// Laps before the cut.
     #[arg(long, default_value_t = 1.0)]
     pub laps: f64,
+    /// The shape flown: box (a square), line (out and back).
+    #[arg(long, value_enum, default_value = "box")]
+    pub shape: Shape,
+    /// The box's side or the line's length, m.
+    #[arg(long, default_value_t = 50.0)]
+    pub side: f32,
+    /// Speed along the shape, m/s.
+    #[arg(long, default_value_t = 4.5)]
+    pub speed: f32,
     /// Seconds flown after the restore.
     #[arg(long, default_value_t = 20.0)]
     pub after: f64,
@@ -84,6 +97,13 @@ pub struct CopterArgs {
 }
 
 pub fn run_cli(a: CopterArgs) -> Result<()> {
+    // A set-point ArduCopter can fly (WPNAV_SPEED's range is up to 20 m/s).
+    if !(a.side >= 5.0 && a.side <= 1000.0) {
+        anyhow::bail!("--side {} m: must be in [5, 1000]", a.side);
+    }
+    if !(a.speed > 0.0 && a.speed <= 15.0) {
+        anyhow::bail!("--speed {} m/s: must be in (0, 15]", a.speed);
+    }
     let autopilot = match &a.connection {
         Some(c) => Autopilot::Running {
             connection: c.clone(),
@@ -118,7 +138,11 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
                 anyhow::bail!("--model {}: no such file", m.display());
             }
         }
-        c.model = a.model.clone();
+        c.network = match (&a.model, a.no_network) {
+            (Some(m), _) => Network::Model(m.clone()),
+            (None, true) => Network::Off,
+            (None, false) => Network::AsConfigured,
+        };
         // ExternalNav in both source sets: nothing to switch.
         c.ekf_source_switching = !a.external_nav_primary;
         c.fitted_drag_k = a.drag_k;
@@ -131,6 +155,9 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
     let plan = Plan {
         external_nav_primary: a.external_nav_primary,
         laps_before: a.laps,
+        shape: a.shape,
+        side_m: a.side,
+        speed_m_s: a.speed,
         gps_cut_s: (a.cut > 0.0).then_some(a.cut),
         after_s: a.after,
         params: a.param.clone(),

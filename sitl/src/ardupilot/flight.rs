@@ -36,8 +36,9 @@ pub struct Companion {
     /// the flights measure what a user installs); the flight sets the link, the model, the key,
     /// the source switching and the health interval over it.
     pub config: PathBuf,
-    /// The network model (None: inertial dead reckoning only), used in outages.
-    pub model: Option<PathBuf>,
+    /// The network in outages: as `config` says (the shipped config: its model, in outages,
+    /// behind its gates), off, or another model.
+    pub network: Network,
     pub ekf_source_switching: bool,
     /// `link.signing_key_file` for mqnavd.
     pub signing_key_file: Option<PathBuf>,
@@ -54,13 +55,24 @@ impl Companion {
         Self {
             binary,
             config: shipped_config(),
-            model: None,
+            network: Network::AsConfigured,
             ekf_source_switching: true,
             signing_key_file: None,
             fitted_drag_k: None,
             fitted_drag_k2: None,
         }
     }
+}
+
+/// The network mqnavd flies with.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Network {
+    /// `model.path` and `navigator` as the configuration has them (what a user installs).
+    AsConfigured,
+    /// None: inertial dead reckoning, the barometer and the constraints only.
+    Off,
+    /// This model, used in outages (`network_use: outages` where the configuration has "off").
+    Model(PathBuf),
 }
 
 /// The shipped ArduPilot configuration in this checkout.
@@ -79,6 +91,8 @@ pub struct Plan {
     pub gps_cut_s: Option<f64>,
     /// Flown after the restore, s.
     pub after_s: f64,
+    /// The shape flown, its side (a line's length) and speed.
+    pub shape: Shape,
     pub side_m: f32,
     pub speed_m_s: f32,
     pub altitude_m: f32,
@@ -101,6 +115,7 @@ impl Default for Plan {
             laps_before: 1.0,
             gps_cut_s: Some(60.0),
             after_s: 20.0,
+            shape: Shape::Box,
             side_m: 50.0,
             speed_m_s: 4.5,
             altitude_m: 10.0,
@@ -110,6 +125,15 @@ impl Default for Plan {
             signing_key: None,
         }
     }
+}
+
+/// The flight's shape, flown in laps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Shape {
+    /// A square: north, east, south, west.
+    Box,
+    /// Out and back: north, then south (a 180° turn at each end).
+    Line,
 }
 
 /// What the flight gave: the autopilot's record, mqnavd's tlog read back, and the times of
@@ -274,11 +298,21 @@ pub fn fly(
 pub fn companion_config(c: &Companion) -> Result<DaemonConfig> {
     let mut cfg = load_daemon(&c.config).with_context(|| format!("{}", c.config.display()))?;
     let abs = |p: &Path| std::fs::canonicalize(p).with_context(|| format!("{}", p.display()));
-    cfg.model.path = c.model.as_deref().map(abs).transpose()?;
-    cfg.model.imu_id = None;
-    if c.model.is_some() && cfg.navigator.network_use == NetworkUse::Off {
-        cfg.navigator.network_use = NetworkUse::Outages;
+    match &c.network {
+        // `load_daemon` has read a relative model path from the configuration's folder.
+        Network::AsConfigured => {}
+        Network::Off => {
+            cfg.model.path = None;
+            cfg.navigator.network_use = NetworkUse::Off;
+        }
+        Network::Model(m) => {
+            cfg.model.path = Some(abs(m)?);
+            if cfg.navigator.network_use == NetworkUse::Off {
+                cfg.navigator.network_use = NetworkUse::Outages;
+            }
+        }
     }
+    cfg.model.imu_id = None;
     cfg.autopilot.ekf_source_switching = c.ekf_source_switching;
     cfg.link.signing_key_file = c.signing_key_file.as_deref().map(abs).transpose()?;
     // The tlog is named on the command line; the health line every 5 s of wall time.
@@ -403,7 +437,7 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
         .local_ned
         .context("no LOCAL_POSITION_NED from the autopilot")?;
     t.box_start = link.record.now();
-    let lap_s = 4.0 * plan.side_m as f64 / plan.speed_m_s as f64;
+    let lap_s = plan.lap_m() / plan.speed_m_s as f64;
     let before = plan.laps_before * lap_s;
     let (cut, after) = (plan.gps_cut_s.unwrap_or(0.0), plan.after_s);
     let total = before + cut + after;
@@ -429,19 +463,31 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
     Ok(t)
 }
 
-/// The set-point `s` seconds into the box: position from the start corner and velocity, NED.
-/// North `side`, east `side`, south, west, at `speed`.
+impl Plan {
+    /// The length of one lap, m.
+    pub fn lap_m(&self) -> f64 {
+        let legs = match self.shape {
+            Shape::Box => 4.0,
+            Shape::Line => 2.0,
+        };
+        legs * self.side_m as f64
+    }
+}
+
+/// The set-point `s` seconds into the shape: position from the start corner and velocity, NED.
+/// A box: north `side`, east `side`, south, west; a line: north `side`, south; at `speed`.
 pub fn box_point(plan: &Plan, s: f64) -> ([f32; 2], [f32; 2]) {
     let side = plan.side_m as f64;
-    let d = (s * plan.speed_m_s as f64).rem_euclid(4.0 * side);
+    let d = (s * plan.speed_m_s as f64).rem_euclid(plan.lap_m());
     let leg = (d / side).floor() as usize;
     let x = (d - leg as f64 * side) as f32;
     let (sd, v) = (plan.side_m, plan.speed_m_s);
-    match leg {
-        0 => ([x, 0.0], [v, 0.0]),
-        1 => ([sd, x], [0.0, v]),
-        2 => ([sd - x, sd], [-v, 0.0]),
-        _ => ([0.0, sd - x], [0.0, -v]),
+    match (plan.shape, leg) {
+        (_, 0) => ([x, 0.0], [v, 0.0]),
+        (Shape::Line, _) => ([sd - x, 0.0], [-v, 0.0]),
+        (Shape::Box, 1) => ([sd, x], [0.0, v]),
+        (Shape::Box, 2) => ([sd - x, sd], [-v, 0.0]),
+        (Shape::Box, _) => ([0.0, sd - x], [0.0, -v]),
     }
 }
 
@@ -481,6 +527,33 @@ mod tests {
             if (box_point(&p, s).1) == (box_point(&p, s + 0.01).1) {
                 let moved = [(b[0] - a[0]) / 0.01, (b[1] - a[1]) / 0.01];
                 assert!((moved[0] - v[0]).abs() < 1e-2 && (moved[1] - v[1]).abs() < 1e-2);
+            }
+        }
+    }
+
+    #[test]
+    fn the_line_goes_out_and_back_along_north_at_the_speed() {
+        let p = Plan {
+            shape: Shape::Line,
+            side_m: 80.0,
+            speed_m_s: 4.0,
+            ..Plan::default()
+        };
+        // Out in 20 s, back in 20 s: the far end at 20 s, the start again at 40 s.
+        assert_eq!(p.lap_m(), 160.0);
+        let (end, _) = box_point(&p, 20.0 - 1e-7);
+        assert!((end[0] - 80.0).abs() < 1e-3 && end[1] == 0.0, "{end:?}");
+        let (back, _) = box_point(&p, 40.0 - 1e-7);
+        assert!(back[0].abs() < 1e-3, "{back:?}");
+        for i in 0..300 {
+            let s = i as f64 * 0.137;
+            let ((a, v), (b, w)) = (box_point(&p, s), box_point(&p, s + 0.01));
+            assert!((-1e-3..=80.001).contains(&a[0]) && a[1] == 0.0, "{a:?}");
+            assert!(v[1] == 0.0 && (v[0].abs() - 4.0).abs() < 1e-6);
+            // North on the way out (the first 20 s of each lap), south on the way back.
+            assert_eq!(v[0] > 0.0, s.rem_euclid(40.0) < 20.0, "{s}");
+            if v == w {
+                assert!(((b[0] - a[0]) / 0.01 - v[0]).abs() < 1e-2);
             }
         }
     }
