@@ -70,6 +70,11 @@ fn shipped_configs_find_the_shipped_model_from_any_directory() {
                 line.contains(&model.display().to_string()),
                 "{name}: not the checkout's model: {line}"
             );
+            // Shipped on (issue 11 item 6), and the summary says so.
+            assert!(
+                line.contains("used in GNSS outages"),
+                "{name}: the network is not on in outages: {line}"
+            );
         }
     }
 }

@@ -10,6 +10,7 @@ use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MavlinkVersion};
 use mqnav::config::{ConfigError, Validate as _};
 use mqnav::mavlink::companion::{Companion, Event};
 use mqnav::mavlink::config::{self as daemon_config, DaemonConfig};
+use mqnav::mavlink::streams::StreamRequests;
 use mqnav::mavlink::tlog::TlogWriter;
 use mqnav::mavlink::transmit::Signing;
 use mqnav::mqn::model::{Model, ModelError};
@@ -175,58 +176,8 @@ fn main() {
         }
     };
     if args.check_config {
-        let c = &s.cfg;
-        println!("configuration {}: OK", args.config.display());
-        println!(
-            "  link        {} (MAVLink 1 accepted: {}, signing: {})",
-            c.link.connection,
-            c.link.accept_mavlink1,
-            if s.key.is_some() {
-                if c.link.require_signed {
-                    "required"
-                } else {
-                    "signing outgoing"
-                }
-            } else {
-                "off"
-            }
-        );
-        println!(
-            "  imu         {:?} resampled to {} Hz",
-            c.input.imu_source, c.input.imu_rate_hz
-        );
-        println!(
-            "  network     {}",
-            c.model.path.as_ref().map_or(
-                "none (inertial dead reckoning only)".into(),
-                |p| format!(
-                    "{} ({})",
-                    p.display(),
-                    match c.navigator.network_use {
-                        NetworkUse::Off => "loaded, off: navigator.network_use is off",
-                        NetworkUse::Outages => "used in GNSS outages, behind its gates",
-                        NetworkUse::Always => "used throughout (navigator.network_use: always)",
-                    }
-                )
-            )
-        );
-        println!(
-            "  output      {} Hz{}{}; withheld above {} m horizontal 1-sigma",
-            c.output.rate_hz,
-            if c.output.vision_position_estimate {
-                " VISION_POSITION_ESTIMATE"
-            } else {
-                ""
-            },
-            if c.output.odometry { " ODOMETRY" } else { "" },
-            c.output.max_horizontal_sigma_m
-        );
-        println!(
-            "  tlog        {}",
-            s.tlog
-                .as_ref()
-                .map_or("off".into(), |p| p.display().to_string())
-        );
+        // Written at once; a closed stdout (`| head`) is no panic.
+        let _ = std::io::Write::write_all(&mut std::io::stdout(), summary(&args, &s).as_bytes());
         return;
     }
     let tlog = match &s.tlog {
@@ -506,6 +457,9 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         network_learned = nav.network_learned,
         drag_fused = nav.constraints.drag.fused,
         drag_rejected = nav.constraints.drag.rejected,
+        at_rest = nav.constraints.at_rest,
+        zupt_fused = nav.constraints.zupt.fused,
+        zupt_rejected = nav.constraints.zupt.rejected,
         initialisations = st.initialisations,
         clock_restarts = st.clock_restarts,
         estimator_failures = st.estimator_failures,
@@ -528,6 +482,86 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         "mqnavd stopped"
     );
     code
+}
+
+/// `--check-config`'s summary: what the daemon will ask of the autopilot and use.
+fn summary(args: &Args, s: &Setup) -> String {
+    use std::fmt::Write as _;
+    let c = &s.cfg;
+    let mut out = String::new();
+    let _ = writeln!(out, "configuration {}: OK", args.config.display());
+    let signing = match (s.key.is_some(), c.link.require_signed) {
+        (false, _) => "off",
+        (true, true) => "required",
+        (true, false) => "signing outgoing",
+    };
+    let _ = writeln!(
+        out,
+        "  link        {} (MAVLink 1 accepted: {}, signing: {signing})",
+        c.link.connection, c.link.accept_mavlink1
+    );
+    let _ = writeln!(
+        out,
+        "  imu         {:?} resampled to {} Hz",
+        c.input.imu_source, c.input.imu_rate_hz
+    );
+    // The companion's own requests, as it will send them.
+    let streams = StreamRequests::new(c.input.imu_source, c.input.baro_source, &c.autopilot)
+        .asked()
+        .iter()
+        .map(|(id, hz)| format!("{id} at {hz} Hz"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let _ = match c.autopilot.request_streams {
+        true => writeln!(
+            out,
+            "  streams     message ids {streams} (SET_MESSAGE_INTERVAL)"
+        ),
+        false => writeln!(
+            out,
+            "  streams     not asked for (autopilot.request_streams: false)"
+        ),
+    };
+    let e = &c.estimator;
+    let _ = writeln!(
+        out,
+        "  aiding      barometer {:?}{}, GNSS velocity {}, constraints {:?} ({})",
+        c.input.baro_source,
+        if e.baro.enabled { "" } else { " (off)" },
+        if e.gnss.fuse_velocity { "on" } else { "off" },
+        e.constraints.apply,
+        e.vehicle
+            .map_or("vehicle from the model".into(), |v| format!("{v:?}")),
+    );
+    let network = match (&c.model.path, c.navigator.network_use) {
+        (None, _) => "none (inertial dead reckoning only)".to_string(),
+        (Some(p), NetworkUse::Off) => {
+            format!("{} (loaded, off: navigator.network_use)", p.display())
+        }
+        (Some(p), NetworkUse::Outages) => {
+            format!("{} (used in GNSS outages, behind its gates)", p.display())
+        }
+        (Some(p), NetworkUse::Always) => format!("{} (used throughout)", p.display()),
+    };
+    let _ = writeln!(out, "  network     {network}");
+    let _ = writeln!(
+        out,
+        "  output      {} Hz{}{}; withheld above {} m horizontal 1-sigma",
+        c.output.rate_hz,
+        if c.output.vision_position_estimate {
+            " VISION_POSITION_ESTIMATE"
+        } else {
+            ""
+        },
+        if c.output.odometry { " ODOMETRY" } else { "" },
+        c.output.max_horizontal_sigma_m
+    );
+    let tlog = s
+        .tlog
+        .as_ref()
+        .map_or("off".into(), |p| p.display().to_string());
+    let _ = writeln!(out, "  tlog        {tlog}");
+    out
 }
 
 async fn open(cfg: &DaemonConfig) -> std::io::Result<Conn> {

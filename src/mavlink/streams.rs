@@ -64,6 +64,11 @@ impl StreamRequests {
         }
     }
 
+    /// The streams asked for: message id and rate, Hz.
+    pub fn asked(&self) -> Vec<(u32, f64)> {
+        self.streams.iter().map(|s| (s.id, s.hz)).collect()
+    }
+
     /// Count a message towards its stream.
     pub fn seen(&mut self, message_id: u32) {
         for s in &mut self.streams {
