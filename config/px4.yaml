@@ -28,6 +28,14 @@ estimator:
   vehicle: multirotor
   constraints:
     use: outages
+    # No zero-velocity detector in the air: it calls a window "at rest" when |f| and the rates
+    # hardly vary, which an unaccelerated multirotor shows at any constant speed (the drag already
+    # says v = 0 where f_xy = 0). ArduCopter SITL (no vibration), a 100-m out-and-back line, a
+    # 60-s cut, network off: with it 13 s of the cut "at rest" (no drag update there) and three
+    # false zero velocities fused, ArduPilot 26.6-31.5 m off at +30 s, NEES 15-22; without it
+    # 6.4 m, NEES 1.25. The 50-m box: 0.5-0.9 m at +30 s either way.
+    zupt:
+      enabled: false
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights
       sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted

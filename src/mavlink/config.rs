@@ -480,6 +480,8 @@ mod tests {
             assert_eq!(c.estimator.vehicle, Some(Vehicle::Multirotor), "{f}");
             assert_eq!(c.estimator.constraints.apply, ConstraintUse::Outages, "{f}");
             assert!(c.estimator.constraints.drag.k_per_s > 0.0, "{f}");
+            // No zero-velocity detector in the air (an unaccelerated multirotor looks at rest).
+            assert!(!c.estimator.constraints.zupt.enabled, "{f}");
             // The shipped network, in outages, behind the periodicity gate and the learnt bound.
             assert_eq!(c.navigator.network_use, NetworkUse::Outages, "{f}");
             assert!(c.navigator.require_periodic, "{f}");
