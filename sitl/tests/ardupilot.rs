@@ -151,7 +151,9 @@ fn gps_cut_flight(name: &str, instance: u16, network: Network) -> Option<(Flown,
     // Issue 13's targets (measured in four flights network off: 2.8-3.2 / 2.0-2.1 / 5.9-6.9 m,
     // NEES 1.0-1.2; three on: 2.8-2.9 / 1.7-2.0 / 6.0-6.4 m, NEES 1.0-1.1; with the linear
     // k 0.45 3.0-3.5 / 4.7-5.8 / 2.9-5.9 m;
-    // without the constraint 3.3-3.5 / 10.7-11.9 / 51-54 m and an EKF failsafe at +58 s).
+    // without the constraint 3.3-3.5 / 10.7-11.9 / 51-54 m and an EKF failsafe at +58 s.
+    // With the configs' zero-velocity detector off and the network as shipped, one flight
+    // each: off 2.86 / 0.71 / 5.86 m, NEES 0.55; as shipped 2.78 / 0.57 / 5.91 m, NEES 0.52).
     let e = [g.ap_err_cut_10, g.ap_err_cut_30, g.ap_err_cut_60]
         .map(|x| x.expect("ArduPilot's error in the cut"));
     println!(
