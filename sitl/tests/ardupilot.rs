@@ -14,7 +14,7 @@
 //! Where `../shared/ardupilot-sitl/arducopter` is absent every test says so and passes.
 
 use mqnav_sitl::ardupilot::figures::Figures;
-use mqnav_sitl::ardupilot::flight::{self, Autopilot, Companion, Flown, Network, Plan};
+use mqnav_sitl::ardupilot::flight::{self, Autopilot, Companion, Flown, Network, Plan, Shape};
 use mqnav_sitl::ardupilot::process::{self, Sitl, SitlOptions};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -121,10 +121,26 @@ const SITL_DRAG_K2: f64 = 0.036;
 /// (barometer, the drag constraint in outages) with SITL's fitted drag, and the network off or
 /// as shipped (`network`): its targets hold either way.
 fn gps_cut_flight(name: &str, instance: u16, network: Network) -> Option<(Flown, Figures)> {
+    cut_flight(name, instance, network, Shape::Box, 50.0, 5.0)
+}
+
+/// A 60-s GPS cut of `shape`, side `side_m`, at 4.5 m/s, with the shipped configuration and
+/// SITL's fitted drag: ArduPilot within `max_err_30_m` at +30 s (issue 13's 5 m on the box)
+/// and issue 13's other targets.
+fn cut_flight(
+    name: &str,
+    instance: u16,
+    network: Network,
+    shape: Shape,
+    side_m: f32,
+    max_err_30_m: f64,
+) -> Option<(Flown, Figures)> {
     let ap = sitl(instance, SPEEDUP)?;
     let plan = Plan {
         gps_cut_s: Some(60.0),
         after_s: 15.0,
+        shape,
+        side_m,
         ..Plan::default()
     };
     let mut c = companion();
@@ -157,7 +173,7 @@ fn gps_cut_flight(name: &str, instance: u16, network: Network) -> Option<(Flown,
     let e = [g.ap_err_cut_10, g.ap_err_cut_30, g.ap_err_cut_60]
         .map(|x| x.expect("ArduPilot's error in the cut"));
     println!(
-        "targets: ArduPilot <= 5 m at +30 s, <= 20 m at +60 s: {:.2} / {:.2} / {:.2} m at +10/+30/+60 s",
+        "targets: ArduPilot <= {max_err_30_m} m at +30 s, <= 20 m at +60 s: {:.2} / {:.2} / {:.2} m at +10/+30/+60 s",
         e[0], e[1], e[2]
     );
     // +10 s has no target: a bound that the INS alone fails.
@@ -167,7 +183,7 @@ fn gps_cut_flight(name: &str, instance: u16, network: Network) -> Option<(Flown,
         e[0]
     );
     assert!(
-        e[1] <= 5.0,
+        e[1] <= max_err_30_m,
         "ArduPilot {:.2} m off at +30 s of the cut",
         e[1]
     );
@@ -244,6 +260,30 @@ fn gps_cut_with_the_network_as_shipped() {
     );
     assert!(checks.is_some_and(|c| c > 40), "windows wanted: {checks:?}");
     assert_eq!(used, Some(0), "network updates in the cut");
+}
+
+/// A 100-m out-and-back line, network as shipped: 22-s legs of steady flight and a 180° turn at
+/// each end. The shipped configs run no zero-velocity detector in the air: with it, SITL's
+/// vibration-free IMU made steady flight look at rest (the drag update skipped there, three
+/// false zero velocities fused) and ArduPilot was 25-32 m off at +30 s with NEES 14-22 (five
+/// flights, network off or on). Without it 6.2-6.6 m at +30 s, 2.7-3.4 m at +60 s, NEES
+/// 1.0-1.2: issue 13's 5 m at +30 s is missed on this shape (the bound here is 10 m), the
+/// covariance is honest.
+#[test]
+fn gps_cut_on_an_out_and_back_line_stays_honest() {
+    let Some((f, _)) = cut_flight(
+        "gps-cut-line",
+        16,
+        Network::AsConfigured,
+        Shape::Line,
+        100.0,
+        10.0,
+    ) else {
+        return;
+    };
+    let log = f.daemon_log.as_deref().expect("mqnavd's log");
+    let at_rest = mqnav_sitl::daemon::log_number(log, "mqnavd stopped", "at_rest");
+    assert_eq!(at_rest, Some(0), "intervals called at rest in flight");
 }
 
 #[test]
