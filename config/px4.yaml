@@ -28,6 +28,14 @@ estimator:
   vehicle: multirotor
   constraints:
     use: outages
+    # No zero-velocity detector in the air: it calls a window "at rest" when |f| and the rates
+    # hardly vary, which an unaccelerated multirotor shows at any constant speed (the drag already
+    # says v = 0 where f_xy = 0). ArduCopter SITL (no vibration), a 100-m out-and-back line, a
+    # 60-s cut, network off: with it 13 s of the cut "at rest" (no drag update there) and three
+    # false zero velocities fused, ArduPilot 26.6-31.5 m off at +30 s, NEES 15-22; without it
+    # 6.4 m, NEES 1.25. The 50-m box: 0.5-0.9 m at +30 s either way.
+    zupt:
+      enabled: false
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights
       sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted
@@ -40,12 +48,15 @@ estimator:
     receiver_delay_ms: 110.0   # fixes are fused at GPS_RAW_INT's time_usec minus this
                                # (EKF2_GPS_DELAY's default); a UNIX time_usec: at arrival, counted
 navigator:
-  # Off until the network's covariance is honest: in ArduCopter SITL, on a non-periodic box flight,
-  # it engaged in a GPS cut with a mean horizontal NEES of 91 (the INS alone: 1.2). `outages` uses it.
-  network_use: "off"
+  # The shipped network (model.path) is used in GNSS outages only, and only behind its gates:
+  # periodic motion (require_periodic, the default), its agreement with GNSS while aided, and the
+  # error it learnt against GNSS on this vehicle (below). "off" turns it off (the INS, barometer
+  # and drag constraint still carry an outage); `model: {path: null}` does not load it at all.
+  network_use: outages
   # The network's learnt error (scale, offset) must stay within 3 prior sigma for it to be
   # trusted in an outage: beside ArduCopter SITL the shipped quadrotor network needed 33 % and
-  # 0.6 m/s (5 sigma) on a box flight, and made the cut worse (7.3-7.6 m at +30 s).
+  # 0.6 m/s (5 sigma) on a box flight, and made the cut worse (7.3-7.6 m at +30 s); kept out by
+  # this bound, the cut is as with the network off (sitl/tests/ardupilot.rs).
   network_error:
     max_error_sigmas: 3.0
 model:
