@@ -59,9 +59,14 @@ fn the_outage_covariance_covers_the_recorded_error() {
 }
 
 /// The RC car's training missions (`../shared/data`, else `MQNAV_SHARED_DATA`; skipped, with a
-/// line, where neither has it), S7 with the network: the mean horizontal NEES over the outage
-/// (about 235 s) pooled over its five IMUs, one draw.
-fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
+/// line, where neither has it): the errors of `scenario` pooled over their IMUs, one draw.
+fn car_errors(
+    scenario: Scenario,
+    variant: Variant,
+    estimator: EstimatorConfig,
+    navigator: NavigatorConfig,
+    missions: &[&str],
+) -> Option<ErrorStats> {
     let root = std::env::var_os("MQNAV_SHARED_DATA")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
@@ -79,23 +84,37 @@ fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str])
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("models/rccar-compact.onnx"),
     )
     .unwrap();
-    let estimator = EstimatorConfig {
-        outage,
-        ..EstimatorConfig::default()
-    };
     let ctx = RunContext {
         estimator,
-        navigator: NavigatorConfig::default(),
+        navigator,
         model: Some(std::sync::Arc::new(model)),
     };
     let mut all = ErrorStats::default();
     for p in &paths {
         for imu in &p.imus {
-            let o = eval::run(Scenario::FieldOutage, variant, p, imu, 0, &ctx, false).unwrap();
+            let o = eval::run(scenario, variant, p, imu, 0, &ctx, false).unwrap();
             all.merge(&o.errors);
         }
     }
-    all.mean_nees()
+    Some(all)
+}
+
+/// S7 with the network on the car's training missions: the mean horizontal NEES over the outage
+/// (about 235 s) pooled over its five IMUs, one draw.
+fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
+    let estimator = EstimatorConfig {
+        outage,
+        ..EstimatorConfig::default()
+    };
+    let navigator = NavigatorConfig::default();
+    car_errors(
+        Scenario::FieldOutage,
+        variant,
+        estimator,
+        navigator,
+        missions,
+    )?
+    .mean_nees()
 }
 
 #[test]
@@ -114,9 +133,10 @@ fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
             return;
         };
         println!("{variant:?}: NEES_h {old:.1} -> {new:.1}");
-        // Before, σ_h collapsed once the network's windows began (the heading and the position
-        // learnt from body-frame motion): NEES_h in the hundreds on the car's missions.
-        assert!(old > 30.0, "{variant:?} without: {old:.1}");
+        // Without it, σ_h collapses once the network's windows begin (the heading and the
+        // position learnt from body-frame motion): NEES_h in the hundreds on the car's missions
+        // while the network's chord was read in the heading frame, 16 on h since.
+        assert!(old > 10.0, "{variant:?} without: {old:.1}");
         assert!(new < 0.3 * old, "{variant:?}: {new:.1} vs {old:.1}");
     }
 }

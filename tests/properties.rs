@@ -10,7 +10,7 @@ use mqnav::frames::{Euler, ImuSample, Vec3};
 use mqnav::mavlink::pose::{OutputBuilder, OutputConfig, Withheld};
 use mqnav::nav::aiding::gnss::Position;
 use mqnav::nav::aiding::heading::Heading;
-use mqnav::nav::aiding::network::Displacement;
+use mqnav::nav::aiding::network::{Displacement, LabelFrame};
 use mqnav::nav::aiding::{fuse, MeasurementModel, Nominal};
 use mqnav::nav::ekf::{Cov, Ekf, InitialSigma};
 use mqnav::nav::ins::NavState;
@@ -158,6 +158,7 @@ fn apply(ekf: &mut Ekf, origin: &Origin, t: &mut f64, s: &Step) {
                 r,
                 gate: None,
                 correct_heading: false,
+                frame: LabelFrame::Heading,
             };
             if let Some(m) = d.predict(&Nominal::of(ekf)) {
                 d.m = m + Vec3::from(*error);

@@ -309,6 +309,9 @@ impl Navigator {
                 tracing::error!(error = %e, "motion constraints off");
                 None
             });
+        // The network's frame and variance are its platform's unless configured (the car's
+        // labels are chords; its variance was fitted in-sample).
+        cfg.network = cfg.network.for_vehicle(vehicle);
         // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);

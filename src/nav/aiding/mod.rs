@@ -235,6 +235,14 @@ mod tests {
                 r,
                 gate: None,
                 correct_heading: true,
+                frame: network::LabelFrame::Heading,
+            })),
+            Box::new(Model::<3, _>(network::Displacement {
+                m: Vec3::new(4.0, 0.5, -0.2),
+                r,
+                gate: None,
+                correct_heading: true,
+                frame: network::LabelFrame::Chord,
             })),
             Box::new(Model::<3, _>(network_error::ErrorAwareDisplacement {
                 disp: network::Displacement {
@@ -242,6 +250,7 @@ mod tests {
                     r,
                     gate: None,
                     correct_heading: true,
+                    frame: network::LabelFrame::Chord,
                 },
                 role: network_error::WindowRole::Aid,
             })),

@@ -13,10 +13,11 @@
 
 use crate::config::{Problems, Validate};
 use crate::earth::{self, Origin};
-use crate::frames::{Euler, Vec3};
+use crate::frames::{wrap_pi, Euler, Vec3};
 use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Prediction;
 use crate::mqn::window::{ned_to_heading, WINDOW};
+use crate::nav::aiding::constraints::Vehicle;
 use crate::nav::aiding::gnss::Position;
 use crate::nav::aiding::network_error::{
     Agreement, ErrorAwareDisplacement, NetworkErrorConfig, Trust, WindowRole,
@@ -45,6 +46,46 @@ pub struct NetworkUpdateConfig {
     /// is down-weighted to fit, and then leaves σ_h as it was ([`StepRule::Deweight`]; issue 13
     /// defect 2). 0: the filter's own rule (refusal at `estimator.max_step_sigmas`).
     pub max_step_sigmas: f64,
+    /// The frame of the network's displacement: what its training labels were expressed in.
+    /// None: the platform's ([`LabelFrame::for_vehicle`]).
+    pub frame: Option<LabelFrame>,
+    /// Multiplies the network's variance per axis of its frame (forward, lateral, down), on top
+    /// of `variance_scale`. None: the platform's ([`NetworkUpdateConfig::for_vehicle`]).
+    pub axis_variance_scale: Option<[f64; 3]>,
+    /// Lower bound on the lateral 1-σ, m. None: the platform's
+    /// ([`NetworkUpdateConfig::for_vehicle`]).
+    pub lateral_sigma_floor_m: Option<f64>,
+}
+
+/// The frame of the network's displacement, [`crate::dataset::windows::reference_label`]: the
+/// reference's heading at the window start where the reference has an attitude, else the course
+/// over the window, the window's chord.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabelFrame {
+    /// The body's heading at the window start (the quadrotor's labels: its reference has one).
+    Heading,
+    /// The window's chord (the RC car's labels: its RTK reference has no attitude). The lateral
+    /// label is 0 by construction, so the shipped car network predicts a lateral 0 with a tiny
+    /// variance. Read in the heading-at-start frame instead, that 0 is wrong by d·sin(ω τ / 2)
+    /// on a turn at rate ω (0.1 m on a 1-m window at 15 °/s, against a 1-σ of 0.05 m), and the
+    /// heading column drags the filter's heading half a window's turn toward the chord every
+    /// window. The filter takes the chord's direction as the mean of the window's first and
+    /// last heading, exact for a constant turn rate without slip (the chord of a circular arc
+    /// is parallel to the tangent at its middle).
+    Chord,
+}
+
+impl LabelFrame {
+    /// A ground vehicle's network is the car's (chord labels, the shipped `rccar-compact`);
+    /// any other the quadrotor's (heading labels). A model trained on labels from a reference
+    /// attitude on a ground vehicle sets `navigator.network.frame: heading`.
+    pub fn for_vehicle(vehicle: Option<Vehicle>) -> Self {
+        match vehicle {
+            Some(Vehicle::Ground) => Self::Chord,
+            _ => Self::Heading,
+        }
+    }
 }
 
 impl Default for NetworkUpdateConfig {
@@ -57,6 +98,9 @@ impl Default for NetworkUpdateConfig {
             paper_sigma_v_m: 1.0,
             correct_heading: true,
             max_step_sigmas: 3.0,
+            frame: None,
+            axis_variance_scale: None,
+            lateral_sigma_floor_m: None,
         }
     }
 }
@@ -69,22 +113,63 @@ impl Validate for NetworkUpdateConfig {
         p.non_negative("sigma_floor_m", self.sigma_floor_m);
         p.non_negative("gate_chi2", self.gate_chi2);
         p.non_negative("max_step_sigmas", self.max_step_sigmas);
+        for k in self.axis_variance_scale.iter().flatten() {
+            p.positive("axis_variance_scale", *k);
+        }
+        if let Some(f) = self.lateral_sigma_floor_m {
+            p.non_negative("lateral_sigma_floor_m", f);
+        }
     }
 }
+
+/// The car network's variance inflation along (forward) and down: its leave-one-path-out z² on
+/// the car's training sessions (`training/reports/judge-rc-car.json`, `var_factor` x 20.5 and
+/// z 5.0 of session snake-4dot; issue 12's judge). Its variance head was fitted on windows it
+/// had seen, and its error is correlated from window to window (a path's speed, the slip), so
+/// the in-sample variance is far below the error on a path it has not seen. The judge's lateral
+/// factor measures smoothed labels in another frame and is not taken.
+const GROUND_AXIS_VARIANCE_SCALE: [f64; 3] = [20.0, 1.0, 5.0];
+
+/// The chord model's lateral 1-σ on a ground vehicle, m ([`LabelFrame::Chord`]): the car
+/// network's lateral is the label's 0 with a variance to match, while the chord leaves the mean
+/// heading by the slip and by a turn rate that changes within the window. Chosen on the car's
+/// training missions h, j–n (S4, 1 draw; 0.05, 0.1, 0.2, 0.5 m tried: 0.2 the lowest RMSE).
+const GROUND_LATERAL_SIGMA_M: f64 = 0.2;
 
 impl NetworkUpdateConfig {
     fn gate(&self) -> Option<f64> {
         (self.gate_chi2 > 0.0).then_some(self.gate_chi2)
     }
 
-    /// The network's measurement covariance in the heading frame.
+    /// The settings a platform leaves unset, filled in with its own: a ground vehicle's
+    /// network is the shipped car network (chord labels, its variance inflated per axis and its
+    /// lateral floored: [`GROUND_AXIS_VARIANCE_SCALE`], [`GROUND_LATERAL_SIGMA_M`]); any other
+    /// platform's keeps the quadrotor's (heading labels, the variance as the network gives it).
+    pub fn for_vehicle(mut self, vehicle: Option<Vehicle>) -> Self {
+        let ground = vehicle == Some(Vehicle::Ground);
+        self.frame.get_or_insert(LabelFrame::for_vehicle(vehicle));
+        self.axis_variance_scale.get_or_insert(match ground {
+            true => GROUND_AXIS_VARIANCE_SCALE,
+            false => [1.0; 3],
+        });
+        let lateral = match ground {
+            true => GROUND_LATERAL_SIGMA_M,
+            false => self.sigma_floor_m,
+        };
+        self.lateral_sigma_floor_m.get_or_insert(lateral);
+        self
+    }
+
+    /// The network's measurement covariance in its frame: the network's variance times
+    /// `variance_scale`, at least the floors, times the axis's scale (the whole R is inflated,
+    /// its floor too).
     pub fn covariance(&self, p: &Prediction) -> Matrix3<f64> {
         let floor = self.sigma_floor_m * self.sigma_floor_m;
-        let v = p
-            .var_h
-            .unwrap_or(Vec3::repeat(floor))
-            .map(|x| (x * self.variance_scale).max(floor));
-        Matrix3::from_diagonal(&v)
+        let lateral = self.lateral_sigma_floor_m.unwrap_or(self.sigma_floor_m);
+        let floors = Vec3::new(floor, lateral.powi(2).max(floor), floor);
+        let axis = Vec3::from(self.axis_variance_scale.unwrap_or([1.0; 3]));
+        let v = p.var_h.unwrap_or(Vec3::repeat(floor)) * self.variance_scale;
+        Matrix3::from_diagonal(&v.sup(&floors).component_mul(&axis))
     }
 }
 
@@ -99,7 +184,8 @@ pub enum UpdateModel {
 }
 
 /// Ours: the window's displacement m in the heading frame of the clone taken at the window start,
-/// h(x) = R_z(ψ_a)ᵀ (p_b − p_a).
+/// h(x) = R_z(ψ_a)ᵀ (p_b − p_a), or, for a chord-frame network ([`LabelFrame::Chord`]), in the
+/// frame of the chord, h(x) = R_z(ψ_c)ᵀ (p_b − p_a) with ψ_c = ψ_a + wrap(ψ_b − ψ_a)/2.
 #[derive(Debug, Clone, Copy)]
 pub struct Displacement {
     pub m: Vec3,
@@ -107,6 +193,7 @@ pub struct Displacement {
     pub gate: Option<f64>,
     /// Include the heading column of H ([`NetworkUpdateConfig::correct_heading`]).
     pub correct_heading: bool,
+    pub frame: LabelFrame,
 }
 
 /// R_z(ψ)ᵀ: NED → heading frame.
@@ -122,12 +209,34 @@ fn ned_to_heading_matrix(psi: f64) -> Matrix3<f64> {
 }
 
 impl Displacement {
-    /// The clone's heading ψ_a and h(x); None without a clone.
+    /// The measurement frame's heading (the clone's ψ_a, or the chord's ψ_c) and h(x); None
+    /// without a clone.
     fn at(&self, x: &Nominal) -> Option<(f64, Vec3)> {
         let (pos_a, q_a) = x.clone?;
         let psi_a = Euler::from_quat(&q_a).yaw;
+        let psi = match self.frame {
+            LabelFrame::Heading => psi_a,
+            LabelFrame::Chord => psi_a + wrap_pi(Euler::from_quat(&x.state.q).yaw - psi_a) / 2.0,
+        };
         let dp = earth::local_delta_ned(&x.state.pos, &pos_a);
-        Some((psi_a, ned_to_heading(&dp, psi_a)))
+        Some((psi, ned_to_heading(&dp, psi)))
+    }
+
+    /// ∂ψ/∂ε of the frame's heading, ε the current attitude error, which the clone shares
+    /// ([`Displacement::jacobian`]). The heading frame keeps ε_D alone (its figures were made
+    /// so; the tilt's share is tan θ, small for a level clone); the chord's is the mean of both
+    /// ends' exact derivatives, δψ = ε_D + tan θ (cos ψ ε_N + sin ψ ε_E) (as for
+    /// [`crate::nav::aiding::heading::Heading`]).
+    fn heading_derivative(&self, x: &Nominal) -> Vec3 {
+        let exact = |q| {
+            let e = Euler::from_quat(q);
+            let tp = e.pitch.tan();
+            Vec3::new(tp * e.yaw.cos(), tp * e.yaw.sin(), 1.0)
+        };
+        match (self.frame, x.clone) {
+            (LabelFrame::Chord, Some((_, q_a))) => (exact(&q_a) + exact(&x.state.q)) / 2.0,
+            _ => Vec3::z(),
+        }
     }
 }
 
@@ -138,20 +247,23 @@ impl MeasurementModel<3> for Displacement {
     fn residual(&self, x: &Nominal) -> Option<Vec3> {
         self.predict(x).map(|m_hat| self.m - m_hat)
     }
-    /// R_z(ψ̂_a)ᵀ at δp, −R_z(ψ̂_a)ᵀ at the clone's δp_a and, with `correct_heading`,
-    /// ∂h/∂ψ_a = (m̂_y, −m̂_x, 0) at ε_D: the clone has no attitude error of its own, so its heading
-    /// error is taken to be the current one (a window lasts 1 s), and the share of the tilt
-    /// errors in the heading error (tan θ, small for a level clone) is neglected.
+    /// R_z(ψ̂)ᵀ at δp, −R_z(ψ̂)ᵀ at the clone's δp_a and, with `correct_heading`,
+    /// ∂h/∂ψ = (m̂_y, −m̂_x, 0) times ∂ψ/∂ε at the attitude error
+    /// ([`Displacement::heading_derivative`]): the clone has no attitude error of its own, so its
+    /// heading error is taken to be the current one (a window lasts 1 s).
     fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, 3, N>, Option<Matrix3<f64>>) {
         let mut h = SMatrix::<f64, 3, N>::zeros();
-        let Some((psi_a, m_hat)) = self.at(x) else {
+        let Some((psi, m_hat)) = self.at(x) else {
             return (h, Some(Matrix3::zeros()));
         };
-        let rt = ned_to_heading_matrix(psi_a);
+        let rt = ned_to_heading_matrix(psi);
         h.fixed_view_mut::<3, 3>(0, IP).copy_from(&rt);
         if self.correct_heading {
-            h[(0, IE + 2)] = m_hat.y;
-            h[(1, IE + 2)] = -m_hat.x;
+            let dpsi = self.heading_derivative(x);
+            for j in 0..3 {
+                h[(0, IE + j)] = m_hat.y * dpsi[j];
+                h[(1, IE + j)] = -m_hat.x * dpsi[j];
+            }
         }
         (h, Some(-rt))
     }
@@ -268,6 +380,7 @@ impl NetworkAiding {
                     r: self.cfg.covariance(p),
                     gate: self.cfg.gate(),
                     correct_heading: self.cfg.correct_heading,
+                    frame: self.cfg.frame.unwrap_or(LabelFrame::Heading),
                 };
                 let k = self.cfg.max_step_sigmas;
                 match &mut self.errors {
@@ -312,6 +425,7 @@ mod tests {
     use super::*;
     use crate::earth::{self, Geodetic};
     use crate::frames::{ImuSample, Quat};
+    use crate::nav::aiding::network_error::SPAN_S;
     use crate::nav::ekf::tests::{moving_state, noise, sigma};
     use crate::nav::ekf::InitialSigma;
     use crate::nav::ins::NavState;
@@ -333,6 +447,7 @@ mod tests {
             r: Matrix3::identity() * var,
             gate: None,
             correct_heading: false,
+            frame: LabelFrame::Heading,
         }
     }
 
@@ -454,6 +569,110 @@ mod tests {
         displacement_update(&mut ekf, &p, &cfg);
         let yaw = Euler::from_quat(&ekf.state().q).yaw.to_degrees();
         assert!(yaw > 60.0, "heading {yaw}°");
+    }
+
+    /// One second of a level car turning right at `rate` rad/s at 3 m/s, nose east at the start,
+    /// the IMU exact: the INS flies the truth. Returns the filter and the yaw at the start.
+    fn car_turning(rate: f64) -> (Ekf, f64) {
+        let yaw0 = std::f64::consts::FRAC_PI_2;
+        let mut ekf = ekf_moving_east(yaw0);
+        let g = earth::gravity(ekf.state().pos.lat, ekf.state().pos.h);
+        for k in 0..=119 {
+            // Body FRD: the centripetal acceleration v·ω to the right.
+            ekf.propagate(&ImuSample {
+                t: k as f64 / 120.0,
+                f_b: Vec3::new(0.0, 3.0 * rate, -g),
+                w_b: Vec3::new(0.0, 0.0, rate),
+            })
+            .unwrap();
+            if k == 0 {
+                ekf.clone_position();
+            }
+        }
+        (ekf, yaw0)
+    }
+
+    #[test]
+    fn a_chord_frame_network_on_a_turn_leaves_a_true_heading_alone() {
+        // The car network's label: the window's chord, lateral 0 (a reference without attitude,
+        // `reference_label`). On a 0.5 rad/s turn the chord points a quarter radian right of
+        // the heading at the window start.
+        let rate = 0.5;
+        let (ekf0, _) = car_turning(rate);
+        let in_heading_frame = predicted(&ekf0).unwrap();
+        let chord = in_heading_frame.xy().norm();
+        let lateral = in_heading_frame.y.atan2(in_heading_frame.x);
+        assert!((lateral - rate * SPAN_S / 2.0).abs() < 0.01, "{lateral}");
+        let p = Prediction {
+            d: chord,
+            dh: -in_heading_frame.z,
+            disp_h: Some(Vec3::new(chord, 0.0, in_heading_frame.z)),
+            var_h: Some(Vec3::repeat(0.05f64.powi(2))),
+        };
+        let yaw_after = |frame| {
+            let mut ekf = ekf0.clone();
+            let cfg = NetworkUpdateConfig {
+                frame: Some(frame),
+                ..Default::default()
+            };
+            let out = displacement_update(&mut ekf, &p, &cfg);
+            let nis = match out {
+                UpdateOutcome::Accepted { nis } => nis,
+                other => panic!("{other:?}"),
+            };
+            let d_yaw =
+                wrap_pi(Euler::from_quat(&ekf.state().q).yaw - ekf0.state().q.euler_angles().2);
+            (d_yaw.to_degrees(), nis)
+        };
+        // Read as the chord it is, the window agrees with the truth the INS flew.
+        let (chord_turn, chord_nis) = yaw_after(LabelFrame::Chord);
+        assert!(
+            chord_turn.abs() < 0.05 && chord_nis < 0.01,
+            "{chord_turn}° NIS {chord_nis}"
+        );
+        // Read in the heading frame, it drags a true heading toward the chord, degrees a window.
+        let (heading_turn, _) = yaw_after(LabelFrame::Heading);
+        assert!(heading_turn > 3.0, "{heading_turn}°");
+    }
+
+    #[test]
+    fn the_platform_fills_in_the_networks_frame_and_variance() {
+        let p = Prediction {
+            d: 1.0,
+            dh: 0.0,
+            disp_h: Some(Vec3::new(1.0, 0.0, 0.0)),
+            var_h: Some(Vec3::new(1e-4, 1e-12, 0.04)),
+        };
+        let base = NetworkUpdateConfig::default();
+        // The quadrotor's (and an unknown platform's) R is the network's variance floored, as before.
+        for v in [Some(Vehicle::Multirotor), None] {
+            let c = base.for_vehicle(v);
+            assert_eq!(c.frame, Some(LabelFrame::Heading));
+            let r = c.covariance(&p).diagonal();
+            assert!(
+                (r - Vec3::new(0.0025, 0.0025, 0.04)).amax() < 1e-15,
+                "{v:?}: {r}"
+            );
+            assert_eq!(r, base.covariance(&p).diagonal());
+        }
+        let car = base.for_vehicle(Some(Vehicle::Ground));
+        assert_eq!(car.frame, Some(LabelFrame::Chord));
+        let r = car.covariance(&p).diagonal();
+        let want = Vec3::new(20.0 * 0.0025, 0.04, 5.0 * 0.04);
+        assert!((r - want).amax() < 1e-12, "{r}");
+        // A configured value stands.
+        let own = NetworkUpdateConfig {
+            frame: Some(LabelFrame::Heading),
+            axis_variance_scale: Some([1.0; 3]),
+            lateral_sigma_floor_m: Some(0.05),
+            ..base
+        }
+        .for_vehicle(Some(Vehicle::Ground));
+        assert_eq!(
+            own.covariance(&p).diagonal(),
+            base.covariance(&p).diagonal()
+        );
+        assert_eq!(own.frame, Some(LabelFrame::Heading));
     }
 
     #[test]

@@ -288,6 +288,7 @@ mod tests {
     use crate::frames::{Euler, ImuSample, Quat};
     use crate::nav::aiding::fuse;
     use crate::nav::aiding::gnss::{Position, Velocity};
+    use crate::nav::aiding::network::LabelFrame;
     use crate::nav::ekf::{Ekf, InitialSigma, UpdateOutcome, IP};
     use crate::nav::ins::NavState;
 
@@ -349,6 +350,7 @@ mod tests {
             r: Matrix3::identity(),
             gate: None,
             correct_heading: true,
+            frame: LabelFrame::Heading,
         }
         .predict(&Nominal::of(truth))
         .unwrap();
@@ -359,6 +361,7 @@ mod tests {
                 r: Matrix3::identity() * 0.05f64.powi(2),
                 gate: None,
                 correct_heading: true,
+                frame: LabelFrame::Heading,
             },
             role,
         }
