@@ -4,6 +4,7 @@
 
 use mqnav::dataset::{self, Selection};
 use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, Variant};
+use mqnav::nav::aiding::network::LabelFrame;
 use mqnav::nav::config::{EstimatorConfig, HeadingChordFloor, OutageInflation};
 use mqnav::nav::navigator::NavigatorConfig;
 use std::path::Path;
@@ -115,6 +116,44 @@ fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str])
         missions,
     )?
     .mean_nees()
+}
+
+#[test]
+fn a_ground_vehicles_network_in_the_filter_is_no_worse_than_its_dead_reckoning() {
+    // S4 (the network's windows from the start, no GNSS) against S3 (the network's displacements
+    // summed on the INS's heading) on mission h, all IMUs. Before, the filter read the car
+    // network's chord-frame windows in the heading frame with its in-sample variance and let
+    // them correct the heading: S4 89 m against S3 36 m, NEES_h 2220 (issue 11).
+    let (est, nav) = (EstimatorConfig::default(), NavigatorConfig::default());
+    let run = |s, nav| car_errors(s, Variant::Ours, est, nav, &["h"]);
+    let (Some(dr), Some(ekf)) = (run(Scenario::MqnDr, nav), run(Scenario::MqnEkf, nav)) else {
+        return;
+    };
+    let nees = ekf.mean_nees().unwrap();
+    println!(
+        "S3 {:.1} m, S4 {:.1} m, NEES_h {nees:.2}",
+        dr.rmse(),
+        ekf.rmse()
+    );
+    assert!(
+        ekf.rmse() <= 1.1 * dr.rmse(),
+        "S4 {:.1} m vs S3 {:.1} m",
+        ekf.rmse(),
+        dr.rmse()
+    );
+    assert!(nees < 3.0 && nees > 0.05, "NEES_h {nees:.2}");
+    // The heading frame alone (the variance still the platform's) drags the heading toward
+    // every window's chord.
+    let mut heading = nav;
+    heading.network.frame = Some(LabelFrame::Heading);
+    let old = run(Scenario::MqnEkf, heading).unwrap();
+    println!("heading frame: S4 {:.1} m", old.rmse());
+    assert!(
+        old.rmse() > ekf.rmse(),
+        "{:.1} vs {:.1}",
+        old.rmse(),
+        ekf.rmse()
+    );
 }
 
 #[test]

@@ -579,10 +579,16 @@ impl Navigator {
             self.set_mode(s.t, Mode::DeadReckoning, &why);
         }
         let begin_after = self.est.outage.begin_after_s.min(self.cfg.gnss_timeout_s);
-        if !self.outage_inflated
-            && self.stats.gnss_fused > 0
-            && s.t - self.last_usable_fix_t > begin_after
-        {
+        // A filter started from a known state that no fix ever aided is in an outage too, once
+        // the navigator declares dead reckoning (S4: the network from the start): its heading
+        // is as unobservable to the network's windows as after a loss, and an EKF that lets
+        // them correct it turns every lateral residual into heading. S4 ours, car training
+        // missions h, j-n (1 draw): 54.2 -> 49.0 m, NEES_h 51.8 -> 0.41 (S3 47.75); quadrotor
+        // sample: 9.63 -> 9.56 m, NEES_h 10.8 -> 3.67. The paper's update keeps the paper's S4.
+        let outage_begun = self.stats.gnss_fused > 0
+            || (self.mode == Mode::DeadReckoning
+                && self.cfg.update_model == UpdateModel::Displacement);
+        if !self.outage_inflated && outage_begun && s.t - self.last_usable_fix_t > begin_after {
             self.begin_outage();
         }
         if let Some(ekf) = self.ekf.as_mut() {
