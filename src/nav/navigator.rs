@@ -1199,6 +1199,34 @@ mod tests {
     }
 
     #[test]
+    fn a_filter_no_fix_ever_aided_dead_reckons_with_the_outage_model() {
+        // S4: the network's windows from a known start, no GNSS.
+        let s4 = |update_model, secs, gnss_until| {
+            let cfg = NavigatorConfig {
+                network_use: NetworkUse::Always,
+                require_periodic: false,
+                update_model,
+                ..Default::default()
+            };
+            let (mut nav, _) = start(cfg, true);
+            fly(&mut nav, secs, gnss_until, true);
+            let dr = nav.ekf().unwrap().dead_reckoning;
+            (nav.mode(), dr, nav.stats().network_updates)
+        };
+        // Before the navigator declares dead reckoning the start is as aided as a fix.
+        let (mode, dr, _) = s4(UpdateModel::Displacement, 2.0, 0.0);
+        assert_eq!((mode, dr), (Mode::GnssAided, false));
+        // Then the outage's model ([`Ekf::dead_reckoning`]: the windows do not learn the heading
+        // nothing observes), with the windows still fused.
+        let (mode, dr, updates) = s4(UpdateModel::Displacement, 30.0, 0.0);
+        assert_eq!((mode, dr), (Mode::DeadReckoning, true));
+        assert!(updates >= 25, "{updates} updates");
+        // The paper's S4 keeps the paper's model; fixes throughout (S5) never begin an outage.
+        assert!(!s4(UpdateModel::Paper, 30.0, 0.0).1);
+        assert!(!s4(UpdateModel::Displacement, 30.0, 30.0).1);
+    }
+
+    #[test]
     fn network_updates_bound_the_outage_drift() {
         let cfg = NavigatorConfig {
             require_periodic: false,
