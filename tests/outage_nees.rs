@@ -4,6 +4,7 @@
 
 use mqnav::dataset::{self, Selection};
 use mqnav::eval::{self, metrics::ErrorStats, RunContext, Scenario, Variant};
+use mqnav::nav::aiding::network::LabelFrame;
 use mqnav::nav::config::{EstimatorConfig, HeadingChordFloor, OutageInflation};
 use mqnav::nav::navigator::NavigatorConfig;
 use std::path::Path;
@@ -59,9 +60,14 @@ fn the_outage_covariance_covers_the_recorded_error() {
 }
 
 /// The RC car's training missions (`../shared/data`, else `MQNAV_SHARED_DATA`; skipped, with a
-/// line, where neither has it), S7 with the network: the mean horizontal NEES over the outage
-/// (about 235 s) pooled over its five IMUs, one draw.
-fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
+/// line, where neither has it): the errors of `scenario` pooled over their IMUs, one draw.
+fn car_errors(
+    scenario: Scenario,
+    variant: Variant,
+    estimator: EstimatorConfig,
+    navigator: NavigatorConfig,
+    missions: &[&str],
+) -> Option<ErrorStats> {
     let root = std::env::var_os("MQNAV_SHARED_DATA")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
@@ -79,23 +85,75 @@ fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str])
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("models/rccar-compact.onnx"),
     )
     .unwrap();
-    let estimator = EstimatorConfig {
-        outage,
-        ..EstimatorConfig::default()
-    };
     let ctx = RunContext {
         estimator,
-        navigator: NavigatorConfig::default(),
+        navigator,
         model: Some(std::sync::Arc::new(model)),
     };
     let mut all = ErrorStats::default();
     for p in &paths {
         for imu in &p.imus {
-            let o = eval::run(Scenario::FieldOutage, variant, p, imu, 0, &ctx, false).unwrap();
+            let o = eval::run(scenario, variant, p, imu, 0, &ctx, false).unwrap();
             all.merge(&o.errors);
         }
     }
-    all.mean_nees()
+    Some(all)
+}
+
+/// S7 with the network on the car's training missions: the mean horizontal NEES over the outage
+/// (about 235 s) pooled over its five IMUs, one draw.
+fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
+    let estimator = EstimatorConfig {
+        outage,
+        ..EstimatorConfig::default()
+    };
+    let navigator = NavigatorConfig::default();
+    car_errors(
+        Scenario::FieldOutage,
+        variant,
+        estimator,
+        navigator,
+        missions,
+    )?
+    .mean_nees()
+}
+
+#[test]
+fn a_ground_vehicles_network_in_the_filter_is_no_worse_than_its_dead_reckoning() {
+    // S4 (the network's windows from the start, no GNSS) against S3 (the network's displacements
+    // summed on the INS's heading) on mission h, all IMUs. Before, the filter read the car
+    // network's chord-frame windows in the heading frame with its in-sample variance and let
+    // them correct the heading: S4 89 m against S3 36 m, NEES_h 2220 (issue 11).
+    let (est, nav) = (EstimatorConfig::default(), NavigatorConfig::default());
+    let run = |s, nav| car_errors(s, Variant::Ours, est, nav, &["h"]);
+    let (Some(dr), Some(ekf)) = (run(Scenario::MqnDr, nav), run(Scenario::MqnEkf, nav)) else {
+        return;
+    };
+    let nees = ekf.mean_nees().unwrap();
+    println!(
+        "S3 {:.1} m, S4 {:.1} m, NEES_h {nees:.2}",
+        dr.rmse(),
+        ekf.rmse()
+    );
+    assert!(
+        ekf.rmse() <= 1.1 * dr.rmse(),
+        "S4 {:.1} m vs S3 {:.1} m",
+        ekf.rmse(),
+        dr.rmse()
+    );
+    assert!(nees < 3.0 && nees > 0.05, "NEES_h {nees:.2}");
+    // The heading frame alone (the variance still the platform's) drags the heading toward
+    // every window's chord.
+    let mut heading = nav;
+    heading.network.frame = Some(LabelFrame::Heading);
+    let old = run(Scenario::MqnEkf, heading).unwrap();
+    println!("heading frame: S4 {:.1} m", old.rmse());
+    assert!(
+        old.rmse() > ekf.rmse(),
+        "{:.1} vs {:.1}",
+        old.rmse(),
+        ekf.rmse()
+    );
 }
 
 #[test]
@@ -114,9 +172,10 @@ fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
             return;
         };
         println!("{variant:?}: NEES_h {old:.1} -> {new:.1}");
-        // Before, σ_h collapsed once the network's windows began (the heading and the position
-        // learnt from body-frame motion): NEES_h in the hundreds on the car's missions.
-        assert!(old > 30.0, "{variant:?} without: {old:.1}");
+        // Without it, σ_h collapses once the network's windows begin (the heading and the
+        // position learnt from body-frame motion): NEES_h in the hundreds on the car's missions
+        // while the network's chord was read in the heading frame, 16 on h since.
+        assert!(old > 10.0, "{variant:?} without: {old:.1}");
         assert!(new < 0.3 * old, "{variant:?}: {new:.1} vs {old:.1}");
     }
 }

@@ -309,6 +309,9 @@ impl Navigator {
                 tracing::error!(error = %e, "motion constraints off");
                 None
             });
+        // The network's frame and variance are its platform's unless configured (the car's
+        // labels are chords; its variance was fitted in-sample).
+        cfg.network = cfg.network.for_vehicle(vehicle);
         // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);
@@ -576,10 +579,16 @@ impl Navigator {
             self.set_mode(s.t, Mode::DeadReckoning, &why);
         }
         let begin_after = self.est.outage.begin_after_s.min(self.cfg.gnss_timeout_s);
-        if !self.outage_inflated
-            && self.stats.gnss_fused > 0
-            && s.t - self.last_usable_fix_t > begin_after
-        {
+        // A filter started from a known state that no fix ever aided is in an outage too, once
+        // the navigator declares dead reckoning (S4: the network from the start): its heading
+        // is as unobservable to the network's windows as after a loss, and an EKF that lets
+        // them correct it turns every lateral residual into heading. S4 ours, car training
+        // missions h, j-n (1 draw): 54.2 -> 49.0 m, NEES_h 51.8 -> 0.41 (S3 47.75); quadrotor
+        // sample: 9.63 -> 9.56 m, NEES_h 10.8 -> 3.67. The paper's update keeps the paper's S4.
+        let outage_begun = self.stats.gnss_fused > 0
+            || (self.mode == Mode::DeadReckoning
+                && self.cfg.update_model == UpdateModel::Displacement);
+        if !self.outage_inflated && outage_begun && s.t - self.last_usable_fix_t > begin_after {
             self.begin_outage();
         }
         if let Some(ekf) = self.ekf.as_mut() {
@@ -1187,6 +1196,34 @@ mod tests {
             sigma_h(&a),
             sigma_h(&b)
         );
+    }
+
+    #[test]
+    fn a_filter_no_fix_ever_aided_dead_reckons_with_the_outage_model() {
+        // S4: the network's windows from a known start, no GNSS.
+        let s4 = |update_model, secs, gnss_until| {
+            let cfg = NavigatorConfig {
+                network_use: NetworkUse::Always,
+                require_periodic: false,
+                update_model,
+                ..Default::default()
+            };
+            let (mut nav, _) = start(cfg, true);
+            fly(&mut nav, secs, gnss_until, true);
+            let dr = nav.ekf().unwrap().dead_reckoning;
+            (nav.mode(), dr, nav.stats().network_updates)
+        };
+        // Before the navigator declares dead reckoning the start is as aided as a fix.
+        let (mode, dr, _) = s4(UpdateModel::Displacement, 2.0, 0.0);
+        assert_eq!((mode, dr), (Mode::GnssAided, false));
+        // Then the outage's model ([`Ekf::dead_reckoning`]: the windows do not learn the heading
+        // nothing observes), with the windows still fused.
+        let (mode, dr, updates) = s4(UpdateModel::Displacement, 30.0, 0.0);
+        assert_eq!((mode, dr), (Mode::DeadReckoning, true));
+        assert!(updates >= 25, "{updates} updates");
+        // The paper's S4 keeps the paper's model; fixes throughout (S5) never begin an outage.
+        assert!(!s4(UpdateModel::Paper, 30.0, 0.0).1);
+        assert!(!s4(UpdateModel::Displacement, 30.0, 30.0).1);
     }
 
     #[test]
