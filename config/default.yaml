@@ -99,6 +99,13 @@ navigator:
     threshold: 0.3
     min_rate_rms: 0.05
     min_accel_rms: 0.3
+  ood_gate:                  # the gate from the window's out-of-distribution score, where the
+                             #   model has <model>.ood.json (src/mqn/ood.rs, `mqnav ood-stats`)
+    enabled: false           # off: the periodicity detector alone, as before
+    windows: 5               # score: mean Mahalanobis distance of the last 5 windows' statistics
+    admit_below: 4.5         # at or below: admitted without the periodicity detector
+    refuse_above: 4.5        # above admit_below and up to this: the detector decides
+    far_variance_scale: 30.0 # above refuse_above: fused with 30x the network's variance (0: refused)
 model:
   path: null                 # e.g. /usr/share/mqnav/models/quadrotor-compact.onnx
   imu_id: null               # the model's per-IMU normaliser (null: pooled)

@@ -183,3 +183,83 @@ fn smoke_export_matches_pytorch() {
         .expect("a parity fixture in the smoke folder");
     check_parity(&onnx, &fixture);
 }
+
+/// The shipped quadrotor model's out-of-distribution statistics (`models/quadrotor-compact.ood.json`,
+/// written by `mqnav ood-stats` from its training sessions) score recorded windows as the gate
+/// needs: the bundled sample's periodic Horizontal paths (training sessions 12.25, 12.49) lie
+/// within the gate's `admit_below` (4.5), its straight line further out, and a window unlike any
+/// flight (a perfectly still IMU) far beyond `refuse_above` (6).
+#[test]
+fn the_shipped_ood_statistics_tell_training_motion_from_other_motion() {
+    use mqnav::dataset::{self, windows::windows, Selection};
+    let m = Model::load(&root().join("models/quadrotor-compact.onnx")).unwrap();
+    assert!(m.ood.is_some(), "no OOD statistics loaded beside the model");
+    let paths = dataset::load_dir(
+        &root().join("data/ansfl-quadrotor-sample"),
+        &Selection::default(),
+    )
+    .unwrap();
+    let median = |set: &str| {
+        let mut d: Vec<f64> = paths
+            .iter()
+            .filter(|p| p.name.starts_with(set))
+            .flat_map(|p| {
+                let m = &m;
+                (0..p.imus.len()).flat_map(move |ii| {
+                    windows(p, ii, WINDOW)
+                        .into_iter()
+                        .map(move |w| m.ood_distance(&w.input, Some(p.imus[ii].id)).unwrap())
+                })
+            })
+            .collect();
+        assert!(d.len() > 50, "{set}: {} windows", d.len());
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2]
+    };
+    let (pts, straight) = (median("Horizontal"), median("StraightLine"));
+    assert!(pts < 4.0, "Horizontal median D {pts}");
+    assert!(
+        straight > pts + 0.5,
+        "StraightLine median D {straight} vs Horizontal {pts}"
+    );
+    let mut still = [[0f32; WINDOW]; 6];
+    still[2] = [-9.79; WINDOW];
+    let d = m.ood_distance(&still, Some(1)).unwrap();
+    assert!(d > 20.0, "a still IMU at D {d}");
+}
+
+/// A copy of the shipped quadrotor model with an edited OOD file beside it.
+fn with_ood(edit: impl Fn(&mut String)) -> (tempfile::TempDir, PathBuf) {
+    let (dir, onnx) = with_metadata(|_| {});
+    let mut text =
+        std::fs::read_to_string(root().join("models/quadrotor-compact.ood.json")).unwrap();
+    edit(&mut text);
+    std::fs::write(dir.path().join("m.ood.json"), text).unwrap();
+    (dir, onnx)
+}
+
+#[test]
+fn ood_statistics_for_another_export_are_ignored_and_broken_ones_refused() {
+    let (_d, onnx) = with_ood(|_| {});
+    assert!(Model::load(&onnx).unwrap().ood.is_some());
+    // Written for another export (a retrained model): ignored, the model still loads.
+    let (_d, onnx) =
+        with_ood(|t| *t = t.replace("\"model_sha256\": \"5b", "\"model_sha256\": \"00"));
+    assert!(Model::load(&onnx).unwrap().ood.is_none());
+    // Not JSON, or a covariance that is not one: the model is refused, naming the file.
+    let (_d, onnx) = with_ood(|t| t.truncate(10));
+    let e = Model::load(&onnx).unwrap_err().to_string();
+    assert!(e.contains("m.ood.json"), "{e}");
+    let (_d, onnx) = with_ood(|t| {
+        *t = t.replacen(
+            "\"covariance\": [\n    [\n      ",
+            "\"covariance\": [\n    [\n      -",
+            1,
+        )
+    });
+    let e = Model::load(&onnx).unwrap_err().to_string();
+    assert!(
+        e.contains("m.ood.json") && e.contains("positive definite"),
+        "{e}"
+    );
+}

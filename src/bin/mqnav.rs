@@ -49,6 +49,37 @@ enum Cmd {
     /// the last three in the heading frame at the window start) and windows.jsonl (one JSON object
     /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a).
     Windows(WindowsArgs),
+    /// Fit the out-of-distribution statistics of a model's input (the OOD gate's, issue 12 item
+    /// 5) and write them beside the model.
+    ///
+    /// Takes the windows of the model's training sessions (its metadata's
+    /// `training.train_sessions`; every other path selected is skipped, so a validation or test
+    /// session never enters) every --stride samples, their per-channel mean and log standard
+    /// deviation under the model's normalisation, and writes their mean and covariance
+    /// (`mqnav-ood/1`) to `<model>.ood.json`, keyed by the model's sha256.
+    ///
+    /// Example: mqnav ood-stats --data ../shared/data/ansfl-quadrotor --paths Horizontal --model models/quadrotor-compact.onnx
+    OodStats(OodStatsArgs),
+}
+
+#[derive(clap::Args)]
+struct OodStatsArgs {
+    /// Dataset folder(s) in a published layout.
+    #[arg(long, value_delimiter = ',', required = true)]
+    data: Vec<PathBuf>,
+    /// Paths to consider (the model's training set, e.g. Horizontal); only those of its
+    /// training sessions are used.
+    #[arg(long, value_delimiter = ',')]
+    paths: Vec<String>,
+    /// The model (.onnx with its .json metadata beside it).
+    #[arg(long)]
+    model: PathBuf,
+    /// Samples between window starts (the training windows' stride).
+    #[arg(long, default_value_t = mqnav::mqn::window::TRAIN_STRIDE)]
+    stride: usize,
+    /// Output file (default: beside the model, `<model>.ood.json`).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -145,7 +176,82 @@ fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Eval(a) => run_eval(a),
         Cmd::Windows(a) => run_windows(a),
+        Cmd::OodStats(a) => run_ood_stats(a),
     }
+}
+
+fn run_ood_stats(a: OodStatsArgs) -> Result<()> {
+    use mqnav::dataset::windows::windows;
+    use mqnav::mqn::model::{ood_path, Model};
+    use mqnav::mqn::ood::{self, OodFile, OodStats};
+    if a.stride == 0 {
+        bail!("--stride must be at least 1");
+    }
+    let model = Model::load(&a.model)?;
+    let sessions: Vec<String> = model.metadata_json["training"]["train_sessions"]
+        .as_array()
+        .map(|v| {
+            v.iter()
+                .filter_map(|s| s.as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default();
+    if sessions.is_empty() {
+        bail!(
+            "{}: the metadata names no training.train_sessions, so the training windows are unknown",
+            a.model.display()
+        );
+    }
+    let paths = load_all(&a.data, &a.paths, &[])?;
+    let (used, skipped): (Vec<&FlightPath>, Vec<&FlightPath>) = paths
+        .iter()
+        .partition(|p| p.session.as_ref().is_some_and(|s| sessions.contains(s)));
+    let mut feats = Vec::new();
+    for p in &used {
+        for (ii, imu) in p.imus.iter().enumerate() {
+            let norm = model.normaliser(Some(imu.id));
+            feats.extend(
+                windows(p, ii, a.stride)
+                    .iter()
+                    .map(|w| ood::features(&w.input, norm)),
+            );
+        }
+    }
+    let (mean, covariance) = OodStats::fit(&feats).map_err(anyhow::Error::msg)?;
+    let file = OodFile {
+        format: ood::FORMAT.into(),
+        model: model.meta.name.clone(),
+        model_sha256: model.meta.sha256.clone(),
+        source: format!(
+            "{}: sessions {} ({} paths, all IMUs), stride {}",
+            used.iter()
+                .map(|p| p.dataset.as_str())
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect::<Vec<_>>()
+                .join(", "),
+            sessions.join(", "),
+            used.len(),
+            a.stride
+        ),
+        windows: feats.len(),
+        features: ood::feature_names(),
+        mean,
+        covariance,
+    };
+    // The file must load as the model will load it.
+    OodStats::from_file(&file).map_err(anyhow::Error::msg)?;
+    let out = a.out.unwrap_or_else(|| ood_path(&a.model));
+    let text = serde_json::to_string_pretty(&file)? + "\n";
+    std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{} windows of {} paths ({} skipped: not a training session of the model) -> {}",
+        feats.len(),
+        used.len(),
+        skipped.len(),
+        out.display()
+    );
+    Ok(())
 }
 
 /// Load the selected paths and IMUs of every dataset folder.

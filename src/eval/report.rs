@@ -7,6 +7,7 @@ use super::{Scenario, Variant};
 use crate::dataset::{FlightPath, Platform, Trajectory};
 use crate::nav::ekf::FilterStats;
 use crate::nav::navigator::NavStats;
+use crate::nav::window_log::WindowFate;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -625,6 +626,19 @@ fn render_window_fates(s: &mut String, r: &Report, ds: &str) {
                 })
                 .collect();
             let opt = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |x| format!("{x:.2}"));
+            // Windows fused at an inflated variance (the OOD gate's far ones) are used, and named.
+            let inflated = w
+                .by_fate
+                .iter()
+                .find(|f| f.fate == WindowFate::Inflated && f.share.windows > 0)
+                .map(|f| {
+                    format!(
+                        ", {:.0}% of all at an inflated variance ({})",
+                        f.share.share_pct,
+                        rms(&f.share)
+                    )
+                })
+                .unwrap_or_default();
             let learnt = match w.runs_measured {
                 0 => String::new(),
                 n => format!(
@@ -637,7 +651,7 @@ fn render_window_fates(s: &mut String, r: &Report, ds: &str) {
             };
             let _ = writeln!(
                 s,
-                "({}{v}: {} network windows; used {:.0}% (RMS displacement error {}), left out {:.0}% ({}){}{}{learnt})",
+                "({}{v}: {} network windows; used {:.0}% (RMS displacement error {}{inflated}), left out {:.0}% ({}){}{}{learnt})",
                 sc.id,
                 w.windows,
                 w.used.share_pct,

@@ -4,6 +4,7 @@
 //! frame and units, normalisation, output meaning, the ONNX file's checksum and the graph's shapes —
 //! and refuses a model that does not fit with an error naming the file and the field.
 
+use super::ood::{features, OodFile, OodStats};
 use super::window::WINDOW;
 use crate::frames::Vec3;
 use serde::Deserialize;
@@ -107,6 +108,9 @@ pub struct Model {
     pub meta: Metadata,
     pub kind: OutputKind,
     pub metadata_json: serde_json::Value,
+    /// The training windows' statistics for the out-of-distribution score, from
+    /// `<model>.ood.json` where it was written for this export ([`super::ood`]).
+    pub ood: Option<OodStats>,
     plan: std::sync::Arc<Plan>,
     onnx: PathBuf,
 }
@@ -123,6 +127,38 @@ impl std::fmt::Debug for Model {
 /// Path of the metadata file of an ONNX model (same name, `.json`).
 pub fn metadata_path(onnx: &Path) -> PathBuf {
     onnx.with_extension("json")
+}
+
+/// Path of the out-of-distribution statistics of an ONNX model (same name, `.ood.json`).
+pub fn ood_path(onnx: &Path) -> PathBuf {
+    onnx.with_extension("ood.json")
+}
+
+/// The OOD statistics beside a model: None where there is no file, or (with a warning) where it
+/// was written for another export of the model; an unreadable or malformed file is an error.
+fn load_ood(onnx: &Path, sha256: &str) -> Result<Option<OodStats>, ModelError> {
+    let file = ood_path(onnx);
+    let text = match std::fs::read_to_string(&file) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(ModelError::Io { file, source: e }),
+    };
+    let invalid = |msg: String| ModelError::Invalid {
+        file: file.clone(),
+        msg,
+    };
+    let f: OodFile = serde_json::from_str(&text).map_err(|e| invalid(format!("{e}")))?;
+    let stats = OodStats::from_file(&f).map_err(invalid)?;
+    if !f.model_sha256.eq_ignore_ascii_case(sha256) {
+        tracing::warn!(
+            file = %file.display(),
+            "out-of-distribution statistics written for another export of the model (sha256 {}): \
+             ignored, the network is gated as without them",
+            f.model_sha256
+        );
+        return Ok(None);
+    }
+    Ok(Some(stats))
 }
 
 impl Model {
@@ -178,10 +214,12 @@ impl Model {
             )));
         }
         let plan = typed.into_runnable().map_err(onnx_err)?;
+        let ood = load_ood(file, &meta.sha256)?;
         Ok(Self {
             meta,
             kind,
             metadata_json: json,
+            ood,
             plan,
             onnx: file.to_path_buf(),
         })
@@ -191,6 +229,12 @@ impl Model {
     pub fn normaliser(&self, imu: Option<u32>) -> &Normaliser {
         imu.and_then(|k| self.meta.normalisation.per_imu.get(&k.to_string()))
             .unwrap_or(&self.meta.normalisation.default)
+    }
+
+    /// The out-of-distribution score of one window from IMU `imu` (None without statistics).
+    pub fn ood_distance(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Option<f64> {
+        let st = self.ood.as_ref()?;
+        Some(st.distance(&features(window, self.normaliser(imu))))
     }
 
     /// Run one window (raw FRD/SI samples, channel-major) from IMU `imu`.

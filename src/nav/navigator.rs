@@ -13,6 +13,7 @@ use crate::config::{Problems, Validate};
 use crate::earth::Origin;
 use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mqn::model::{Model, ModelError, Prediction};
+use crate::mqn::ood::{OodDecision, OodGateConfig, RecentDistances};
 use crate::mqn::periodicity::{PeriodicityConfig, PeriodicityDetector};
 use crate::mqn::window::{self, WINDOW};
 use crate::nav::aiding::baro::{BaroAiding, BaroOutcome, BaroSample};
@@ -41,6 +42,12 @@ pub trait Regressor: Send + Sync {
     fn platform(&self) -> Option<&str> {
         None
     }
+
+    /// How far the window lies from the network's training windows ([`crate::mqn::ood`]),
+    /// where the network has the statistics to say.
+    fn ood_distance(&self, _window: &[[f32; WINDOW]; 6], _imu: Option<u32>) -> Option<f64> {
+        None
+    }
 }
 
 /// One network shared by several navigators (the daemon re-creates its navigator after a failure).
@@ -55,6 +62,9 @@ impl<R: Regressor + ?Sized> Regressor for std::sync::Arc<R> {
     fn platform(&self) -> Option<&str> {
         (**self).platform()
     }
+    fn ood_distance(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Option<f64> {
+        (**self).ood_distance(window, imu)
+    }
 }
 
 impl Regressor for Model {
@@ -67,6 +77,9 @@ impl Regressor for Model {
     }
     fn platform(&self) -> Option<&str> {
         Some(&self.meta.platform)
+    }
+    fn ood_distance(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Option<f64> {
+        Model::ood_distance(self, window, imu)
     }
 }
 
@@ -125,6 +138,10 @@ pub struct NavigatorConfig {
     /// The network's error states and the gate learnt from its agreement with GNSS.
     pub network_error: NetworkErrorConfig,
     pub periodicity: PeriodicityConfig,
+    /// The gate from the window's out-of-distribution score, where the model has the statistics
+    /// ([`crate::mqn::ood`]); it decides before the periodicity detector and calls on it only
+    /// for windows neither close to nor far from the training windows.
+    pub ood_gate: OodGateConfig,
 }
 
 impl Default for NavigatorConfig {
@@ -143,6 +160,7 @@ impl Default for NavigatorConfig {
             network: NetworkUpdateConfig::default(),
             network_error: NetworkErrorConfig::default(),
             periodicity: PeriodicityConfig::default(),
+            ood_gate: OodGateConfig::default(),
         }
     }
 }
@@ -160,6 +178,7 @@ impl Validate for NavigatorConfig {
         p.nested("network", &self.network);
         p.nested("network_error", &self.network_error);
         p.nested("periodicity", &self.periodicity);
+        p.nested("ood_gate", &self.ood_gate);
     }
 }
 
@@ -188,6 +207,13 @@ pub struct NavStats {
     /// Windows that ended while network updates were wanted, and how many the periodicity gate let through.
     pub periodic_checks: u64,
     pub periodic_fired: u64,
+    /// Windows the OOD gate scored (where the model has statistics): admitted on their score,
+    /// handed to the periodicity detector, refused as out of distribution.
+    pub ood_admitted: u64,
+    pub ood_asked_detector: u64,
+    pub ood_refused: u64,
+    /// Windows far out that were fused with their variance inflated (`far_variance_scale`).
+    pub ood_inflated: u64,
     pub heading_updates: u64,
     pub imu_refused: u64,
     /// Receiver velocities fused, rejected by their gate, and refused as unusable (non-finite,
@@ -234,6 +260,8 @@ struct Pending {
     constraints: bool,
     /// With the log: the window's span and, if a gate kept it out, why.
     log: Option<(f64, f64, Option<WindowFate>)>,
+    /// The factor on the network's variance the OOD gate set (1: none).
+    var_scale: f64,
 }
 
 /// A second re-anchoring this soon after one is a GNSS jump's return, s (a jump lasts seconds;
@@ -255,6 +283,8 @@ pub struct Navigator {
     network: NetworkAiding,
     constraints: ConstraintAiding,
     periodic: PeriodicityDetector,
+    /// The OOD distances of the latest windows (with the gate on and a model that scores).
+    recent_ood: RecentDistances,
     window: Vec<ImuSample>,
     next_window_t: Option<f64>,
     /// The last heading taken (what the paper's dead reckoning uses).
@@ -335,6 +365,7 @@ impl Navigator {
             },
             history: History::new(cfg.max_delay_s),
             periodic: PeriodicityDetector::new(cfg.periodicity),
+            recent_ood: RecentDistances::default(),
             cfg,
             est,
             origin,
@@ -611,6 +642,7 @@ impl Navigator {
             // A gap inside the window: it no longer is 120 consecutive samples.
             self.window.clear();
             self.next_window_t = None;
+            self.recent_ood.clear();
             return;
         }
         self.window.push(*s);
@@ -621,9 +653,10 @@ impl Navigator {
         let input = window::pack(&self.window);
         let span = (self.window[0].t, self.window[WINDOW - 1].t);
         self.window.clear();
-        let (role, gated) = match self.window_role() {
-            Ok(role) => (role, None),
-            Err(fate) => (None, Some(fate)),
+        self.score_ood(&input);
+        let (role, gated, var_scale) = match self.window_role() {
+            Ok((role, k)) => (role, None, k),
+            Err(fate) => (None, Some(fate), 1.0),
         };
         let constraints = role.is_some()
             || self
@@ -637,37 +670,79 @@ impl Navigator {
                 role,
                 constraints,
                 log,
+                var_scale,
             });
         }
     }
 
     /// What a window that just ended is for: aiding where the network is wanted and its gates
     /// (periodicity, the learnt agreement) let it in; else, with error states while GNSS aids,
-    /// learning them. Err: wanted, and kept out by the gate named.
-    fn window_role(&mut self) -> Result<Option<WindowRole>, WindowFate> {
+    /// learning them; with the factor on the network's variance the OOD gate set. Err: wanted,
+    /// and kept out by the gate named.
+    fn window_role(&mut self) -> Result<(Option<WindowRole>, f64), WindowFate> {
         if self.network_wanted() {
-            if self.cfg.require_periodic && !self.periodic_gate() {
-                return Err(WindowFate::Periodicity);
-            }
+            let k = self.motion_gate()?;
             let trust = self.ekf.as_ref().map(|e| self.network.trust(e));
             return match trust {
-                Some(Trust::Trusted) => Ok(Some(WindowRole::Aid)),
+                Some(Trust::Trusted) => Ok((Some(WindowRole::Aid), k)),
                 Some(Trust::Disagrees) => Err(self.untrusted(WindowFate::Agreement)),
                 Some(Trust::ErrorOutOfBounds) | None => Err(self.untrusted(WindowFate::ErrorBound)),
             };
         }
         let t = self.ekf.as_ref().map_or(f64::NAN, |e| e.state().t);
         let settled = t - self.aided_since >= self.cfg.network_error.learn_after_s;
-        Ok(
-            (self.network.learns() && self.mode == Mode::GnssAided && settled)
-                .then_some(WindowRole::Learn),
-        )
+        let learn = self.network.learns() && self.mode == Mode::GnssAided && settled;
+        Ok((learn.then_some(WindowRole::Learn), 1.0))
     }
 
     /// A window the learnt gate kept out, counted.
     fn untrusted(&mut self, fate: WindowFate) -> WindowFate {
         self.stats.network_untrusted += 1;
         fate
+    }
+
+    /// Whether the window's motion is one the network can be trusted on: the OOD score of the
+    /// latest windows where the model has statistics and the gate is on, the periodicity
+    /// detector for the windows it leaves undecided (and for every window otherwise), counted.
+    /// Ok: admitted, with the factor on the network's variance.
+    fn motion_gate(&mut self) -> Result<f64, WindowFate> {
+        let d = self.recent_ood.mean();
+        match d.map(|d| self.cfg.ood_gate.decide(d)) {
+            Some(OodDecision::Admit) => {
+                self.stats.ood_admitted += 1;
+                return Ok(1.0);
+            }
+            Some(OodDecision::Inflate(k)) => {
+                self.stats.ood_inflated += 1;
+                return Ok(k);
+            }
+            Some(OodDecision::Refuse) => {
+                self.stats.ood_refused += 1;
+                return Err(WindowFate::OutOfDistribution);
+            }
+            Some(OodDecision::AskDetector) => self.stats.ood_asked_detector += 1,
+            None => {}
+        }
+        if self.cfg.require_periodic && !self.periodic_gate() {
+            return Err(WindowFate::Periodicity);
+        }
+        Ok(1.0)
+    }
+
+    /// Every window's OOD distance, with the gate on, aided or not: at the loss, the gate has
+    /// the motion just before it.
+    fn score_ood(&mut self, input: &NetworkInput) {
+        if !self.cfg.ood_gate.enabled {
+            return;
+        }
+        let d = self
+            .regressor
+            .as_ref()
+            .and_then(|r| r.ood_distance(input, self.imu_id));
+        match d {
+            Some(d) => self.recent_ood.push(d, self.cfg.ood_gate.windows),
+            None => self.recent_ood.clear(),
+        }
     }
 
     /// The periodicity gate, counted.
@@ -686,6 +761,7 @@ impl Navigator {
             role,
             constraints,
             log,
+            var_scale,
         }) = self.pending.take()
         else {
             return;
@@ -694,7 +770,10 @@ impl Navigator {
             return;
         };
         let pred = match regressor.predict(&input, self.imu_id) {
-            Ok(p) => p,
+            Ok(p) => Prediction {
+                var_h: p.var_h.map(|v| v * var_scale),
+                ..p
+            },
             Err(e) => {
                 self.stats.network_errors += 1;
                 tracing::warn!(error = %e, "network inference failed");
@@ -1225,6 +1304,93 @@ mod tests {
             "{s:?}"
         );
         assert!(s.network_updates > 20, "{s:?}");
+    }
+
+    /// The truthful stand-in whose windows all lie at one out-of-distribution distance.
+    struct Scored(f64);
+    impl Regressor for Scored {
+        fn predict(
+            &self,
+            w: &[[f32; WINDOW]; 6],
+            imu: Option<u32>,
+        ) -> Result<Prediction, ModelError> {
+            Truthful { speed: SPEED }.predict(w, imu)
+        }
+        fn ood_distance(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Option<f64> {
+            Some(self.0)
+        }
+    }
+
+    #[test]
+    fn the_ood_gate_decides_before_the_detector_and_asks_it_only_in_between() {
+        let on = NavigatorConfig {
+            ood_gate: OodGateConfig {
+                enabled: true,
+                windows: 5,
+                admit_below: 4.5,
+                refuse_above: 6.0,
+                far_variance_scale: 0.0,
+            },
+            ..Default::default()
+        };
+        let run = |cfg: NavigatorConfig, d: f64, weave: bool| {
+            let origin = Origin::protocol_default();
+            let reg: Box<dyn Regressor> = Box::new(Scored(d));
+            let mut nav =
+                Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), Some(1))
+                    .with_window_log();
+            nav.initialise(initial_state(&origin));
+            fly(&mut nav, 40.0, 10.0, weave);
+            let fates: Vec<WindowFate> = nav.window_log().unwrap().iter().map(|w| w.fate).collect();
+            let p = nav.ekf().unwrap().covariance();
+            let sigma_h = (p[(IP, IP)] + p[(IP + 1, IP + 1)]).sqrt();
+            (*nav.stats(), fates, sigma_h)
+        };
+        // Close to the training windows, in straight flight that the detector refuses: admitted
+        // without asking it (the detector alone kept every window out).
+        let (s, _, sigma_admitted) = run(on, 2.0, false);
+        assert!(
+            s.network_updates > 20 && s.ood_admitted == s.network_updates,
+            "{s:?}"
+        );
+        assert_eq!(s.periodic_checks, 0, "{s:?}");
+        // Far out, in a weave that the detector takes: refused, and logged as such (the detector
+        // alone let them in).
+        let (s, fates, _) = run(on, 10.0, true);
+        assert_eq!((s.network_updates, s.periodic_checks), (0, 0), "{s:?}");
+        assert!(fates.len() > 20 && fates.iter().all(|f| *f == WindowFate::OutOfDistribution));
+        assert_eq!(s.ood_refused as usize, fates.len());
+        // Far out with `far_variance_scale`: fused, at a variance 30 times the network's, so
+        // the outage's covariance grows more than with the windows at their own variance (by
+        // some 10 %: most of σ_h after 30 s is the heading's, which the displacement is
+        // resolved with).
+        let far = NavigatorConfig {
+            ood_gate: OodGateConfig {
+                far_variance_scale: 30.0,
+                ..on.ood_gate
+            },
+            ..on
+        };
+        let (s, _, sigma_inflated) = run(far, 10.0, false);
+        assert!(
+            s.network_updates > 20 && s.ood_inflated == s.network_updates,
+            "{s:?}"
+        );
+        assert!(
+            sigma_inflated > 1.05 * sigma_admitted,
+            "σ_h {sigma_inflated} vs {sigma_admitted}"
+        );
+        // In between, the detector decides.
+        let (s, fates, _) = run(on, 5.0, false);
+        assert_eq!(s.network_updates, 0, "{s:?}");
+        assert!(fates.iter().all(|f| *f == WindowFate::Periodicity));
+        assert_eq!(s.ood_asked_detector, s.periodic_checks);
+        let (s, _, _) = run(on, 5.0, true);
+        assert!(s.network_updates > 20, "{s:?}");
+        // The gate off: the score is not asked, the detector gates as before.
+        let (s, _, _) = run(NavigatorConfig::default(), 10.0, true);
+        assert!(s.network_updates > 20, "{s:?}");
+        assert_eq!(s.ood_admitted + s.ood_asked_detector + s.ood_refused, 0);
     }
 
     #[test]

@@ -14,8 +14,12 @@ pub enum WindowFate {
     Used,
     /// Fused with its weight reduced by the step rule (`network.max_step_sigmas`).
     Deweighted,
+    /// Fused with its variance inflated by the OOD gate (`ood_gate.far_variance_scale`).
+    Inflated,
     /// Left out: the periodicity detector saw no periodic motion (`require_periodic`).
     Periodicity,
+    /// Left out: the window's input lies too far from the training windows (`ood_gate`).
+    OutOfDistribution,
     /// Left out: the learnt inflation λ is above `network_error.max_inflation`.
     Agreement,
     /// Left out: the learnt error is beyond `network_error.max_error_sigmas` of its prior.
@@ -25,10 +29,12 @@ pub enum WindowFate {
 }
 
 impl WindowFate {
-    pub const ALL: [WindowFate; 6] = [
+    pub const ALL: [WindowFate; 8] = [
         WindowFate::Used,
         WindowFate::Deweighted,
+        WindowFate::Inflated,
         WindowFate::Periodicity,
+        WindowFate::OutOfDistribution,
         WindowFate::Agreement,
         WindowFate::ErrorBound,
         WindowFate::Refused,
@@ -36,14 +42,19 @@ impl WindowFate {
 
     /// Whether the window reached the filter.
     pub fn used(self) -> bool {
-        matches!(self, WindowFate::Used | WindowFate::Deweighted)
+        matches!(
+            self,
+            WindowFate::Used | WindowFate::Deweighted | WindowFate::Inflated
+        )
     }
 
     pub fn name(self) -> &'static str {
         match self {
             WindowFate::Used => "used",
             WindowFate::Deweighted => "deweighted",
+            WindowFate::Inflated => "inflated",
             WindowFate::Periodicity => "periodicity",
+            WindowFate::OutOfDistribution => "out-of-distribution",
             WindowFate::Agreement => "agreement",
             WindowFate::ErrorBound => "error-bound",
             WindowFate::Refused => "refused",
