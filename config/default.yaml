@@ -101,7 +101,7 @@ navigator:
     min_accel_rms: 0.3
   ood_gate:                  # the gate from the window's out-of-distribution score, where the
                              #   model has <model>.ood.json (src/mqn/ood.rs, `mqnav ood-stats`)
-    enabled: false           # off: the periodicity detector alone, as before
+    enabled: true            # off: the periodicity detector alone, as before
     windows: 5               # score: mean Mahalanobis distance of the last 5 windows' statistics
     admit_below: 4.5         # at or below: admitted without the periodicity detector
     refuse_above: 4.5        # above admit_below and up to this: the detector decides

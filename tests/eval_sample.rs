@@ -422,7 +422,7 @@ fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
             .as_u64()
             .unwrap()
     };
-    let gated = run(None, "default");
+    let gated = run(Some("ood_gate: {enabled: false}\n"), "detector");
     assert_eq!(gated["navigator"]["require_periodic"], true);
     let w = windows(&gated);
     let n = w["windows"].as_u64().unwrap();
@@ -433,6 +433,14 @@ fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
     );
     // A straight line is what the periodicity detector is for: it keeps every window out.
     assert_eq!(fate(&w, "periodicity"), n, "{w}");
+    // The default: the OOD gate (the model has its statistics) admits the straight line's
+    // windows, which lie near the training windows, without asking the detector.
+    let default = run(None, "default");
+    assert_eq!(default["navigator"]["ood_gate"]["enabled"], true);
+    let w = windows(&default);
+    assert_eq!(w["windows"].as_u64().unwrap(), n);
+    assert_eq!(fate(&w, "periodicity"), 0, "{w}");
+    assert!(w["used"]["windows"].as_u64().unwrap() > 0, "{w}");
     let open = run(Some("require_periodic: false\n"), "open");
     assert_eq!(open["navigator"]["require_periodic"], false);
     let w = windows(&open);

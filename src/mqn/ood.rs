@@ -31,7 +31,8 @@ pub const MIN_WINDOWS: usize = 10 * FEATURES;
 /// The gate the score drives (`navigator.ood_gate`): a window close to the training windows is
 /// admitted on its own; one further out only where the periodicity detector also recognises the
 /// motion (the detector was built for the periodic paths the network was trained on); one far
-/// out never. A model without statistics is gated by the detector alone, as before.
+/// out is refused, or fused at an inflated variance. A model without statistics is gated by the
+/// detector alone, as before.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OodGateConfig {
@@ -48,14 +49,16 @@ pub struct OodGateConfig {
     /// 0: a window above `refuse_above` is refused. Above 1: it is fused with the network's
     /// variance multiplied by this instead (inflated, never deflated): a network far from its
     /// training motion still bounds an INS that nothing else aids (no barometer), at the weight
-    /// its error there has earned.
+    /// its error there has earned. The default 30 was chosen on the training sessions' Vertical
+    /// paths, where the network's per-window z² is 7-10 and its errors persist from window to
+    /// window: with 10 the S7 outage NEES there stayed at 3.7, with 30 it is 2.3 (5 draws).
     pub far_variance_scale: f64,
 }
 
 impl Default for OodGateConfig {
     fn default() -> Self {
         Self {
-            enabled: false,
+            enabled: true,
             windows: 5,
             admit_below: 4.5,
             refuse_above: 4.5,

@@ -1388,7 +1388,14 @@ mod tests {
         let (s, _, _) = run(on, 5.0, true);
         assert!(s.network_updates > 20, "{s:?}");
         // The gate off: the score is not asked, the detector gates as before.
-        let (s, _, _) = run(NavigatorConfig::default(), 10.0, true);
+        let off = NavigatorConfig {
+            ood_gate: OodGateConfig {
+                enabled: false,
+                ..on.ood_gate
+            },
+            ..on
+        };
+        let (s, _, _) = run(off, 10.0, true);
         assert!(s.network_updates > 20, "{s:?}");
         assert_eq!(s.ood_admitted + s.ood_asked_detector + s.ood_refused, 0);
     }
