@@ -47,7 +47,7 @@ enum Cmd {
     /// Writes, into --out: inputs.npy (float32 [N, 6, 120]: f_x f_y f_z [m/s²] w_x w_y w_z [rad/s],
     /// FRD, on the reference clock), labels.npy (float64 [N, 5]: d, dh, dx_h, dy_h, dz_h in metres;
     /// the last three in the heading frame at the window start) and windows.jsonl (one JSON object
-    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a).
+    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a, label, time_scale).
     Windows(WindowsArgs),
 }
 
@@ -77,6 +77,13 @@ struct WindowsArgs {
     /// Estimator configuration (YAML) the smoothed labels start from.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Time-scale (speed) augmentation: for each factor a, every window also as if the
+    /// recording had been flown a times faster (`mqnav::dataset::windows::time_scaled_windows`:
+    /// rates × a, kinematic specific force × a² about the reference attitude's gravity, label over
+    /// a seconds). 1 is the recording itself. Needs the reference's attitude (quadrotor) and
+    /// reference labels. windows.jsonl records each row's `time_scale`.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
+    time_scale: Vec<f64>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -187,13 +194,20 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
 }
 
 fn run_windows(a: WindowsArgs) -> Result<()> {
-    use mqnav::dataset::windows::{windows, Window};
+    use mqnav::dataset::windows::{time_scaled_windows, Window};
     use mqnav::eval::labels::{self, LabelErrors};
     use mqnav::mqn::window::WINDOW;
     use std::collections::BTreeMap;
     use std::io::Write as _;
     if a.stride == 0 {
         bail!("--stride must be at least 1");
+    }
+    let scaled = a.time_scale != [1.0];
+    if scaled && (a.labels != LabelSource::Reference || !a.tlog.is_empty()) {
+        bail!("--time-scale needs the reference's attitude and labels (--data with --labels reference)");
+    }
+    if a.time_scale.is_empty() {
+        bail!("--time-scale: give at least one factor (1 is the recording itself)");
     }
     if !a.tlog.is_empty() {
         return run_windows_tlog(&a);
@@ -210,7 +224,13 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     let done: Vec<Result<Job>> = match a.labels {
         LabelSource::Reference => jobs
             .iter()
-            .map(|&(pi, ii)| Ok((windows(&paths[pi], ii, a.stride), None)))
+            .map(|&(pi, ii)| {
+                let mut ws = Vec::new();
+                for &k in &a.time_scale {
+                    ws.extend(time_scaled_windows(&paths[pi], ii, a.stride, k)?);
+                }
+                Ok((ws, None))
+            })
             .collect(),
         LabelSource::Smoothed => {
             let base = match &a.config {
@@ -259,7 +279,7 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             let row = serde_json::json!({
                 "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
                 "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
-                "psi_a": w.psi_a, "label": source,
+                "psi_a": w.psi_a, "label": source, "time_scale": w.time_scale,
             });
             writeln!(meta, "{row}")?;
             n += 1;
@@ -281,8 +301,13 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     write_npy(&a.out.join("inputs.npy"), &[n, 6, WINDOW as u64], &inputs)?;
     write_npy(&a.out.join("labels.npy"), &[n, 5], &labels_out)?;
     println!(
-        "{n} windows (stride {}, labels: {source}) from {} paths written to {}",
+        "{n} windows (stride {}, labels: {source}{}) from {} paths written to {}",
         a.stride,
+        if scaled {
+            format!(", time scales {:?}", a.time_scale)
+        } else {
+            String::new()
+        },
         paths.len(),
         a.out.display()
     );

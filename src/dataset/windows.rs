@@ -1,15 +1,19 @@
 //! Labelled training and test windows of a recording (PROTOCOL.md, "Windows"; the labels are
-//! described in [`crate::mqn::window`]).
+//! described in [`crate::mqn::window`]), and their time-scaled copies for speed augmentation
+//! ([`time_scaled_windows`]).
 
 use super::{interpolate_reference, FlightPath};
-use crate::frames::{wrap_pi, ImuSample, Vec3};
-use crate::mqn::window::{ned_to_heading, pack, WINDOW};
+use crate::earth::{gravity, Origin};
+use crate::frames::{wrap_pi, ImuSample, Quat, Vec3};
+use crate::mqn::window::{ned_to_heading, pack, RATE_HZ, WINDOW};
 
 /// One labelled window.
 #[derive(Debug, Clone)]
 pub struct Window {
     /// Index of the first IMU sample in the stream.
     pub start: usize,
+    /// First and last sample time of the window on the recording's clock (for a time-scaled
+    /// window: of the original stretch it was made from, which spans `time_scale` × 119/120 s).
     pub t_a: f64,
     pub t_b: f64,
     /// Channel-major input: [f_x, f_y, f_z, w_x, w_y, w_z] × WINDOW, FRD, m/s² and rad/s.
@@ -18,18 +22,62 @@ pub struct Window {
     pub dh: f64,
     pub disp_h: Vec3,
     pub psi_a: f64,
+    /// The time scale a of [`time_scaled_windows`]: the window is the recording flown a times
+    /// faster (1 for a recorded window).
+    pub time_scale: f64,
 }
 
-/// Heading of the reference at t (circular interpolation), where the reference has attitude.
-pub fn reference_heading(path: &FlightPath, t: f64) -> Option<f64> {
+impl Window {
+    /// The window of `samples` (its first [`WINDOW`]) labelled with the NED displacement `dp`
+    /// and the heading `psi_a` at its start.
+    fn labelled(
+        start: usize,
+        t_a: f64,
+        t_b: f64,
+        samples: &[ImuSample],
+        dp: Vec3,
+        psi_a: f64,
+    ) -> Self {
+        Self {
+            start,
+            t_a,
+            t_b,
+            input: pack(samples),
+            d: dp.xy().norm(),
+            dh: -dp.z,
+            disp_h: ned_to_heading(&dp, psi_a),
+            psi_a,
+            time_scale: 1.0,
+        }
+    }
+}
+
+/// The reference samples around t and the interpolation weight of the later one, where both
+/// carry an attitude.
+fn attitude_bracket(
+    path: &FlightPath,
+    t: f64,
+) -> Option<(crate::frames::Euler, crate::frames::Euler, f64)> {
     let r = &path.reference;
     let i = r.partition_point(|s| s.t <= t);
     if i == 0 || i >= r.len() {
         return None;
     }
     let (a, b) = (r[i - 1].att?, r[i].att?);
-    let w = (t - r[i - 1].t) / (r[i].t - r[i - 1].t);
+    Some((a, b, (t - r[i - 1].t) / (r[i].t - r[i - 1].t)))
+}
+
+/// Heading of the reference at t (circular interpolation), where the reference has attitude.
+pub fn reference_heading(path: &FlightPath, t: f64) -> Option<f64> {
+    let (a, b, w) = attitude_bracket(path, t)?;
     Some(wrap_pi(a.yaw + wrap_pi(b.yaw - a.yaw) * w))
+}
+
+/// Attitude C_b^n of the reference at t (spherical interpolation between its samples), where the
+/// reference has attitude.
+pub fn reference_attitude(path: &FlightPath, t: f64) -> Option<Quat> {
+    let (a, b, w) = attitude_bracket(path, t)?;
+    Some(a.to_quat().slerp(&b.to_quat(), w))
 }
 
 /// Build the labelled windows of one IMU of a path with the given stride, labelled from the
@@ -65,18 +113,292 @@ pub fn label_windows(
     while start + WINDOW <= s.len() {
         let (t_a, t_b) = (s[start].t, s[start + WINDOW - 1].t);
         if let Some((dp, psi_a)) = label(start, t_a, t_b) {
-            out.push(Window {
-                start,
-                t_a,
-                t_b,
-                input: pack(&s[start..start + WINDOW]),
-                d: dp.xy().norm(),
-                dh: -dp.z,
-                disp_h: ned_to_heading(&dp, psi_a),
-                psi_a,
-            });
+            out.push(Window::labelled(start, t_a, t_b, &s[start..], dp, psi_a));
         }
         start += stride.max(1);
     }
     out
+}
+
+/// Why the windows of a path cannot be time-scaled.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TimeScaleError {
+    #[error("time scale {0} is not a finite number in [0.25, 4]")]
+    BadScale(f64),
+    #[error(
+        "{0}: time scaling needs the reference attitude (to take gravity out of the specific \
+         force and put it back), which this recording does not have"
+    )]
+    NoAttitude(String),
+}
+
+/// Time-scale (speed) augmentation: the windows of one IMU of a path as if the same trajectory
+/// had been flown `scale` = a times faster, labelled from the reference.
+///
+/// For p_a(t) = p(a t) the rigid-body kinematics give (Groves eqs. 2.56, 2.125 with the transport
+/// and earth rates neglected over 1 s, as the windows' labels do): attitude C_a(t) = C(a t),
+/// angular rate ω_a(t) = a ω(a t), kinematic acceleration a² a(a t). The accelerometer measures
+/// f = C_n^b (a − g_n) (g_n = (0, 0, g) in NED: f ≈ (0, 0, −g) at rest in FRD, [`crate::frames`]),
+/// so the kinematic part f + C_n^b g_n is scaled and gravity put back:
+/// f_a(t) = a² (f(a t) + C(a t)ᵀ g_n) − C(a t)ᵀ g_n, with C from the reference attitude.
+/// The window starting at sample k (every `stride` samples of the recording) takes its 120
+/// samples at the recording's sample positions k + a·j (linear interpolation between grid
+/// samples; a > 1 decimates without a pre-filter, so content between 60/a and 60 Hz aliases), and
+/// its label is the reference displacement from t_k to t_k + a·119/120 s in the heading at t_k.
+///
+/// What does not scale: sensor errors (bias, noise) and rotor vibration are multiplied by a² with
+/// the kinematic part and compressed in time by a, whereas a faster flight would keep the
+/// vibration near the rotors' frequencies; and the attitude is the original one, whereas a
+/// quadrotor flown faster tilts further (its thrust must supply a² the acceleration) and meets a
+/// rotor drag ∝ a v, not a². The windows are those of a rigid body carrying the IMU along the
+/// faster path, kinematically exact, not of the same vehicle flying it. `scale` = 1 gives
+/// [`windows`] unchanged. Windows whose stretch the reference (position and attitude) does not
+/// cover are skipped.
+pub fn time_scaled_windows(
+    path: &FlightPath,
+    imu_index: usize,
+    stride: usize,
+    scale: f64,
+) -> Result<Vec<Window>, TimeScaleError> {
+    if !(0.25..=4.0).contains(&scale) {
+        return Err(TimeScaleError::BadScale(scale));
+    }
+    if scale == 1.0 {
+        return Ok(windows(path, imu_index, stride));
+    }
+    if !path.reference.iter().any(|r| r.att.is_some()) {
+        return Err(TimeScaleError::NoAttitude(path.name.clone()));
+    }
+    // The protocol's origin, as every scenario's INS uses (PROTOCOL.md); the error of a wrong g
+    // enters f_a as (a² − 1) δg, millimetres per second squared across the dataset's latitudes.
+    let geo = Origin::protocol_default().geo;
+    let g_n = Vec3::new(0.0, 0.0, gravity(geo.lat, geo.h));
+    let s = &path.imus[imu_index].samples;
+    let span = scale * (WINDOW - 1) as f64;
+    // The stream at fractional sample position u (linear interpolation on the 120-Hz grid).
+    let at = |u: f64| {
+        let i = (u.floor() as usize).min(s.len() - 2);
+        let w = u - i as f64;
+        let (x0, x1) = (&s[i], &s[i + 1]);
+        ImuSample {
+            t: x0.t + (x1.t - x0.t) * w,
+            f_b: x0.f_b.lerp(&x1.f_b, w),
+            w_b: x0.w_b.lerp(&x1.w_b, w),
+        }
+    };
+    let mut out = Vec::new();
+    let mut buf = Vec::with_capacity(WINDOW);
+    let mut start = 0;
+    while s.len() > 1 && start as f64 + span <= (s.len() - 1) as f64 {
+        buf.clear();
+        for j in 0..WINDOW {
+            let x = at(start as f64 + scale * j as f64);
+            let Some(c_bn) = reference_attitude(path, x.t) else {
+                break;
+            };
+            let g_b = c_bn.inverse() * g_n;
+            buf.push(ImuSample {
+                t: s[start].t + j as f64 / RATE_HZ,
+                f_b: (x.f_b + g_b) * (scale * scale) - g_b,
+                w_b: x.w_b * scale,
+            });
+        }
+        let (t_a, t_b) = (s[start].t, at(start as f64 + span).t);
+        if buf.len() == WINDOW {
+            if let Some((dp, psi_a)) = reference_label(path, t_a, t_b) {
+                let mut win = Window::labelled(start, t_a, t_b, &buf, dp, psi_a);
+                win.time_scale = scale;
+                out.push(win);
+            }
+        }
+        start += stride.max(1);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::{ImuStream, LoadReport, Platform, Trajectory};
+    use crate::frames::{Euler, RefSample};
+
+    /// The synthetic flight at path parameter u (u = c t for a flight at speed factor c): a
+    /// snake forward at 3.4 m/s with height and attitude changes of a quadrotor's size.
+    fn position(u: f64) -> Vec3 {
+        Vec3::new(
+            3.4 * u,
+            2.0 * (0.9 * u).sin(),
+            -10.0 - 0.5 * (0.6 * u + 0.3).sin(),
+        )
+    }
+    fn attitude(u: f64) -> Quat {
+        Euler {
+            roll: 0.15 * (0.9 * u + 0.5).sin(),
+            pitch: -0.1 + 0.05 * (0.7 * u).cos(),
+            yaw: 0.2 + 0.3 * (0.4 * u).sin(),
+        }
+        .to_quat()
+    }
+
+    /// The flight at speed factor c, 30 s: reference at 10 Hz (as the quadrotor's GT.csv), the
+    /// IMU at 120 Hz from the kinematics by central differences (h = 1 ms; independent of
+    /// [`time_scaled_windows`]'s formulas): f = C_n^b (a − g_n), ω from C(t−h)ᵀ C(t+h).
+    fn flight(c: f64) -> FlightPath {
+        let geo = Origin::protocol_default().geo;
+        let g_n = Vec3::new(0.0, 0.0, gravity(geo.lat, geo.h));
+        let h = 1e-3;
+        let imu = |t: f64| {
+            let acc =
+                (position(c * (t + h)) - 2.0 * position(c * t) + position(c * (t - h))) / (h * h);
+            let q = attitude(c * t);
+            let dq = attitude(c * (t - h)).inverse() * attitude(c * (t + h));
+            ImuSample {
+                t,
+                f_b: q.inverse() * (acc - g_n),
+                w_b: dq.scaled_axis() / (2.0 * h),
+            }
+        };
+        let reference = (0..=300)
+            .map(|k| {
+                let t = k as f64 / 10.0;
+                RefSample {
+                    t,
+                    p_n: position(c * t),
+                    att: Some(Euler::from_quat(&attitude(c * t))),
+                }
+            })
+            .collect();
+        FlightPath {
+            dataset: "synthetic".into(),
+            platform: Platform::Quadrotor,
+            name: format!("speed-{c}"),
+            session: None,
+            trajectory: Trajectory::Pts,
+            reference,
+            imus: vec![ImuStream {
+                id: 1,
+                file: "synthetic".into(),
+                samples: (0..30 * 120).map(|k| imu(k as f64 / RATE_HZ)).collect(),
+                ahrs_yaw: None,
+                lag_s: 0.0,
+                lag_score: 1.0,
+                report: LoadReport::default(),
+            }],
+            lag_s: 0.0,
+        }
+    }
+
+    /// Largest differences (specific force m/s², rate rad/s, heading-frame label m) of two windows.
+    fn differences(a: &Window, b: &Window) -> (f64, f64, f64) {
+        let mut df = 0f64;
+        let mut dw = 0f64;
+        for ch in 0..3 {
+            for j in 0..WINDOW {
+                df = df.max((a.input[ch][j] - b.input[ch][j]).abs() as f64);
+                dw = dw.max((a.input[3 + ch][j] - b.input[3 + ch][j]).abs() as f64);
+            }
+        }
+        (df, dw, (a.disp_h - b.disp_h).norm())
+    }
+
+    /// The slow flight's windows scaled by `a` against the fast flight's (speed ratio a) at the
+    /// same point of the path: window start k of the slow one is start k / a of the fast one.
+    fn scaled_against(
+        slow: &FlightPath,
+        fast: &FlightPath,
+        a: f64,
+        stride: usize,
+    ) -> (usize, f64, f64, f64) {
+        let aug = time_scaled_windows(slow, 0, stride, a).unwrap();
+        let reference = windows(fast, 0, 1);
+        let (mut n, mut df, mut dw, mut dl) = (0, 0f64, 0f64, 0f64);
+        for w in &aug {
+            assert_eq!(w.time_scale, a);
+            let k = w.start as f64 / a;
+            assert!(
+                (k - k.round()).abs() < 1e-9,
+                "start {} is not on the fast grid",
+                w.start
+            );
+            let Some(r) = reference.iter().find(|r| r.start == k.round() as usize) else {
+                continue;
+            };
+            let (f, g, l) = differences(w, r);
+            (df, dw, dl) = (df.max(f), dw.max(g), dl.max(l));
+            n += 1;
+        }
+        (n, df, dw, dl)
+    }
+
+    // Tolerances from the interpolations, not from the scaling: the attitude (gravity) comes from
+    // the 10-Hz reference by slerp, ≤ h²/8 · |θ̈| ≈ 3e-4 rad here, i.e. ≈ 3e-3 m/s² of gravity
+    // times (a² − 1); the IMU between 120-Hz samples, ≤ 1e-3 m/s²; the labels from the 10-Hz
+    // positions linearly, ≤ h²/8 · |p̈| ≈ 3 mm at each end; f32 inputs, 1e-5.
+    // Measured: 8.7e-4 m/s², 1.5e-6 rad/s, 1.6 mm (a = 0.8 and 1.25).
+    const TOL_F: f64 = 5e-3;
+    const TOL_W: f64 = 1e-4;
+    const TOL_LABEL: f64 = 5e-3;
+
+    #[test]
+    fn slow_flight_scaled_is_the_fast_flight() {
+        let (slow, fast) = (flight(1.0), flight(1.25));
+        // Faster: the slow flight at a = 1.25 is the fast one (starts every 5 samples map to
+        // the fast grid); slower: the fast flight at a = 0.8 is the slow one.
+        for (from, to, a, stride) in [(&slow, &fast, 1.25, 60), (&fast, &slow, 0.8, 60)] {
+            let (n, df, dw, dl) = scaled_against(from, to, a, stride);
+            eprintln!("a = {a}: {n} windows, max diff f {df:.2e} m/s², w {dw:.2e} rad/s, label {dl:.2e} m");
+            assert!(n >= 20, "a = {a}: only {n} windows compared");
+            assert!(df < TOL_F, "a = {a}: specific force differs by {df} m/s²");
+            assert!(dw < TOL_W, "a = {a}: angular rate differs by {dw} rad/s");
+            assert!(dl < TOL_LABEL, "a = {a}: label differs by {dl} m");
+        }
+        // The comparison can fail: the unscaled slow windows against the fast ones differ by far
+        // more than the tolerances (0.85 m of the 3.4 m travelled per second; the snake's
+        // accelerations and rates), and so does scaling f without taking gravity out.
+        let plain = windows(&slow, 0, 60);
+        let fast_w = windows(&fast, 0, 1);
+        let (mut df, mut dl) = (0f64, 0f64);
+        for w in &plain {
+            if let Some(r) = fast_w.iter().find(|r| r.start * 5 == w.start * 4) {
+                let (f, _, l) = differences(w, r);
+                (df, dl) = (df.max(f), dl.max(l));
+            }
+        }
+        eprintln!("unscaled: f {df:.2e} m/s², label {dl:.2e} m");
+        assert!(df > 20.0 * TOL_F && dl > 20.0 * TOL_LABEL, "{df} {dl}");
+        let aug = time_scaled_windows(&slow, 0, 60, 1.25).unwrap();
+        let w = &aug[3];
+        let naive_fz = 1.25f64.powi(2) * w.input[2][0] as f64;
+        let r = fast_w.iter().find(|r| r.start * 5 == w.start * 4).unwrap();
+        assert!((naive_fz - r.input[2][0] as f64).abs() > 1.0);
+    }
+
+    #[test]
+    fn unit_scale_is_the_recorded_windows_and_bad_input_is_an_error() {
+        let slow = flight(1.0);
+        let (a, b) = (
+            windows(&slow, 0, 60),
+            time_scaled_windows(&slow, 0, 60, 1.0).unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!((x.start, x.input, x.disp_h), (y.start, y.input, y.disp_h));
+        }
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 10.0] {
+            assert!(matches!(
+                time_scaled_windows(&slow, 0, 60, bad),
+                Err(TimeScaleError::BadScale(_))
+            ));
+        }
+        let mut car = slow.clone();
+        car.reference.iter_mut().for_each(|r| r.att = None);
+        let e = time_scaled_windows(&car, 0, 60, 1.25).unwrap_err();
+        assert_eq!(e, TimeScaleError::NoAttitude("speed-1".into()));
+        assert!(e.to_string().contains("reference attitude"));
+        // Each window's stretch lies inside the recording: a = 1.25 spans 149 samples.
+        let fast = time_scaled_windows(&slow, 0, 60, 1.25).unwrap();
+        let last = fast.last().unwrap();
+        assert!(last.start + 149 < slow.imus[0].samples.len());
+        assert!((last.t_b - last.t_a - 1.25 * 119.0 / RATE_HZ).abs() < 1e-9);
+    }
 }
