@@ -77,13 +77,18 @@ struct WindowsArgs {
     /// Estimator configuration (YAML) the smoothed labels start from.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Time-scale (speed) augmentation: for each factor a, every window also as if the
-    /// recording had been flown a times faster (`mqnav::dataset::windows::time_scaled_windows`:
+    /// Speed augmentation in time: for each factor a, every window also as if the recording had
+    /// been flown a times faster along the same path (`mqnav::dataset::windows::scaled_windows`:
     /// rates × a, kinematic specific force × a² about the reference attitude's gravity, label over
     /// a seconds). 1 is the recording itself. Needs the reference's attitude (quadrotor) and
-    /// reference labels. windows.jsonl records each row's `time_scale`.
+    /// reference labels. windows.jsonl records each row's `time_scale` and `space_scale`.
     #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
     time_scale: Vec<f64>,
+    /// Speed augmentation in space: for each factor b, the path b times larger in the same time
+    /// (kinematic specific force and label × b, rates unchanged). Every pair of --time-scale and
+    /// --space-scale factors is written.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
+    space_scale: Vec<f64>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -194,7 +199,7 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
 }
 
 fn run_windows(a: WindowsArgs) -> Result<()> {
-    use mqnav::dataset::windows::{time_scaled_windows, Window};
+    use mqnav::dataset::windows::{scaled_windows, Scaling, Window};
     use mqnav::eval::labels::{self, LabelErrors};
     use mqnav::mqn::window::WINDOW;
     use std::collections::BTreeMap;
@@ -202,12 +207,15 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     if a.stride == 0 {
         bail!("--stride must be at least 1");
     }
-    let scaled = a.time_scale != [1.0];
+    let scaled = a.time_scale != [1.0] || a.space_scale != [1.0];
     if scaled && (a.labels != LabelSource::Reference || !a.tlog.is_empty()) {
-        bail!("--time-scale needs the reference's attitude and labels (--data with --labels reference)");
+        bail!(
+            "--time-scale/--space-scale need the reference's attitude and labels (--data with \
+             --labels reference)"
+        );
     }
-    if a.time_scale.is_empty() {
-        bail!("--time-scale: give at least one factor (1 is the recording itself)");
+    if a.time_scale.is_empty() || a.space_scale.is_empty() {
+        bail!("--time-scale, --space-scale: give at least one factor (1 is the recording itself)");
     }
     if !a.tlog.is_empty() {
         return run_windows_tlog(&a);
@@ -226,8 +234,11 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             .iter()
             .map(|&(pi, ii)| {
                 let mut ws = Vec::new();
-                for &k in &a.time_scale {
-                    ws.extend(time_scaled_windows(&paths[pi], ii, a.stride, k)?);
+                for &time in &a.time_scale {
+                    for &space in &a.space_scale {
+                        let s = Scaling { time, space };
+                        ws.extend(scaled_windows(&paths[pi], ii, a.stride, s)?);
+                    }
                 }
                 Ok((ws, None))
             })
@@ -279,7 +290,8 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             let row = serde_json::json!({
                 "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
                 "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
-                "psi_a": w.psi_a, "label": source, "time_scale": w.time_scale,
+                "psi_a": w.psi_a, "label": source, "time_scale": w.scaling.time,
+                "space_scale": w.scaling.space,
             });
             writeln!(meta, "{row}")?;
             n += 1;
@@ -304,7 +316,10 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
         "{n} windows (stride {}, labels: {source}{}) from {} paths written to {}",
         a.stride,
         if scaled {
-            format!(", time scales {:?}", a.time_scale)
+            format!(
+                ", time scales {:?} x space scales {:?}",
+                a.time_scale, a.space_scale
+            )
         } else {
             String::new()
         },

@@ -1,6 +1,6 @@
 //! Labelled training and test windows of a recording (PROTOCOL.md, "Windows"; the labels are
-//! described in [`crate::mqn::window`]), and their time-scaled copies for speed augmentation
-//! ([`time_scaled_windows`]).
+//! described in [`crate::mqn::window`]), and their time- or space-scaled copies for speed
+//! augmentation ([`scaled_windows`]).
 
 use super::{interpolate_reference, FlightPath};
 use crate::earth::{gravity, Origin};
@@ -13,7 +13,7 @@ pub struct Window {
     /// Index of the first IMU sample in the stream.
     pub start: usize,
     /// First and last sample time of the window on the recording's clock (for a time-scaled
-    /// window: of the original stretch it was made from, which spans `time_scale` × 119/120 s).
+    /// window: of the original stretch it was made from, which spans `scaling.time` × 119/120 s).
     pub t_a: f64,
     pub t_b: f64,
     /// Channel-major input: [f_x, f_y, f_z, w_x, w_y, w_z] × WINDOW, FRD, m/s² and rad/s.
@@ -22,9 +22,8 @@ pub struct Window {
     pub dh: f64,
     pub disp_h: Vec3,
     pub psi_a: f64,
-    /// The time scale a of [`time_scaled_windows`]: the window is the recording flown a times
-    /// faster (1 for a recorded window).
-    pub time_scale: f64,
+    /// The scaling of [`scaled_windows`] ([`Scaling::RECORDED`] for a recorded window).
+    pub scaling: Scaling,
 }
 
 impl Window {
@@ -47,7 +46,7 @@ impl Window {
             dh: -dp.z,
             disp_h: ned_to_heading(&dp, psi_a),
             psi_a,
-            time_scale: 1.0,
+            scaling: Scaling::RECORDED,
         }
     }
 }
@@ -120,10 +119,26 @@ pub fn label_windows(
     out
 }
 
-/// Why the windows of a path cannot be time-scaled.
+/// A speed augmentation of [`scaled_windows`]: the trajectory p(t) flown as p_ab(t) = b p(a t),
+/// i.e. `time` = a times faster along the same path and `space` = b times larger in the same
+/// time; the speed is a·b times the recorded one.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Scaling {
+    pub time: f64,
+    pub space: f64,
+}
+
+impl Scaling {
+    pub const RECORDED: Self = Self {
+        time: 1.0,
+        space: 1.0,
+    };
+}
+
+/// Why the windows of a path cannot be scaled.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TimeScaleError {
-    #[error("time scale {0} is not a finite number in [0.25, 4]")]
+    #[error("scale factor {0} is not a finite number in [0.25, 4]")]
     BadScale(f64),
     #[error(
         "{0}: time scaling needs the reference attitude (to take gravity out of the specific \
@@ -132,40 +147,45 @@ pub enum TimeScaleError {
     NoAttitude(String),
 }
 
-/// Time-scale (speed) augmentation: the windows of one IMU of a path as if the same trajectory
-/// had been flown `scale` = a times faster, labelled from the reference.
+/// Speed augmentation: the windows of one IMU of a path as if the trajectory had been flown as
+/// p_ab(t) = b p(a t) (`scaling` = (a, b): a times faster along the same path, b times larger in
+/// the same time), labelled from the reference.
 ///
-/// For p_a(t) = p(a t) the rigid-body kinematics give (Groves eqs. 2.56, 2.125 with the transport
-/// and earth rates neglected over 1 s, as the windows' labels do): attitude C_a(t) = C(a t),
-/// angular rate ω_a(t) = a ω(a t), kinematic acceleration a² a(a t). The accelerometer measures
+/// The rigid-body kinematics give (Groves eqs. 2.56, 2.125 with the transport and earth rates
+/// neglected over 1 s, as the windows' labels do): attitude C_ab(t) = C(a t), angular rate
+/// ω_ab(t) = a ω(a t), kinematic acceleration b a² a(a t). The accelerometer measures
 /// f = C_n^b (a − g_n) (g_n = (0, 0, g) in NED: f ≈ (0, 0, −g) at rest in FRD, [`crate::frames`]),
 /// so the kinematic part f + C_n^b g_n is scaled and gravity put back:
-/// f_a(t) = a² (f(a t) + C(a t)ᵀ g_n) − C(a t)ᵀ g_n, with C from the reference attitude.
+/// f_ab(t) = b a² (f(a t) + C(a t)ᵀ g_n) − C(a t)ᵀ g_n, with C from the reference attitude.
 /// The window starting at sample k (every `stride` samples of the recording) takes its 120
 /// samples at the recording's sample positions k + a·j (linear interpolation between grid
 /// samples; a > 1 decimates without a pre-filter, so content between 60/a and 60 Hz aliases), and
-/// its label is the reference displacement from t_k to t_k + a·119/120 s in the heading at t_k.
+/// its label is b times the reference displacement from t_k to t_k + a·119/120 s, in the heading
+/// at t_k. Both keep the centripetal relation of a turn (lateral acceleration = speed × turn rate).
 ///
-/// What does not scale: sensor errors (bias, noise) and rotor vibration are multiplied by a² with
-/// the kinematic part and compressed in time by a, whereas a faster flight would keep the
+/// What does not scale: sensor errors (bias, noise) and rotor vibration are multiplied by b a²
+/// with the kinematic part and compressed in time by a, whereas a faster flight would keep the
 /// vibration near the rotors' frequencies; and the attitude is the original one, whereas a
-/// quadrotor flown faster tilts further (its thrust must supply a² the acceleration) and meets a
-/// rotor drag ∝ a v, not a². The windows are those of a rigid body carrying the IMU along the
-/// faster path, kinematically exact, not of the same vehicle flying it. `scale` = 1 gives
-/// [`windows`] unchanged. Windows whose stretch the reference (position and attitude) does not
-/// cover are skipped.
-pub fn time_scaled_windows(
+/// quadrotor flown faster tilts further (its thrust must supply the larger acceleration) and
+/// meets a rotor drag ∝ a b v. The windows are those of a rigid body carrying the IMU along the
+/// scaled path, kinematically exact, not of the same vehicle flying it. [`Scaling::RECORDED`]
+/// gives [`windows`] unchanged. Windows whose stretch the reference (position and attitude) does
+/// not cover are skipped.
+pub fn scaled_windows(
     path: &FlightPath,
     imu_index: usize,
     stride: usize,
-    scale: f64,
+    scaling: Scaling,
 ) -> Result<Vec<Window>, TimeScaleError> {
-    if !(0.25..=4.0).contains(&scale) {
-        return Err(TimeScaleError::BadScale(scale));
+    for k in [scaling.time, scaling.space] {
+        if !(0.25..=4.0).contains(&k) {
+            return Err(TimeScaleError::BadScale(k));
+        }
     }
-    if scale == 1.0 {
+    if scaling == Scaling::RECORDED {
         return Ok(windows(path, imu_index, stride));
     }
+    let (scale, space) = (scaling.time, scaling.space);
     if !path.reference.iter().any(|r| r.att.is_some()) {
         return Err(TimeScaleError::NoAttitude(path.name.clone()));
     }
@@ -199,15 +219,15 @@ pub fn time_scaled_windows(
             let g_b = c_bn.inverse() * g_n;
             buf.push(ImuSample {
                 t: s[start].t + j as f64 / RATE_HZ,
-                f_b: (x.f_b + g_b) * (scale * scale) - g_b,
+                f_b: (x.f_b + g_b) * (space * scale * scale) - g_b,
                 w_b: x.w_b * scale,
             });
         }
         let (t_a, t_b) = (s[start].t, at(start as f64 + span).t);
         if buf.len() == WINDOW {
             if let Some((dp, psi_a)) = reference_label(path, t_a, t_b) {
-                let mut win = Window::labelled(start, t_a, t_b, &buf, dp, psi_a);
-                win.time_scale = scale;
+                let mut win = Window::labelled(start, t_a, t_b, &buf, dp * space, psi_a);
+                win.scaling = scaling;
                 out.push(win);
             }
         }
@@ -222,8 +242,8 @@ mod tests {
     use crate::dataset::{ImuStream, LoadReport, Platform, Trajectory};
     use crate::frames::{Euler, RefSample};
 
-    /// The synthetic flight at path parameter u (u = c t for a flight at speed factor c): a
-    /// snake forward at 3.4 m/s with height and attitude changes of a quadrotor's size.
+    /// The synthetic flight at path parameter u (u = c t for a flight c times faster): a snake
+    /// forward at 3.4 m/s with height and attitude changes of a quadrotor's size.
     fn position(u: f64) -> Vec3 {
         Vec3::new(
             3.4 * u,
@@ -240,10 +260,11 @@ mod tests {
         .to_quat()
     }
 
-    /// The flight at speed factor c, 30 s: reference at 10 Hz (as the quadrotor's GT.csv), the
+    /// The flight b · position(c t), 30 s: reference at 10 Hz (as the quadrotor's GT.csv), the
     /// IMU at 120 Hz from the kinematics by central differences (h = 1 ms; independent of
-    /// [`time_scaled_windows`]'s formulas): f = C_n^b (a − g_n), ω from C(t−h)ᵀ C(t+h).
-    fn flight(c: f64) -> FlightPath {
+    /// [`scaled_windows`]'s formulas): f = C_n^b (a − g_n), ω from C(t−h)ᵀ C(t+h).
+    fn flight(c: f64, b: f64) -> FlightPath {
+        let position = |u: f64| position(u) * b;
         let geo = Origin::protocol_default().geo;
         let g_n = Vec3::new(0.0, 0.0, gravity(geo.lat, geo.h));
         let h = 1e-3;
@@ -271,7 +292,7 @@ mod tests {
         FlightPath {
             dataset: "synthetic".into(),
             platform: Platform::Quadrotor,
-            name: format!("speed-{c}"),
+            name: format!("speed-{c}-size-{b}"),
             session: None,
             trajectory: Trajectory::Pts,
             reference,
@@ -301,19 +322,21 @@ mod tests {
         (df, dw, (a.disp_h - b.disp_h).norm())
     }
 
-    /// The slow flight's windows scaled by `a` against the fast flight's (speed ratio a) at the
-    /// same point of the path: window start k of the slow one is start k / a of the fast one.
+    /// The slow flight's windows scaled by `sc` against the fast flight's (flown as the scaling
+    /// says) at the same point of the path: window start k of the slow one is start k / a of the
+    /// fast one.
     fn scaled_against(
         slow: &FlightPath,
         fast: &FlightPath,
-        a: f64,
+        sc: Scaling,
         stride: usize,
     ) -> (usize, f64, f64, f64) {
-        let aug = time_scaled_windows(slow, 0, stride, a).unwrap();
+        let a = sc.time;
+        let aug = scaled_windows(slow, 0, stride, sc).unwrap();
         let reference = windows(fast, 0, 1);
         let (mut n, mut df, mut dw, mut dl) = (0, 0f64, 0f64, 0f64);
         for w in &aug {
-            assert_eq!(w.time_scale, a);
+            assert_eq!(w.scaling, sc);
             let k = w.start as f64 / a;
             assert!(
                 (k - k.round()).abs() < 1e-9,
@@ -334,23 +357,35 @@ mod tests {
     // the 10-Hz reference by slerp, ≤ h²/8 · |θ̈| ≈ 3e-4 rad here, i.e. ≈ 3e-3 m/s² of gravity
     // times (a² − 1); the IMU between 120-Hz samples, ≤ 1e-3 m/s²; the labels from the 10-Hz
     // positions linearly, ≤ h²/8 · |p̈| ≈ 3 mm at each end; f32 inputs, 1e-5.
-    // Measured: 8.7e-4 m/s², 1.5e-6 rad/s, 1.6 mm (a = 0.8 and 1.25).
+    // Measured: 8.7e-4 m/s², 1.5e-6 rad/s, 1.6 mm (a = 0.8 and 1.25; b alone: smaller).
     const TOL_F: f64 = 5e-3;
     const TOL_W: f64 = 1e-4;
     const TOL_LABEL: f64 = 5e-3;
 
+    fn sc(time: f64, space: f64) -> Scaling {
+        Scaling { time, space }
+    }
+
     #[test]
     fn slow_flight_scaled_is_the_fast_flight() {
-        let (slow, fast) = (flight(1.0), flight(1.25));
+        let (slow, fast, large) = (flight(1.0, 1.0), flight(1.25, 1.0), flight(1.0, 1.25));
         // Faster: the slow flight at a = 1.25 is the fast one (starts every 5 samples map to
-        // the fast grid); slower: the fast flight at a = 0.8 is the slow one.
-        for (from, to, a, stride) in [(&slow, &fast, 1.25, 60), (&fast, &slow, 0.8, 60)] {
-            let (n, df, dw, dl) = scaled_against(from, to, a, stride);
-            eprintln!("a = {a}: {n} windows, max diff f {df:.2e} m/s², w {dw:.2e} rad/s, label {dl:.2e} m");
-            assert!(n >= 20, "a = {a}: only {n} windows compared");
-            assert!(df < TOL_F, "a = {a}: specific force differs by {df} m/s²");
-            assert!(dw < TOL_W, "a = {a}: angular rate differs by {dw} rad/s");
-            assert!(dl < TOL_LABEL, "a = {a}: label differs by {dl} m");
+        // the fast grid); slower: the fast flight at a = 0.8 is the slow one; larger: the flight
+        // at b = 1.25 is the same path 1.25 times larger in the same time, and back at b = 0.8.
+        for (from, to, s) in [
+            (&slow, &fast, sc(1.25, 1.0)),
+            (&fast, &slow, sc(0.8, 1.0)),
+            (&slow, &large, sc(1.0, 1.25)),
+            (&large, &slow, sc(1.0, 0.8)),
+        ] {
+            let (n, df, dw, dl) = scaled_against(from, to, s, 60);
+            eprintln!(
+                "{s:?}: {n} windows, max diff f {df:.2e} m/s², w {dw:.2e} rad/s, label {dl:.2e} m"
+            );
+            assert!(n >= 20, "{s:?}: only {n} windows compared");
+            assert!(df < TOL_F, "{s:?}: specific force differs by {df} m/s²");
+            assert!(dw < TOL_W, "{s:?}: angular rate differs by {dw} rad/s");
+            assert!(dl < TOL_LABEL, "{s:?}: label differs by {dl} m");
         }
         // The comparison can fail: the unscaled slow windows against the fast ones differ by far
         // more than the tolerances (0.85 m of the 3.4 m travelled per second; the snake's
@@ -366,7 +401,7 @@ mod tests {
         }
         eprintln!("unscaled: f {df:.2e} m/s², label {dl:.2e} m");
         assert!(df > 20.0 * TOL_F && dl > 20.0 * TOL_LABEL, "{df} {dl}");
-        let aug = time_scaled_windows(&slow, 0, 60, 1.25).unwrap();
+        let aug = scaled_windows(&slow, 0, 60, sc(1.25, 1.0)).unwrap();
         let w = &aug[3];
         let naive_fz = 1.25f64.powi(2) * w.input[2][0] as f64;
         let r = fast_w.iter().find(|r| r.start * 5 == w.start * 4).unwrap();
@@ -375,28 +410,30 @@ mod tests {
 
     #[test]
     fn unit_scale_is_the_recorded_windows_and_bad_input_is_an_error() {
-        let slow = flight(1.0);
+        let slow = flight(1.0, 1.0);
         let (a, b) = (
             windows(&slow, 0, 60),
-            time_scaled_windows(&slow, 0, 60, 1.0).unwrap(),
+            scaled_windows(&slow, 0, 60, Scaling::RECORDED).unwrap(),
         );
         assert_eq!(a.len(), b.len());
         for (x, y) in a.iter().zip(&b) {
             assert_eq!((x.start, x.input, x.disp_h), (y.start, y.input, y.disp_h));
         }
         for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 10.0] {
-            assert!(matches!(
-                time_scaled_windows(&slow, 0, 60, bad),
-                Err(TimeScaleError::BadScale(_))
-            ));
+            for s in [sc(bad, 1.0), sc(1.0, bad)] {
+                assert!(matches!(
+                    scaled_windows(&slow, 0, 60, s),
+                    Err(TimeScaleError::BadScale(_))
+                ));
+            }
         }
         let mut car = slow.clone();
         car.reference.iter_mut().for_each(|r| r.att = None);
-        let e = time_scaled_windows(&car, 0, 60, 1.25).unwrap_err();
-        assert_eq!(e, TimeScaleError::NoAttitude("speed-1".into()));
+        let e = scaled_windows(&car, 0, 60, sc(1.25, 1.0)).unwrap_err();
+        assert_eq!(e, TimeScaleError::NoAttitude("speed-1-size-1".into()));
         assert!(e.to_string().contains("reference attitude"));
         // Each window's stretch lies inside the recording: a = 1.25 spans 149 samples.
-        let fast = time_scaled_windows(&slow, 0, 60, 1.25).unwrap();
+        let fast = scaled_windows(&slow, 0, 60, sc(1.25, 1.0)).unwrap();
         let last = fast.last().unwrap();
         assert!(last.start + 149 < slow.imus[0].samples.len());
         assert!((last.t_b - last.t_a - 1.25 * 119.0 / RATE_HZ).abs() < 1e-9);
