@@ -123,7 +123,7 @@ def summary(folds: list[dict]) -> dict:
 
 def markdown(rep: dict) -> str:
     arms = rep["arms"]
-    L = [f"# Time-scale augmentation, leave-one-session-out ({rep['epochs']} epochs, seed {rep['seed']})", "",
+    L = [f"# Speed augmentation, leave-one-session-out ({rep['epochs']} epochs, seed {rep['seed']})", "",
          f"Windows {rep['windows']} ((time, space) scales {rep['scales']}), test {rep['test']} (recorded, stride 120); "
          f"sessions {', '.join(rep['sessions'])} (13.38 not used); lr {rep['lr']:.3g}, dropout {rep['dropout']:.3f}; "
          f"torch {rep['torch']}, {rep['threads']} thread(s).", "",
