@@ -217,6 +217,19 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     if a.time_scale.is_empty() || a.space_scale.is_empty() {
         bail!("--time-scale, --space-scale: give at least one factor (1 is the recording itself)");
     }
+    let range = mqnav::dataset::windows::SCALE_RANGE;
+    if let Some(k) = a
+        .time_scale
+        .iter()
+        .chain(&a.space_scale)
+        .find(|k| !range.contains(k))
+    {
+        bail!(
+            "--time-scale, --space-scale: {k} is not in [{}, {}]",
+            range.start(),
+            range.end()
+        );
+    }
     if !a.tlog.is_empty() {
         return run_windows_tlog(&a);
     }

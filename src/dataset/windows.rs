@@ -135,6 +135,9 @@ impl Scaling {
     };
 }
 
+/// The scale factors [`scaled_windows`] accepts.
+pub const SCALE_RANGE: std::ops::RangeInclusive<f64> = 0.25..=4.0;
+
 /// Why the windows of a path cannot be scaled.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TimeScaleError {
@@ -178,7 +181,7 @@ pub fn scaled_windows(
     scaling: Scaling,
 ) -> Result<Vec<Window>, TimeScaleError> {
     for k in [scaling.time, scaling.space] {
-        if !(0.25..=4.0).contains(&k) {
+        if !SCALE_RANGE.contains(&k) {
             return Err(TimeScaleError::BadScale(k));
         }
     }
