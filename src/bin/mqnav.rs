@@ -47,7 +47,7 @@ enum Cmd {
     /// Writes, into --out: inputs.npy (float32 [N, 6, 120]: f_x f_y f_z [m/s²] w_x w_y w_z [rad/s],
     /// FRD, on the reference clock), labels.npy (float64 [N, 5]: d, dh, dx_h, dy_h, dz_h in metres;
     /// the last three in the heading frame at the window start) and windows.jsonl (one JSON object
-    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a).
+    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a, label, time_scale).
     Windows(WindowsArgs),
     /// Fit the out-of-distribution statistics of a model's input (the OOD gate's, issue 12 item
     /// 5) and write them beside the model.
@@ -108,6 +108,18 @@ struct WindowsArgs {
     /// Estimator configuration (YAML) the smoothed labels start from.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Speed augmentation in time: for each factor a, every window also as if the recording had
+    /// been flown a times faster along the same path (`mqnav::dataset::windows::scaled_windows`:
+    /// rates × a, kinematic specific force × a² about the reference attitude's gravity, label over
+    /// a seconds). 1 is the recording itself. Needs the reference's attitude (quadrotor) and
+    /// reference labels. windows.jsonl records each row's `time_scale` and `space_scale`.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
+    time_scale: Vec<f64>,
+    /// Speed augmentation in space: for each factor b, the path b times larger in the same time
+    /// (kinematic specific force and label × b, rates unchanged). Every pair of --time-scale and
+    /// --space-scale factors is written.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
+    space_scale: Vec<f64>,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -293,13 +305,36 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
 }
 
 fn run_windows(a: WindowsArgs) -> Result<()> {
-    use mqnav::dataset::windows::{windows, Window};
+    use mqnav::dataset::windows::{scaled_windows, Scaling, Window};
     use mqnav::eval::labels::{self, LabelErrors};
     use mqnav::mqn::window::WINDOW;
     use std::collections::BTreeMap;
     use std::io::Write as _;
     if a.stride == 0 {
         bail!("--stride must be at least 1");
+    }
+    let scaled = a.time_scale != [1.0] || a.space_scale != [1.0];
+    if scaled && (a.labels != LabelSource::Reference || !a.tlog.is_empty()) {
+        bail!(
+            "--time-scale/--space-scale need the reference's attitude and labels (--data with \
+             --labels reference)"
+        );
+    }
+    if a.time_scale.is_empty() || a.space_scale.is_empty() {
+        bail!("--time-scale, --space-scale: give at least one factor (1 is the recording itself)");
+    }
+    let range = mqnav::dataset::windows::SCALE_RANGE;
+    if let Some(k) = a
+        .time_scale
+        .iter()
+        .chain(&a.space_scale)
+        .find(|k| !range.contains(k))
+    {
+        bail!(
+            "--time-scale, --space-scale: {k} is not in [{}, {}]",
+            range.start(),
+            range.end()
+        );
     }
     if !a.tlog.is_empty() {
         return run_windows_tlog(&a);
@@ -316,7 +351,16 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     let done: Vec<Result<Job>> = match a.labels {
         LabelSource::Reference => jobs
             .iter()
-            .map(|&(pi, ii)| Ok((windows(&paths[pi], ii, a.stride), None)))
+            .map(|&(pi, ii)| {
+                let mut ws = Vec::new();
+                for &time in &a.time_scale {
+                    for &space in &a.space_scale {
+                        let s = Scaling { time, space };
+                        ws.extend(scaled_windows(&paths[pi], ii, a.stride, s)?);
+                    }
+                }
+                Ok((ws, None))
+            })
             .collect(),
         LabelSource::Smoothed => {
             let base = match &a.config {
@@ -365,7 +409,8 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             let row = serde_json::json!({
                 "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
                 "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
-                "psi_a": w.psi_a, "label": source,
+                "psi_a": w.psi_a, "label": source, "time_scale": w.scaling.time,
+                "space_scale": w.scaling.space,
             });
             writeln!(meta, "{row}")?;
             n += 1;
@@ -387,8 +432,16 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
     write_npy(&a.out.join("inputs.npy"), &[n, 6, WINDOW as u64], &inputs)?;
     write_npy(&a.out.join("labels.npy"), &[n, 5], &labels_out)?;
     println!(
-        "{n} windows (stride {}, labels: {source}) from {} paths written to {}",
+        "{n} windows (stride {}, labels: {source}{}) from {} paths written to {}",
         a.stride,
+        if scaled {
+            format!(
+                ", time scales {:?} x space scales {:?}",
+                a.time_scale, a.space_scale
+            )
+        } else {
+            String::new()
+        },
         paths.len(),
         a.out.display()
     );
