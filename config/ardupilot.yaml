@@ -59,7 +59,9 @@ estimator:
                                # GPS_DELAY_MS or receiver's lag (ArduPilot SITL: SIM_GPS1_LAG_MS 100)
 navigator:
   # The shipped network (model.path) is used in GNSS outages only, and only behind its gates:
-  # periodic motion (require_periodic, the default), its agreement with GNSS while aided, and the
+  # how far the window's IMU statistics lie from the network's training windows (ood_gate, with
+  # the model's .ood.json: near ones are admitted, far ones fused at 30x the network's variance;
+  # without the file, periodic motion: require_periodic), its agreement with GNSS while aided, and the
   # error it learnt against GNSS on this vehicle (below). "off" turns it off (the INS, barometer
   # and drag constraint still carry an outage); `model: {path: null}` does not load it at all.
   network_use: outages

@@ -351,11 +351,15 @@ def held_out():
     facts = []
     for name, what in (("val-quadrotor", "quadrotor"), ("val-rccar", "RC car")):
         dr = tables(name, "dead_reckoning")
-        net = scenario(name, "S6", "ours")["network"]
-        gate = 100 * net["periodic_fired"] / net["periodic_checks"]
+        # The share of the outage's network windows the gates (out-of-distribution score, or the
+        # periodicity detector for a model without statistics) let in; inflated ones count as in.
+        w = scenario(name, "S6", "ours")["outage"]["network_windows"]
+        inflated = next((f["share_pct"] for f in w["by_fate"]
+                         if f["fate"] == "inflated" and f["windows"]), 0.0)
+        note = f", {inflated:.0f} % at an inflated variance" if inflated else ""
         facts.append(f"{what}: mean held-out path length {m(dr['length_m'])} m, ours S4 "
-                     f"{dr['mqn_ekf_ours_pct_of_length']:.0f} % of it; the periodicity gate let "
-                     f"the network in for {gate:.0f} % of the outage windows")
+                     f"{dr['mqn_ekf_ours_pct_of_length']:.0f} % of it; the network's gates let "
+                     f"it in for {w['used']['share_pct']:.0f} % of the outage windows{note}")
     return text + "\n\n" + "; ".join(facts) + "."
 
 

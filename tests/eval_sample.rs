@@ -376,7 +376,7 @@ fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
             "--imus",
             "1",
             "--scenario",
-            "S7",
+            "S6,S7",
             "--draws",
             "1",
             "--plots",
@@ -401,17 +401,18 @@ fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
     };
-    // The S7 INS + network row's window figures.
-    let windows = |v: &serde_json::Value| {
+    // A row's window figures (S7 INS + network unless named).
+    let windows_of = |v: &serde_json::Value, id: &str, variant: &str| {
         let sc = v["scenarios"]
             .as_array()
             .unwrap()
             .iter()
-            .find(|s| s["id"] == "S7" && s["variant"] == "ins+network")
+            .find(|s| s["id"] == id && s["variant"] == variant)
             .unwrap()
             .clone();
         sc["datasets"][0]["outage"]["network_windows"].clone()
     };
+    let windows = |v: &serde_json::Value| windows_of(v, "S7", "ins+network");
     let fate = |w: &serde_json::Value, f: &str| {
         w["by_fate"]
             .as_array()
@@ -441,6 +442,12 @@ fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
     assert_eq!(w["windows"].as_u64().unwrap(), n);
     assert_eq!(fate(&w, "periodicity"), 0, "{w}");
     assert!(w["used"]["windows"].as_u64().unwrap() > 0, "{w}");
+    // The paper's method keeps the paper's gate, the periodicity detector alone, whatever
+    // our OOD gate says: it keeps the straight line's windows out.
+    let paper = windows_of(&default, "S6", "paper");
+    let n_paper = paper["windows"].as_u64().unwrap();
+    assert!(n_paper >= 2, "{paper}");
+    assert_eq!(fate(&paper, "periodicity"), n_paper, "{paper}");
     let open = run(Some("require_periodic: false\n"), "open");
     assert_eq!(open["navigator"]["require_periodic"], false);
     let w = windows(&open);

@@ -448,8 +448,14 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         gnss_resets = nav.gnss_resets,
         network_updates = nav.network_updates,
         // What became of the network's windows wanted in outages (`navigator.network_use`):
-        // checked and passed by the periodicity gate, kept out by the learnt agreement or error
-        // bound, refused by the filter; and those learnt from while GNSS aided.
+        // scored by the out-of-distribution gate (admitted, handed to the periodicity detector,
+        // refused, fused inflated), checked and passed by the periodicity gate, kept out by the
+        // learnt agreement or error bound, refused by the filter; and those learnt from while
+        // GNSS aided.
+        network_ood_admitted = nav.ood_admitted,
+        network_ood_asked_detector = nav.ood_asked_detector,
+        network_ood_refused = nav.ood_refused,
+        network_ood_inflated = nav.ood_inflated,
         network_periodic_checks = nav.periodic_checks,
         network_periodic_passed = nav.periodic_fired,
         network_untrusted = nav.network_untrusted,

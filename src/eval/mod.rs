@@ -447,6 +447,11 @@ pub fn run(
         Variant::Paper => UpdateModel::Paper,
         _ => UpdateModel::Displacement,
     };
+    // The paper's method stays the paper's: its network is gated by periodic motion alone, not
+    // by our out-of-distribution score.
+    if variant == Variant::Paper {
+        ncfg.ood_gate.enabled = false;
+    }
     match scenario {
         Scenario::InsGnss | Scenario::Ins => ncfg.network_use = NetworkUse::Off,
         Scenario::MqnEkf => {
