@@ -110,6 +110,8 @@ navigator:
     admit_below: 4.5         # at or below: admitted without the periodicity detector
     refuse_above: 4.5        # above admit_below and up to this: the detector decides
     far_variance_scale: 30.0 # above refuse_above: fused with 30x the network's variance (0: refused)
+    far_needs_detector: true # ... and only where the periodicity detector fires too (a still or
+                             #   straight-flying IMU scores as far as a climb)
 model:
   path: null                 # e.g. /usr/share/mqnav/models/quadrotor-compact.onnx
   imu_id: null               # the model's per-IMU normaliser (null: pooled)

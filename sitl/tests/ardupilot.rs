@@ -254,11 +254,18 @@ fn gps_cut_with_the_network_as_shipped() {
         n("network_updates"),
         n("network_rejected"),
     );
+    // Every window wanted is admitted or refused by the OOD score, or goes to the detector.
+    let (near, far_refused) = (n("network_ood_admitted"), n("network_ood_refused"));
+    let wanted = checks
+        .zip(near)
+        .zip(far_refused)
+        .map(|((c, a), r)| c + a + r);
     println!(
-        "network windows in the cut: {checks:?} wanted, {passed:?} periodic, {untrusted:?} kept out by the learnt gate, {used:?} used, {refused:?} refused by the filter; {:?} learnt from while aided",
+        "network windows in the cut: {wanted:?} wanted, {near:?} admitted by the OOD score, {far_refused:?} refused by it, {checks:?} to the periodicity detector, {passed:?} periodic, {:?} inflated, {untrusted:?} kept out by the learnt gate, {used:?} used, {refused:?} refused by the filter; {:?} learnt from while aided",
+        n("network_ood_inflated"),
         n("network_learned")
     );
-    assert!(checks.is_some_and(|c| c > 40), "windows wanted: {checks:?}");
+    assert!(wanted.is_some_and(|c| c > 40), "windows wanted: {wanted:?}");
     assert_eq!(used, Some(0), "network updates in the cut");
 }
 

@@ -53,6 +53,12 @@ pub struct OodGateConfig {
     /// paths, where the network's per-window z² is 7-10 and its errors persist from window to
     /// window: with 10 the S7 outage NEES there stayed at 3.7, with 30 it is 2.3 (5 draws).
     pub far_variance_scale: f64,
+    /// A far window is inflated only if the periodicity detector also fires (where
+    /// `require_periodic` is on), else it is kept out as not periodic. The score cannot tell a
+    /// vehicle at rest from a climb: a still IMU with a little noise scores 10-19, the training
+    /// sessions' Vertical windows 5-25; beside ArduCopter SITL a vehicle on the ground after an
+    /// autopilot reboot was pushed 9 m in 3 s by inflated windows (the detector alone: 0.02 m).
+    pub far_needs_detector: bool,
 }
 
 impl Default for OodGateConfig {
@@ -63,6 +69,7 @@ impl Default for OodGateConfig {
             admit_below: 4.5,
             refuse_above: 4.5,
             far_variance_scale: 30.0,
+            far_needs_detector: true,
         }
     }
 }

@@ -722,6 +722,12 @@ impl Navigator {
                 return Ok(1.0);
             }
             Some(OodDecision::Inflate(k)) => {
+                if self.cfg.ood_gate.far_needs_detector
+                    && self.cfg.require_periodic
+                    && !self.periodic_gate()
+                {
+                    return Err(WindowFate::Periodicity);
+                }
                 self.stats.ood_inflated += 1;
                 return Ok(k);
             }
@@ -1367,6 +1373,7 @@ mod tests {
                 admit_below: 4.5,
                 refuse_above: 6.0,
                 far_variance_scale: 0.0,
+                far_needs_detector: true,
             },
             ..Default::default()
         };
@@ -1385,7 +1392,7 @@ mod tests {
         };
         // Close to the training windows, in straight flight that the detector refuses: admitted
         // without asking it (the detector alone kept every window out).
-        let (s, _, sigma_admitted) = run(on, 2.0, false);
+        let (s, _, _) = run(on, 2.0, false);
         assert!(
             s.network_updates > 20 && s.ood_admitted == s.network_updates,
             "{s:?}"
@@ -1408,14 +1415,33 @@ mod tests {
             },
             ..on
         };
-        let (s, _, sigma_inflated) = run(far, 10.0, false);
+        // Only where the detector also fires (a weave): the score alone cannot tell a vehicle
+        // at rest or in straight flight from a climb.
+        let (s, _, sigma_inflated) = run(far, 10.0, true);
         assert!(
             s.network_updates > 20 && s.ood_inflated == s.network_updates,
             "{s:?}"
         );
+        let (_, _, sigma_admitted_weave) = run(on, 2.0, true);
         assert!(
-            sigma_inflated > 1.05 * sigma_admitted,
-            "σ_h {sigma_inflated} vs {sigma_admitted}"
+            sigma_inflated > 1.05 * sigma_admitted_weave,
+            "σ_h {sigma_inflated} vs {sigma_admitted_weave}"
+        );
+        let (s, fates, _) = run(far, 10.0, false);
+        assert_eq!((s.network_updates, s.ood_inflated), (0, 0), "{s:?}");
+        assert!(fates.len() > 20 && fates.iter().all(|f| *f == WindowFate::Periodicity));
+        // Without that condition, the straight flight's far windows are inflated too.
+        let anywhere = NavigatorConfig {
+            ood_gate: OodGateConfig {
+                far_needs_detector: false,
+                ..far.ood_gate
+            },
+            ..far
+        };
+        let (s, _, _) = run(anywhere, 10.0, false);
+        assert!(
+            s.network_updates > 20 && s.ood_inflated == s.network_updates,
+            "{s:?}"
         );
         // In between, the detector decides.
         let (s, fates, _) = run(on, 5.0, false);
