@@ -60,7 +60,8 @@ estimator:
 navigator:
   # The shipped network (model.path) is used in GNSS outages only, and only behind its gates:
   # how far the window's IMU statistics lie from the network's training windows (ood_gate, with
-  # the model's .ood.json: near ones are admitted, far ones fused at 30x the network's variance;
+  # the model's .ood.json: near ones are admitted, far ones fused at 30x the network's variance
+  # where the periodic-motion detector fires too (a vehicle at rest scores as far as a climb);
   # without the file, periodic motion: require_periodic), its agreement with GNSS while aided, and the
   # error it learnt against GNSS on this vehicle (below). "off" turns it off (the INS, barometer
   # and drag constraint still carry an outage); `model: {path: null}` does not load it at all.
