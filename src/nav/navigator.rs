@@ -212,7 +212,9 @@ pub struct NavStats {
     pub ood_admitted: u64,
     pub ood_asked_detector: u64,
     pub ood_refused: u64,
-    /// Windows far out that were fused with their variance inflated (`far_variance_scale`).
+    /// Windows far out that the OOD gate (and, with `far_needs_detector`, the periodicity
+    /// detector) let through at an inflated variance (`far_variance_scale`); the learnt gate may
+    /// still keep them out, as it may the admitted ones.
     pub ood_inflated: u64,
     pub heading_updates: u64,
     pub imu_refused: u64,
@@ -1417,11 +1419,10 @@ mod tests {
         };
         // Only where the detector also fires (a weave): the score alone cannot tell a vehicle
         // at rest or in straight flight from a climb.
+        let all_inflated =
+            |s: &NavStats| s.network_updates > 20 && s.ood_inflated == s.network_updates;
         let (s, _, sigma_inflated) = run(far, 10.0, true);
-        assert!(
-            s.network_updates > 20 && s.ood_inflated == s.network_updates,
-            "{s:?}"
-        );
+        assert!(all_inflated(&s), "{s:?}");
         let (_, _, sigma_admitted_weave) = run(on, 2.0, true);
         assert!(
             sigma_inflated > 1.05 * sigma_admitted_weave,
@@ -1439,10 +1440,7 @@ mod tests {
             ..far
         };
         let (s, _, _) = run(anywhere, 10.0, false);
-        assert!(
-            s.network_updates > 20 && s.ood_inflated == s.network_updates,
-            "{s:?}"
-        );
+        assert!(all_inflated(&s), "{s:?}");
         // In between, the detector decides.
         let (s, fates, _) = run(on, 5.0, false);
         assert_eq!(s.network_updates, 0, "{s:?}");

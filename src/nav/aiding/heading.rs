@@ -2,7 +2,7 @@
 //! correlated in time, so it is taken about once a second however often it comes; the callers
 //! feed every heading and [`HeadingRate`] decides. The 1-σ is `navigator.heading_sigma_deg`.
 
-use crate::frames::{wrap_pi, Euler};
+use crate::frames::{wrap_pi, Euler, Quat, Vec3};
 use crate::nav::aiding::{MeasurementModel, Nominal};
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, N};
 use crate::nav::history::{fuse_at, Past};
@@ -10,6 +10,14 @@ use nalgebra::{SMatrix, SVector};
 
 /// χ² gate of a heading measurement (1 dof).
 const GATE: f64 = 16.0;
+
+/// ∂ψ/∂ε: the yaw's change per attitude error ε, with C(true) = (I + [ε×]) C(est):
+/// δψ = ε_D + tan θ (cos ψ ε_N + sin ψ ε_E).
+pub fn yaw_error_derivative(q: &Quat) -> Vec3 {
+    let e = Euler::from_quat(q);
+    let tp = e.pitch.tan();
+    Vec3::new(tp * e.yaw.cos(), tp * e.yaw.sin(), 1.0)
+}
 
 /// A heading measurement: h(x) = the yaw of the nominal attitude. With
 /// C(true) = (I + [ε×]) C(est), yaw changes by δψ = ε_D + tan θ (cos ψ ε_N + sin ψ ε_E).
@@ -36,12 +44,9 @@ impl MeasurementModel<1> for Heading {
             .map(|h| h.map(|yaw| wrap_pi(self.psi - yaw)))
     }
     fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, 1, N>, Option<SMatrix<f64, 1, 3>>) {
-        let e = Euler::from_quat(&x.state.q);
-        let tp = e.pitch.tan();
         let mut h = SMatrix::<f64, 1, N>::zeros();
-        h[(0, IE)] = tp * e.yaw.cos();
-        h[(0, IE + 1)] = tp * e.yaw.sin();
-        h[(0, IE + 2)] = 1.0;
+        h.fixed_view_mut::<1, 3>(0, IE)
+            .copy_from(&yaw_error_derivative(&x.state.q).transpose());
         (h, None)
     }
     fn noise(&self) -> SMatrix<f64, 1, 1> {

@@ -19,6 +19,7 @@ use crate::mqn::model::Prediction;
 use crate::mqn::window::{ned_to_heading, WINDOW};
 use crate::nav::aiding::constraints::Vehicle;
 use crate::nav::aiding::gnss::Position;
+use crate::nav::aiding::heading::yaw_error_derivative;
 use crate::nav::aiding::network_error::{
     Agreement, ErrorAwareDisplacement, NetworkErrorConfig, Trust, WindowRole,
 };
@@ -228,13 +229,10 @@ impl Displacement {
     /// ends' exact derivatives, δψ = ε_D + tan θ (cos ψ ε_N + sin ψ ε_E) (as for
     /// [`crate::nav::aiding::heading::Heading`]).
     fn heading_derivative(&self, x: &Nominal) -> Vec3 {
-        let exact = |q| {
-            let e = Euler::from_quat(q);
-            let tp = e.pitch.tan();
-            Vec3::new(tp * e.yaw.cos(), tp * e.yaw.sin(), 1.0)
-        };
         match (self.frame, x.clone) {
-            (LabelFrame::Chord, Some((_, q_a))) => (exact(&q_a) + exact(&x.state.q)) / 2.0,
+            (LabelFrame::Chord, Some((_, q_a))) => {
+                (yaw_error_derivative(&q_a) + yaw_error_derivative(&x.state.q)) / 2.0
+            }
             _ => Vec3::z(),
         }
     }
