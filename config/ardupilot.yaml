@@ -38,14 +38,18 @@ estimator:
   vehicle: multirotor
   constraints:
     use: outages
-    # No zero-velocity detector in the air: it calls a window "at rest" when |f| and the rates
-    # hardly vary, which an unaccelerated multirotor shows at any constant speed (the drag already
-    # says v = 0 where f_xy = 0). ArduCopter SITL (no vibration), a 100-m out-and-back line, a
-    # 60-s cut, network off: with it 13 s of the cut "at rest" (no drag update there) and three
-    # false zero velocities fused, ArduPilot 26.6-31.5 m off at +30 s, NEES 15-22; without it
-    # 6.4 m, NEES 1.25. The 50-m box: 0.5-0.9 m at +30 s either way.
+    # The zero-velocity detector only on the ground: where the autopilot says so (EXTENDED_SYS_STATE
+    # ON_GROUND, or HEARTBEAT disarmed without a landed state) and the IMU is still. In the air
+    # it called a window "at rest" when |f| and the rates hardly vary, which an unaccelerated
+    # multirotor shows at any constant speed (the drag already says v = 0 where f_xy = 0).
+    # ArduCopter SITL (no vibration), a 100-m out-and-back line, a 60-s cut, network off: the
+    # IMU alone deciding, 13 s of the cut "at rest" and three false zero velocities fused,
+    # ArduPilot 26.6-31.5 m off at +30 s, NEES 15-22; without it 6.4 m, NEES 1.25. On the pad
+    # with GNSS lost (before take-off, after a reboot) nothing else aids the INS. Rotors
+    # spinning on the ground vibrate: the detector stays quiet there (no aid, the safe side).
     zupt:
-      enabled: false
+      enabled: true
+      multirotor_needs_ground_state: true
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights
       sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted

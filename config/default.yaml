@@ -20,6 +20,8 @@ autopilot:
   gnss_rate_hz: 5.0
   attitude_rate_hz: 10.0
   baro_rate_hz: 10.0         # the barometer message of input.baro_source (PX4: with HIGHRES_IMU)
+  landed_state_rate_hz: 5.0  # EXTENDED_SYS_STATE: landed_state tells a multirotor's zero-velocity
+                             #   detector it is on the ground (also: HEARTBEAT's armed flag)
   request_interval_s: 5.0    # re-ask while a stream runs below half its rate
   ekf_source_switching: false  # ArduPilot: MAV_CMD_SET_EKF_SOURCE_SET on outage / recovery
   gnss_source_set: 1

@@ -105,3 +105,8 @@ constraints:           # motion constraints (src/nav/aiding/constraints.rs), off
     max_accel_std_m_s2: 0.1
     max_gyro_std_deg_s: 1.0
     sigma_m_s: 0.05
+    # A multirotor: only where its autopilot says it is on the ground (EXTENDED_SYS_STATE
+    # ON_GROUND, or disarmed without a landed state; the daemon's input), the IMU agreeing: an
+    # unaccelerated flight looks as quiet. Offline eval has no autopilot: no ZUPT for it there.
+    multirotor_needs_ground_state: true
+    ground_state_timeout_s: 3.0  # the autopilot's word not renewed this long: unknown (airborne)

@@ -1024,3 +1024,94 @@ fn after_a_reboot_the_gnss_source_set_waits_for_the_autopilots_gps_checks() {
     // a second of the first fixes (issue 13's target), once.
     switched(false, 10.0..12.0, 14.0..15.0);
 }
+
+/// Issue 11: a multirotor standing on the pad, its IMU biased (0.05 / -0.04 m/s²), GNSS lost
+/// after 10 s (S6). The simulated ArduPilot says it is disarmed and ON_GROUND (or armed and
+/// IN_AIR); the companion asks for EXTENDED_SYS_STATE and passes that on: zero velocity is
+/// fused on the ground only, and holds the poses there.
+#[test]
+fn a_multirotor_on_the_ground_holds_its_position_through_a_gnss_loss() {
+    use mqnav::nav::aiding::constraints::{ConstraintUse, Vehicle};
+    let mut rec = exact_level_flight(0.0, YAW, 40.0);
+    for s in &mut rec.samples {
+        s.f_b += Vec3::new(0.05, -0.04, 0.0);
+    }
+    let run = |on_ground: bool| {
+        let sc = Scenario {
+            on_ground: match on_ground {
+                true => vec!["0".parse().unwrap()],
+                false => vec![],
+            },
+            ..Scenario::default()
+        };
+        let mut cfg = config();
+        cfg.estimator.vehicle = Some(Vehicle::Multirotor);
+        cfg.estimator.constraints.apply = ConstraintUse::Outages;
+        let mut p = pair(&rec, &sc, AutopilotConfig::default(), cfg);
+        p.run();
+        let last = poses(&p, (39.0, f64::INFINITY));
+        let v = last.last().expect("poses at the end").clone();
+        let e = error(&p, &rec, &v, 40.0).xy().norm();
+        (p, e)
+    };
+    let (p, e) = run(true);
+    assert!(
+        asked(
+            &commands(&p, (0.0, 1.0)),
+            "MAV_CMD_SET_MESSAGE_INTERVAL",
+            ap::EXTENDED_SYS_STATE_DATA::ID as f32
+        ),
+        "{:?}",
+        commands(&p, (0.0, 1.0))
+    );
+    let (s, link) = (p.companion.stats(), p.companion.link_stats());
+    // At 5 Hz from the request, and a HEARTBEAT a second: both passed on.
+    assert!(link.landed_state_messages >= 190, "{link:?}");
+    assert!(s.ground_states >= 225, "{s:?}");
+    let c = p.companion.navigator().unwrap().stats().constraints;
+    // 10 Hz over the ~27.5 s of dead reckoning.
+    assert!(c.zupt.fused > 250 && c.zupt.rejected == 0, "{c:?}");
+    assert!(e < 1.0, "{e:.2} m off at the end on the ground");
+    // Airborne: the same still IMU, but no zero velocity (the drag aids instead).
+    let (p, _) = run(false);
+    let c = p.companion.navigator().unwrap().stats().constraints;
+    assert_eq!((c.zupt.fused, c.at_rest), (0, 0), "{c:?}");
+    assert!(c.at_rest_not_on_ground > 250, "{c:?}");
+}
+
+/// A landed state out of its enum's range does not decode: counted, and ignored.
+#[test]
+fn an_extended_sys_state_out_of_range_is_counted_and_ignored() {
+    let rec = recording(2.0);
+    let sc = gnss_throughout();
+    let mut p = pair(&rec, &sc, AutopilotConfig::default(), config());
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: 0,
+    };
+    p.inject_frame(
+        0.0,
+        &Frame::encode(FrameVersion::V2, header, &ardupilot_heartbeat()),
+    );
+    let state = MavMessage::EXTENDED_SYS_STATE(ap::EXTENDED_SYS_STATE_DATA {
+        vtol_state: ap::MavVtolState::MAV_VTOL_STATE_MC,
+        landed_state: ap::MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+    });
+    let mut f = Frame::encode(
+        FrameVersion::V2,
+        MavHeader {
+            sequence: 1,
+            ..header
+        },
+        &state,
+    );
+    // The payload's second byte is landed_state (MAV_LANDED_STATE ends at 4).
+    let at = f.bytes.len() - 2 - f.payload().len() + 1;
+    assert_eq!(f.bytes[at], 1);
+    f.bytes[at] = 7;
+    p.inject_frame(0.1, &f);
+    let (s, link) = (p.companion.stats(), p.companion.link_stats());
+    assert_eq!((s.landed_state_refused, s.undecodable), (1, 1), "{s:?}");
+    assert_eq!(link.landed_state_messages, 0);
+}

@@ -11,6 +11,9 @@
 //! * where the scenario has the S7 barometer: SCALED_PRESSURE at the barometer's 10 Hz when asked
 //!   (ArduPilot), or its readings in the next HIGHRES_IMU with `fields_updated` marking them (PX4);
 //!   GPS_RAW_INT's velocity is the S7 receiver's with its accuracy where the scenario says so;
+//! * HEARTBEAT's MAV_MODE_FLAG_SAFETY_ARMED, and EXTENDED_SYS_STATE at the rate asked: armed
+//!   and IN_AIR (a rover: UNDEFINED) but where the scenario has the vehicle on the ground,
+//!   disarmed and ON_GROUND;
 //! * COMMAND_ACK for every COMMAND_LONG addressed to it: SET_MESSAGE_INTERVAL, REQUEST_MESSAGE
 //!   (GPS_GLOBAL_ORIGIN, HEARTBEAT), SET_EKF_SOURCE_SET (recorded), anything else UNSUPPORTED;
 //! * TIMESYNC requests answered with its clock in ns.
@@ -187,6 +190,7 @@ const ORIGIN_ID: u32 = ap::GPS_GLOBAL_ORIGIN_DATA::ID;
 const GPS_ID: u32 = ap::GPS_RAW_INT_DATA::ID;
 const ATTITUDE_ID: u32 = ap::ATTITUDE_DATA::ID;
 const BARO_ID: u32 = ap::SCALED_PRESSURE_DATA::ID;
+const EXT_STATE_ID: u32 = ap::EXTENDED_SYS_STATE_DATA::ID;
 const IMU_IDS: [u32; 3] = [
     ap::RAW_IMU_DATA::ID,
     ap::SCALED_IMU_DATA::ID,
@@ -299,6 +303,7 @@ impl<'a> Autopilot<'a> {
                 BARO_ID,
                 on(mqnav::eval::gnss_sim::FieldSensors::PROTOCOL.baro_rate_hz),
             );
+            self.streams.insert(EXT_STATE_ID, on(1.0));
         }
     }
 
@@ -385,6 +390,9 @@ impl<'a> Autopilot<'a> {
             }
             if self.take_due(ATTITUDE_ID, t, dt) {
                 self.emit(t, self.attitude_msg(k, t), out);
+            }
+            if self.take_due(EXT_STATE_ID, t, dt) {
+                self.emit(t, self.extended_sys_state(), out);
             }
         }
         self.now = self.now.max(until.min(self.rec.t_end));
@@ -554,7 +562,7 @@ impl<'a> Autopilot<'a> {
 
     fn default_rate_hz(&self, id: u32) -> Option<f64> {
         match id {
-            HEARTBEAT_ID | ORIGIN_ID => Some(1.0),
+            HEARTBEAT_ID | ORIGIN_ID | EXT_STATE_ID => Some(1.0),
             BARO_ID => Some(mqnav::eval::gnss_sim::FieldSensors::PROTOCOL.baro_rate_hz),
             GPS_ID => Some(self.rec.gnss.rate_hz),
             ATTITUDE_ID => Some(self.cfg.default_attitude_hz),
@@ -628,14 +636,44 @@ impl<'a> Autopilot<'a> {
             // PX4 main mode MANUAL (1) in bits 16–23.
             AutopilotKind::Px4 => (ap::MavAutopilot::MAV_AUTOPILOT_PX4, 1 << 16),
         };
+        use ap::MavModeFlag as F;
+        let on_ground = self.on_ground();
+        let armed = match on_ground {
+            true => F::empty(),
+            false => F::MAV_MODE_FLAG_SAFETY_ARMED,
+        };
         MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
             custom_mode,
             mavtype,
             autopilot,
-            base_mode: ap::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                | ap::MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED,
-            system_status: ap::MavState::MAV_STATE_ACTIVE,
+            base_mode: F::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                | F::MAV_MODE_FLAG_STABILIZE_ENABLED
+                | armed,
+            system_status: match on_ground {
+                true => ap::MavState::MAV_STATE_STANDBY,
+                false => ap::MavState::MAV_STATE_ACTIVE,
+            },
             mavlink_version: 3,
+        })
+    }
+
+    /// Whether the scenario has the vehicle on the ground now.
+    fn on_ground(&self) -> bool {
+        self.sc.on_ground_at(self.now - self.rec.t0)
+    }
+
+    /// Its EXTENDED_SYS_STATE: ON_GROUND where the scenario says so, else a multirotor IN_AIR
+    /// and a rover UNDEFINED (ArduPilot's default for vehicles without a land detector).
+    fn extended_sys_state(&self) -> MavMessage {
+        use ap::MavLandedState as L;
+        let landed_state = match (self.on_ground(), self.rec.platform) {
+            (true, _) => L::MAV_LANDED_STATE_ON_GROUND,
+            (false, mqnav::dataset::Platform::Quadrotor) => L::MAV_LANDED_STATE_IN_AIR,
+            (false, mqnav::dataset::Platform::RcCar) => L::MAV_LANDED_STATE_UNDEFINED,
+        };
+        MavMessage::EXTENDED_SYS_STATE(ap::EXTENDED_SYS_STATE_DATA {
+            vtol_state: ap::MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+            landed_state,
         })
     }
 

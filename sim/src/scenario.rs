@@ -170,6 +170,10 @@ pub struct Scenario {
     pub gnss_lag_s: f64,
     /// From that stamp to the message leaving the autopilot (its stream's phase), s.
     pub gnss_send_delay_s: f64,
+    /// The vehicle stands on the ground, disarmed: the autopilot's HEARTBEAT is not armed and
+    /// its EXTENDED_SYS_STATE says ON_GROUND. Elsewhere it is armed and, a multirotor, IN_AIR
+    /// (the datasets are flights). The recording must be at rest there for this to be true.
+    pub on_ground: Vec<Window>,
 }
 
 impl Default for Scenario {
@@ -191,6 +195,7 @@ impl Default for Scenario {
             receiver_velocity: false,
             gnss_lag_s: 0.0,
             gnss_send_delay_s: 0.0,
+            on_ground: vec![],
         }
     }
 }
@@ -263,6 +268,9 @@ impl Scenario {
     }
     pub fn link_down(&self, r: f64) -> bool {
         self.link_drops.iter().any(|w| w.contains(r))
+    }
+    pub fn on_ground_at(&self, r: f64) -> bool {
+        self.on_ground.iter().any(|w| w.contains(r))
     }
 }
 

@@ -2,7 +2,7 @@
 //! `mqnav_sitl::ardupilot` (issue 13): ExternalNav as the primary source, on a SITL started apart
 //! as a bench autopilot would be; GPS in set 1 and our poses in set 2 across a 60-s GPS cut and
 //! its restore, with issue 13's targets; an autopilot reboot on the TCP link; signing on both
-//! sides with the right and a wrong key. Truth is the simulator's SIMSTATE. mqnavd runs the
+//! sides with the right and a wrong key; a GPS cut on the pad. Truth is the simulator's SIMSTATE. mqnavd runs the
 //! shipped `config/ardupilot.yaml` with the flight's link and key over it, its network (the
 //! shipped quadrotor model in outages, behind its gates) as shipped unless a test turns it off.
 //!
@@ -291,6 +291,51 @@ fn gps_cut_on_an_out_and_back_line_stays_honest() {
     let log = f.daemon_log.as_deref().expect("mqnavd's log");
     let at_rest = mqnav_sitl::daemon::log_number(log, "mqnavd stopped", "at_rest");
     assert_eq!(at_rest, Some(0), "intervals called at rest in flight");
+}
+
+/// Issue 11: a 20-s GPS cut on the pad, disarmed. ArduCopter says ON_GROUND (EXTENDED_SYS_STATE,
+/// which mqnavd asks for) and SITL's IMU is still, so the shipped configuration's zero-velocity
+/// detector holds mqnavd's velocity at zero, where nothing else aids its INS (the drag relation
+/// says nothing of a vehicle on its legs).
+#[test]
+fn on_the_pad_a_gps_cut_is_held_by_zero_velocity() {
+    let Some(ap) = sitl(17, SPEEDUP) else { return };
+    let plan = Plan {
+        fly: false,
+        gps_cut_s: Some(20.0),
+        after_s: 5.0,
+        ..Plan::default()
+    };
+    let (f, g) = fly("ground-cut", &ap, Some(&companion()), &plan);
+    let log = f.daemon_log.as_deref().expect("mqnavd's log");
+    let n = |k| mqnav_sitl::daemon::log_number(log, "mqnavd stopped", k);
+    let (landed, zupt, at_rest) = (n("landed_state_messages"), n("zupt_fused"), n("at_rest"));
+    println!(
+        "on the pad: {landed:?} EXTENDED_SYS_STATE, {:?} ground states, {at_rest:?} intervals at rest, {zupt:?} zero velocities fused ({:?} rejected)",
+        n("ground_states"),
+        n("zupt_rejected")
+    );
+    assert!(landed.is_some_and(|k| k > 0), "no EXTENDED_SYS_STATE heard");
+    // 10 Hz over the cut from mqnavd's loss detection (gnss_timeout_s 2.5 s).
+    assert!(
+        zupt.is_some_and(|k| k > 150),
+        "zero velocities fused: {zupt:?}"
+    );
+    let e =
+        [g.ours_err_cut_10, g.ours_err_cut_30].map(|x| x.map_or("-".into(), |v| format!("{v:.2}")));
+    let nees = g.ours_nees_h_cut.expect("mqnavd's poses in the cut");
+    let worst = g
+        .ours_cut_series
+        .iter()
+        .map(|r| r[1].hypot(r[2]))
+        .fold(0.0, f64::max);
+    println!(
+        "target: mqnavd within 1 m over the cut, NEES <= 3: {} m at +10 s, worst {worst:.2} m, NEES {nees:.2}",
+        e[0]
+    );
+    assert!(worst < 1.0, "mqnavd {worst:.2} m off on the pad");
+    assert!(nees <= 3.0, "mean horizontal NEES {nees:.2} in the cut");
+    assert_eq!(g.pose_steps_beyond_rule, 0);
 }
 
 #[test]

@@ -466,6 +466,13 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         at_rest = nav.constraints.at_rest,
         zupt_fused = nav.constraints.zupt.fused,
         zupt_rejected = nav.constraints.zupt.rejected,
+        // A multirotor's detector called at rest where the autopilot did not say it is on the
+        // ground (no zero velocity); the autopilot's ground states passed on; its
+        // EXTENDED_SYS_STATE heard and refused (a state out of range).
+        at_rest_not_on_ground = nav.constraints.at_rest_not_on_ground,
+        ground_states = st.ground_states,
+        landed_state_messages = core.link_stats().landed_state_messages,
+        landed_state_refused = st.landed_state_refused,
         initialisations = st.initialisations,
         clock_restarts = st.clock_restarts,
         estimator_failures = st.estimator_failures,

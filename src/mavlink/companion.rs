@@ -31,6 +31,7 @@ use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mavlink::clock::ImuClock;
 use crate::mavlink::config::DaemonConfig;
 use crate::mavlink::decode::{self, AutopilotKind, GnssReading, Input, InputDecoder};
+use crate::mavlink::ground_state::GroundStateTracker;
 use crate::mavlink::health::{Counts, Health, HealthWindow};
 use crate::mavlink::pose::{OutputBuilder, Withheld};
 use crate::mavlink::sequences::{Sequence, Sequences};
@@ -43,9 +44,9 @@ use crate::nav::aiding::gnss::{GnssFix, GnssVelocity};
 use crate::nav::aiding::heading::HeadingRate;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ins::NavState;
-use crate::nav::navigator::{Mode, Navigator, Regressor};
+use crate::nav::navigator::{GroundState, Mode, Navigator, Regressor};
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
-use mavlink::{MAVLinkMessageRaw, Message};
+use mavlink::{MAVLinkMessageRaw, Message, MessageData};
 use std::collections::VecDeque;
 use std::sync::Arc;
 
@@ -102,6 +103,11 @@ pub struct CompanionStats {
     pub gnss_velocities: u64,
     /// Fixes and attitudes whose own time is not on the IMU clock: stamped with their arrival.
     pub stamps_off_clock: u64,
+    /// EXTENDED_SYS_STATE frames that did not decode (a `landed_state` or `vtol_state` out of
+    /// its enum's range): ignored, also counted in `undecodable`.
+    pub landed_state_refused: u64,
+    /// Ground states (on the ground, airborne, unknown) passed to the navigator.
+    pub ground_states: u64,
 }
 
 /// What the caller may react to (drained with [`Companion::poll_event`]).
@@ -209,6 +215,8 @@ pub struct Companion {
     gnss_set_pending: bool,
     /// Navigator time of the last barometer sample fed.
     last_baro_t: Option<f64>,
+    /// The autopilot's armed flag and landed state, for the navigator's ground state.
+    ground: GroundStateTracker,
     output: OutputBuilder,
     autopilot: Option<Autopilot>,
     last_fix: Option<Stamped<GnssReading>>,
@@ -240,6 +248,7 @@ impl Companion {
     /// A core for a validated configuration and an optional network.
     pub fn new(cfg: DaemonConfig, regressor: Option<Arc<dyn Regressor>>) -> Self {
         let mut timers = TimerTable::default();
+        let ground_timeout_s = cfg.estimator.constraints.zupt.ground_state_timeout_s;
         // Our first HEARTBEAT goes at the first call.
         timers.set(Timer::Heartbeat, f64::NEG_INFINITY);
         Self {
@@ -264,6 +273,7 @@ impl Companion {
             source_set: None,
             gnss_set_pending: false,
             last_baro_t: None,
+            ground: GroundStateTracker::new(ground_timeout_s),
             autopilot: None,
             last_fix: None,
             first_fix_host_t: None,
@@ -430,6 +440,16 @@ impl Companion {
             Err(e) => {
                 self.stats.undecodable += 1;
                 tracing::debug!(msgid = raw.message_id(), error = %e, "undecodable frame");
+                if raw.message_id() == ap::EXTENDED_SYS_STATE_DATA::ID {
+                    self.stats.landed_state_refused += 1;
+                    if self.stats.landed_state_refused.is_power_of_two() {
+                        tracing::warn!(
+                            count = self.stats.landed_state_refused,
+                            error = %e,
+                            "EXTENDED_SYS_STATE refused: a state out of range"
+                        );
+                    }
+                }
             }
         }
     }
@@ -661,6 +681,26 @@ impl Companion {
                 self.on_origin(g);
             }
             Input::Baro { raw_t, alt_m } => self.on_baro(raw_t, alt_m),
+            Input::Armed(armed) => {
+                if let Some(t) = self.clock.last() {
+                    let g = self.ground.armed(t, armed);
+                    self.ground_state(t, g);
+                }
+            }
+            Input::Landed(landed) => {
+                if let Some(t) = self.clock.last() {
+                    let g = self.ground.landed(t, landed);
+                    self.ground_state(t, g);
+                }
+            }
+        }
+    }
+
+    /// The autopilot's word on the vehicle being on the ground, at navigator time t.
+    fn ground_state(&mut self, t: f64, g: GroundState) {
+        if let Some(nav) = self.nav.as_mut() {
+            nav.on_ground_state(t, g);
+            self.stats.ground_states += 1;
         }
     }
 
@@ -907,6 +947,7 @@ impl Companion {
             min_interval_s: 1.0 - 0.5 / self.cfg.input.imu_rate_hz,
         });
         nav.initialise(state);
+        nav.on_ground_state(t, self.ground.state(t));
         self.nav = Some(nav);
         self.nav_origin = Some(origin);
         self.next_output_t = Some(t);

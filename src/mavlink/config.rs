@@ -131,6 +131,9 @@ pub struct AutopilotSettings {
     pub attitude_rate_hz: f64,
     /// Rate asked for the barometer message (`input.baro_source`; PX4's comes with HIGHRES_IMU).
     pub baro_rate_hz: f64,
+    /// Rate asked for EXTENDED_SYS_STATE (its `landed_state` tells a multirotor's zero-velocity
+    /// detector that it is on the ground), Hz: a take-off shows within 1/rate (2 bytes a message).
+    pub landed_state_rate_hz: f64,
     /// Seconds between stream and origin requests while they are unanswered.
     pub request_interval_s: f64,
     /// ArduPilot: switch the EKF source set with MAV_CMD_SET_EKF_SOURCE_SET, to
@@ -177,6 +180,7 @@ impl Default for AutopilotSettings {
             gnss_rate_hz: 5.0,
             attitude_rate_hz: 10.0,
             baro_rate_hz: 10.0,
+            landed_state_rate_hz: 5.0,
             request_interval_s: 5.0,
             ekf_source_switching: false,
             gnss_source_set: 1,
@@ -200,6 +204,7 @@ impl Validate for AutopilotSettings {
             ("gnss_rate_hz", self.gnss_rate_hz),
             ("attitude_rate_hz", self.attitude_rate_hz),
             ("baro_rate_hz", self.baro_rate_hz),
+            ("landed_state_rate_hz", self.landed_state_rate_hz),
         ] {
             p.positive(k, v);
             p.within(k, v, 1e-3, 1e4);
@@ -467,6 +472,7 @@ mod tests {
                 baro_message,
                 ap::GPS_RAW_INT_DATA::ID,
                 ap::ATTITUDE_DATA::ID,
+                ap::EXTENDED_SYS_STATE_DATA::ID,
             ] {
                 assert!(
                     asked.contains(&id),
@@ -480,8 +486,10 @@ mod tests {
             assert_eq!(c.estimator.vehicle, Some(Vehicle::Multirotor), "{f}");
             assert_eq!(c.estimator.constraints.apply, ConstraintUse::Outages, "{f}");
             assert!(c.estimator.constraints.drag.k_per_s > 0.0, "{f}");
-            // No zero-velocity detector in the air (an unaccelerated multirotor looks at rest).
-            assert!(!c.estimator.constraints.zupt.enabled, "{f}");
+            // A zero-velocity detector only where the autopilot says the vehicle is on the
+            // ground (in the air an unaccelerated multirotor looks at rest).
+            let z = c.estimator.constraints.zupt;
+            assert!(z.enabled && z.multirotor_needs_ground_state, "{f}");
             // The shipped network, in outages, behind the periodicity gate and the learnt bound.
             assert_eq!(c.navigator.network_use, NetworkUse::Outages, "{f}");
             assert!(c.navigator.require_periodic, "{f}");

@@ -98,6 +98,11 @@ pub enum Input {
         alt_m: f64,
     },
     Heartbeat(AutopilotKind),
+    /// The served autopilot's HEARTBEAT says it is armed (MAV_MODE_FLAG_SAFETY_ARMED) or not;
+    /// after [`Input::Heartbeat`].
+    Armed(bool),
+    /// EXTENDED_SYS_STATE's `landed_state`.
+    Landed(ap::MavLandedState),
 }
 
 /// A usable 3-D GNSS fix as the receiver reported it.
@@ -129,6 +134,8 @@ pub struct LinkStats {
     /// Messages of the configured barometer, and those refused (NaN, outside 300–1100 hPa).
     pub baro_messages: u64,
     pub baro_refused: u64,
+    /// EXTENDED_SYS_STATE messages of the served autopilot (its landed state).
+    pub landed_state_messages: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -243,6 +250,10 @@ impl InputDecoder {
             };
             if Some(sysid) == self.system_id && kind != AutopilotKind::Other {
                 out.push(Input::Heartbeat(kind));
+                let armed = h
+                    .base_mode
+                    .contains(ap::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                out.push(Input::Armed(armed));
             }
             return out;
         }
@@ -320,6 +331,10 @@ impl InputDecoder {
                 } else {
                     self.stats.ignored_messages += 1;
                 }
+            }
+            (MavMessage::EXTENDED_SYS_STATE(m), _) => {
+                self.stats.landed_state_messages += 1;
+                out.push(Input::Landed(m.landed_state));
             }
             // The configured barometer's message, handled below.
             _ if baro.is_some() => {}
@@ -500,6 +515,7 @@ mod tests {
         MavMessage::HEARTBEAT(ap::HEARTBEAT_DATA {
             autopilot: ap::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
             mavtype: ap::MavType::MAV_TYPE_QUADROTOR,
+            base_mode: ap::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             ..Default::default()
         })
     }
@@ -509,7 +525,10 @@ mod tests {
         let mut d = InputDecoder::new(InputConfig::default());
         assert_eq!(
             d.on_message(1, 1, &autopilot_heartbeat()),
-            vec![Input::Heartbeat(AutopilotKind::ArduPilot)]
+            vec![
+                Input::Heartbeat(AutopilotKind::ArduPilot),
+                Input::Armed(false)
+            ]
         );
         assert_eq!(d.system_id(), Some(1));
         let mut n = 0;
@@ -690,6 +709,35 @@ mod tests {
         assert_eq!(read(&mut d, fix(300, 9000, 0)).1, Some(0.5));
         assert_eq!(read(&mut d, fix(300, 9000, 200)).1, Some(0.2));
         assert_eq!(d.stats().gnss_velocity_refused, 0);
+    }
+
+    #[test]
+    fn the_armed_flag_and_the_landed_state_are_passed_on() {
+        let mut d = InputDecoder::new(InputConfig::default());
+        let mut hb = autopilot_heartbeat();
+        if let MavMessage::HEARTBEAT(h) = &mut hb {
+            h.base_mode |= ap::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        assert_eq!(
+            d.on_message(1, 1, &hb),
+            vec![
+                Input::Heartbeat(AutopilotKind::ArduPilot),
+                Input::Armed(true)
+            ]
+        );
+        let state = |landed_state| {
+            MavMessage::EXTENDED_SYS_STATE(ap::EXTENDED_SYS_STATE_DATA {
+                vtol_state: ap::MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state,
+            })
+        };
+        let l = ap::MavLandedState::MAV_LANDED_STATE_IN_AIR;
+        assert_eq!(d.on_message(1, 1, &state(l)), vec![Input::Landed(l)]);
+        // Another system's: not ours.
+        assert!(d.on_message(2, 1, &state(l)).is_empty());
+        assert!(d.on_message(2, 1, &hb).is_empty());
+        let s = d.stats();
+        assert_eq!((s.landed_state_messages, s.from_other_systems), (1, 1));
     }
 
     #[test]

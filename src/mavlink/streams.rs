@@ -48,6 +48,7 @@ impl StreamRequests {
             stream(imu_id, a.imu_rate_hz),
             stream(ap::GPS_RAW_INT_DATA::ID, a.gnss_rate_hz),
             stream(ap::ATTITUDE_DATA::ID, a.attitude_rate_hz),
+            stream(ap::EXTENDED_SYS_STATE_DATA::ID, a.landed_state_rate_hz),
         ];
         // PX4's barometer rides on HIGHRES_IMU: asked for once, as the IMU.
         match baro_source.message_id() {
@@ -140,7 +141,7 @@ mod tests {
             &AutopilotSettings::default(),
         );
         let (first, next) = r.requests(0.0, false);
-        assert_eq!(first.len(), 5, "every stream and the origin: {first:?}");
+        assert_eq!(first.len(), 6, "every stream and the origin: {first:?}");
         assert_eq!(next, 5.0);
         // 5 s: IMU at its 120 Hz, GNSS at 1 Hz of 5, no ATTITUDE; the origin is known.
         for _ in 0..600 {
@@ -151,6 +152,9 @@ mod tests {
         }
         for _ in 0..50 {
             r.seen(ap::SCALED_PRESSURE_DATA::ID);
+        }
+        for _ in 0..25 {
+            r.seen(ap::EXTENDED_SYS_STATE_DATA::ID);
         }
         let (again, _) = r.requests(5.0, true);
         let ids: Vec<f32> = again.iter().map(|(_, p)| p[0]).collect();
@@ -168,7 +172,7 @@ mod tests {
         let ids: Vec<f32> = first.iter().map(|(_, p)| p[0]).collect();
         assert_eq!(
             ids,
-            vec![105.0, 24.0, 30.0, 49.0],
+            vec![105.0, 24.0, 30.0, 245.0, 49.0],
             "HIGHRES_IMU once, then the origin"
         );
     }

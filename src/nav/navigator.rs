@@ -23,6 +23,7 @@ use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
 use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
 use crate::nav::aiding::network_error::{NetworkErrorConfig, Trust, WindowRole};
+pub use crate::nav::aiding::zupt::GroundState;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP};
 use crate::nav::heading_chord::HeadingChord;
@@ -1009,6 +1010,13 @@ impl Navigator {
                 None
             }
         }
+    }
+
+    /// The autopilot says at time `t` (the IMU samples' clock) whether the vehicle is on the
+    /// ground: a multirotor's zero-velocity detector needs it ([`GroundState`]). It holds for
+    /// `constraints.zupt.ground_state_timeout_s`.
+    pub fn on_ground_state(&mut self, t: f64, g: GroundState) {
+        self.constraints.on_ground_state(t, g);
     }
 
     /// Feed one barometer sample (the filter must have seen the IMU up to its time).

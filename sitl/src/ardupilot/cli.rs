@@ -94,6 +94,9 @@ pub struct CopterArgs {
     /// Output folder.
     #[arg(long, default_value = "out/copter")]
     pub out: PathBuf,
+    /// Stay on the pad, disarmed: no take-off; the GPS cut (--cut) and --after there.
+    #[arg(long)]
+    pub on_ground: bool,
 }
 
 pub fn run_cli(a: CopterArgs) -> Result<()> {
@@ -161,6 +164,7 @@ pub fn run_cli(a: CopterArgs) -> Result<()> {
         gps_cut_s: (a.cut > 0.0).then_some(a.cut),
         after_s: a.after,
         params: a.param.clone(),
+        fly: !a.on_ground,
         ..Plan::default()
     };
     let flown = flight::fly(&autopilot, companion.as_ref(), &plan, &a.out, None)?;

@@ -87,9 +87,9 @@ pub struct Plan {
     pub external_nav_primary: bool,
     /// Laps flown before the cut (or in all, without one).
     pub laps_before: f64,
-    /// GPS cut, s (None: no cut).
+    /// GPS cut, s (None: no cut). Without `fly`: on the ground, disarmed, once ready.
     pub gps_cut_s: Option<f64>,
-    /// Flown after the restore, s.
+    /// Flown (or, without `fly`, waited on the ground) after the restore, s.
     pub after_s: f64,
     /// The shape flown, its side (a line's length) and speed.
     pub shape: Shape,
@@ -391,9 +391,19 @@ fn script(link: &mut Link, plan: &Plan, with_companion: bool) -> Result<Times> {
         }
     }
     if !plan.fly {
-        // Long enough to see the poses keep coming (a link dropped again would stop them), also
-        // after a reboot: its GPS needs about 10 s for a fix.
-        link.sleep_sim(20.0)?;
+        if let Some(cut) = plan.gps_cut_s {
+            // On the pad, disarmed: ArduCopter says ON_GROUND (EXTENDED_SYS_STATE).
+            link.set_param("SIM_GPS1_ENABLE", 0.0)?;
+            t.cut = Some(link.record.now());
+            link.sleep_sim(cut)?;
+            link.set_param("SIM_GPS1_ENABLE", 1.0)?;
+            t.restore = Some(link.record.now());
+            link.sleep_sim(plan.after_s)?;
+        } else {
+            // Long enough to see the poses keep coming (a link dropped again would stop them),
+            // also after a reboot: its GPS needs about 10 s for a fix.
+            link.sleep_sim(20.0)?;
+        }
         t.end = link.record.now();
         return Ok(t);
     }

@@ -19,7 +19,9 @@ use crate::mqn::model::Prediction;
 use crate::nav::aiding::drag::{DragConfig, DragOffset, RotorDrag};
 use crate::nav::aiding::fuse;
 use crate::nav::aiding::nhc::{ForwardSpeed, ForwardSpeedConfig, NhcConfig, NonHolonomic};
-use crate::nav::aiding::zupt::{ZeroVelocity, ZuptConfig, ZuptDetector};
+use crate::nav::aiding::zupt::{
+    GroundState, SaidGroundState, ZeroVelocity, ZuptConfig, ZuptDetector,
+};
 use crate::nav::aiding::Nominal;
 use crate::nav::ekf::{Ekf, UpdateOutcome, IV, N};
 use nalgebra::{Matrix3, SMatrix};
@@ -212,8 +214,11 @@ pub struct ConstraintStats {
     pub forward_speed: Counts,
     pub drag: Counts,
     pub zupt: Counts,
-    /// Intervals the zero-velocity detector called at rest.
+    /// Intervals the zero-velocity detector called at rest (and a zero velocity was tried).
     pub at_rest: u64,
+    /// Intervals a multirotor's detector called at rest where its autopilot did not say it is
+    /// on the ground (airborne, or not said lately): no zero velocity.
+    pub at_rest_not_on_ground: u64,
     /// Aided intervals the drag offset learnt from, and those it refused as outliers.
     pub drag_offset_learnt: u64,
     pub drag_offset_refused: u64,
@@ -232,6 +237,8 @@ pub struct ConstraintAiding {
     vehicle: Option<Vehicle>,
     mounting: Mounting,
     zupt: ZuptDetector,
+    /// What the autopilot said of the vehicle being on the ground ([`ConstraintAiding::on_ground_state`]).
+    ground: SaidGroundState,
     drag_offset: DragOffset,
     /// Time of the next constraint update.
     next_t: f64,
@@ -250,6 +257,7 @@ impl ConstraintAiding {
             vehicle,
             mounting: Mounting::from_rpy_deg(cfg.mounting_rpy_deg),
             zupt: ZuptDetector::new(cfg.zupt),
+            ground: SaidGroundState::default(),
             drag_offset: DragOffset::new(cfg.drag),
             next_t: f64::NEG_INFINITY,
             f_sum: Vec3::zeros(),
@@ -260,6 +268,20 @@ impl ConstraintAiding {
 
     pub fn vehicle(&self) -> Option<Vehicle> {
         self.vehicle
+    }
+
+    /// The autopilot says at time t whether the vehicle is on the ground.
+    pub fn on_ground_state(&mut self, t: f64, g: GroundState) {
+        self.ground.set(t, g);
+    }
+
+    /// Whether a zero velocity may be fused where the IMU looks at rest: a multirotor's only
+    /// where its autopilot says it is on the ground (unaccelerated flight looks as quiet).
+    fn may_be_at_rest(&self, t: f64, vehicle: Vehicle) -> bool {
+        let z = &self.cfg.zupt;
+        vehicle != Vehicle::Multirotor
+            || !z.multirotor_needs_ground_state
+            || self.ground.at(t, z.ground_state_timeout_s) == GroundState::OnGround
     }
 
     /// The filter (re)starts at `t`.
@@ -332,7 +354,10 @@ impl ConstraintAiding {
         if !self.active(s.t, dead_reckoning) {
             return;
         }
-        if self.cfg.zupt.enabled && self.zupt.at_rest() {
+        let quiet = self.cfg.zupt.enabled && self.zupt.at_rest();
+        if quiet && !self.may_be_at_rest(s.t, vehicle) {
+            stats.at_rest_not_on_ground += 1;
+        } else if quiet {
             stats.at_rest += 1;
             let m = ZeroVelocity {
                 sigma: self.cfg.zupt.sigma_m_s,
@@ -777,6 +802,139 @@ mod tests {
         let s = nav.stats().constraints;
         // 10 Hz in the first 11.5 s (GNSS until 10 s, the outage declared 1.5 s later).
         assert!(s.drag_offset_learnt > 100 && s.drag.fused > 500, "{s:?}");
+    }
+
+    /// A vehicle standing still, level, heading YAW, its IMU biased (0.05 / -0.04 m/s²) and
+    /// quiet: 10 s of 1-Hz GNSS, then 30 s without. `said`: the ground state the autopilot says
+    /// each second (None: nothing), until `said_until` s. Returns the final horizontal error,
+    /// its reported 1-σ then and at 15 s, the speed, and the navigator.
+    fn standing(
+        vehicle: Vehicle,
+        said: Option<GroundState>,
+        said_until: f64,
+        drag: bool,
+    ) -> (f64, [f64; 2], f64, Navigator) {
+        let origin = Origin::protocol_default();
+        let lat = origin.geo.lat;
+        let att = Euler {
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: YAW,
+        };
+        let q = att.to_quat();
+        let f0 = q.inverse() * Vec3::new(0.0, 0.0, -earth::gravity(lat, 0.0));
+        let w0 = q.inverse() * earth::earth_rate_n(lat);
+        let est = EstimatorConfig {
+            vehicle: Some(vehicle),
+            constraints: ConstraintConfig {
+                apply: ConstraintUse::Outages,
+                drag: DragConfig {
+                    enabled: drag,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let cfg = NavigatorConfig {
+            network_use: NetworkUse::Off,
+            require_periodic: false,
+            ..Default::default()
+        };
+        let mut nav = Navigator::new(cfg, est, origin, None, None);
+        nav.initialise(NavState {
+            t: 0.0,
+            pos: origin.geo,
+            v_n: Vec3::zeros(),
+            q,
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        });
+        let secs = 40.0;
+        let mut sigma_15 = f64::NAN;
+        for k in 0..=(secs * RATE_HZ) as usize {
+            let t = k as f64 / RATE_HZ;
+            if k % 120 == 0 && t <= said_until {
+                if let Some(g) = said {
+                    nav.on_ground_state(t, g);
+                }
+            }
+            nav.on_imu(&ImuSample {
+                t,
+                f_b: f0 + Vec3::new(0.05, -0.04, 0.0),
+                w_b: w0,
+            });
+            if k == 15 * 120 {
+                sigma_15 = nav.pose().unwrap().horizontal_sigma_m();
+            }
+            if k % 120 == 0 && k > 0 && t <= 10.0 {
+                nav.on_gnss(&GnssFix {
+                    t,
+                    p_n: Vec3::zeros(),
+                    h_acc: 3.0,
+                    v_acc: 5.0,
+                    vel: None,
+                });
+            }
+        }
+        let v = nav.pose().unwrap();
+        let e = nav.position_ned().unwrap().xy().norm();
+        (
+            e,
+            [sigma_15, v.horizontal_sigma_m()],
+            v.state.v_n.norm(),
+            nav,
+        )
+    }
+
+    /// Issue 11: a multirotor on the pad with GNSS lost holds zero velocity where its
+    /// autopilot says it is on the ground, and only there (in the air an unaccelerated
+    /// multirotor's IMU looks as still); the autopilot's word lapses when it is not renewed.
+    #[test]
+    fn a_multirotor_holds_zero_velocity_only_where_its_autopilot_says_it_is_on_the_ground() {
+        use GroundState::*;
+        let always = f64::INFINITY;
+        for drag in [true, false] {
+            let (e, sigma, v, nav) = standing(Vehicle::Multirotor, Some(OnGround), always, drag);
+            let s = nav.stats().constraints;
+            // 10 Hz over the 27.5 s of dead reckoning.
+            assert!(s.zupt.fused > 250 && s.zupt.rejected == 0, "{s:?}");
+            assert!(v < 0.05, "speed {v:.3} m/s on the ground");
+            assert!(e < 1.0, "drag {drag}: {e:.2} m off on the ground");
+            // Honest: within 3 σ of what it reports. The 1-σ grows from the loss until the
+            // zero velocities begin (GNSS of 3 m and a multirotor's vibration: 5.7 m aided,
+            // 11 m at 15 s), and no more after.
+            assert!(e < 3.0 * sigma[1], "{e:.2} m, 1-σ {sigma:?} m");
+            assert!(sigma[1] < sigma[0] + 0.5, "1-σ {sigma:?} m at 15 and 40 s");
+        }
+        // Airborne, unknown, nothing said: the IMU alone never holds a multirotor still (with
+        // the old detector all three fused zero velocities here). The drag still aids; without
+        // it the INS runs free: ½·0.064·30² = 29 m, less the bias the GNSS phase estimated.
+        for said in [Some(Airborne), Some(Unknown), None] {
+            for drag in [true, false] {
+                let (e, _, _, nav) = standing(Vehicle::Multirotor, said, always, drag);
+                let s = nav.stats().constraints;
+                assert_eq!(
+                    (s.zupt, s.at_rest),
+                    (Counts::default(), 0),
+                    "{said:?}: {s:?}"
+                );
+                assert!(s.at_rest_not_on_ground > 250, "{said:?}: {s:?}");
+                assert!(drag || e > 5.0, "{said:?}, no drag: {e:.2} m");
+            }
+        }
+        // On the ground, said until 15 s: it holds for ground_state_timeout_s (3 s) after.
+        let (_, _, _, nav) = standing(Vehicle::Multirotor, Some(OnGround), 15.0, true);
+        let s = nav.stats().constraints;
+        // From the loss (12.5 s) to 18 s at 10 Hz.
+        assert!((50..=60).contains(&s.zupt.fused), "{s:?}");
+        assert!(s.at_rest_not_on_ground > 200, "{s:?}");
+        // A car needs no autopilot's word: its IMU decides, as before.
+        let (e, _, _, nav) = standing(Vehicle::Ground, None, 0.0, true);
+        assert!(
+            nav.stats().constraints.zupt.fused > 250 && e < 1.0,
+            "{e:.2} m"
+        );
     }
 
     #[test]

@@ -3,6 +3,12 @@
 //! and angular rate hardly vary says the velocity is zero. The test uses the spread, not the
 //! level, so neither gravity nor the sensors' biases enter it. A hovering multirotor still
 //! vibrates and drifts with the wind: its thresholds and 1-σ must allow for that.
+//!
+//! A multirotor that flies without acceleration shows the same quiet IMU at any constant speed
+//! (vibration-free in ArduCopter SITL): its detector fires only where the autopilot also says
+//! it is on the ground ([`GroundState`], MAVLink's EXTENDED_SYS_STATE and armed flag), the two
+//! in agreement. A landed vehicle with its rotors spinning vibrates and stays unaided, which
+//! errs on the safe side.
 
 use crate::config::{Problems, Validate};
 use crate::frames::{ImuSample, Vec3};
@@ -24,6 +30,21 @@ pub struct ZuptConfig {
     pub max_gyro_std_deg_s: f64,
     /// 1-σ of the velocity at rest, m/s.
     pub sigma_m_s: f64,
+    /// A multirotor's detector fires only where the autopilot says it is on the ground
+    /// ([`GroundState::OnGround`]); false: the IMU alone decides, as for a ground vehicle.
+    pub multirotor_needs_ground_state: bool,
+    /// An autopilot's ground state not renewed for this long reverts to unknown, s.
+    pub ground_state_timeout_s: f64,
+}
+
+/// Whether the vehicle is on the ground, as its autopilot says (the navigator's input).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GroundState {
+    OnGround,
+    Airborne,
+    /// Not said, or not lately: taken as airborne.
+    Unknown,
 }
 
 impl Default for ZuptConfig {
@@ -36,6 +57,9 @@ impl Default for ZuptConfig {
             max_accel_std_m_s2: 0.1,
             max_gyro_std_deg_s: 1.0,
             sigma_m_s: 0.05,
+            multirotor_needs_ground_state: true,
+            // Three missed HEARTBEATs (1 Hz on both autopilots).
+            ground_state_timeout_s: 3.0,
         }
     }
 }
@@ -47,6 +71,36 @@ impl Validate for ZuptConfig {
         p.positive("max_accel_std_m_s2", self.max_accel_std_m_s2);
         p.positive("max_gyro_std_deg_s", self.max_gyro_std_deg_s);
         p.positive("sigma_m_s", self.sigma_m_s);
+        p.positive("ground_state_timeout_s", self.ground_state_timeout_s);
+        p.within(
+            "ground_state_timeout_s",
+            self.ground_state_timeout_s,
+            0.1,
+            60.0,
+        );
+    }
+}
+
+/// The latest ground state the autopilot said, at navigator time: it holds for
+/// `ground_state_timeout_s`, then reverts to unknown (a link that went quiet says nothing).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SaidGroundState {
+    said: Option<(f64, GroundState)>,
+}
+
+impl SaidGroundState {
+    pub fn set(&mut self, t: f64, g: GroundState) {
+        if t.is_finite() {
+            self.said = Some((t, g));
+        }
+    }
+
+    /// The state at time t: the one said within `timeout_s` before it, else unknown.
+    pub fn at(&self, t: f64, timeout_s: f64) -> GroundState {
+        match self.said {
+            Some((t0, g)) if t - t0 <= timeout_s => g,
+            _ => GroundState::Unknown,
+        }
     }
 }
 
