@@ -44,9 +44,10 @@ estimator:
     # multirotor shows at any constant speed (the drag already says v = 0 where f_xy = 0).
     # ArduCopter SITL (no vibration), a 100-m out-and-back line, a 60-s cut, network off: the
     # IMU alone deciding, 13 s of the cut "at rest" and three false zero velocities fused,
-    # ArduPilot 26.6-31.5 m off at +30 s, NEES 15-22; without it 6.4 m, NEES 1.25. On the pad
-    # with GNSS lost (before take-off, after a reboot) nothing else aids the INS. Rotors
-    # spinning on the ground vibrate: the detector stays quiet there (no aid, the safe side).
+    # ArduPilot 26.6-31.5 m off at +30 s, NEES 15-22; without it 6.4 m, NEES 1.25. On the pad,
+    # disarmed, a 20-s GPS cut: without it mqnavd's 1-sigma passed 50 m in 10 s (poses withheld,
+    # ArduPilot 3.65 m off); with it 0.01 m, sigma held at 3.3 m. Rotors spinning on the ground
+    # vibrate: the detector stays quiet there (no aid, the safe side).
     zupt:
       enabled: true
       multirotor_needs_ground_state: true

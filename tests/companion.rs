@@ -5,7 +5,7 @@
 //! The flights are `level_flight`: 3 m/s towards a yaw of 0.6 rad, 2 m up, from t0 = 0.
 
 use mavlink::dialects::ardupilotmega::{self as ap, MavMessage};
-use mavlink::MavHeader;
+use mavlink::{MavHeader, MessageData};
 use mqnav::frames::Vec3;
 use mqnav::mavlink::companion::{Companion, Event};
 use mqnav::mavlink::config::DaemonConfig;
@@ -735,8 +735,8 @@ fn timeouts_drive_heartbeat_requests_and_health() {
         .collect();
     assert_eq!(
         first.len(),
-        5,
-        "IMU, GNSS, ATTITUDE, barometer and the origin: {first:?}"
+        6,
+        "IMU, GNSS, ATTITUDE, the landed state, barometer and the origin: {first:?}"
     );
     // Nothing streams: asked again after request_interval_s (5 s), one HEARTBEAT a second,
     // a health snapshot every 2 s.
@@ -761,7 +761,7 @@ fn timeouts_drive_heartbeat_requests_and_health() {
     assert_eq!(hb, 6, "HEARTBEATs from 1 s to 6.5 s");
     assert_eq!(health, 3, "health at 2, 4, 6 s");
     assert!(
-        asked.len() == 5 && asked.iter().all(|t| (t - 5.5).abs() < 1e-9),
+        asked.len() == 6 && asked.iter().all(|t| (t - 5.5).abs() < 1e-9),
         "{asked:?}"
     );
 }
@@ -1036,25 +1036,25 @@ fn a_multirotor_on_the_ground_holds_its_position_through_a_gnss_loss() {
     for s in &mut rec.samples {
         s.f_b += Vec3::new(0.05, -0.04, 0.0);
     }
-    let run = |on_ground: bool| {
-        let sc = Scenario {
-            on_ground: match on_ground {
-                true => vec!["0".parse().unwrap()],
-                false => vec![],
-            },
-            ..Scenario::default()
-        };
+    let scenario = |on_ground: bool| Scenario {
+        on_ground: match on_ground {
+            true => vec!["0".parse().unwrap()],
+            false => vec![],
+        },
+        ..Scenario::default()
+    };
+    let (ground, air) = (scenario(true), scenario(false));
+    let run = |sc| {
         let mut cfg = config();
         cfg.estimator.vehicle = Some(Vehicle::Multirotor);
         cfg.estimator.constraints.apply = ConstraintUse::Outages;
-        let mut p = pair(&rec, &sc, AutopilotConfig::default(), cfg);
+        let mut p = pair(&rec, sc, AutopilotConfig::default(), cfg);
         p.run();
         let last = poses(&p, (39.0, f64::INFINITY));
-        let v = last.last().expect("poses at the end").clone();
-        let e = error(&p, &rec, &v, 40.0).xy().norm();
+        let e = last.last().map(|v| error(&p, &rec, v, 40.0).xy().norm());
         (p, e)
     };
-    let (p, e) = run(true);
+    let (p, e) = run(&ground);
     assert!(
         asked(
             &commands(&p, (0.0, 1.0)),
@@ -1071,12 +1071,18 @@ fn a_multirotor_on_the_ground_holds_its_position_through_a_gnss_loss() {
     let c = p.companion.navigator().unwrap().stats().constraints;
     // 10 Hz over the ~27.5 s of dead reckoning.
     assert!(c.zupt.fused > 250 && c.zupt.rejected == 0, "{c:?}");
-    assert!(e < 1.0, "{e:.2} m off at the end on the ground");
-    // Airborne: the same still IMU, but no zero velocity (the drag aids instead).
-    let (p, _) = run(false);
+    assert!(
+        e.is_some_and(|e| e < 1.0),
+        "{e:?} m off at the end on the ground"
+    );
+    assert_eq!(s.poses_withheld, 0);
+    // Airborne: the same still IMU, but no zero velocity. The drag alone lets the 1-σ pass
+    // 50 m: the poses are withheld.
+    let (p, _) = run(&air);
     let c = p.companion.navigator().unwrap().stats().constraints;
     assert_eq!((c.zupt.fused, c.at_rest), (0, 0), "{c:?}");
     assert!(c.at_rest_not_on_ground > 250, "{c:?}");
+    assert!(p.companion.stats().poses_withheld > 0);
 }
 
 /// A landed state out of its enum's range does not decode: counted, and ignored.

@@ -270,9 +270,9 @@ fn gps_cut_with_the_network_as_shipped() {
 }
 
 /// A 100-m out-and-back line, network as shipped: 22-s legs of steady flight and a 180° turn at
-/// each end. The shipped configs run no zero-velocity detector in the air: with it, SITL's
-/// vibration-free IMU made steady flight look at rest (the drag update skipped there, three
-/// false zero velocities fused) and ArduPilot was 25-32 m off at +30 s with NEES 14-22 (five
+/// each end. The shipped configs' zero-velocity detector waits for the autopilot's ON_GROUND: on
+/// the IMU alone, SITL's vibration-free IMU made steady flight look at rest (the drag update
+/// skipped there, three false zero velocities fused) and ArduPilot was 25-32 m off at +30 s with NEES 14-22 (five
 /// flights, network off or on). Without it 6.2-6.6 m at +30 s, 2.7-3.4 m at +60 s, NEES
 /// 1.0-1.2: issue 13's 5 m at +30 s is missed on this shape (the bound here is 10 m), the
 /// covariance is honest.
@@ -295,8 +295,9 @@ fn gps_cut_on_an_out_and_back_line_stays_honest() {
 
 /// Issue 11: a 20-s GPS cut on the pad, disarmed. ArduCopter says ON_GROUND (EXTENDED_SYS_STATE,
 /// which mqnavd asks for) and SITL's IMU is still, so the shipped configuration's zero-velocity
-/// detector holds mqnavd's velocity at zero, where nothing else aids its INS (the drag relation
-/// says nothing of a vehicle on its legs).
+/// detector holds mqnavd's velocity at zero. One flight: 178 zero velocities, mqnavd within
+/// 0.01 m, its σ_N held at 3.3 m from the loss; with the detector off (the configs before) its
+/// 1-σ passed 50 m after 10 s and its poses were withheld for 10.3 s, ArduPilot 3.65 m off.
 #[test]
 fn on_the_pad_a_gps_cut_is_held_by_zero_velocity() {
     let Some(ap) = sitl(17, SPEEDUP) else { return };
@@ -385,9 +386,10 @@ fn poses_again_after_an_autopilot_reboot_on_tcp() {
         "first pose {after_origin:.2} s after the rebooted autopilot reported its origin"
     );
     // And they keep coming (defect 1: the re-opened link was dropped again and again): 30 Hz
-    // over the last 2 s (wall time, at 1×) before mqnavd was stopped. In between they may be
-    // withheld: on the ground, with no fix until the rebooted autopilot's GPS is back, σ_h
-    // passes 50 m within seconds.
+    // over the last 2 s (wall time, at 1×) before mqnavd was stopped. On the ground with no fix
+    // until the rebooted autopilot's GPS is back, σ_h passed 50 m within seconds and poses were
+    // withheld; the zero velocity on the ground (disarmed, ON_GROUND) now holds it: 72 fused and
+    // none withheld in one run.
     let wall = &f.daemon.as_ref().expect("mqnavd's tlog").pose_wall_s;
     let end = *wall.last().expect("poses");
     let last = wall.iter().filter(|t| **t > end - 2.0).count();
