@@ -79,8 +79,10 @@ navigator:
     correct_heading: true    # let the displacement correct the heading
     max_step_sigmas: 3.0     # a window moving the pose beyond this many sigma_h is down-weighted
     frame: null              # heading | chord: the frame of the network's labels (null: the
-                             #   platform's; ground: chord, the car's RTK has no attitude)
-    axis_variance_scale: null  # [fwd, lat, down] on the variance (null: ground [20, 1, 5], else 1)
+                             #   model's output.label_frame, else the platform's: ground chord;
+                             #   one that contradicts the model's is refused at start-up)
+    axis_variance_scale: null  # [fwd, lat, down] on the variance (null: ground [20, 1, 5] for a
+                             #   model without output.variance_calibrated, else 1)
     lateral_sigma_floor_m: null  # (null: ground 0.2, else sigma_floor_m)
   network_error:             # the network's own error as filter states, and the gate learnt from
                              #   its agreement with GNSS (src/nav/aiding/network_error.rs)

@@ -394,14 +394,24 @@ def sample_outage():
     return table(OUTAGE_HEADER, outage_rows("eval-sample"))
 
 
+def in_sample(name):
+    """The paths of a report whose session the network was trained on (`held_out: false`)."""
+    return sorted({p["path"] for p in report(name)["paths"] if p.get("held_out") is False})
+
+
 def held_out_outage():
     rows = outage_rows("val-quadrotor", "quadrotor: ") + outage_rows("val-rccar", "RC car: ")
     car = [s for s in report("val-rccar")["scenarios"] if s["id"] == "S7"]
     dist = car[0]["datasets"][0]["outage"]["mean_distance_m"] if car else None
+    seen = {name: in_sample(name) for name in ("val-quadrotor", "val-rccar")}
+    note = "; ".join(f"{what}: the runs include {', '.join(seen[name])}, whose sessions are among the shipped "
+                     "network's training sessions (its metadata's `train_sessions`): in the rows with the network "
+                     "they are not held out"
+                     for name, what in (("val-quadrotor", "quadrotor"), ("val-rccar", "RC car")) if seen[name])
     return table(OUTAGE_HEADER, rows) + (
         f"\n\nRC car: mean distance travelled in an outage {m(dist)} m; the RMSE as a share of it: "
         + ", ".join(f"{s['variant']} {s['datasets'][0]['outage']['hrmse_pct_of_distance']:.1f} %"
-                    for s in car) + ".")
+                    for s in car) + "." + (f" {note[0].upper()}{note[1:]}." if note else ""))
 
 
 def soak(name="soak"):

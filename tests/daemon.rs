@@ -383,6 +383,34 @@ fn refuses_bad_setups_before_opening_the_link() {
         err.contains("quadrotor") && err.contains("vehicle"),
         "{err}"
     );
+    // A network frame the model's metadata contradicts (the quadrotor's labels are in its
+    // heading): refused by --check-config too, which prints the frame where it agrees.
+    let check = |extra: &str| {
+        let out = Command::new(DAEMON)
+            .arg("--check-config")
+            .arg("--config")
+            .arg(write_config(dir.path(), port, extra))
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string()
+            + &String::from_utf8_lossy(&out.stderr);
+        (out.status.code(), text)
+    };
+    let with_frame = |frame: &str| {
+        format!(
+            "navigator: {{network: {{frame: {frame}}}}}\nmodel: {{path: '{}'}}",
+            model.display()
+        )
+    };
+    let (code, err) = check(&with_frame("chord"));
+    assert_eq!(code, Some(78), "{err}");
+    assert!(
+        err.contains("navigator.network.frame") && err.contains("output.label_frame"),
+        "{err}"
+    );
+    let (code, out) = check(&with_frame("heading"));
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("frame heading"), "{out}");
     // An address that can never open (no port): refused at validation.
     let no_port = dir.path().join("no-port.yaml");
     std::fs::write(&no_port, "link: {connection: 'udpin:127.0.0.1'}\n").unwrap();

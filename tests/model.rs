@@ -134,6 +134,51 @@ fn models_that_do_not_fit_are_refused_with_the_field_named() {
 }
 
 #[test]
+fn the_metadata_says_the_label_frame_and_the_variance_calibration() {
+    use mqnav::mqn::model::LabelFrame;
+    use mqnav::nav::navigator::Regressor;
+    // The shipped models: the quadrotor's labels in its heading, the car's in the chord (its
+    // RTK reference has no attitude); neither variance calibrated at export.
+    for (name, frame) in [
+        ("quadrotor-compact", LabelFrame::Heading),
+        ("rccar-compact", LabelFrame::Chord),
+    ] {
+        let m = Model::load(&root().join(format!("models/{name}.onnx"))).unwrap();
+        let out = m.output();
+        assert_eq!(out.frame, Some(frame), "{name}");
+        assert!(!out.variance_calibrated, "{name}");
+    }
+    // A calibrated export, and one from before the keys (no frame stated).
+    let (_d, onnx) = with_metadata(|m| {
+        m["output"]["variance_calibrated"] =
+            serde_json::json!({"factors": [18.0, 1.0, 5.5], "method": "cvfit"});
+    });
+    assert!(Model::load(&onnx).unwrap().output().variance_calibrated);
+    let (_d, onnx) = with_metadata(|m| {
+        let o = m["output"].as_object_mut().unwrap();
+        o.remove("label_frame");
+        o.remove("variance_calibrated");
+    });
+    let out = Model::load(&onnx).unwrap().output();
+    assert_eq!((out.frame, out.variance_calibrated), (None, false));
+    // What the filter cannot read is refused with the key named.
+    let e = refusal(|m| m["output"]["label_frame"] = "course".into());
+    assert!(
+        e.contains("output.label_frame") && e.contains("course"),
+        "{e}"
+    );
+    for bad in [
+        serde_json::json!([2.0, 1.0]),
+        serde_json::json!([2.0, 0.0, 1.0]),
+    ] {
+        let e = refusal(|m| {
+            m["output"]["variance_calibrated"] = serde_json::json!({"factors": bad, "method": "x"})
+        });
+        assert!(e.contains("output.variance_calibrated"), "{e}");
+    }
+}
+
+#[test]
 fn missing_or_broken_files_are_clear_errors() {
     let e = Model::load(Path::new("/nonexistent/model.onnx")).unwrap_err();
     assert!(

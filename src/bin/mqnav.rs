@@ -47,7 +47,11 @@ enum Cmd {
     /// Writes, into --out: inputs.npy (float32 [N, 6, 120]: f_x f_y f_z [m/s²] w_x w_y w_z [rad/s],
     /// FRD, on the reference clock), labels.npy (float64 [N, 5]: d, dh, dx_h, dy_h, dz_h in metres;
     /// the last three in the heading frame at the window start) and windows.jsonl (one JSON object
-    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a, label, time_scale).
+    /// per row: dataset, path, session, trajectory, imu, start, t_a, t_b, psi_a, label, frame,
+    /// time_scale). `frame` is what the last three are in: `heading` (the reference's or the
+    /// smoother's heading at the window start) or `chord` (a reference without attitude: the
+    /// course over the window, lateral 0); the training export copies it into the model's
+    /// `output.label_frame`.
     Windows(WindowsArgs),
     /// Fit the out-of-distribution statistics of a model's input (the OOD gate's, issue 12 item
     /// 5) and write them beside the model.
@@ -305,8 +309,9 @@ fn write_npy<T: npyz::AutoSerialize + Copy>(
 }
 
 fn run_windows(a: WindowsArgs) -> Result<()> {
-    use mqnav::dataset::windows::{scaled_windows, Scaling, Window};
+    use mqnav::dataset::windows::{reference_frame, scaled_windows, Scaling, Window};
     use mqnav::eval::labels::{self, LabelErrors};
+    use mqnav::mqn::model::LabelFrame;
     use mqnav::mqn::window::WINDOW;
     use std::collections::BTreeMap;
     use std::io::Write as _;
@@ -406,11 +411,17 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
                 inputs.extend_from_slice(ch);
             }
             labels_out.extend_from_slice(&[w.d, w.dh, w.disp_h.x, w.disp_h.y, w.disp_h.z]);
+            // The smoother's labels are in its own heading; the reference's in its heading
+            // where it has one, else in the chord.
+            let frame = match a.labels {
+                LabelSource::Reference => reference_frame(p, w.t_a),
+                LabelSource::Smoothed => LabelFrame::Heading,
+            };
             let row = serde_json::json!({
                 "dataset": p.dataset, "platform": p.platform, "path": p.name, "session": p.session,
                 "trajectory": p.trajectory, "imu": imu.id, "start": w.start, "t_a": w.t_a, "t_b": w.t_b,
-                "psi_a": w.psi_a, "label": source, "time_scale": w.scaling.time,
-                "space_scale": w.scaling.space,
+                "psi_a": w.psi_a, "label": source, "frame": frame.name(),
+                "time_scale": w.scaling.time, "space_scale": w.scaling.space,
             });
             writeln!(meta, "{row}")?;
             n += 1;
@@ -486,6 +497,7 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
 fn run_windows_tlog(a: &WindowsArgs) -> Result<()> {
     use mqnav::dataset::windows::label_windows;
     use mqnav::mavlink::flight_log;
+    use mqnav::mqn::model::LabelFrame;
     use mqnav::mqn::window::{RATE_HZ, WINDOW};
     use std::io::Write as _;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -525,6 +537,7 @@ fn run_windows_tlog(a: &WindowsArgs) -> Result<()> {
                 let row = serde_json::json!({
                     "dataset": "tlog", "path": format!("{name}#{part}"), "session": name, "imu": 0,
                     "start": win.start, "t_a": win.t_a, "t_b": win.t_b, "psi_a": win.psi_a, "label": "smoothed",
+                    "frame": LabelFrame::Heading.name(),
                 });
                 writeln!(meta, "{row}")?;
                 count += 1;

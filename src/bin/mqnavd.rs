@@ -82,6 +82,13 @@ enum SetupError {
         file: PathBuf,
         source: mqnav::nav::aiding::constraints::VehicleConflict,
     },
+    /// The configured network frame contradicts the model's metadata.
+    #[error("{}: model.path {}: {source}", config.display(), file.display())]
+    Frame {
+        config: PathBuf,
+        file: PathBuf,
+        source: mqnav::nav::aiding::network::FrameConflict,
+    },
     #[error("{}: link.signing_key_file: {source}", config.display())]
     SigningKey {
         config: PathBuf,
@@ -122,6 +129,15 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
                 file: path.clone(),
                 source,
             })?;
+            // The frame its labels were made in, if configured, must be the metadata's.
+            cfg.navigator
+                .network
+                .frame_conflict(model.output())
+                .map_err(|source| SetupError::Frame {
+                    config: args.config.clone(),
+                    file: path.clone(),
+                    source,
+                })?;
             Some(Arc::new(model) as Arc<dyn Regressor>)
         }
         None => None,
@@ -550,6 +566,19 @@ fn summary(args: &Args, s: &Setup) -> String {
         (Some(p), NetworkUse::Always) => format!("{} (used throughout)", p.display()),
     };
     let _ = writeln!(out, "  network     {network}");
+    if let Some(r) = &s.regressor {
+        let o = r.output();
+        let frame = match (c.navigator.network.frame, o.frame) {
+            (Some(f), _) => format!("{} (navigator.network.frame)", f.name()),
+            (None, Some(f)) => format!("{} (the model's output.label_frame)", f.name()),
+            (None, None) => "the platform's (the model states none)".into(),
+        };
+        let variance = match o.variance_calibrated {
+            true => "calibrated at export (no platform inflation on top)",
+            false => "as trained",
+        };
+        let _ = writeln!(out, "              frame {frame}, variance {variance}");
+    }
     let _ = writeln!(
         out,
         "  output      {} Hz{}{}; withheld above {} m horizontal 1-sigma",

@@ -5,6 +5,7 @@
 use super::{interpolate_reference, FlightPath};
 use crate::earth::{gravity, Origin};
 use crate::frames::{wrap_pi, ImuSample, Quat, Vec3};
+use crate::mqn::model::LabelFrame;
 use crate::mqn::window::{ned_to_heading, pack, RATE_HZ, WINDOW};
 
 /// One labelled window.
@@ -88,14 +89,24 @@ pub fn windows(path: &FlightPath, imu_index: usize, stride: usize) -> Vec<Window
 }
 
 /// The reference's label of the window from `t_a` to `t_b`: its NED displacement and the heading
-/// at t_a (the reference's, else the course over the window); None where the reference does not
-/// cover the span.
+/// at t_a (the reference's, else the course over the window: [`reference_frame`]); None where
+/// the reference does not cover the span.
 pub fn reference_label(path: &FlightPath, t_a: f64, t_b: f64) -> Option<(Vec3, f64)> {
     let pa = interpolate_reference(&path.reference, t_a)?;
     let pb = interpolate_reference(&path.reference, t_b)?;
     let dp = pb - pa;
     let psi_a = reference_heading(path, t_a).unwrap_or(dp.y.atan2(dp.x));
     Some((dp, psi_a))
+}
+
+/// The frame [`reference_label`] expresses the window starting at `t_a` in: the heading where
+/// the reference has one there, else the chord (`mqnav windows` writes it per window, and the
+/// training export into the model's `output.label_frame`).
+pub fn reference_frame(path: &FlightPath, t_a: f64) -> LabelFrame {
+    match reference_heading(path, t_a) {
+        Some(_) => LabelFrame::Heading,
+        None => LabelFrame::Chord,
+    }
 }
 
 /// The windows of an IMU stream (120-Hz grid) every `stride` samples, labelled by `label(start,
@@ -440,5 +451,23 @@ mod tests {
         let last = fast.last().unwrap();
         assert!(last.start + 149 < slow.imus[0].samples.len());
         assert!((last.t_b - last.t_a - 1.25 * 119.0 / RATE_HZ).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_label_frame_is_the_heading_with_a_reference_attitude_else_the_chord() {
+        let quad = flight(1.0, 1.0);
+        let mut car = quad.clone();
+        car.reference.iter_mut().for_each(|r| r.att = None);
+        for w in windows(&quad, 0, 120) {
+            assert_eq!(reference_frame(&quad, w.t_a), LabelFrame::Heading);
+            // The label is the displacement in the reference's heading at the start.
+            let psi = reference_heading(&quad, w.t_a).unwrap();
+            assert!(wrap_pi(w.psi_a - psi).abs() < 1e-12);
+        }
+        for w in windows(&car, 0, 120) {
+            assert_eq!(reference_frame(&car, w.t_a), LabelFrame::Chord);
+            // In the chord: all of it forward, none lateral.
+            assert!(w.disp_h.y.abs() < 1e-9 && (w.disp_h.x - w.d).abs() < 1e-9);
+        }
     }
 }

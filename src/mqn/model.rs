@@ -47,6 +47,53 @@ pub struct OutputSpec {
     pub name: String,
     pub shape: Vec<usize>,
     pub names: Vec<String>,
+    /// The frame of the displacement, `heading` or `chord` ([`LabelFrame`]): what the training
+    /// labels were expressed in (written by the training export from the windows' `frame`).
+    /// None: not stated (a model exported before the key; the filter then takes its
+    /// platform's). Read through [`Model::label_frame`], checked at load.
+    #[serde(default)]
+    pub label_frame: Option<String>,
+    /// The variance head's calibration, where the export inflated it to a held-out error
+    /// (`training/src/mqnav_training/cvfit.py`). None (or null): the variance as trained.
+    #[serde(default)]
+    pub variance_calibrated: Option<VarianceCalibration>,
+}
+
+/// The frame of a network's displacement: the frame of its training labels
+/// ([`crate::dataset::windows::reference_frame`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabelFrame {
+    /// The body's heading at the window start (the quadrotor's labels: its reference has one).
+    Heading,
+    /// The window's chord, the course over the window (the RC car's labels: its RTK reference
+    /// has no attitude). The lateral label is 0 by construction.
+    Chord,
+}
+
+impl LabelFrame {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Heading => "heading",
+            Self::Chord => "chord",
+        }
+    }
+
+    /// The frame a metadata string names.
+    pub fn parse(name: &str) -> Option<Self> {
+        [Self::Heading, Self::Chord]
+            .into_iter()
+            .find(|f| f.name() == name)
+    }
+}
+
+/// A variance head calibrated by the export: its log-variance was raised by ln `factors` per
+/// axis (forward, lateral, down of [`OutputSpec::label_frame`]) so that its variance matches
+/// the error on windows it was not fitted on.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct VarianceCalibration {
+    pub factors: Vec<f64>,
+    pub method: String,
 }
 
 /// The metadata fields the runtime uses; the file carries more (training data, validation
@@ -225,6 +272,15 @@ impl Model {
         })
     }
 
+    /// The frame of the network's displacement, where its metadata states it.
+    pub fn label_frame(&self) -> Option<LabelFrame> {
+        self.meta
+            .output
+            .label_frame
+            .as_deref()
+            .and_then(LabelFrame::parse)
+    }
+
     /// The normaliser for an IMU (its own when the model was trained with it, else the default).
     pub fn normaliser(&self, imu: Option<u32>) -> &Normaliser {
         imu.and_then(|k| self.meta.normalisation.per_imu.get(&k.to_string()))
@@ -360,6 +416,24 @@ fn validate(m: &Metadata) -> Result<OutputKind, String> {
             "output.names {names:?} (expected {COMPACT_OUTPUTS:?} or {DISTANCE_OUTPUTS:?})"
         ));
     };
+    if let Some(c) = &m.output.variance_calibrated {
+        if kind != OutputKind::DisplacementWithVariance {
+            return Err("output.variance_calibrated: this model has no variance output".into());
+        }
+        if c.factors.len() != 3 || c.factors.iter().any(|k| !(k.is_finite() && *k > 0.0)) {
+            return Err(format!(
+                "output.variance_calibrated.factors {:?} (expected 3, finite and positive)",
+                c.factors
+            ));
+        }
+    }
+    if let Some(f) = &m.output.label_frame {
+        if LabelFrame::parse(f).is_none() {
+            return Err(format!(
+                "output.label_frame {f:?} (expected \"heading\" or \"chord\")"
+            ));
+        }
+    }
     if m.output.shape != [1, names.len()] {
         return Err(format!(
             "output.shape {:?} (expected [1, {}])",

@@ -21,7 +21,7 @@ use crate::nav::aiding::constraints::{ConstraintAiding, ConstraintStats, Vehicle
 use crate::nav::aiding::gnss::{GnssAiding, GnssFix, GnssOutcome, VelocityOutcome};
 use crate::nav::aiding::heading::{HeadingAiding, HeadingRate};
 pub use crate::nav::aiding::network::UpdateModel;
-use crate::nav::aiding::network::{NetworkAiding, NetworkUpdateConfig};
+use crate::nav::aiding::network::{ModelOutput, NetworkAiding, NetworkUpdateConfig};
 use crate::nav::aiding::network_error::{NetworkErrorConfig, Trust, WindowRole};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{Ekf, UpdateOutcome, IE, IP};
@@ -48,6 +48,11 @@ pub trait Regressor: Send + Sync {
     fn ood_distance(&self, _window: &[[f32; WINDOW]; 6], _imu: Option<u32>) -> Option<f64> {
         None
     }
+
+    /// What the model's metadata says about its output (frame, variance calibration).
+    fn output(&self) -> ModelOutput {
+        ModelOutput::default()
+    }
 }
 
 /// One network shared by several navigators (the daemon re-creates its navigator after a failure).
@@ -65,6 +70,9 @@ impl<R: Regressor + ?Sized> Regressor for std::sync::Arc<R> {
     fn ood_distance(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Option<f64> {
         (**self).ood_distance(window, imu)
     }
+    fn output(&self) -> ModelOutput {
+        (**self).output()
+    }
 }
 
 impl Regressor for Model {
@@ -80,6 +88,12 @@ impl Regressor for Model {
     }
     fn ood_distance(&self, window: &[[f32; WINDOW]; 6], imu: Option<u32>) -> Option<f64> {
         Model::ood_distance(self, window, imu)
+    }
+    fn output(&self) -> ModelOutput {
+        ModelOutput {
+            frame: self.label_frame(),
+            variance_calibrated: self.meta.output.variance_calibrated.is_some(),
+        }
     }
 }
 
@@ -341,9 +355,15 @@ impl Navigator {
                 tracing::error!(error = %e, "motion constraints off");
                 None
             });
-        // The network's frame and variance are its platform's unless configured (the car's
-        // labels are chords; its variance was fitted in-sample).
-        cfg.network = cfg.network.for_vehicle(vehicle);
+        // The network's frame and variance: as configured, else as its metadata says, else its
+        // platform's (the car's labels are chords; its variance was fitted in-sample). The
+        // daemon refuses a configured frame the metadata contradicts; anywhere else the
+        // configured one stands.
+        let output = regressor.as_ref().map(|r| r.output()).unwrap_or_default();
+        if let Err(e) = cfg.network.frame_conflict(output) {
+            tracing::error!(error = %e, "the configured frame stands");
+        }
+        cfg.network = cfg.network.for_model(vehicle, output);
         // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);

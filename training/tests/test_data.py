@@ -54,3 +54,22 @@ def test_load_sample():
     # d is the horizontal norm of the heading-frame displacement, dh = -dz_h
     assert np.allclose(w.labels[:, 0], np.hypot(w.labels[:, 2], w.labels[:, 3]), atol=1e-6)
     assert np.allclose(w.labels[:, 1], -w.labels[:, 4], atol=1e-6)
+
+
+def test_the_label_frame_is_the_windows_and_one_for_all(tiny_windows):
+    from mqnav_training.data import label_frame
+
+    w = load_windows(tiny_windows)
+    # Written before the key: a quadrotor's reference labels are in its heading.
+    assert label_frame(w) == "heading"
+    for m in w.meta:
+        m["frame"] = "chord"
+    assert label_frame(w) == "chord"
+    w.meta[0]["frame"] = "heading"
+    with pytest.raises(ValueError, match="more than one label frame"):
+        label_frame(w)
+    # The car's reference labels before the key: chords (no reference attitude); smoothed: heading.
+    car = [{"platform": "rc-car", "label": "reference"}]
+    assert label_frame(type(w)(w.inputs[:1], w.labels[:1], car)) == "chord"
+    car = [{"platform": "rc-car", "label": "smoothed"}]
+    assert label_frame(type(w)(w.inputs[:1], w.labels[:1], car)) == "heading"

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from mqnav_training.data import compute_normalisation, load_windows, normalise
-from mqnav_training.export import FORMAT, onnx_check, onnxruntime_outputs, parity_fixture, write_model
+from mqnav_training.export import (FORMAT, LABEL_FRAMES, onnx_check, onnxruntime_outputs, output_spec,
+                                   parity_fixture, write_model)
 from mqnav_training.models import Compact
 
 from conftest import REPO
@@ -34,7 +35,10 @@ def check_schema(meta, onnx_path=None):
     assert out["name"] == "out" and out["shape"][0] == 1 and out["shape"][1] == len(out["names"])
     if meta["architecture"] == "Compact":
         assert out["names"] == ["dx_h", "dy_h", "dz_h", "logvar_x", "logvar_y", "logvar_z"]
-        assert out["frame"] == "heading (x nose, y right, z down)" and out["units"] == "m; ln(m^2)"
+        assert out["label_frame"] in LABEL_FRAMES and out["frame"] == LABEL_FRAMES[out["label_frame"]]
+        assert out["units"] == "m; ln(m^2)"
+        cal = out["variance_calibrated"]
+        assert cal is None or (len(cal["factors"]) == 3 and all(k > 0 for k in cal["factors"]) and cal["method"])
     assert TRAINING_KEYS <= set(meta["training"])
     if meta["validation"] is not None:
         assert {"drmse_m", "dmax_m", "dh_rmse_m", "windows"} <= set(meta["validation"])
@@ -70,6 +74,22 @@ def test_shipped_models(name):
     check_schema(meta, p)
     assert meta["parameters"] <= 50_000
     assert meta["platform"] == ("quadrotor" if name.startswith("quadrotor") else "rc-car")
+    # The car's labels are chords (its RTK reference has no attitude), the quadrotor's headings;
+    # neither variance was calibrated at export (the filter inflates the car's itself).
+    assert meta["output"]["label_frame"] == ("heading" if name.startswith("quadrotor") else "chord")
+    assert meta["output"]["variance_calibrated"] is None
+
+
+def test_the_output_spec_carries_the_label_frame_and_calibration():
+    cal = {"factors": [20.0, 1.0, 5.0], "method": "test"}
+    out = output_spec("compact", "chord", cal)
+    assert out["label_frame"] == "chord" and out["frame"].startswith("chord")
+    assert out["variance_calibrated"] == cal
+    assert output_spec("compact")["label_frame"] == "heading"
+    with pytest.raises(ValueError):
+        output_spec("compact", "course")
+    with pytest.raises(ValueError):
+        output_spec("compact", "chord", {"factors": [1.0], "method": "x"})
 
 
 def test_parity_fixture_matches_shipped_model():

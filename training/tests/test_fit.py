@@ -36,6 +36,9 @@ def test_fit_from_no_model_records_its_provenance(tiny_windows, tmp_path):
     t = meta["training"]
     assert t["base_model"] is None and t["label_source"] == "reference"
     assert t["flights"] and meta["validation"]["windows"] > 0
+    # Not calibrated: the filter applies its platform's inflation; the frame is the windows'.
+    assert meta["output"]["variance_calibrated"] is None
+    assert meta["output"]["label_frame"] == "heading"
 
 
 def test_fitting_a_base_is_cross_validated_and_records_the_choice(tiny_windows, tmp_path):
@@ -50,3 +53,17 @@ def test_fitting_a_base_is_cross_validated_and_records_the_choice(tiny_windows, 
     assert cv["folds"] == meta["training"]["flights"] and len(cv["folds"]) == 2
     assert cv["chosen"] in cv["candidates"] and cv["refused"] == (cv["chosen"] == "base")
     assert meta["training"]["base_model"]["sha256"] and all(k >= 1.0 for k in cv["variance"]["factor"])
+    # The variance factors folded into the model are in its output's metadata, for the filter.
+    cal = meta["output"]["variance_calibrated"]
+    assert cal["factors"] == cv["variance"]["factor"] and "cvfit" in cal["method"]
+    assert meta["output"]["label_frame"] == "heading"
+
+
+def test_a_refused_fit_keeps_the_base_models_frame():
+    car = {"platform": "rc-car", "output": {"label_frame": "chord"}}
+    w = type("W", (), {"meta": [{"frame": "heading"}]})()
+    assert fit.fitted_frame(car, w, refused=True) == "chord"
+    assert fit.fitted_frame(car, w, refused=False) == "heading"
+    # A base exported before the key: its platform's labels.
+    assert fit.fitted_frame({"platform": "rc-car", "output": {}}, w, refused=True) == "chord"
+    assert fit.fitted_frame({"platform": "quadrotor", "output": {}}, w, refused=True) == "heading"

@@ -48,44 +48,59 @@ pub struct NetworkUpdateConfig {
     /// defect 2). 0: the filter's own rule (refusal at `estimator.max_step_sigmas`).
     pub max_step_sigmas: f64,
     /// The frame of the network's displacement: what its training labels were expressed in.
-    /// None: the platform's ([`LabelFrame::for_vehicle`]).
+    /// None: the model's `output.label_frame`, else the platform's
+    /// ([`NetworkUpdateConfig::for_model`]); a setting that contradicts the model's is refused
+    /// at the daemon's start-up.
     pub frame: Option<LabelFrame>,
     /// Multiplies the network's variance per axis of its frame (forward, lateral, down), on top
-    /// of `variance_scale`. None: the platform's ([`NetworkUpdateConfig::for_vehicle`]).
+    /// of `variance_scale`. None: the platform's for a model whose variance was not calibrated
+    /// at export ([`NetworkUpdateConfig::for_model`]).
     pub axis_variance_scale: Option<[f64; 3]>,
     /// Lower bound on the lateral 1-σ, m. None: the platform's
-    /// ([`NetworkUpdateConfig::for_vehicle`]).
+    /// ([`NetworkUpdateConfig::for_model`]).
     pub lateral_sigma_floor_m: Option<f64>,
 }
 
-/// The frame of the network's displacement, [`crate::dataset::windows::reference_label`]: the
-/// reference's heading at the window start where the reference has an attitude, else the course
-/// over the window, the window's chord.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum LabelFrame {
-    /// The body's heading at the window start (the quadrotor's labels: its reference has one).
-    Heading,
-    /// The window's chord (the RC car's labels: its RTK reference has no attitude). The lateral
-    /// label is 0 by construction, so the shipped car network predicts a lateral 0 with a tiny
-    /// variance. Read in the heading-at-start frame instead, that 0 is wrong by d·sin(ω τ / 2)
-    /// on a turn at rate ω (0.1 m on a 1-m window at 15 °/s, against a 1-σ of 0.05 m), and the
-    /// heading column drags the filter's heading half a window's turn toward the chord every
-    /// window. The filter takes the chord's direction as the mean of the window's first and
-    /// last heading, exact for a constant turn rate without slip (the chord of a circular arc
-    /// is parallel to the tangent at its middle).
-    Chord,
+/// The frame of the network's displacement ([`crate::mqn::model::LabelFrame`]).
+///
+/// A chord-frame network's lateral 0 read in the heading-at-start frame would be wrong by
+/// d·sin(ω τ / 2) on a turn at rate ω (0.1 m on a 1-m window at 15 °/s, against a 1-σ of
+/// 0.05 m), and the heading column would drag the filter's heading half a window's turn toward
+/// the chord every window. The filter takes the chord's direction as the mean of the window's
+/// first and last heading, exact for a constant turn rate without slip (the chord of a
+/// circular arc is parallel to the tangent at its middle).
+pub use crate::mqn::model::LabelFrame;
+
+/// What a model's metadata says about its output ([`crate::mqn::model::OutputSpec`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ModelOutput {
+    /// `output.label_frame`, where stated.
+    pub frame: Option<LabelFrame>,
+    /// Whether `output.variance_calibrated` is set: the variance was inflated to a held-out
+    /// error at export, so the platform's own inflation is not applied on top.
+    pub variance_calibrated: bool,
 }
 
-impl LabelFrame {
-    /// A ground vehicle's network is the car's (chord labels, the shipped `rccar-compact`);
-    /// any other the quadrotor's (heading labels). A model trained on labels from a reference
-    /// attitude on a ground vehicle sets `navigator.network.frame: heading`.
-    pub fn for_vehicle(vehicle: Option<Vehicle>) -> Self {
-        match vehicle {
-            Some(Vehicle::Ground) => Self::Chord,
-            _ => Self::Heading,
-        }
+/// `navigator.network.frame` and the model's `output.label_frame` disagree: the filter would
+/// read the displacement in a frame its labels were not made in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "navigator.network.frame is {} but the model's output.label_frame is {} (its labels were \
+     made in that frame; remove the setting or use a model trained for it)",
+    configured.name(),
+    model.name()
+)]
+pub struct FrameConflict {
+    pub configured: LabelFrame,
+    pub model: LabelFrame,
+}
+
+/// The platform's frame for a model that does not state one: a ground vehicle's network is the
+/// car's (chord labels, the shipped `rccar-compact`); any other the quadrotor's (heading labels).
+pub fn platform_frame(vehicle: Option<Vehicle>) -> LabelFrame {
+    match vehicle {
+        Some(Vehicle::Ground) => LabelFrame::Chord,
+        _ => LabelFrame::Heading,
     }
 }
 
@@ -142,23 +157,41 @@ impl NetworkUpdateConfig {
         (self.gate_chi2 > 0.0).then_some(self.gate_chi2)
     }
 
-    /// The settings a platform leaves unset, filled in with its own: a ground vehicle's
-    /// network is the shipped car network (chord labels, its variance inflated per axis and its
-    /// lateral floored: [`GROUND_AXIS_VARIANCE_SCALE`], [`GROUND_LATERAL_SIGMA_M`]); any other
-    /// platform's keeps the quadrotor's (heading labels, the variance as the network gives it).
-    pub fn for_vehicle(mut self, vehicle: Option<Vehicle>) -> Self {
+    /// The settings left unset, filled in from the model's metadata, then from the platform's
+    /// own. The frame: the configured one, else the model's `output.label_frame`, else the
+    /// platform's ([`platform_frame`]; a contradiction of the first two is the caller's to
+    /// refuse, [`NetworkUpdateConfig::frame_conflict`]). The per-axis variance scale: the
+    /// ground vehicle's [`GROUND_AXIS_VARIANCE_SCALE`] for a model whose variance is as trained
+    /// (the shipped car network's), none for one calibrated at export (its held-out z² is in
+    /// it already; twice would count it twice) or on another platform. The lateral floor
+    /// [`GROUND_LATERAL_SIGMA_M`] on a ground vehicle either way: it covers the chord leaving
+    /// the mean heading (slip, a changing turn rate), an error of the filter's frame model that
+    /// a calibration against chord labels cannot see, and a floor cannot count anything twice.
+    pub fn for_model(mut self, vehicle: Option<Vehicle>, model: ModelOutput) -> Self {
         let ground = vehicle == Some(Vehicle::Ground);
-        self.frame.get_or_insert(LabelFrame::for_vehicle(vehicle));
-        self.axis_variance_scale.get_or_insert(match ground {
-            true => GROUND_AXIS_VARIANCE_SCALE,
-            false => [1.0; 3],
-        });
+        self.frame = self.frame.or(model.frame).or(Some(platform_frame(vehicle)));
+        self.axis_variance_scale
+            .get_or_insert(match ground && !model.variance_calibrated {
+                true => GROUND_AXIS_VARIANCE_SCALE,
+                false => [1.0; 3],
+            });
         let lateral = match ground {
             true => GROUND_LATERAL_SIGMA_M,
             false => self.sigma_floor_m,
         };
         self.lateral_sigma_floor_m.get_or_insert(lateral);
         self
+    }
+
+    /// The configured frame where the model's metadata states another.
+    pub fn frame_conflict(&self, model: ModelOutput) -> Result<(), FrameConflict> {
+        match (self.frame, model.frame) {
+            (Some(configured), Some(m)) if configured != m => Err(FrameConflict {
+                configured,
+                model: m,
+            }),
+            _ => Ok(()),
+        }
     }
 
     /// The network's measurement covariance in its frame: the network's variance times
@@ -633,18 +666,22 @@ mod tests {
         assert!(heading_turn > 3.0, "{heading_turn}°");
     }
 
-    #[test]
-    fn the_platform_fills_in_the_networks_frame_and_variance() {
-        let p = Prediction {
+    /// A window 1 m straight ahead with a chord network's variances (lateral next to none).
+    fn one_metre_ahead() -> Prediction {
+        Prediction {
             d: 1.0,
             dh: 0.0,
             disp_h: Some(Vec3::new(1.0, 0.0, 0.0)),
             var_h: Some(Vec3::new(1e-4, 1e-12, 0.04)),
-        };
-        let base = NetworkUpdateConfig::default();
+        }
+    }
+
+    #[test]
+    fn the_platform_fills_in_the_networks_frame_and_variance() {
+        let (p, base) = (one_metre_ahead(), NetworkUpdateConfig::default());
         // The quadrotor's (and an unknown platform's) R is the network's variance floored, as before.
         for v in [Some(Vehicle::Multirotor), None] {
-            let c = base.for_vehicle(v);
+            let c = base.for_model(v, ModelOutput::default());
             assert_eq!(c.frame, Some(LabelFrame::Heading));
             let r = c.covariance(&p).diagonal();
             assert!(
@@ -653,7 +690,7 @@ mod tests {
             );
             assert_eq!(r, base.covariance(&p).diagonal());
         }
-        let car = base.for_vehicle(Some(Vehicle::Ground));
+        let car = base.for_model(Some(Vehicle::Ground), ModelOutput::default());
         assert_eq!(car.frame, Some(LabelFrame::Chord));
         let r = car.covariance(&p).diagonal();
         let want = Vec3::new(20.0 * 0.0025, 0.04, 5.0 * 0.04);
@@ -665,12 +702,71 @@ mod tests {
             lateral_sigma_floor_m: Some(0.05),
             ..base
         }
-        .for_vehicle(Some(Vehicle::Ground));
+        .for_model(Some(Vehicle::Ground), ModelOutput::default());
         assert_eq!(
             own.covariance(&p).diagonal(),
             base.covariance(&p).diagonal()
         );
         assert_eq!(own.frame, Some(LabelFrame::Heading));
+    }
+
+    #[test]
+    fn the_models_metadata_comes_between_the_configuration_and_the_platform() {
+        let (p, base) = (one_metre_ahead(), NetworkUpdateConfig::default());
+        let ground = Some(Vehicle::Ground);
+        // A car network calibrated at export: its variance has its held-out z² in it already,
+        // so the platform's inflation stays out; the chord's lateral floor stays in.
+        let calibrated = ModelOutput {
+            frame: Some(LabelFrame::Chord),
+            variance_calibrated: true,
+        };
+        let r = base.for_model(ground, calibrated).covariance(&p).diagonal();
+        let want = Vec3::new(0.0025, GROUND_LATERAL_SIGMA_M.powi(2), 0.04);
+        assert!((r - want).amax() < 1e-15, "{r}");
+        // Uncalibrated (the shipped car network): inflated per axis.
+        let as_trained = ModelOutput {
+            variance_calibrated: false,
+            ..calibrated
+        };
+        let r = base.for_model(ground, as_trained).covariance(&p).diagonal();
+        let want = Vec3::new(20.0 * 0.0025, GROUND_LATERAL_SIGMA_M.powi(2), 5.0 * 0.04);
+        assert!((r - want).amax() < 1e-12, "{r}");
+        // The metadata's frame over the platform's, the configured one over both.
+        let heading = ModelOutput {
+            frame: Some(LabelFrame::Heading),
+            variance_calibrated: false,
+        };
+        assert_eq!(
+            base.for_model(ground, heading).frame,
+            Some(LabelFrame::Heading)
+        );
+        let chord = ModelOutput {
+            frame: Some(LabelFrame::Chord),
+            ..heading
+        };
+        assert_eq!(
+            base.for_model(Some(Vehicle::Multirotor), chord).frame,
+            Some(LabelFrame::Chord)
+        );
+        let configured = NetworkUpdateConfig {
+            frame: Some(LabelFrame::Heading),
+            ..base
+        };
+        assert_eq!(
+            configured.for_model(ground, chord).frame,
+            Some(LabelFrame::Heading)
+        );
+        // ... which contradicts the model's: refused by whoever starts the navigator.
+        assert_eq!(
+            configured.frame_conflict(chord),
+            Err(FrameConflict {
+                configured: LabelFrame::Heading,
+                model: LabelFrame::Chord
+            })
+        );
+        assert_eq!(configured.frame_conflict(heading), Ok(()));
+        assert_eq!(configured.frame_conflict(ModelOutput::default()), Ok(()));
+        assert_eq!(base.frame_conflict(chord), Ok(()));
     }
 
     #[test]

@@ -218,6 +218,13 @@ def variance_factor(out: np.ndarray, y: np.ndarray) -> dict:
     return {"z_rms_held_out": [float(v) for v in np.sqrt(k)], "factor": [float(max(v, 1.0)) for v in k]}
 
 
+def calibration(record: dict) -> dict:
+    """The model metadata's ``output.variance_calibrated`` for a ``fit_vehicle`` record: the factors
+    folded into the log-variance (the filter then leaves out its platform's own inflation)."""
+    return {"factors": list(record["variance"]["factor"]),
+            "method": "leave-one-path-out held-out mean z^2 per axis, inflate only (cvfit.py)"}
+
+
 def fit_vehicle(model: Compact, x: np.ndarray, y: np.ndarray, labels: np.ndarray, paths: np.ndarray,
                 starts: np.ndarray, seed: int = 0, margin: float = MARGIN) -> tuple[Compact, dict]:
     """The procedure of the module doc on normalised windows ``x`` with targets ``y`` (dx_h, dy_h,

@@ -127,5 +127,22 @@ def normalise(inputs: np.ndarray, imus: np.ndarray, norm: dict) -> np.ndarray:
     return out
 
 
+def label_frame(w: Windows) -> str:
+    """The frame the windows' displacement labels are in (``windows.jsonl``'s ``frame``, written by
+    ``mqnav windows``): one for all, else an error (a network cannot be trained on both). Windows
+    written before the key: the frame ``mqnav windows`` used then, the chord for reference labels of
+    the RC car (its reference has no attitude), else the heading."""
+    def of(m: dict) -> str:
+        if "frame" in m:
+            return str(m["frame"])
+        chord = m.get("platform") == "rc-car" and m.get("label", "reference") == "reference"
+        return "chord" if chord else "heading"
+    frames = sorted({of(m) for m in w.meta})
+    if len(frames) != 1:
+        raise ValueError(f"windows in more than one label frame ({', '.join(frames) or 'none'}): "
+                         "a network's output has one frame")
+    return frames[0]
+
+
 def sessions_of(w: Windows) -> list[str]:
     return sorted(set(w.sessions.tolist()))

@@ -38,17 +38,34 @@ def export_onnx(model: nn.Module, path: str | Path) -> None:
                           output_names=["out"], dynamo=False, do_constant_folding=True)
 
 
-def output_spec(name: str) -> dict:
+# The frames a displacement label can be in (``mqnav windows`` writes one per window as ``frame``):
+# the body's heading at the window start (a reference with attitude, or the smoother's), or the
+# window's chord (a reference without attitude: the course over the window, lateral 0).
+LABEL_FRAMES = {"heading": "heading (x nose, y right, z down)",
+                "chord": "chord (x along the window's displacement, y right of it, z down)"}
+
+
+def output_spec(name: str, label_frame: str = "heading", variance_calibrated: dict | None = None) -> dict:
+    """The output's meaning. For the compact network, ``label_frame`` (machine-readable: the filter
+    reads the displacement in it) and ``variance_calibrated`` (``{"factors": [x, y, z], "method":
+    ...}`` where the export inflated the variance to a held-out error, else None: the filter then
+    applies its platform's own inflation, and must not on top of a calibration)."""
     if name == "compact":
+        if label_frame not in LABEL_FRAMES:
+            raise ValueError(f"label frame {label_frame!r} (expected one of {sorted(LABEL_FRAMES)})")
+        if variance_calibrated is not None and len(variance_calibrated.get("factors", ())) != 3:
+            raise ValueError(f"variance_calibrated needs 3 factors: {variance_calibrated}")
         return {"name": "out", "shape": [1, Compact.N_OUT], "names": list(Compact.OUTPUT_NAMES),
-                "frame": "heading (x nose, y right, z down)", "units": "m; ln(m^2)",
+                "frame": LABEL_FRAMES[label_frame], "label_frame": label_frame,
+                "variance_calibrated": variance_calibrated, "units": "m; ln(m^2)",
                 "derived": {"d": "hypot(dx_h, dy_h)", "dh": "-dz_h"}}
     return {"name": "out", "shape": [1, 2], "names": ["d", "dh"], "frame": "horizontal distance; height change (up +)",
             "units": "m", "note": "one network, two outputs (d and dh) instead of the paper's second model for dh"}
 
 
 def metadata(*, name: str, architecture: str, platform: str, norm: dict, training: dict, validation: dict | None,
-             model: nn.Module, onnx_path: str | Path) -> dict:
+             model: nn.Module, onnx_path: str | Path, label_frame: str = "heading",
+             variance_calibrated: dict | None = None) -> dict:
     return {
         "format": FORMAT,
         "name": name,
@@ -59,7 +76,7 @@ def metadata(*, name: str, architecture: str, platform: str, norm: dict, trainin
         "input": {"name": "imu", "layout": "NCL", "shape": [1, 6, WINDOW], "channels": list(CHANNELS),
                   "frame": "body FRD", "units": list(UNITS)},
         "normalisation": norm,
-        "output": output_spec(architecture),
+        "output": output_spec(architecture, label_frame, variance_calibrated),
         "training": training,
         "validation": validation,
         "parameters": count_parameters(model),

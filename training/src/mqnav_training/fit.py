@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from . import cvfit, engine
-from .data import CITATIONS, Windows, compute_normalisation, load_windows, normalise
+from .data import CITATIONS, Windows, compute_normalisation, label_frame, load_windows, normalise
 from .engine import TrainConfig, beta_nll, metrics, predict, targets_for, trivial_metrics
 from .export import sha256_file, write_model
 from .models import Compact
@@ -136,11 +136,24 @@ def base_record(path: str | Path) -> dict:
             "train_sessions": (meta.get("training") or {}).get("train_sessions") or []}
 
 
+def fitted_frame(base_meta: dict, train_w: Windows, refused: bool) -> str:
+    """The label frame of a model fitted from ``base_meta``'s: the base's where the fit was refused
+    (its outputs are the base's, only its variance grown), else the fitting windows' (the fit
+    regressed their labels). A base exported before the key: the frame its platform's labels were."""
+    if refused:
+        out = base_meta.get("output") or {}
+        return out.get("label_frame") or ("chord" if base_meta.get("platform") == "rc-car" else "heading")
+    return label_frame(train_w)
+
+
 def export_fitted(model: Compact, out: Path, *, platform: str, norm: dict, base: dict | None, train_w: Windows,
                   data_w: Windows, val: Windows, before: dict | None, epochs: int, lr: float, seed: int,
-                  hist: dict, wall_s: float, recipe: str | None = None, extra: dict | None = None) -> dict:
+                  hist: dict, wall_s: float, recipe: str | None = None, extra: dict | None = None,
+                  frame: str | None = None, variance_calibrated: dict | None = None) -> dict:
     """ONNX + mqnav-model/1 metadata of a fitted model: the base model, the flights, the label
-    source and the validation figures (issue 12 item 2). ``extra`` is merged into ``training``."""
+    source and the validation figures (issue 12 item 2). ``extra`` is merged into ``training``.
+    ``frame``: the output's label frame (default: the fitting windows'); ``variance_calibrated``:
+    the variance factors folded into the model (``cvfit.calibration``), None where not calibrated."""
     validation = None
     if len(val):
         validation = metrics("compact", predict(model, normalise(val.inputs, val.imus, norm)), val.labels)
@@ -163,7 +176,9 @@ def export_fitted(model: Compact, out: Path, *, platform: str, norm: dict, base:
                 "loss": hist["loss"], "wall_s": wall_s}
     training.update(extra or {})
     return write_model(model, out, dict(name=out.stem, architecture="compact", platform=platform, norm=norm,
-                                        training=training, validation=validation))
+                                        training=training, validation=validation,
+                                        label_frame=frame or label_frame(train_w),
+                                        variance_calibrated=variance_calibrated))
 
 
 def main(argv=None):
@@ -212,6 +227,7 @@ def main(argv=None):
             hist = fine_tune(model, x, y, epochs, lr, a.seed)
         platform = a.platform or base_meta.get("platform")
         base = base_record(a.base)
+        frame = fitted_frame(base_meta, train_w, refused=bool(cv and cv["refused"]))
     else:
         norm = compute_normalisation(train_w)
         x = normalise(train_w.inputs, train_w.imus, norm)
@@ -221,10 +237,11 @@ def main(argv=None):
                           desc="fit")
         model, hist = engine.train(cfg, x, y)
         platform = a.platform or str(train_w.meta[0].get("platform"))
-        base, cv, recipe = None, None, None
+        base, cv, recipe, frame = None, None, None, None
     meta = export_fitted(model, Path(a.out), platform=platform, norm=norm, base=base, train_w=train_w,
                          data_w=w, val=val, before=before, epochs=epochs, lr=lr, seed=a.seed, hist=hist,
-                         wall_s=time.perf_counter() - t0, recipe=recipe, extra={"cv": cv} if cv else None)
+                         wall_s=time.perf_counter() - t0, recipe=recipe, extra={"cv": cv} if cv else None,
+                         frame=frame, variance_calibrated=cv and cvfit.calibration(cv))
     out, validation = Path(a.out), meta["validation"]
     print(json.dumps({"onnx": str(out), "training_windows": len(train_w), "validation": validation,
                       "cv_choice": cv and {"chosen": cv["chosen"], "refused": cv["refused"],

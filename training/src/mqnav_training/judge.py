@@ -27,8 +27,9 @@ epochs (0 = the base model itself).
 
 The RC car's missions carry no recording date; ``--groups`` joins missions recorded together
 (default for the car: the five-IMU snake drives h-m, and n, o, r recorded without DOT 5); its
-held-out missions (i, o, b, c) are only ever test paths. The shipped model saw some of these
-paths in its own training: its row is in-sample there (marked).
+never-fitted missions (i, o, b, c) are only ever test paths of the fits. The shipped model saw some
+of these paths in its own training (b and c are among its training sessions; i and o are held out
+of it): its row is in-sample there (marked).
 """
 
 from __future__ import annotations
@@ -49,14 +50,15 @@ import torch
 from .data import Windows, load_windows, normalise
 from .engine import metrics, predict, targets_for
 from . import cvfit
-from .fit import base_record, export_fitted, fine_tune, load_compact_from_onnx
+from .fit import base_record, export_fitted, fine_tune, fitted_frame, load_compact_from_onnx
 
 PLATFORM_DEFAULTS = {
     # quadrotor: sessions from the dataset's guide.txt (the windows' "session")
     "quadrotor": {"groups": None, "never_fit": []},
     # car: DATA.md gives no recording dates; missions grouped by the DOTs they were recorded with
-    # (h-m: five DOTs, ~245-s snake drives; n, o, r: DOT 5 absent). b, c (straights, held out)
-    # have no fitting paths of their kind and are left out.
+    # (h-m: five DOTs, ~245-s snake drives; n, o, r: DOT 5 absent). b, c (straights; never fitted
+    # here, though the shipped model trained on them) have no fitting paths of their kind and are
+    # left out.
     "rc-car": {"groups": "snake-5dot=h,i,j,k,l,m;snake-4dot=n,o,r", "never_fit": ["i", "o", "b", "c"]},
 }
 ROWS = ("generic", "self_fitted", "oracle")
@@ -322,7 +324,10 @@ def main(argv=None):
                                          + (", early stop on the last quarter of each fitting path"
                                             if fit["early_stop"] else "")),
                                  extra={"judgement": {"session": session, "test_paths": held,
-                                                      "early_stop": fit["early_stop"]}, "cv": fit["cv"]})
+                                                      "early_stop": fit["early_stop"]}, "cv": fit["cv"]},
+                                 frame=fitted_frame(base_meta, fit["train"],
+                                                    refused=bool(fit["cv"] and fit["cv"]["refused"])),
+                                 variance_calibrated=fit["cv"] and cvfit.calibration(fit["cv"]))
             row[label] = {"onnx": str(out), "sha256": meta["sha256"], "drmse_m": meta["validation"]["drmse_m"],
                           "windows": len(fit["train"]), "epochs": fit["epochs"],
                           "label_source": meta["training"]["label_source"], "wall_s": round(wall, 1),

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from . import engine  # noqa: F401  (sets torch threads)
-from .data import CITATIONS, compute_normalisation, load_windows, normalise, sessions_of
+from .data import CITATIONS, compute_normalisation, label_frame, load_windows, normalise, sessions_of
 from .engine import TrainConfig, metrics, predict, targets_for, train
 from .export import onnx_check, parity_fixture, write_model
 
@@ -42,7 +42,7 @@ def main(argv=None):
         training={"data": [CITATIONS["ansfl-quadrotor"]], "train_sessions": sessions, "validation_sessions": [],
                   "epochs": a.epochs, "trials": 0, "seed": a.seed, "torch": torch.__version__,
                   "reduced_recipe": "smoke test: 1 epoch on the bundled sample; metrics are in-sample"},
-        validation=val))
+        validation=val, label_frame=label_frame(w)))
     fx = parity_fixture(model, meta, w, onnx_path, onnx_path.name, out / "parity-smoke-compact.json")
     checked = onnx_check(onnx_path)
     summary = {"onnx": str(onnx_path), "metadata": str(onnx_path.with_suffix(".json")),

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from . import engine
-from .data import CITATIONS, PLATFORMS, compute_normalisation, load_windows, normalise, sessions_of
+from .data import CITATIONS, PLATFORMS, compute_normalisation, label_frame, load_windows, normalise, sessions_of
 from .engine import TrainConfig, metrics, optuna_search, predict, targets_for, train, trivial_metrics
 from .export import onnx_check, parity_fixture, write_model
 from .models import DISPLAY, MiniQuadNet, count_parameters
@@ -168,7 +168,7 @@ def main(argv=None):
         }
         meta = write_model(model, onnx_path, dict(
             name=onnx_path.stem, architecture=name, platform=a.platform, norm=norm, training=training_meta,
-            validation=val))
+            validation=val, label_frame=label_frame(train_w)))
         checked = onnx_check(onnx_path)
         entry = {
             "architecture": DISPLAY[name], "parameters": count_parameters(model), "onnx": str(onnx_path),
