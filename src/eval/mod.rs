@@ -160,6 +160,9 @@ pub struct TrackPoint {
     pub cov_h: Option<Matrix2<f64>>,
     /// The estimate's yaw and its σ (rad), where the method has them (the outage diagnostics).
     pub yaw_sigma: Option<(f64, f64)>,
+    /// The filter's gyroscope bias estimate (rad/s, body), where the method has one (the S4
+    /// heading diagnostics).
+    pub gyro_bias: Option<Vec3>,
 }
 
 /// Result of one scenario on one path, IMU and draw.
@@ -334,7 +337,14 @@ impl<'a> Scorer<'a> {
     }
 
     /// The estimate `p` at time `t`, with its horizontal covariance where the method has one.
-    fn at(&mut self, t: f64, p: Vec3, p_h: Option<Matrix2<f64>>, yaw_sigma: Option<(f64, f64)>) {
+    fn at(
+        &mut self,
+        t: f64,
+        p: Vec3,
+        p_h: Option<Matrix2<f64>>,
+        yaw_sigma: Option<(f64, f64)>,
+        gyro_bias: Option<Vec3>,
+    ) {
         while self.next < self.refs.len() && self.refs[self.next].t <= t + 1e-9 {
             let r = &self.refs[self.next];
             let (est, cov) = match self.prev {
@@ -363,6 +373,7 @@ impl<'a> Scorer<'a> {
                     estimate: est,
                     cov_h: cov,
                     yaw_sigma,
+                    gyro_bias,
                 });
             }
             self.next += 1;
@@ -522,7 +533,8 @@ pub fn run(
                 .into_owned();
             let yaw = ekf.state().q.euler_angles().2;
             let var_psi = ekf.covariance()[(crate::nav::ekf::IE + 2, crate::nav::ekf::IE + 2)];
-            scorer.at(s.t, p, Some(p_h), Some((yaw, var_psi.max(0.0).sqrt())));
+            let yaw_sigma = Some((yaw, var_psi.max(0.0).sqrt()));
+            scorer.at(s.t, p, Some(p_h), yaw_sigma, Some(ekf.state().b_g));
         }
     }
     let ekf = nav.ekf().expect("initialised");
@@ -596,7 +608,7 @@ fn dead_reckon(
         ins.step(s);
         yaw_at.push(Euler::from_quat(&ins.state.q).yaw);
     }
-    scorer.at(samples[k0].t, p, None, None);
+    scorer.at(samples[k0].t, p, None, None, None);
     while k + WINDOW <= samples.len() && samples[k + WINDOW - 1].t <= t_end + 1e-9 {
         let input = crate::mqn::window::pack(&samples[k..k + WINDOW]);
         nav.windows += 1;
@@ -613,7 +625,8 @@ fn dead_reckon(
                     .enumerate()
                     .skip(1)
                 {
-                    scorer.at(x.t, p_start + dp * (j as f64 / WINDOW as f64), None, None);
+                    let at = p_start + dp * (j as f64 / WINDOW as f64);
+                    scorer.at(x.t, at, None, None, None);
                 }
                 p = p_start + dp;
                 nav.network_updates += 1;
@@ -622,7 +635,7 @@ fn dead_reckon(
         }
         k += WINDOW;
         if let Some(x) = samples.get(k) {
-            scorer.at(x.t, p, None, None);
+            scorer.at(x.t, p, None, None, None);
         }
     }
     RunOutput {
