@@ -89,7 +89,9 @@ navigator:
     offset_sigma_m_s: 0.2    # prior 1-sigma of its heading-frame velocity offset (fwd, right)
     scale_walk_per_sqrt_s: 0.002       # random-walk densities of both
     offset_walk_m_s_per_sqrt_s: 0.005
-    learn_after_s: 20.0      # learnt from GNSS-aided windows after this long of GNSS aiding
+    learn_after_s: 0.0       # learnt from GNSS-aided windows after this long of GNSS aiding
+    learn_ins_ratio: 0.25    #   and only where the aided INS's uncertainty of the window's
+                             #   displacement (H P H^T) is at most this times the network's (0: all)
     agreement_windows: 30    # the agreement (NIS -> R inflation) over the last this many windows
     min_windows: 5           # once this many are measured, the network is trusted in an outage
     max_inflation: 10.0      #   only while the R inflation they call for is at most this

@@ -561,6 +561,30 @@ impl Ekf {
         self.clone.as_ref().map(|c| (c.t, c.pos, c.q))
     }
 
+    /// Augmented covariance [P  P_xcᵀ; P_cx P_cc] (zero clone block when there is no clone).
+    fn augmented_covariance(&self) -> CovAug {
+        let mut pa = CovAug::zeros();
+        pa.fixed_view_mut::<N, N>(0, 0).copy_from(&self.p);
+        if let Some(cl) = &self.clone {
+            pa.fixed_view_mut::<3, 3>(N, N).copy_from(&cl.p_cc);
+            pa.fixed_view_mut::<3, N>(N, 0).copy_from(&cl.p_cx);
+            pa.fixed_view_mut::<N, 3>(0, N)
+                .copy_from(&cl.p_cx.transpose());
+        }
+        pa
+    }
+
+    /// H P Hᵀ of a measurement with Jacobians `h` and `h_clone` (the clone's block and its
+    /// cross-covariance included): the filter's own uncertainty of what it predicts, S − R.
+    pub fn predicted_covariance<const M: usize>(
+        &self,
+        h: &SMatrix<f64, M, N>,
+        h_clone: Option<&SMatrix<f64, M, 3>>,
+    ) -> SMatrix<f64, M, M> {
+        let ha = augmented_jacobian(h, h_clone);
+        ha * self.augmented_covariance() * ha.transpose()
+    }
+
     /// Generic update (the paper's eqs. for K, δx⁺ and P⁺, in Joseph form), closed-loop correction
     /// of the INS and reset of the error state.
     pub fn update<const M: usize>(&mut self, m: &Measurement<M>) -> UpdateOutcome {
@@ -571,20 +595,8 @@ impl Ekf {
             self.stats.rejected_updates += 1;
             return UpdateOutcome::Invalid;
         }
-        // Augmented covariance [P  P_xcᵀ; P_cx P_cc] (zero clone block when there is no clone).
-        let mut pa = CovAug::zeros();
-        pa.fixed_view_mut::<N, N>(0, 0).copy_from(&self.p);
-        if let Some(cl) = &self.clone {
-            pa.fixed_view_mut::<3, 3>(N, N).copy_from(&cl.p_cc);
-            pa.fixed_view_mut::<3, N>(N, 0).copy_from(&cl.p_cx);
-            pa.fixed_view_mut::<N, 3>(0, N)
-                .copy_from(&cl.p_cx.transpose());
-        }
-        let mut ha = SMatrix::<f64, M, NA>::zeros();
-        ha.fixed_view_mut::<M, N>(0, 0).copy_from(&m.h);
-        if let Some(hc) = &m.h_clone {
-            ha.fixed_view_mut::<M, 3>(0, N).copy_from(hc);
-        }
+        let pa = self.augmented_covariance();
+        let ha = augmented_jacobian(&m.h, m.h_clone.as_ref());
         let pht = pa * ha.transpose();
         let prior_pp = self.p.fixed_view::<3, 3>(IP, IP).into_owned();
         let sigma_h = (prior_pp[(0, 0)] + prior_pp[(1, 1)]).max(0.0).sqrt();
@@ -837,6 +849,19 @@ impl Ekf {
             self.p[(IBG + j, IBG + j)] += gyro_sigma * gyro_sigma;
         }
     }
+}
+
+/// [H | H_c] over the augmented state (zero clone columns without a clone Jacobian).
+fn augmented_jacobian<const M: usize>(
+    h: &SMatrix<f64, M, N>,
+    h_clone: Option<&SMatrix<f64, M, 3>>,
+) -> SMatrix<f64, M, NA> {
+    let mut ha = SMatrix::<f64, M, NA>::zeros();
+    ha.fixed_view_mut::<M, N>(0, 0).copy_from(h);
+    if let Some(hc) = h_clone {
+        ha.fixed_view_mut::<M, 3>(0, N).copy_from(hc);
+    }
+    ha
 }
 
 /// The positive part of a symmetric 2×2 matrix (its negative eigenvalues set to zero): the

@@ -231,6 +231,9 @@ pub struct NavStats {
     /// because the network's agreement with GNSS did not earn it trust.
     pub network_learned: u64,
     pub network_untrusted: u64,
+    /// GNSS-aided windows not learnt from because the aided INS did not yet know their
+    /// displacement well enough (`network_error.learn_ins_ratio`).
+    pub network_not_learnt: u64,
     /// Barometer samples received; fused; rejected by the gate; bias (re-)anchorings (the first
     /// sample, and a jump that persisted); refused as non-finite or out of range; as frozen.
     pub baro_samples: u64,
@@ -297,7 +300,7 @@ pub struct Navigator {
     window_log: Option<Vec<WindowRecord>>,
     last_good_fix_t: f64,
     /// Since when the filter is GNSS-aided without a break (the network's error is learnt only
-    /// after `network_error.learn_after_s` of it).
+    /// after `network_error.learn_after_s` of it, and where `learn_ins_ratio` lets it).
     aided_since: f64,
     /// Time of the last fix good enough to be tried (fused or not).
     last_usable_fix_t: f64,
@@ -808,6 +811,16 @@ impl Navigator {
         };
         let Some(ekf) = self.ekf.as_mut() else { return };
         let deweighted = ekf.stats().step_deweighted;
+        let mut role = role;
+        let mut ins_share = None;
+        if role == Some(WindowRole::Learn) {
+            let (ok, share) = self.network.can_learn(ekf, &pred);
+            ins_share = share;
+            if !ok {
+                self.stats.network_not_learnt += 1;
+                role = None;
+            }
+        }
         let outcome = role.map(|r| self.network.update(ekf, &self.origin, &pred, r));
         if role == Some(WindowRole::Learn) {
             if matches!(outcome, Some(UpdateOutcome::Accepted { .. })) {
@@ -818,6 +831,7 @@ impl Navigator {
                 t = ekf.state().t,
                 ?outcome,
                 inflation = a.map(|a| a.inflation()),
+                ins_share,
                 error = ?ekf.network_error(),
                 "network window learnt against GNSS-aided motion"
             );
@@ -1099,10 +1113,12 @@ impl Navigator {
 mod tests {
     use super::*;
     use crate::earth;
+    use crate::nav::aiding::gnss::GnssVelocity;
 
     /// A stand-in network that knows the true motion: constant velocity along the nose.
     struct Truthful {
         speed: f64,
+        var_h: f64,
     }
     impl Regressor for Truthful {
         fn predict(
@@ -1115,7 +1131,7 @@ mod tests {
                 d,
                 dh: 0.0,
                 disp_h: Some(Vec3::new(d, 0.0, 0.0)),
-                var_h: Some(Vec3::repeat(0.04)),
+                var_h: Some(Vec3::repeat(self.var_h)),
             })
         }
     }
@@ -1126,7 +1142,10 @@ mod tests {
     fn start(cfg: NavigatorConfig, net: bool) -> (Navigator, Origin) {
         let origin = Origin::protocol_default();
         let reg: Option<Box<dyn Regressor>> = if net {
-            Some(Box::new(Truthful { speed: SPEED }))
+            Some(Box::new(Truthful {
+                speed: SPEED,
+                var_h: 0.04,
+            }))
         } else {
             None
         };
@@ -1217,6 +1236,67 @@ mod tests {
             }
         }
         (nav.position_ned().unwrap() - truth(secs)).xy().norm()
+    }
+
+    /// [`fly`] with an AHRS heading every second, and the fixes with the S7 receiver's velocity
+    /// (σ 0.1 m/s) where `velocity`.
+    fn fly_with(
+        nav: &mut Navigator,
+        secs: f64,
+        gnss_until: f64,
+        weave: bool,
+        velocity: bool,
+    ) -> f64 {
+        for k in 0..=(secs * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            nav.on_imu(&imu(t, weave));
+            if k % 120 == 0 {
+                nav.on_heading(t, YAW);
+            }
+            if k % 120 == 0 && k > 0 && t <= gnss_until {
+                let mut f = fix(t, 3.0);
+                f.vel = velocity.then(|| GnssVelocity {
+                    v_n: Vec3::new(SPEED * YAW.cos(), SPEED * YAW.sin(), 0.0),
+                    sigma_ne: 0.1,
+                    sigma_d: Some(0.2),
+                });
+                nav.on_gnss(&f);
+            }
+        }
+        (nav.position_ned().unwrap() - truth(secs)).xy().norm()
+    }
+
+    #[test]
+    fn the_network_is_learnt_from_once_the_aided_ins_knows_the_windows_displacement() {
+        // S7's case: 10 s of fixes with the receiver's velocity and an AHRS heading, then the
+        // outage, under a network of σ 0.5 m per axis (the quadrotor network's order). The INS
+        // knows each window's displacement to a fraction of that from the first seconds, so the
+        // windows teach the error states (a fixed 20 s of aiding never came in S7). Position
+        // fixes of 3 m alone (S6) leave the displacement to the network: nothing is learnt.
+        let cfg = NavigatorConfig {
+            require_periodic: false,
+            ..Default::default()
+        };
+        let run = |velocity: bool| {
+            let origin = Origin::protocol_default();
+            let reg: Box<dyn Regressor> = Box::new(Truthful {
+                speed: SPEED,
+                var_h: 0.25,
+            });
+            let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), None);
+            nav.initialise(initial_state(&origin));
+            fly_with(&mut nav, 10.0, 10.0, false, velocity);
+            nav
+        };
+        let s7 = run(true);
+        let s = s7.stats();
+        assert!(s.network_learned >= 5, "{s:?}");
+        let (lambda, measured, _) = s7.network_agreement().unwrap();
+        assert!(measured >= 5 && lambda < 2.0, "λ {lambda} over {measured}");
+        let s6 = run(false);
+        let s = s6.stats();
+        assert_eq!(s.network_learned, 0, "{s:?}");
+        assert!(s.network_not_learnt >= 5, "{s:?}");
     }
 
     #[test]
@@ -1359,7 +1439,11 @@ mod tests {
             w: &[[f32; WINDOW]; 6],
             imu: Option<u32>,
         ) -> Result<Prediction, ModelError> {
-            Truthful { speed: SPEED }.predict(w, imu)
+            Truthful {
+                speed: SPEED,
+                var_h: 0.04,
+            }
+            .predict(w, imu)
         }
         fn ood_distance(&self, _: &[[f32; WINDOW]; 6], _: Option<u32>) -> Option<f64> {
             Some(self.0)
@@ -1495,18 +1579,22 @@ mod tests {
     #[test]
     fn a_network_that_disagreed_with_gnss_is_logged_as_kept_out_by_the_agreement() {
         // A network reading 2.5 times the distance flown, learnt from for 20 s of GNSS aiding
-        // (learn_after_s 10): its NIS calls for λ far above max_inflation, and the outage's
-        // windows are kept out by the agreement, not by periodicity (off here).
+        // (learn_after_s 10, every window): its NIS calls for λ far above max_inflation, and the
+        // outage's windows are kept out by the agreement, not by periodicity (off here).
         let cfg = NavigatorConfig {
             require_periodic: false,
             network_error: NetworkErrorConfig {
                 learn_after_s: 10.0,
+                learn_ins_ratio: 0.0,
                 ..Default::default()
             },
             ..Default::default()
         };
         let origin = Origin::protocol_default();
-        let reg: Box<dyn Regressor> = Box::new(Truthful { speed: 2.5 * SPEED });
+        let reg: Box<dyn Regressor> = Box::new(Truthful {
+            speed: 2.5 * SPEED,
+            var_h: 0.04,
+        });
         let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), Some(1))
             .with_window_log();
         nav.initialise(initial_state(&origin));
@@ -1649,6 +1737,11 @@ mod tests {
         // INS carries on alone; the truthful network of the same flight is trusted.
         let cfg = NavigatorConfig {
             require_periodic: false,
+            network_error: NetworkErrorConfig {
+                learn_after_s: 20.0,
+                learn_ins_ratio: 0.0,
+                ..Default::default()
+            },
             ..Default::default()
         };
         let origin = Origin::protocol_default();
@@ -1658,7 +1751,7 @@ mod tests {
         });
         let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(wrong), None);
         nav.initialise(initial_state(&origin));
-        // 40 s of GNSS: learnt from 20 s on (`learn_after_s`), then a 30-s outage.
+        // 40 s of GNSS: learnt from 20 s on (`learn_after_s`, every window), then a 30-s outage.
         fly(&mut nav, 70.0, 40.0, false);
         let s = nav.stats();
         assert!(s.network_learned >= 15, "{s:?}");

@@ -358,6 +358,35 @@ impl NetworkAiding {
         }
     }
 
+    /// The displacement update of the network's prediction (None without a displacement).
+    fn displacement(&self, p: &Prediction) -> Option<Displacement> {
+        Some(Displacement {
+            m: p.disp_h?,
+            r: self.cfg.covariance(p),
+            gate: self.cfg.gate(),
+            correct_heading: self.cfg.correct_heading,
+            frame: self.cfg.frame.unwrap_or(LabelFrame::Heading),
+        })
+    }
+
+    /// Whether the window that just ended can teach the error states now: the aided INS's
+    /// share of its uncertainty ([`ErrorAwareDisplacement::ins_share`]) within
+    /// `learn_ins_ratio` (always where that is 0), with the share (None where not computed).
+    pub fn can_learn(&self, ekf: &Ekf, p: &Prediction) -> (bool, Option<f64>) {
+        let Some((cfg, _)) = &self.errors else {
+            return (false, None);
+        };
+        let share = self.displacement(p).and_then(|disp| {
+            let e = ErrorAwareDisplacement {
+                disp,
+                role: WindowRole::Learn,
+            };
+            e.ins_share(ekf)
+        });
+        let ok = cfg.learn_ins_ratio <= 0.0 || share.is_some_and(|s| s <= cfg.learn_ins_ratio);
+        (ok, share)
+    }
+
     /// Fuse the network's prediction for the window that just ended, to aid the INS or, with
     /// error states, to learn them ([`WindowRole`]; without error states a learning window is
     /// not fused).
@@ -370,15 +399,8 @@ impl NetworkAiding {
     ) -> UpdateOutcome {
         match self.model {
             UpdateModel::Displacement => {
-                let Some(m) = p.disp_h else {
+                let Some(mut d) = self.displacement(p) else {
                     return UpdateOutcome::Invalid;
-                };
-                let mut d = Displacement {
-                    m,
-                    r: self.cfg.covariance(p),
-                    gate: self.cfg.gate(),
-                    correct_heading: self.cfg.correct_heading,
-                    frame: self.cfg.frame.unwrap_or(LabelFrame::Heading),
                 };
                 let k = self.cfg.max_step_sigmas;
                 match &mut self.errors {

@@ -31,8 +31,11 @@
 //!   `min_windows` are measured the network is trusted in an outage only while λ ≤
 //!   `max_inflation`: a network that disagreed with GNSS by more than that is outside what it was
 //!   trained on (a box flight for a network trained on periodic ones), and the INS carries the
-//!   outage alone. Learning starts after `learn_after_s` of GNSS aiding: before, the INS's own
-//!   errors dominate the residuals.
+//!   outage alone. A window teaches only where the aided INS knows its displacement well
+//!   against the network's noise (`learn_ins_ratio`, [`ErrorAwareDisplacement::ins_share`]):
+//!   the consider update counts the INS's uncertainty in S, but where it is a large part of S the
+//!   INS's error (more of it than P says, early in a flight) is taught as the network's. With the
+//!   S7 receiver's velocity that is from the first seconds; with position fixes alone, never.
 //! * **The learnt error is bounded by its prior** (`max_error_sigmas`): the states' prior is the
 //!   error the network is expected to make on a vehicle it may meet. Windows whose NIS looks
 //!   fine can still be fine only because the states absorbed an error far outside that prior:
@@ -46,7 +49,7 @@ use crate::frames::Vec3;
 use crate::mqn::window::{RATE_HZ, WINDOW};
 use crate::nav::aiding::network::Displacement;
 use crate::nav::aiding::{MeasurementModel, Nominal};
-use crate::nav::ekf::{INK, INU, N};
+use crate::nav::ekf::{Ekf, INK, INU, N};
 use nalgebra::{Matrix3, SMatrix};
 use std::collections::VecDeque;
 
@@ -69,11 +72,23 @@ pub struct NetworkErrorConfig {
     /// Random-walk densities: of the scale, 1/√s, and of the offset, m/s/√s.
     pub scale_walk_per_sqrt_s: f64,
     pub offset_walk_m_s_per_sqrt_s: f64,
-    /// Windows are learnt from only after this long of GNSS aiding without a break, s: the
-    /// INS's own errors (turn-on biases, the alignment) must have settled first, or the windows
-    /// teach the states the INS's error (measured: learning in S7's first 10 s made the outage
-    /// worse, 12.8 → 19.6 m HRMSE on the sample).
+    /// Windows are learnt from only after this long of GNSS aiding without a break, s (0: from
+    /// the first; `learn_ins_ratio` decides).
     pub learn_after_s: f64,
+    /// A window teaches the states only while the aided INS knows the window's displacement
+    /// well against the network's noise: the horizontal trace of H P Hᵀ without the error
+    /// states' columns (the clone's and the current pose's uncertainty, attitude included) at
+    /// most this times that of R ([`ErrorAwareDisplacement::ins_share`]); 0: every window
+    /// (`learn_after_s` alone). Where the INS's share is larger the residual is the INS's
+    /// error as much as the network's, and more of it than P says: on the quadrotor's training
+    /// sessions (S7, learning from 0 s without it) those windows drove λ to 16 after 10 s
+    /// (median 1.24), the learnt gate kept out 9 % of the outage windows (RMS error 0.78 m
+    /// against 0.72 m of those used) and the INS alone went off by hundreds of metres: HRMSE
+    /// 8.96 → 66.7 m. With 0.25 (against 0.1, 0.5): λ at most 7, HRMSE 8.46 m, 67 % of
+    /// outages under 10 m for 30 s (59 % never learning); validation 13.52 5.28 → 5.75 m,
+    /// 73 → 78 %. Position-only fixes (S6) never get the INS's share this low: no window
+    /// teaches there.
+    pub learn_ins_ratio: f64,
     /// The agreement is measured over the last this many learning windows.
     pub agreement_windows: usize,
     /// Once this many learning windows are measured, the network is trusted in an outage only
@@ -96,7 +111,8 @@ impl Default for NetworkErrorConfig {
             offset_sigma_m_s: 0.2,
             scale_walk_per_sqrt_s: 0.002,
             offset_walk_m_s_per_sqrt_s: 0.005,
-            learn_after_s: 20.0,
+            learn_after_s: 0.0,
+            learn_ins_ratio: 0.25,
             agreement_windows: 30,
             min_windows: 5,
             max_inflation: 10.0,
@@ -115,6 +131,7 @@ impl Validate for NetworkErrorConfig {
             self.offset_walk_m_s_per_sqrt_s,
         );
         p.non_negative("learn_after_s", self.learn_after_s);
+        p.non_negative("learn_ins_ratio", self.learn_ins_ratio);
         p.check("agreement_windows", self.agreement_windows >= 1, || {
             "must be at least 1".into()
         });
@@ -160,6 +177,22 @@ pub struct ErrorAwareDisplacement {
 }
 
 impl ErrorAwareDisplacement {
+    /// tr(H P Hᵀ) / tr(R) on the horizontal rows, with H's error-state columns left out: how
+    /// much of the window's residual the filter's own uncertainty of the displacement (the
+    /// clone's and the current pose's, the heading's share included) may explain, against the
+    /// network's noise. Small: the residual is the network's error, and the window can teach
+    /// the states; None without a clone or the states.
+    pub fn ins_share(&self, ekf: &Ekf) -> Option<f64> {
+        let x = Nominal::of(ekf);
+        self.predict(&x)?;
+        let (mut h, hc) = self.jacobian(&x);
+        h.fixed_columns_mut::<3>(INK).fill(0.0);
+        let hph = ekf.predicted_covariance(&h, hc.as_ref());
+        let r = self.noise();
+        let ratio = (hph[(0, 0)] + hph[(1, 1)]) / (r[(0, 0)] + r[(1, 1)]);
+        ratio.is_finite().then_some(ratio)
+    }
+
     fn scaled(x: &Nominal) -> Option<(Vec3, Vec3)> {
         let e = x.network_error?;
         Some((e, Vec3::new(1.0 + e.x, 1.0 + e.x, 1.0)))
