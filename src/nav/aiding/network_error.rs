@@ -326,6 +326,11 @@ mod tests {
     use crate::nav::ins::NavState;
 
     fn ekf_flying_east() -> Ekf {
+        ekf_flying_east_with(0.02)
+    }
+
+    /// [`ekf_flying_east`] with a heading 1-σ of `yaw_sigma`, rad.
+    fn ekf_flying_east_with(yaw_sigma: f64) -> Ekf {
         let st = NavState {
             t: 0.0,
             pos: Geodetic::from_degrees(32.77, 35.02, 10.0),
@@ -342,7 +347,7 @@ mod tests {
         let sig = InitialSigma {
             pos: Vec3::repeat(0.5),
             vel: Vec3::repeat(0.1),
-            att: Vec3::new(0.01, 0.01, 0.02),
+            att: Vec3::new(0.01, 0.01, yaw_sigma),
             accel_bias: Vec3::repeat(0.05),
             gyro_bias: Vec3::repeat(0.001),
         };
@@ -415,6 +420,24 @@ mod tests {
                 gate: None,
             },
         );
+    }
+
+    #[test]
+    fn the_ins_share_of_a_window_carries_its_heading_uncertainty_across_the_track() {
+        // Level, unaccelerated flight: a heading error does not move the INS's track (f × ε = 0
+        // for f along the vertical), it turns the frame the displacement is read in, so it adds
+        // (d σ_ψ)² across the track of d = 2.975 m. From σ_ψ 0.02 to 0.2 rad: 0.350 m².
+        let share = |yaw_sigma: f64| {
+            let mut ekf = ekf_flying_east_with(yaw_sigma);
+            fly_window(&mut ekf, 0.0);
+            let w = biased_window(&ekf, WindowRole::Learn);
+            let tr_r = w.disp.r[(0, 0)] + w.disp.r[(1, 1)];
+            w.ins_share(&ekf).unwrap() * tr_r
+        };
+        let d = 3.0 * SPAN_S;
+        let want = d * d * (0.2f64.powi(2) - 0.02f64.powi(2));
+        let got = share(0.2) - share(0.02);
+        assert!((got - want).abs() < 0.05 * want, "{got} against {want}");
     }
 
     #[test]
