@@ -80,8 +80,11 @@ pub struct NetworkErrorConfig {
     /// states' columns (the clone's and the current pose's uncertainty, attitude included) at
     /// most this times that of R ([`ErrorAwareDisplacement::ins_share`]); 0: every window
     /// (`learn_after_s` alone). Where the INS's share is larger the residual is the INS's
-    /// error as much as the network's, and more of it than P says: on the quadrotor's training
-    /// sessions (S7, learning from 0 s without it) those windows drove λ to 16 after 10 s
+    /// error as much as the network's, and more of it than P says: the windows' NIS (S has
+    /// H P Hᵀ in it) is 2.5 / 3.2 with a share under 0.1 / 0.25, 5.6 / 6.6 / 8.4 / 9.0 with
+    /// 0.25–0.5 / 0.5–1 / 1–2 / above (S7's first 10 s, training and validation sessions, 2
+    /// draws, 2,950 windows). On the training sessions (S7, learning from 0 s without it)
+    /// those windows drove λ to 16 after 10 s
     /// (median 1.24), the learnt gate kept out 9 % of the outage windows (RMS error 0.78 m
     /// against 0.72 m of those used) and the INS alone went off by hundreds of metres: HRMSE
     /// 8.96 → 66.7 m. With 0.25 (against 0.1, 0.5): λ at most 7, HRMSE 8.46 m, 67 % of
