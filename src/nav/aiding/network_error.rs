@@ -87,9 +87,11 @@ pub struct NetworkErrorConfig {
     /// those windows drove λ to 16 after 10 s
     /// (median 1.24), the learnt gate kept out 9 % of the outage windows (RMS error 0.78 m
     /// against 0.72 m of those used) and the INS alone went off by hundreds of metres: HRMSE
-    /// 8.96 → 66.7 m. With 0.25 (against 0.1, 0.5): λ at most 7, HRMSE 8.46 m, 67 % of
-    /// outages under 10 m for 30 s (59 % never learning); validation 13.52 5.28 → 5.75 m,
-    /// 73 → 78 %. Position-only fixes (S6) never get the INS's share this low: no window
+    /// 8.96 → 66.7 m (5 draws). With 0.25 (against 0.1, 0.5), 20 draws, never learning → 0.25:
+    /// training HRMSE 8.98 → 8.43 m, outages under 10 m for 30 s 57 → 65 %, λ at most 7.7;
+    /// validation 13.52 5.10 → 5.62 m (the 90th percentile at 5 s 3.7 → 4.6 m), 78 → 79 %,
+    /// median at 20 s 5.5 → 4.8 m; NEES_h 1.5 / 1.3 (`mqnav eval --paths … --scenario S7
+    /// --draws 20`). Position-only fixes (S6) never get the INS's share this low: no window
     /// teaches there.
     pub learn_ins_ratio: f64,
     /// The agreement is measured over the last this many learning windows.
