@@ -217,6 +217,8 @@ pub struct ConstraintStats {
     /// Aided intervals the drag offset learnt from, and those it refused as outliers.
     pub drag_offset_learnt: u64,
     pub drag_offset_refused: u64,
+    /// Times the drag offset was found to have changed and was learnt anew.
+    pub drag_offset_changes: u64,
 }
 
 /// χ² gates at 99.9 % (1, 2, 3 dof): a constraint that disagrees this much with the state is a
@@ -396,6 +398,7 @@ impl ConstraintAiding {
             Some(false) => stats.drag_offset_refused += 1,
             None => {}
         }
+        stats.drag_offset_changes = self.drag_offset.changes();
     }
 
     /// The network's prediction for the window that just ended, and the outcome of its own

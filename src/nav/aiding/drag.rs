@@ -45,6 +45,13 @@ pub struct DragConfig {
     /// update's variance gains rate·this·σ_offset², so that the updates of that span together
     /// know the velocity no better than σ_offset/k (a constant error does not average out).
     pub offset_correlation_s: f64,
+    /// The offset changes with the air and the airframe's trim (a wind shift, a turn in a
+    /// steady wind: k·w resolved in the body turns with it): the mean residual of about this
+    /// much of the latest aided flight, s, is checked against the long-memory offset, and where
+    /// they differ beyond what the residuals' own scatter allows (4 σ) the offset is learnt
+    /// afresh ([`DragOffset`]); the residuals' scatter about that mean inflates the variances
+    /// where it exceeds the configured 1-σ. 0: neither.
+    pub offset_check_s: f64,
     /// Fused only where the network gives no confident update (as `use: network-weak`
     /// decides), whichever `use:` the constraints have: where the network is confident the
     /// relation adds its offset's error for little information (after S7's 10 s of GNSS the
@@ -80,6 +87,7 @@ impl Default for DragConfig {
             learn_offset: true,
             offset_memory_s: 60.0,
             offset_correlation_s: 60.0,
+            offset_check_s: 5.0,
             network_weak_only: true,
         }
     }
@@ -98,6 +106,7 @@ impl Validate for DragConfig {
         p.positive("offset_sigma_m_s2", self.offset_sigma_m_s2);
         p.positive("offset_memory_s", self.offset_memory_s);
         p.non_negative("offset_correlation_s", self.offset_correlation_s);
+        p.non_negative("offset_check_s", self.offset_check_s);
     }
 }
 
@@ -111,14 +120,40 @@ impl Validate for DragConfig {
 /// EKF (it is a constant of the airframe and the weather, not of the INS), its uncertainty
 /// enters each update's variance ([`DragOffset::update_variance`]). A residual more than 4 σ
 /// from the estimate (a manoeuvre, a velocity not yet converged) is refused.
+///
+/// The offset is piecewise constant, not constant: it holds k·w, the wind resolved in the
+/// body, which a wind shift or a turn changes at once (the quadrotor's Vertical paths of one
+/// session, IMU 1, k 0.25: a lateral offset from −0.44 to +1.15 m/s² as the heading differs by
+/// up to 65°). A 60-s mean read 5 s after such a change is still the old regime's, and its
+/// variance (σ²/n of a constant) claims it to ±0.1 m/s²: the soak's outage on Vertical/path_16,
+/// flown after path_15, ended 38.5 m off with this. So a mean over the last
+/// [`DragConfig::offset_check_s`] is kept beside it; where the two differ beyond 4 σ of their
+/// difference, with σ from the residuals' own scatter (which the configured 1-σ may overstate),
+/// the offset is learnt afresh from the prior (a change-point test, Basseville & Nikiforov
+/// 1993 §2.2). A scatter above the configured 1-σ inflates the variances (never deflates them).
 #[derive(Debug, Clone, Copy)]
 pub struct DragOffset {
     cfg: DragConfig,
     /// Forgetting-weighted sums of the residuals over their variance and of 1/variance.
     sum: Vector2<f64>,
     precision: f64,
+    /// The same over the last [`DragConfig::offset_check_s`]: the present regime's offset.
+    recent_sum: Vector2<f64>,
+    recent_precision: f64,
+    /// Forgetting-weighted sum of the residuals' squared deviation from the recent offset per
+    /// axis, in units of its variance, and the weight: the scatter against the configured one.
+    scatter: f64,
+    scatter_weight: f64,
     last_t: Option<f64>,
+    /// When the present regime's learning began (the first sample, or the last change).
+    regime_t: Option<f64>,
+    changes: u64,
 }
+
+/// The change test's threshold, σ of the difference between the recent and the long offset.
+const CHANGE_SIGMAS: f64 = 4.0;
+/// The scatter's prior weight, samples at the configured 1-σ.
+const SCATTER_PRIOR: f64 = 10.0;
 
 impl DragOffset {
     pub fn new(cfg: DragConfig) -> Self {
@@ -126,8 +161,25 @@ impl DragOffset {
             cfg,
             sum: Vector2::zeros(),
             precision: 0.0,
+            recent_sum: Vector2::zeros(),
+            recent_precision: 0.0,
+            scatter: SCATTER_PRIOR,
+            scatter_weight: SCATTER_PRIOR,
             last_t: None,
+            regime_t: None,
+            changes: 0,
         }
+    }
+
+    /// How often the offset was found to have changed and learnt anew.
+    pub fn changes(&self) -> u64 {
+        self.changes
+    }
+
+    /// The residuals' scatter about the recent offset over what the configured 1-σ (and the
+    /// state's share) says: 1 where they agree.
+    pub fn scatter_ratio(&self) -> f64 {
+        self.scatter / self.scatter_weight
     }
 
     /// One aided interval's residual at time `t`, whose prediction the filter's own
@@ -149,25 +201,67 @@ impl DragOffset {
         }
         let dt = self.last_t.map_or(0.0, |t0| (t - t0).max(0.0));
         let keep = (-dt / self.cfg.offset_memory_s).exp();
+        let check = self.cfg.offset_check_s > 0.0;
+        let keep_recent = if check {
+            (-dt / self.cfg.offset_check_s).exp()
+        } else {
+            0.0
+        };
+        if check && self.recent_precision > 0.0 {
+            // The sample's deviation from the recent offset, whose variance it shares.
+            let dev = residual - self.recent_sum / self.recent_precision;
+            let z2 = 0.5 * dev.norm_squared() / (var_r + 1.0 / self.recent_precision);
+            self.scatter = self.scatter * keep + z2;
+            self.scatter_weight = self.scatter_weight * keep + 1.0;
+        }
         self.sum = self.sum * keep + residual / var_r;
         self.precision = self.precision * keep + 1.0 / var_r;
+        self.recent_sum = self.recent_sum * keep_recent + residual / var_r;
+        self.recent_precision = self.recent_precision * keep_recent + 1.0 / var_r;
         self.last_t = Some(t);
+        let since = *self.regime_t.get_or_insert(t);
+        if check && t - since >= self.cfg.offset_check_s {
+            let (c, var_long) = self.estimate_white();
+            let var_recent = 1.0 / self.recent_precision;
+            // The recent mean is part of the long one: their difference has the variance of
+            // the part the long one has besides, at the scatter the residuals show.
+            let var_d = self.scatter_ratio() * (var_recent - var_long).max(0.0);
+            let d = self.recent_sum / self.recent_precision - c;
+            if d.amax() > CHANGE_SIGMAS * var_d.sqrt() {
+                // The recent mean still holds the old regime's last seconds: start afresh.
+                self.sum = Vector2::zeros();
+                self.precision = 0.0;
+                self.recent_sum = Vector2::zeros();
+                self.recent_precision = 0.0;
+                self.regime_t = Some(t);
+                self.changes += 1;
+            }
+        }
         Some(true)
     }
 
-    /// The offset and its variance per axis, m/s² and (m/s²)².
-    pub fn estimate(&self) -> (Vector2<f64>, f64) {
+    /// [`Self::estimate`] with the variance of white residuals at the configured 1-σ.
+    fn estimate_white(&self) -> (Vector2<f64>, f64) {
         let p0 = self.cfg.offset_sigma_m_s2.powi(-2);
         let c0 = Vector2::from(self.cfg.offset_m_s2);
         let c = (c0 * p0 + self.sum) / (p0 + self.precision);
         (c, 1.0 / (p0 + self.precision))
     }
 
-    /// Each update's variance at `rate_hz`: the white part plus the offset's error, which
-    /// stays for [`DragConfig::offset_correlation_s`], spread over that span's updates.
+    /// The offset and its variance per axis, m/s² and (m/s²)²: the variance grown by the
+    /// residuals' scatter where it exceeds the configured 1-σ.
+    pub fn estimate(&self) -> (Vector2<f64>, f64) {
+        let (c, var) = self.estimate_white();
+        (c, var * self.scatter_ratio().max(1.0))
+    }
+
+    /// Each update's variance at `rate_hz`: the white part (grown as [`Self::estimate`]'s)
+    /// plus the offset's error, which stays for [`DragConfig::offset_correlation_s`], spread
+    /// over that span's updates.
     pub fn update_variance(&self, rate_hz: f64) -> f64 {
         let (_, var) = self.estimate();
-        self.cfg.sigma_m_s2.powi(2) + rate_hz * self.cfg.offset_correlation_s * var
+        self.cfg.sigma_m_s2.powi(2) * self.scatter_ratio().max(1.0)
+            + rate_hz * self.cfg.offset_correlation_s * var
     }
 }
 
@@ -265,10 +359,12 @@ mod tests {
     /// learning is off; the update variance counts the remaining error for the whole span.
     #[test]
     fn the_drag_offset_is_learnt_with_the_variance_of_a_mean() {
+        // The mean alone (the change check and the scatter: below).
         let cfg = DragConfig {
             sigma_m_s2: 0.5,
             offset_sigma_m_s2: 2.0,
             offset_memory_s: 1e9,
+            offset_check_s: 0.0,
             ..Default::default()
         };
         let truth = Vector2::new(-1.7, 0.6);
@@ -325,6 +421,75 @@ mod tests {
         });
         assert_eq!(off.learn(0.0, truth, 0.0), None);
         assert_eq!(off.estimate(), (Vector2::new(0.3, -0.2), 4.0));
+    }
+
+    /// Residuals scattered by ±`s` per axis (a deterministic pattern), the offset `c1` for 60 s
+    /// and then `c2`, at 10 Hz, learnt up to `until` s.
+    fn regimes(
+        cfg: DragConfig,
+        s: f64,
+        c1: Vector2<f64>,
+        c2: Vector2<f64>,
+        until: f64,
+    ) -> DragOffset {
+        let mut o = DragOffset::new(cfg);
+        for i in 0..(until * 10.0) as usize {
+            let t = 0.1 * i as f64;
+            let c = if t < 60.0 { c1 } else { c2 };
+            let e = Vector2::new(
+                if i % 2 == 0 { s } else { -s },
+                if i % 4 < 2 { s } else { -s },
+            );
+            assert_eq!(o.learn(t, c + e, 0.0), Some(true), "{t}");
+        }
+        o
+    }
+
+    /// A wind shift 5 s before an outage: the offset (k·w in the body) steps by 0.8 m/s² across
+    /// (3.2 m/s of wind at k 0.25). The 60-s mean alone still reads the old wind 0.74 m/s² off
+    /// and claims it to ±0.02 m/s²; the check finds the change within 3 s and learns the new
+    /// regime afresh, and its variance covers what is left. A steady offset is never taken for a
+    /// change, and residuals that scatter wider than the configured 1-σ inflate the variances.
+    #[test]
+    fn a_changed_drag_offset_is_learnt_afresh_with_the_variance_of_the_new_regime() {
+        let cfg = DragConfig {
+            sigma_m_s2: 0.5,
+            ..Default::default()
+        };
+        let (c1, c2) = (Vector2::new(-1.5, 0.2), Vector2::new(-1.5, 1.0));
+        let o = regimes(cfg, 0.5, c1, c2, 65.0);
+        let (c, var) = o.estimate();
+        assert_eq!(o.changes(), 1);
+        assert!((c - c2).amax() < 3.0 * var.sqrt(), "{c} ± {}", var.sqrt());
+        assert!((c - c2).amax() < 0.05, "{c}");
+        let off = regimes(
+            DragConfig {
+                offset_check_s: 0.0,
+                ..cfg
+            },
+            0.5,
+            c1,
+            c2,
+            65.0,
+        );
+        let (c, var) = off.estimate();
+        assert_eq!(off.changes(), 0);
+        assert!((c - c2).amax() > 10.0 * var.sqrt(), "{c} ± {}", var.sqrt());
+        let steady = regimes(cfg, 0.5, c1, c1, 120.0);
+        assert_eq!(steady.changes(), 0);
+        assert!((steady.estimate().0 - c1).amax() < 0.01);
+        let r = steady.scatter_ratio();
+        assert!((0.9..=1.05).contains(&r), "{r}");
+        // Twice the configured 1-σ: 4x the variances (the scatter's prior nearly forgotten).
+        let wide = regimes(cfg, 1.0, c1, c1, 120.0);
+        let r = wide.scatter_ratio();
+        assert!((3.5..=4.0).contains(&r), "{r}");
+        // The same samples' variance of a mean, which steady's ratio (≈ 1) grew by its own.
+        let v = steady.estimate().1 / steady.scatter_ratio().max(1.0);
+        let w = wide.estimate().1;
+        assert!((w / (v * r) - 1.0).abs() < 1e-9, "{w} {v}");
+        let u = wide.update_variance(10.0);
+        assert!((u - (0.25 * r + 600.0 * w)).abs() < 1e-9, "{u}");
     }
 
     /// The quadratic model's prediction against f = −(k + k₂|v|)·v evaluated by hand (its
