@@ -398,6 +398,13 @@ impl ConstraintAiding {
             Some(false) => stats.drag_offset_refused += 1,
             None => {}
         }
+        if self.drag_offset.changes() > stats.drag_offset_changes {
+            tracing::info!(
+                t,
+                scatter_ratio = self.drag_offset.scatter_ratio(),
+                "drag relation: its offset changed (wind, trim); learnt afresh"
+            );
+        }
         stats.drag_offset_changes = self.drag_offset.changes();
     }
 
@@ -780,6 +787,111 @@ mod tests {
         let s = nav.stats().constraints;
         // 10 Hz in the first 11.5 s (GNSS until 10 s, the outage declared 1.5 s later).
         assert!(s.drag_offset_learnt > 100 && s.drag.fused > 500, "{s:?}");
+    }
+
+    /// A multirotor holding 4 m/s over the ground at heading YAW while the wind steps from calm
+    /// to `WIND` m/s across its track between 60 and 62 s (the attitude follows, and the gyro
+    /// reads it): its rotor drag, −k·v_air in the body, then holds k·w_b = 0.75 m/s² that it
+    /// did not hold before. 1-Hz GNSS until 66 s, then 60 s of outage with the drag relation
+    /// (`drag`); the final horizontal error, its NEES against the filter's covariance, and the
+    /// counters.
+    fn wind_shift_outage(drag: DragConfig) -> (f64, f64, ConstraintStats) {
+        const WIND: f64 = 3.0;
+        let lat = 32.77f64.to_radians();
+        let g = earth::gravity(lat, 0.0);
+        let w_ie = earth::earth_rate_n(lat);
+        let across = Vec3::new(-YAW.sin(), YAW.cos(), 0.0);
+        let wind = |t: f64| across * WIND * ((t - 60.0) / 2.0).clamp(0.0, 1.0);
+        // Unaccelerated: f_b = C_n^b (0, 0, −g) = (g sin θ, −g sin φ cos θ, ·) is the drag.
+        let att = |t: f64| {
+            let mut e = Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: YAW,
+            };
+            for _ in 0..20 {
+                let v_air = e.to_quat().inverse() * (v_true() - wind(t));
+                let (fx, fy) = (-K * v_air.x, -K * v_air.y);
+                e.pitch = (fx / g).asin();
+                e.roll = (-fy / (g * e.pitch.cos())).asin();
+            }
+            e.to_quat()
+        };
+        let imu = |t: f64| {
+            let q = att(t);
+            let h = 1e-3;
+            let w_nb = (att(t - h / 2.0).inverse() * att(t + h / 2.0)).scaled_axis() / h;
+            let shake = 0.8 * (2.0 * std::f64::consts::PI * 29.0 * t).sin();
+            ImuSample {
+                t,
+                f_b: q.inverse() * Vec3::new(0.0, 0.0, -g)
+                    + Vec3::new(0.05, -0.04, 0.0)
+                    + Vec3::new(shake, -shake, shake),
+                w_b: w_nb + q.inverse() * w_ie + Vec3::repeat(0.05 * shake),
+            }
+        };
+        let est = EstimatorConfig {
+            vehicle: Some(Vehicle::Multirotor),
+            constraints: ConstraintConfig {
+                apply: ConstraintUse::Outages,
+                drag,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let origin = Origin::protocol_default();
+        let cfg = NavigatorConfig {
+            network_use: NetworkUse::Off,
+            require_periodic: false,
+            ..Default::default()
+        };
+        let mut nav = Navigator::new(cfg, est, origin, None, None);
+        nav.initialise(NavState {
+            t: 0.0,
+            pos: origin.geo,
+            v_n: v_true(),
+            q: att(0.0),
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        });
+        let secs = 126.0;
+        for k in 0..=(secs * RATE_HZ) as usize {
+            let t = k as f64 / RATE_HZ;
+            nav.on_imu(&imu(t));
+            if k % 120 == 0 && k > 0 && t <= 66.0 {
+                nav.on_gnss(&GnssFix {
+                    t,
+                    p_n: v_true() * t,
+                    h_acc: 3.0,
+                    v_acc: 5.0,
+                    vel: None,
+                });
+            }
+        }
+        let e = nav.position_ned().unwrap() - v_true() * secs;
+        let p = nav.ekf().unwrap().covariance();
+        let p_h = nalgebra::Matrix2::new(p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
+        let e_h = nalgebra::Vector2::new(e.x, e.y);
+        let nees = (e_h.transpose() * p_h.try_inverse().unwrap() * e_h)[(0, 0)];
+        (e_h.norm(), nees, nav.stats().constraints)
+    }
+
+    /// The wind shift 4 s before the outage: the relation's offset learnt over the last minute
+    /// is the calm one, 0.75 m/s² (3 m/s of velocity) off. Without the offset's change check
+    /// the drag drags the velocity off by the wind (54 m after 60 s); with it the offset is
+    /// learnt afresh from the seconds after the shift (0.8 m), within what the filter claims.
+    #[test]
+    fn a_wind_shift_before_an_outage_does_not_drag_the_velocity_off() {
+        let (old, old_nees, s_old) = wind_shift_outage(DragConfig {
+            offset_check_s: 0.0,
+            ..Default::default()
+        });
+        let (new, nees, s) = wind_shift_outage(DragConfig::default());
+        assert_eq!(s_old.drag_offset_changes, 0);
+        assert_eq!(s.drag_offset_changes, 1, "{s:?}");
+        assert!(s.drag.fused > 500, "{s:?}");
+        assert!(old > 40.0, "old {old:.1} m, NEES {old_nees:.1}");
+        assert!(new < 0.1 * old && nees < 9.0, "{new:.1} m, NEES {nees:.1}");
     }
 
     #[test]
