@@ -46,6 +46,16 @@ estimator:
     # 6.4 m, NEES 1.25. The 50-m box: 0.5-0.9 m at +30 s either way.
     zupt:
       enabled: false
+    # The drag on every trajectory type of the bundled quadrotor (these settings; mqnav eval
+    # S7, training sessions, 5 draws, INS + network -> + drag, horizontal RMSE): Vertical
+    # (periodic climbs and descents, 30 paths) 19.6 -> 13.1 m, StraightLine 3.80 -> 3.79 m,
+    # Horizontal 8.96 -> 9.16 m, NEES 1.5-1.9 either way; replayed through mqnavd (mqnav-sitl
+    # fly, 56 paths) outage RMSE 14.3 -> 12.2 m, worst 90.8 -> 66.4 m. The relation holds in
+    # vertical flight (k 0.25 at 0-12 m/s); its offset (k times the wind in the body) changes
+    # with a wind shift or a turn, which the offset's change check (drag.offset_check_s) learns
+    # afresh: the 1-h soak's worst error within 10 s after an outage was 40.8 m without it
+    # (Vertical/path_16 flown after path_15), 8.9 m with it, as with no drag at all (outage
+    # RMSE 19.0 -> 12.1 m).
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights
       sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted

@@ -98,6 +98,10 @@ constraints:           # motion constraints (src/nav/aiding/constraints.rs), off
     learn_offset: true
     offset_memory_s: 60.0       # learnt over about the latest minute of aided flight
     offset_correlation_s: 60.0  # in an outage its error counts as constant this long
+    # The offset changes with the wind in the body (a wind shift, a turn) and the trim: where
+    # the last 5 s of aided residuals differ from the 60-s mean beyond 4 sigma of their own
+    # scatter, it is learnt afresh (0: never; their scatter then inflates nothing either).
+    offset_check_s: 5.0
     network_weak_only: true     # only where the network gives no confident update
   zupt:                # at rest: zero velocity
     enabled: true

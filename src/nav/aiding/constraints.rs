@@ -537,10 +537,9 @@ mod tests {
         )
     }
 
-    /// A multirotor's [`outage`] with its IMU pitched against the thrust axis and the drag's
-    /// settings `drag`.
-    fn tilted_outage(imu_pitch_deg: f64, drag: DragConfig) -> (f64, Navigator) {
-        let est = EstimatorConfig {
+    /// A multirotor's estimator with the drag's settings `drag` in outages.
+    fn multirotor_in_outages(drag: DragConfig) -> EstimatorConfig {
+        EstimatorConfig {
             vehicle: Some(Vehicle::Multirotor),
             constraints: ConstraintConfig {
                 apply: ConstraintUse::Outages,
@@ -548,7 +547,13 @@ mod tests {
                 ..Default::default()
             },
             ..Default::default()
-        };
+        }
+    }
+
+    /// A multirotor's [`outage`] with its IMU pitched against the thrust axis and the drag's
+    /// settings `drag`.
+    fn tilted_outage(imu_pitch_deg: f64, drag: DragConfig) -> (f64, Navigator) {
+        let est = multirotor_in_outages(drag);
         let (a, c, nav) = fly(
             Vehicle::Multirotor,
             imu_pitch_deg,
@@ -588,8 +593,29 @@ mod tests {
         reg: Option<Box<dyn Regressor>>,
         network_use: NetworkUse,
     ) -> (f64, f64, Navigator) {
-        let origin = Origin::protocol_default();
         let (att, imu) = truth(vehicle, imu_pitch_deg);
+        let secs = 70.0;
+        let nav = fly_for(est, reg, network_use, att.to_quat(), imu, secs, 10.0);
+        let e = nav.position_ned().unwrap() - v_true() * secs;
+        let (along, across) = (
+            Vec3::new(YAW.cos(), YAW.sin(), 0.0),
+            Vec3::new(-YAW.sin(), YAW.cos(), 0.0),
+        );
+        (e.dot(&along), e.dot(&across), nav)
+    }
+
+    /// `secs` of flight at v_true from attitude `q0` with the IMU `imu`, 1-Hz GNSS until
+    /// `gnss_until` s.
+    fn fly_for(
+        est: EstimatorConfig,
+        reg: Option<Box<dyn Regressor>>,
+        network_use: NetworkUse,
+        q0: crate::frames::Quat,
+        imu: impl Fn(f64) -> ImuSample,
+        secs: f64,
+        gnss_until: f64,
+    ) -> Navigator {
+        let origin = Origin::protocol_default();
         let cfg = NavigatorConfig {
             network_use,
             require_periodic: false,
@@ -600,15 +626,14 @@ mod tests {
             t: 0.0,
             pos: origin.geo,
             v_n: v_true(),
-            q: att.to_quat(),
+            q: q0,
             b_a: Vec3::zeros(),
             b_g: Vec3::zeros(),
         });
-        let secs = 70.0;
         for k in 0..=(secs * RATE_HZ) as usize {
             let t = k as f64 / RATE_HZ;
             nav.on_imu(&imu(t));
-            if k % 120 == 0 && k > 0 && t <= 10.0 {
+            if k % 120 == 0 && k > 0 && t <= gnss_until {
                 nav.on_gnss(&GnssFix {
                     t,
                     p_n: v_true() * t,
@@ -618,12 +643,7 @@ mod tests {
                 });
             }
         }
-        let e = nav.position_ned().unwrap() - v_true() * secs;
-        let (along, across) = (
-            Vec3::new(YAW.cos(), YAW.sin(), 0.0),
-            Vec3::new(-YAW.sin(), YAW.cos(), 0.0),
-        );
-        (e.dot(&along), e.dot(&across), nav)
+        nav
     }
 
     #[test]
@@ -830,44 +850,9 @@ mod tests {
                 w_b: w_nb + q.inverse() * w_ie + Vec3::repeat(0.05 * shake),
             }
         };
-        let est = EstimatorConfig {
-            vehicle: Some(Vehicle::Multirotor),
-            constraints: ConstraintConfig {
-                apply: ConstraintUse::Outages,
-                drag,
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let origin = Origin::protocol_default();
-        let cfg = NavigatorConfig {
-            network_use: NetworkUse::Off,
-            require_periodic: false,
-            ..Default::default()
-        };
-        let mut nav = Navigator::new(cfg, est, origin, None, None);
-        nav.initialise(NavState {
-            t: 0.0,
-            pos: origin.geo,
-            v_n: v_true(),
-            q: att(0.0),
-            b_a: Vec3::zeros(),
-            b_g: Vec3::zeros(),
-        });
+        let est = multirotor_in_outages(drag);
         let secs = 126.0;
-        for k in 0..=(secs * RATE_HZ) as usize {
-            let t = k as f64 / RATE_HZ;
-            nav.on_imu(&imu(t));
-            if k % 120 == 0 && k > 0 && t <= 66.0 {
-                nav.on_gnss(&GnssFix {
-                    t,
-                    p_n: v_true() * t,
-                    h_acc: 3.0,
-                    v_acc: 5.0,
-                    vel: None,
-                });
-            }
-        }
+        let nav = fly_for(est, None, NetworkUse::Off, att(0.0), imu, secs, 66.0);
         let e = nav.position_ned().unwrap() - v_true() * secs;
         let p = nav.ekf().unwrap().covariance();
         let p_h = nalgebra::Matrix2::new(p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
