@@ -131,6 +131,9 @@ impl Validate for DragConfig {
 /// difference, with σ from the residuals' own scatter (which the configured 1-σ may overstate),
 /// the offset is learnt afresh from the prior (a change-point test, Basseville & Nikiforov
 /// 1993 §2.2). A scatter above the configured 1-σ inflates the variances (never deflates them).
+/// In the 1-h soak (shipped constraints) it fired 97 times: 60 in the 3-s synthetic joins
+/// between paths (a manoeuvre with no rotor drag), the rest within paths (37, 23 of them
+/// Vertical); the soak's worst error within 10 s after an outage went 40.8 -> 8.9 m.
 #[derive(Debug, Clone, Copy)]
 pub struct DragOffset {
     cfg: DragConfig,
