@@ -128,7 +128,8 @@ impl Validate for DragConfig {
 /// variance (σ²/n of a constant) claims it to ±0.1 m/s²: the soak's outage on Vertical/path_16,
 /// flown after path_15, ended 38.5 m off with this. So a mean over the last
 /// [`DragConfig::offset_check_s`] is kept beside it; where the two differ beyond 4 σ of their
-/// difference, with σ from the residuals' own scatter (which the configured 1-σ may overstate),
+/// difference, with σ from the residuals' own scatter (which the configured 1-σ may overstate;
+/// 0.1 m/s² at the least),
 /// the offset is learnt afresh from the prior (a change-point test, Basseville & Nikiforov
 /// 1993 §2.2). A scatter above the configured 1-σ inflates the variances (never deflates them).
 /// In the 1-h soak (shipped constraints) it fired 97 times: 60 in the 3-s synthetic joins
@@ -157,6 +158,10 @@ pub struct DragOffset {
 const CHANGE_SIGMAS: f64 = 4.0;
 /// The scatter's prior weight, samples at the configured 1-σ.
 const SCATTER_PRIOR: f64 = 10.0;
+/// The change test takes the residuals to scatter by at least this much per update, m/s²
+/// (the bundled quadrotor's: 0.5-1.3; a vibration-free simulator's IMU: next to nothing,
+/// where the test would divide by nothing).
+const CHANGE_MIN_SCATTER_M_S2: f64 = 0.1;
 
 impl DragOffset {
     pub fn new(cfg: DragConfig) -> Self {
@@ -228,7 +233,9 @@ impl DragOffset {
             let var_recent = 1.0 / self.recent_precision;
             // The recent mean is part of the long one: their difference has the variance of
             // the part the long one has besides, at the scatter the residuals show.
-            let var_d = self.scatter_ratio() * (var_recent - var_long).max(0.0);
+            let floor = (CHANGE_MIN_SCATTER_M_S2 / self.cfg.sigma_m_s2).powi(2);
+            let ratio = self.scatter_ratio().max(floor);
+            let var_d = ratio * (var_recent - var_long).max(0.0);
             let d = self.recent_sum / self.recent_precision - c;
             if d.amax() > CHANGE_SIGMAS * var_d.sqrt() {
                 // The recent mean still holds the old regime's last seconds: start afresh.
