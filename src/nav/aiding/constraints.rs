@@ -222,6 +222,8 @@ pub struct ConstraintStats {
     /// Aided intervals the drag offset learnt from, and those it refused as outliers.
     pub drag_offset_learnt: u64,
     pub drag_offset_refused: u64,
+    /// Times the drag offset was found to have changed and was learnt anew.
+    pub drag_offset_changes: u64,
 }
 
 /// χ² gates at 99.9 % (1, 2, 3 dof): a constraint that disagrees this much with the state is a
@@ -421,6 +423,14 @@ impl ConstraintAiding {
             Some(false) => stats.drag_offset_refused += 1,
             None => {}
         }
+        if self.drag_offset.changes() > stats.drag_offset_changes {
+            tracing::info!(
+                t,
+                scatter_ratio = self.drag_offset.scatter_ratio(),
+                "drag relation: its offset changed (wind, trim); learnt afresh"
+            );
+        }
+        stats.drag_offset_changes = self.drag_offset.changes();
     }
 
     /// The network's prediction for the window that just ended, and the outcome of its own
@@ -552,10 +562,9 @@ mod tests {
         )
     }
 
-    /// A multirotor's [`outage`] with its IMU pitched against the thrust axis and the drag's
-    /// settings `drag`.
-    fn tilted_outage(imu_pitch_deg: f64, drag: DragConfig) -> (f64, Navigator) {
-        let est = EstimatorConfig {
+    /// A multirotor's estimator with the drag's settings `drag` in outages.
+    fn multirotor_in_outages(drag: DragConfig) -> EstimatorConfig {
+        EstimatorConfig {
             vehicle: Some(Vehicle::Multirotor),
             constraints: ConstraintConfig {
                 apply: ConstraintUse::Outages,
@@ -563,7 +572,13 @@ mod tests {
                 ..Default::default()
             },
             ..Default::default()
-        };
+        }
+    }
+
+    /// A multirotor's [`outage`] with its IMU pitched against the thrust axis and the drag's
+    /// settings `drag`.
+    fn tilted_outage(imu_pitch_deg: f64, drag: DragConfig) -> (f64, Navigator) {
+        let est = multirotor_in_outages(drag);
         let (a, c, nav) = fly(
             Vehicle::Multirotor,
             imu_pitch_deg,
@@ -603,8 +618,29 @@ mod tests {
         reg: Option<Box<dyn Regressor>>,
         network_use: NetworkUse,
     ) -> (f64, f64, Navigator) {
-        let origin = Origin::protocol_default();
         let (att, imu) = truth(vehicle, imu_pitch_deg);
+        let secs = 70.0;
+        let nav = fly_for(est, reg, network_use, att.to_quat(), imu, secs, 10.0);
+        let e = nav.position_ned().unwrap() - v_true() * secs;
+        let (along, across) = (
+            Vec3::new(YAW.cos(), YAW.sin(), 0.0),
+            Vec3::new(-YAW.sin(), YAW.cos(), 0.0),
+        );
+        (e.dot(&along), e.dot(&across), nav)
+    }
+
+    /// `secs` of flight at v_true from attitude `q0` with the IMU `imu`, 1-Hz GNSS until
+    /// `gnss_until` s.
+    fn fly_for(
+        est: EstimatorConfig,
+        reg: Option<Box<dyn Regressor>>,
+        network_use: NetworkUse,
+        q0: crate::frames::Quat,
+        imu: impl Fn(f64) -> ImuSample,
+        secs: f64,
+        gnss_until: f64,
+    ) -> Navigator {
+        let origin = Origin::protocol_default();
         let cfg = NavigatorConfig {
             network_use,
             require_periodic: false,
@@ -615,15 +651,14 @@ mod tests {
             t: 0.0,
             pos: origin.geo,
             v_n: v_true(),
-            q: att.to_quat(),
+            q: q0,
             b_a: Vec3::zeros(),
             b_g: Vec3::zeros(),
         });
-        let secs = 70.0;
         for k in 0..=(secs * RATE_HZ) as usize {
             let t = k as f64 / RATE_HZ;
             nav.on_imu(&imu(t));
-            if k % 120 == 0 && k > 0 && t <= 10.0 {
+            if k % 120 == 0 && k > 0 && t <= gnss_until {
                 nav.on_gnss(&GnssFix {
                     t,
                     p_n: v_true() * t,
@@ -633,12 +668,7 @@ mod tests {
                 });
             }
         }
-        let e = nav.position_ned().unwrap() - v_true() * secs;
-        let (along, across) = (
-            Vec3::new(YAW.cos(), YAW.sin(), 0.0),
-            Vec3::new(-YAW.sin(), YAW.cos(), 0.0),
-        );
-        (e.dot(&along), e.dot(&across), nav)
+        nav
     }
 
     #[test]
@@ -935,6 +965,76 @@ mod tests {
             nav.stats().constraints.zupt.fused > 250 && e < 1.0,
             "{e:.2} m"
         );
+    }
+
+    /// A multirotor holding 4 m/s over the ground at heading YAW while the wind steps from calm
+    /// to `WIND` m/s across its track between 60 and 62 s (the attitude follows, and the gyro
+    /// reads it): its rotor drag, −k·v_air in the body, then holds k·w_b = 0.75 m/s² that it
+    /// did not hold before. 1-Hz GNSS until 66 s, then 60 s of outage with the drag relation
+    /// (`drag`); the final horizontal error, its NEES against the filter's covariance, and the
+    /// counters.
+    fn wind_shift_outage(drag: DragConfig) -> (f64, f64, ConstraintStats) {
+        const WIND: f64 = 3.0;
+        let lat = 32.77f64.to_radians();
+        let g = earth::gravity(lat, 0.0);
+        let w_ie = earth::earth_rate_n(lat);
+        let across = Vec3::new(-YAW.sin(), YAW.cos(), 0.0);
+        let wind = |t: f64| across * WIND * ((t - 60.0) / 2.0).clamp(0.0, 1.0);
+        // Unaccelerated: f_b = C_n^b (0, 0, −g) = (g sin θ, −g sin φ cos θ, ·) is the drag.
+        let att = |t: f64| {
+            let mut e = Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: YAW,
+            };
+            for _ in 0..20 {
+                let v_air = e.to_quat().inverse() * (v_true() - wind(t));
+                let (fx, fy) = (-K * v_air.x, -K * v_air.y);
+                e.pitch = (fx / g).asin();
+                e.roll = (-fy / (g * e.pitch.cos())).asin();
+            }
+            e.to_quat()
+        };
+        let imu = |t: f64| {
+            let q = att(t);
+            let h = 1e-3;
+            let w_nb = (att(t - h / 2.0).inverse() * att(t + h / 2.0)).scaled_axis() / h;
+            let shake = 0.8 * (2.0 * std::f64::consts::PI * 29.0 * t).sin();
+            ImuSample {
+                t,
+                f_b: q.inverse() * Vec3::new(0.0, 0.0, -g)
+                    + Vec3::new(0.05, -0.04, 0.0)
+                    + Vec3::new(shake, -shake, shake),
+                w_b: w_nb + q.inverse() * w_ie + Vec3::repeat(0.05 * shake),
+            }
+        };
+        let est = multirotor_in_outages(drag);
+        let secs = 126.0;
+        let nav = fly_for(est, None, NetworkUse::Off, att(0.0), imu, secs, 66.0);
+        let e = nav.position_ned().unwrap() - v_true() * secs;
+        let p = nav.ekf().unwrap().covariance();
+        let p_h = nalgebra::Matrix2::new(p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
+        let e_h = nalgebra::Vector2::new(e.x, e.y);
+        let nees = (e_h.transpose() * p_h.try_inverse().unwrap() * e_h)[(0, 0)];
+        (e_h.norm(), nees, nav.stats().constraints)
+    }
+
+    /// The wind shift 4 s before the outage: the relation's offset learnt over the last minute
+    /// is the calm one, 0.75 m/s² (3 m/s of velocity) off. Without the offset's change check
+    /// the drag drags the velocity off by the wind (54 m after 60 s); with it the offset is
+    /// learnt afresh from the seconds after the shift (0.8 m), within what the filter claims.
+    #[test]
+    fn a_wind_shift_before_an_outage_does_not_drag_the_velocity_off() {
+        let (old, old_nees, s_old) = wind_shift_outage(DragConfig {
+            offset_check_s: 0.0,
+            ..Default::default()
+        });
+        let (new, nees, s) = wind_shift_outage(DragConfig::default());
+        assert_eq!(s_old.drag_offset_changes, 0);
+        assert_eq!(s.drag_offset_changes, 1, "{s:?}");
+        assert!(s.drag.fused > 500, "{s:?}");
+        assert!(old > 40.0, "old {old:.1} m, NEES {old_nees:.1}");
+        assert!(new < 0.1 * old && nees < 9.0, "{new:.1} m, NEES {nees:.1}");
     }
 
     #[test]
