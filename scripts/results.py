@@ -87,6 +87,9 @@ RUNS = {
                       f"{OUT}/soak"], f"{OUT}/soak/soak.json"),
     "soak-s7": ("full", ["mqnav-sitl", "soak", "--s7", "--hours", "1", "--daemon", "{bin}/mqnavd",
                          "--out", f"{OUT}/soak-s7"], f"{OUT}/soak-s7/soak.json"),
+    "soak-shipped": ("full", ["mqnav-sitl", "soak", "--s7", "--hours", "1", "--daemon", "{bin}/mqnavd",
+                              "--daemon-config", "sitl/soak-shipped.yaml", "--out", f"{OUT}/soak-shipped"],
+                     f"{OUT}/soak-shipped/soak.json"),
 }
 
 
@@ -454,6 +457,7 @@ BLOCKS = {
     "replay": ("full", replay),
     "soak": ("full", soak),
     "soak-s7": ("full", lambda: soak("soak-s7")),
+    "soak-shipped": ("full", lambda: soak("soak-shipped")),
 }
 
 
