@@ -135,6 +135,11 @@ impl Validate for DragConfig {
 /// In the 1-h soak (shipped constraints) it fired 97 times: 60 in the 3-s synthetic joins
 /// between paths (a manoeuvre with no rotor drag), the rest within paths (37, 23 of them
 /// Vertical); the soak's worst error within 10 s after an outage went 40.8 -> 8.9 m.
+/// A change younger than the check can see still leaves the long mean on the old regime, so
+/// the recent mean's difference from it joins the offset's variance ([`Self::estimate`]): with
+/// S7's sensors the soak's Vertical/path_16 (5 s of GNSS after path_15 and a 3-s join) began
+/// its outage with (−1.04, +0.15) ± 0.12 m/s² held against about (−1.5, +0.8) flown, and
+/// ended it 48.9 m off; with the difference in the variance, 2.2 m.
 #[derive(Debug, Clone, Copy)]
 pub struct DragOffset {
     cfg: DragConfig,
@@ -151,6 +156,9 @@ pub struct DragOffset {
     last_t: Option<f64>,
     /// When the present regime's learning began (the first sample, or the last change).
     regime_t: Option<f64>,
+    /// The recent mean's latest difference from the long one, squared (per-axis max): how far
+    /// the long mean may lag a change the test cannot yet tell from noise, (m/s²)².
+    lag2: f64,
     changes: u64,
 }
 
@@ -175,6 +183,7 @@ impl DragOffset {
             scatter_weight: SCATTER_PRIOR,
             last_t: None,
             regime_t: None,
+            lag2: 0.0,
             changes: 0,
         }
     }
@@ -237,6 +246,7 @@ impl DragOffset {
             let ratio = self.scatter_ratio().max(floor);
             let var_d = ratio * (var_recent - var_long).max(0.0);
             let d = self.recent_sum / self.recent_precision - c;
+            self.lag2 = d.amax().powi(2);
             if d.amax() > CHANGE_SIGMAS * var_d.sqrt() {
                 // The recent mean still holds the old regime's last seconds: start afresh.
                 self.sum = Vector2::zeros();
@@ -244,6 +254,7 @@ impl DragOffset {
                 self.recent_sum = Vector2::zeros();
                 self.recent_precision = 0.0;
                 self.regime_t = Some(t);
+                self.lag2 = 0.0;
                 self.changes += 1;
             }
         }
@@ -259,10 +270,14 @@ impl DragOffset {
     }
 
     /// The offset and its variance per axis, m/s² and (m/s²)²: the variance grown by the
-    /// residuals' scatter where it exceeds the configured 1-σ.
+    /// residuals' scatter where it exceeds the configured 1-σ, and by the recent mean's squared
+    /// difference from it. A change less than 4 σ of that difference, or one a few seconds old
+    /// (an outage soon after a turn or a new path), leaves the long mean on the old regime
+    /// while σ²/n claims it to ±0.1 m/s²; the difference is the evidence of that lag (in a
+    /// steady regime it is the noise of the recent mean, a small inflation, never a deflation).
     pub fn estimate(&self) -> (Vector2<f64>, f64) {
         let (c, var) = self.estimate_white();
-        (c, var * self.scatter_ratio().max(1.0))
+        (c, var * self.scatter_ratio().max(1.0) + self.lag2)
     }
 
     /// Each update's variance at `rate_hz`: the white part (grown as [`Self::estimate`]'s)
@@ -455,6 +470,15 @@ mod tests {
         o
     }
 
+    /// The relation at 1-σ 0.5 m/s² and the offset before and after a wind shift.
+    fn wind_shift() -> (DragConfig, Vector2<f64>, Vector2<f64>) {
+        let cfg = DragConfig {
+            sigma_m_s2: 0.5,
+            ..Default::default()
+        };
+        (cfg, Vector2::new(-1.5, 0.2), Vector2::new(-1.5, 1.0))
+    }
+
     /// A wind shift 5 s before an outage: the offset (k·w in the body) steps by 0.8 m/s² across
     /// (3.2 m/s of wind at k 0.25). The 60-s mean alone still reads the old wind 0.74 m/s² off
     /// and claims it to ±0.02 m/s²; the check finds the change within 3 s and learns the new
@@ -462,11 +486,7 @@ mod tests {
     /// change, and residuals that scatter wider than the configured 1-σ inflate the variances.
     #[test]
     fn a_changed_drag_offset_is_learnt_afresh_with_the_variance_of_the_new_regime() {
-        let cfg = DragConfig {
-            sigma_m_s2: 0.5,
-            ..Default::default()
-        };
-        let (c1, c2) = (Vector2::new(-1.5, 0.2), Vector2::new(-1.5, 1.0));
+        let (cfg, c1, c2) = wind_shift();
         let o = regimes(cfg, 0.5, c1, c2, 65.0);
         let (c, var) = o.estimate();
         assert_eq!(o.changes(), 1);
@@ -494,12 +514,31 @@ mod tests {
         let wide = regimes(cfg, 1.0, c1, c1, 120.0);
         let r = wide.scatter_ratio();
         assert!((3.5..=4.0).contains(&r), "{r}");
-        // The same samples' variance of a mean, which steady's ratio (≈ 1) grew by its own.
+        // The same samples' variance of a mean, which steady's ratio (≈ 1) grew by its own
+        // (beside the recent mean's lag, next to nothing where nothing changed).
         let v = steady.estimate().1 / steady.scatter_ratio().max(1.0);
         let w = wide.estimate().1;
-        assert!((w / (v * r) - 1.0).abs() < 1e-9, "{w} {v}");
+        assert!((w / (v * r) - 1.0).abs() < 0.05, "{w} {v}");
         let u = wide.update_variance(10.0);
         assert!((u - (0.25 * r + 600.0 * w)).abs() < 1e-9, "{u}");
+    }
+
+    /// An outage 2.5 s after the wind shift, before the check can tell it from noise: the
+    /// 60-s mean is still 0.7 m/s² off the new offset; the recent mean's difference from it
+    /// grows the variance to cover that (without it: ±0.03 m/s² claimed, the soak's
+    /// Vertical/path_16 under S7, 5 s of GNSS after a 3-s join).
+    #[test]
+    fn a_drag_offset_change_too_young_to_test_widens_its_variance() {
+        let (cfg, c1, c2) = wind_shift();
+        let o = regimes(cfg, 0.5, c1, c2, 62.5);
+        let (c, var) = o.estimate();
+        assert_eq!(o.changes(), 0);
+        assert!((c - c2).amax() > 0.6, "{c}");
+        assert!((c - c2).amax() < 3.0 * var.sqrt(), "{c} ± {}", var.sqrt());
+        // Where nothing changed the widening is next to nothing.
+        let steady = regimes(cfg, 0.5, c1, c1, 64.0);
+        let (_, var) = steady.estimate();
+        assert!(var.sqrt() < 0.03, "{}", var.sqrt());
     }
 
     /// The quadratic model's prediction against f = −(k + k₂|v|)·v evaluated by hand (its
