@@ -53,14 +53,16 @@ estimator:
       multirotor_needs_ground_state: true
     # The drag on every trajectory type of the bundled quadrotor (these settings; mqnav eval
     # S7, training sessions, 5 draws, INS + network -> + drag, horizontal RMSE): Vertical
-    # (periodic climbs and descents, 30 paths) 19.6 -> 13.1 m, StraightLine 3.80 -> 3.79 m,
-    # Horizontal 8.96 -> 9.16 m, NEES 1.5-1.9 either way; replayed through mqnavd (mqnav-sitl
-    # fly, 56 paths) outage RMSE 14.3 -> 12.2 m, worst 90.8 -> 66.4 m. The relation holds in
-    # vertical flight (k 0.25 at 0-12 m/s); its offset (k times the wind in the body) changes
-    # with a wind shift or a turn, which the offset's change check (drag.offset_check_s) learns
-    # afresh: the 1-h soak's worst error within 10 s after an outage was 40.8 m without it
-    # (Vertical/path_16 flown after path_15), 8.9 m with it, as with no drag at all (outage
-    # RMSE 19.0 -> 12.1 m).
+    # (periodic climbs and descents, 30 paths) 19.6 -> 11.5 m, StraightLine 2.50 -> 2.50 m,
+    # Horizontal 8.42 -> 8.49 m, NEES 1.2-1.5 either way; replayed through mqnavd (mqnav-sitl
+    # fly --no-offline, 56 paths, generated config -> sitl/soak-shipped.yaml) outage RMSE
+    # 14.2 -> 12.7 m, worst 89.5 -> 61.7 m, NEES 0.88 -> 0.75. The relation holds in vertical
+    # flight (k 0.25 at 0-12 m/s); its offset (k times the wind in the body) changes with a wind
+    # shift or a turn: the offset's change check (drag.offset_check_s) learns it afresh, and a
+    # change too young for the check widens its variance. The 1-h soak with these settings
+    # (mqnav-sitl soak --daemon-config sitl/soak-shipped.yaml [--s7]): worst error within 10 s
+    # after an outage 8.1 m (S7 sensors: 8.4 m; 40.8 / 48.4 m before the two, from
+    # Vertical/path_16 flown after path_15).
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights
       sigma_m_s2: 2.0          # 1-sigma of the relation per 0.1 s, for an airframe not fitted
