@@ -4,7 +4,7 @@
 //! across the track that outgrows its σ is a heading the filter believes it knows; one along the
 //! track is a distance (the network's scale, the forward speed).
 //!
-//! `cargo run --example outage_nees_diag -- DATA_DIR MODEL.onnx ins|net|netc [DRAWS] [PATHS]`
+//! `cargo run --example outage_nees_diag -- DATA_DIR MODEL.onnx ins|insc|net|netc [DRAWS] [PATHS]`
 //! (the estimator's configuration from `OUTAGE_CONFIG=file.yaml`, the navigator's from
 //! `OUTAGE_NAV_CONFIG=file.yaml`, else the defaults; only some IMUs with `OUTAGE_IMUS=1,2`).
 //! Use it on training and validation sessions only, never on a test session.
@@ -132,11 +132,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.len() < 3 {
         return Err(
-            "usage: outage_nees_diag DATA MODEL.onnx ins|net|netc [draws] [paths,…]".into(),
+            "usage: outage_nees_diag DATA MODEL.onnx ins|insc|net|netc [draws] [paths,…]".into(),
         );
     }
     let variant = match args[2].as_str() {
         "ins" => Variant::Ins,
+        "insc" => Variant::InsConstraints,
         "net" => Variant::InsNetwork,
         "netc" => Variant::InsNetworkConstraints,
         v => return Err(format!("unknown configuration {v}").into()),

@@ -322,7 +322,9 @@ def judgement():
                 " / ".join(f"{c['drmse_m']:.3f}" for c in cells.values()),
                 " / ".join(f"{e['s4_rmse_m']:.1f}" for e in ev.values()),
                 " / ".join(pct(e["s5_improvement_pct"]) for e in ev.values()),
-                " / ".join(t10(e) for e in ev.values()) + f" (INS alone {t10(ev['generic'], 's7_ins')})",
+                " / ".join(t10(e) for e in ev.values()) + f" (INS alone {t10(ev['generic'], 's7_ins')}"
+                + (f", INS + constraints {t10(ev['generic'], 's7_ins_constraints')})"
+                   if ev["generic"].get("s7_ins_constraints") else ")"),
             ])
     return table(["session", "held-out paths", "DRMSE [m]", "S4 RMSE [m]", "S5 vs S1",
                   "S7 INS + network: median time to 10 m [s]"], rows) + (
@@ -367,7 +369,8 @@ def held_out():
 
 
 OUTAGE_CASES = [("S6", "paper", "S6, paper's method"), ("S6", "ours", "S6, ours"),
-                ("S7", "ins", "S7, INS alone"), ("S7", "ins+network", "S7, INS + network"),
+                ("S7", "ins", "S7, INS alone"), ("S7", "ins+constraints", "S7, INS + constraints"),
+                ("S7", "ins+network", "S7, INS + network"),
                 ("S7", "ins+network+constraints", "S7, INS + network + constraints")]
 
 

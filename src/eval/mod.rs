@@ -62,6 +62,9 @@ pub enum Variant {
     Ours,
     /// S7: the INS alone (no network).
     Ins,
+    /// S7: the INS with the platform's motion constraints and no network: what the motion model
+    /// alone gives, the baseline of issue 12's "time to 10 m at least 1.5× INS + constraints".
+    InsConstraints,
     /// S7: the INS and our network update in the outage (as S6 ours).
     InsNetwork,
     /// S7: as [`Variant::InsNetwork`] with the platform's motion constraints
@@ -75,17 +78,23 @@ impl Variant {
             Variant::Paper => "paper",
             Variant::Ours => "ours",
             Variant::Ins => "ins",
+            Variant::InsConstraints => "ins+constraints",
             Variant::InsNetwork => "ins+network",
             Variant::InsNetworkConstraints => "ins+network+constraints",
         }
     }
     /// S7's configurations that this build can run.
     pub fn field_outage() -> Vec<Variant> {
-        let mut v = vec![Variant::Ins, Variant::InsNetwork];
         if enable_constraints(&mut EstimatorConfig::default()) {
-            v.push(Variant::InsNetworkConstraints);
+            vec![
+                Variant::Ins,
+                Variant::InsConstraints,
+                Variant::InsNetwork,
+                Variant::InsNetworkConstraints,
+            ]
+        } else {
+            vec![Variant::Ins, Variant::InsNetwork]
         }
-        v
     }
 }
 
@@ -478,9 +487,12 @@ pub fn run(
         Scenario::Outage => ncfg.network_use = NetworkUse::Outages,
         Scenario::FieldOutage => match variant {
             Variant::Ins => ncfg.network_use = NetworkUse::Off,
-            Variant::InsNetworkConstraints if !enable_constraints(&mut estimator) => {
+            Variant::InsConstraints | Variant::InsNetworkConstraints
+                if !enable_constraints(&mut estimator) =>
+            {
                 return Err(unusable("this build has no motion constraints"));
             }
+            Variant::InsConstraints => ncfg.network_use = NetworkUse::Off,
             _ => ncfg.network_use = NetworkUse::Outages,
         },
         Scenario::MqnDr => unreachable!("handled above"),

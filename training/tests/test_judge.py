@@ -85,6 +85,7 @@ def _eval_report():
     return {"draws": 3, "scenarios": [
         scen("S4", "paper", 99.0), scen("S4", "ours", 7.25),
         scen("S7", "ins", 50.0, outage(4.5, 30.0, 0)),
+        scen("S7", "ins+constraints", 20.0, outage(9.0, 12.0, 1)),
         scen("S7", "ins+network", 8.0, outage(13.5, 6.0, 3), {"updates": 5, "periodic_checks": 40,
                                                                 "periodic_fired": 6}),
         scen("S7", "ins+network+constraints", 9.0, outage(11.0, 7.0, 2))],
@@ -103,6 +104,7 @@ def test_the_eval_figures_are_read_from_evals_json():
     assert (net["network_updates"], net["periodic_checks"], net["periodic_fired"]) == (5, 40, 6)
     assert ins["time_to_10m_median_s"] == 4.5 and ins["h_err_median_m"]["10s"] == 30.0
     assert f["s7_ins_network_constraints"]["time_to_10m_median_s"] == 11.0
+    assert f["s7_ins_constraints"]["time_to_10m_median_s"] == 9.0
 
 
 def test_missing_scenarios_read_as_none():

@@ -14,7 +14,9 @@ base model, flights, sessions, label source, validation figures) and all three r
 self-fitted, oracle - are scored on the held-out paths: DRMSE on their stride-120 reference
 windows here, and S1/S4/S5/S7 by ``mqnav eval --model FILE --paths HELD-OUT`` whose JSON is read
 (not recomputed): S4 RMSE, S5's improvement over S1, S7's outage curve (horizontal error 10/20/30 s
-after the loss, median time to 10 m) for the INS + network and for the INS alone.
+after the loss, median time to 10 m) for the INS + network, for the INS alone and for the INS with
+the platform's motion constraints and no network (issue 12's baseline: the self-fitted network's
+time to 10 m at least 1.5 times the INS + constraints').
 
 Overfitting on few paths, measured on the training sessions 12.25 / 12.49 (DRMSE self-fitted,
 15 epochs): all layers 0.243 / 0.336 m, all layers with early stopping 0.222 / 0.381 m, 8 epochs
@@ -180,6 +182,7 @@ def eval_figures(ev: dict) -> dict:
         "s7_ins_network": outage("ins+network"),
         "s7_ins_network_constraints": outage("ins+network+constraints"),
         "s7_ins": outage("ins"),
+        "s7_ins_constraints": outage("ins+constraints"),
     }
 
 
@@ -223,16 +226,18 @@ def md_report(rep: dict) -> str:
         "fit refused). z RMS x/y: the held-out residual over the predicted sigma per axis (1 = honest, > 1 = "
         "overconfident).", "",
         "| session | test paths | row | fit windows | CV choice | epochs | DRMSE [m] | z RMS x/y | S4 RMSE [m] | S5 vs S1 [%] (± sd over "
-        "draws) | S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | ratio | "
+        "draws) | S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | S7 INS + constraints t→10 m [s] | ratio | "
         "S7 net updates / gate checks | fit wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["sessions"]:
         for row in ROWS:
             x = r[row]
             e = x.get("eval") or {}
             s7, ins = e.get("s7_ins_network") or {}, e.get("s7_ins") or {}
+            insc = e.get("s7_ins_constraints") or {}
             h = s7.get("h_err_median_m") or {}
             t, t0 = s7.get("time_to_10m_median_s"), ins.get("time_to_10m_median_s")
+            tc = insc.get("time_to_10m_median_s")
             mark = " (in-sample)" if row == "generic" and r["generic_in_sample"] else ""
             curve = " / ".join(f(h.get(k), 1) for k in ("at_loss", "10s", "20s", "30s"))
             s5 = f"{f(e.get('s5_improvement_pct'), 1)} ± {f(e.get('s5_improvement_sd_pct'), 1)}"
@@ -240,12 +245,12 @@ def md_report(rep: dict) -> str:
                 f"| {r['session']} | {', '.join(r['test_paths'])} | {row.replace('_', '-')}{mark} | "
                 f"{x.get('windows', '–')} | {x.get('chosen') or '–'} | {x.get('epochs', '–')} | {f(x['drmse_m'], 3)} | "
                 f"{' / '.join(f(v) for v in (x.get('z_rms') or [None, None])[:2])} | "
-                f"{f(e.get('s4_rmse_m'))} | {s5} | {curve} | {f(t, 1)} | {f(t0, 1)} | "
-                f"{f(t / t0 if t and t0 else None)} | {s7.get('network_updates', '–')} / "
+                f"{f(e.get('s4_rmse_m'))} | {s5} | {curve} | {f(t, 1)} | {f(t0, 1)} | {f(tc, 1)} | "
+                f"{f(t / tc if t and tc else None)} | {s7.get('network_updates', '–')} / "
                 f"{s7.get('periodic_checks', '–')} | {f(x.get('wall_s'), 0)} |")
     models = sorted({r[row]["onnx"] for r in rep["sessions"] for row in ROWS[1:]})
-    lines += ["", "ratio: S7 INS + network time to 10 m over the INS alone's (target >= 1.5 for the self-fitted "
-              "row). S7 net updates / gate checks: network updates fused in S7 INS + network over the "
+    lines += ["", "ratio: S7 INS + network time to 10 m over the INS + constraints' (issue 12's target: >= 1.5 for "
+              "the self-fitted row). S7 net updates / gate checks: network updates fused in S7 INS + network over the "
               "periodicity gate's checks (all runs): where it is small the three rows fly the same S7. Models: "
               + ", ".join(models), ""]
     return "\n".join(lines)
