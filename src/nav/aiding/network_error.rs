@@ -16,6 +16,10 @@
 //! velocity offset in m/s (a forward-speed bias, a sideways drift), τ the window's span, and w the
 //! network's own noise, R = λ · diag(var_h). k and u are random walks (densities
 //! [`NetworkErrorConfig::scale_walk_per_sqrt_s`], [`NetworkErrorConfig::offset_walk_m_s_per_sqrt_s`]).
+//! A wind is fixed in the navigation frame, not the heading frame; u stands for it while the
+//! heading holds, as it does on the quadrotor's recordings (the heading's SD within a path
+//! 1–3°, the course's 19–51°: a navigation-frame offset explains the residual no better,
+//! `cargo run --example network_error_frames`), not through a yaw turn in an outage.
 //!
 //! * **While GNSS aids** every window is a *learning* update: a Schmidt (consider) update that
 //!   corrects k and u only ([`crate::nav::ekf::Measurement::only`]). The GNSS-aided INS knows the
