@@ -163,6 +163,8 @@ pub struct TrackPoint {
     /// The filter's gyroscope bias estimate (rad/s, body), where the method has one (the S4
     /// heading diagnostics).
     pub gyro_bias: Option<Vec3>,
+    /// Its 1-σ per axis (rad/s), from the filter's covariance (the car outage diagnostics).
+    pub gyro_bias_sigma: Option<Vec3>,
 }
 
 /// Result of one scenario on one path, IMU and draw.
@@ -343,7 +345,7 @@ impl<'a> Scorer<'a> {
         p: Vec3,
         p_h: Option<Matrix2<f64>>,
         yaw_sigma: Option<(f64, f64)>,
-        gyro_bias: Option<Vec3>,
+        gyro_bias: Option<(Vec3, Vec3)>,
     ) {
         while self.next < self.refs.len() && self.refs[self.next].t <= t + 1e-9 {
             let r = &self.refs[self.next];
@@ -373,7 +375,8 @@ impl<'a> Scorer<'a> {
                     estimate: est,
                     cov_h: cov,
                     yaw_sigma,
-                    gyro_bias,
+                    gyro_bias: gyro_bias.map(|b| b.0),
+                    gyro_bias_sigma: gyro_bias.map(|b| b.1),
                 });
             }
             self.next += 1;
@@ -534,7 +537,18 @@ pub fn run(
             let yaw = ekf.state().q.euler_angles().2;
             let var_psi = ekf.covariance()[(crate::nav::ekf::IE + 2, crate::nav::ekf::IE + 2)];
             let yaw_sigma = Some((yaw, var_psi.max(0.0).sqrt()));
-            scorer.at(s.t, p, Some(p_h), yaw_sigma, Some(ekf.state().b_g));
+            let sigma_bg = Vec3::from_fn(|i, _| {
+                ekf.covariance()[(crate::nav::ekf::IBG + i, crate::nav::ekf::IBG + i)]
+                    .max(0.0)
+                    .sqrt()
+            });
+            scorer.at(
+                s.t,
+                p,
+                Some(p_h),
+                yaw_sigma,
+                Some((ekf.state().b_g, sigma_bg)),
+            );
         }
     }
     let ekf = nav.ekf().expect("initialised");
