@@ -4,17 +4,18 @@
 //! Per path, IMU and draw, S7 (`ins+network+constraints`, or `CAR_VARIANT=ins+network`). The
 //! car's reference has no attitude; its IMUs are in body axes to within ~1–3° (DATA.md), so the
 //! true heading is the reference's course (yaw − course averaged over ±2.5 s against a snake's
-//! slip and lever arm, wrapped to ±90° for a reversing car; an unknown mounting yaw of 1–3° stays
+//! slip and lever arm, unwrapped over the outage; an unknown mounting yaw of 1–3° stays
 //! in it). S1's own heading is no truth here: its yaw − course over the second half of the run is
 //! printed beside (tens of degrees: 1-Hz position fixes at 1 m/s barely observe the heading).
 //! * at the loss (GNSS gone after `OUTAGE_AFTER_S`): the heading error δψ₀ and the filter's σ_ψ,
 //!   σ_bz; over the outage the heading error's fitted drift (−δb for a constant bias error δb;
 //!   z = drift/σ_bz at the loss), what the filter changed its z bias by, and its σ_bz at the end;
-//! * the outage's distance d, S7's horizontal RMSE, and the cross-track error the heading error
-//!   explains: e_ψ(t) = Σ δψ(τ)·J·Δr(τ) over the reference's steps Δr (small angles, J the 90°
-//!   turn), for S7's own δψ(τ) ("heading") and for its fitted line ("linear"), and what is left of
-//!   S7's error (from its error at the loss) without the first ("rest");
-//! * the unit responses of that sum give the budget: the δψ₀ and δb that alone reach 2 % of d.
+//! * the outage's distance d, S7's horizontal RMSE, and the error the heading error explains:
+//!   e_ψ(t) = Σ (R(δψ(τ)) − I)·Δr(τ) over the reference's steps Δr, for S7's own δψ(τ)
+//!   ("heading") and for its fitted line ("linear"), and what is left of S7's error (from its
+//!   error at the loss) without the first ("rest");
+//! * the small-angle unit responses Σ J·Δr and Σ τ·J·Δr (J the 90° turn) give the budget: the δψ₀
+//!   and δb that alone reach 2 % of d.
 //!
 //! `cargo run --example car_outage_heading -- DATA MODEL.onnx PATHS [DRAWS]` (the estimator's
 //! configuration from `OUTAGE_CONFIG=file.yaml`, the navigator's from `OUTAGE_NAV_CONFIG`; IMUs
@@ -106,7 +107,17 @@ fn figures(s7: &[TrackPoint], s1: &[TrackPoint], t_loss: f64) -> Option<Figures>
             .filter_map(|(_, d)| d)
             .collect::<Vec<_>>(),
     );
-    let dpsi: Vec<Option<f64>> = yaw_minus_course(s7).split_off(i0);
+    // Unwrapped, so that a heading error through ±180° stays one line.
+    let mut prev = None;
+    let dpsi: Vec<Option<f64>> = yaw_minus_course(s7)
+        .split_off(i0)
+        .into_iter()
+        .map(|d| {
+            let d = d.map(|d| prev.map_or(d, |p: f64| p + wrap_pi(d - p)));
+            prev = d.or(prev);
+            d
+        })
+        .collect();
     let (_, sigma_psi0) = first.yaw_sigma?;
     let dpsi0 = dpsi.iter().flatten().next().copied()?;
     let sigma_b0 = first.gyro_bias_sigma?.z;
@@ -131,6 +142,9 @@ fn figures(s7: &[TrackPoint], s1: &[TrackPoint], t_loss: f64) -> Option<Figures>
     // the loss (which the heading cannot have caused).
     let e0 = (first.estimate - first.reference).xy();
     let j = |d: Vec3| nalgebra::Vector2::new(-d.y, d.x);
+    let rot = |a: f64, d: Vec3| {
+        nalgebra::Vector2::new(a.cos() * d.x - a.sin() * d.y, a.sin() * d.x + a.cos() * d.y)
+    };
     let z = nalgebra::Vector2::<f64>::zeros();
     let (mut eh, mut el, mut up, mut ub) = (z, z, z, z);
     let mut sums = [0.0; 6];
@@ -143,8 +157,8 @@ fn figures(s7: &[TrackPoint], s1: &[TrackPoint], t_loss: f64) -> Option<Figures>
         let tau = a.t - t_loss;
         // Where the car stands (no course) the last heading error stands in: it barely moves.
         held = dpsi[k].unwrap_or(held);
-        eh += held * j(dr);
-        el += (intercept + drift * tau) * j(dr);
+        eh += rot(held, dr) - dr.xy();
+        el += rot(intercept + drift * tau, dr) - dr.xy();
         up += j(dr);
         ub += tau * j(dr);
         let e = (b.estimate - b.reference).xy();
