@@ -22,12 +22,6 @@ pub struct NhcConfig {
     /// 1-σ of the lateral and vertical vehicle-frame velocity, m/s.
     pub sigma_lateral_m_s: f64,
     pub sigma_vertical_m_s: f64,
-    /// Also while GNSS aids (with `use: outages`; `always` does anyway): a car that does not slide
-    /// moves along its nose, so the receiver's velocity then observes the heading directly
-    /// (Groves §15.4.1), which it barely does through the specific force at the car's ~1 m/s
-    /// and gentle accelerations. The heading the outage starts from is what drives a car's
-    /// outage error (`cargo run --example car_outage_heading`).
-    pub while_aided: bool,
 }
 
 impl Default for NhcConfig {
@@ -38,7 +32,6 @@ impl Default for NhcConfig {
             enabled: true,
             sigma_lateral_m_s: 0.2,
             sigma_vertical_m_s: 0.1,
-            while_aided: true,
         }
     }
 }
