@@ -24,6 +24,9 @@ pub struct Estimate {
     pub p: [f64; 3],
     /// Position variances (covariance indices 0, 6, 11), m².
     pub var: [f64; 3],
+    /// The north-east covariance (index 1 of the upper triangle), m²: the horizontal NEES needs
+    /// the whole 2×2 block, as `mqnav eval` scores it.
+    pub cov_ne: f64,
     pub reset_counter: u8,
 }
 
@@ -49,7 +52,7 @@ impl Observed {
             .entry(msg.message_name().to_string())
             .or_default() += 1;
         let mut push = |e: Estimate| {
-            if e.p.iter().chain(&e.var).all(|x| x.is_finite()) {
+            if e.p.iter().chain(&e.var).all(|x| x.is_finite()) && e.cov_ne.is_finite() {
                 self.estimates.push(e);
             } else {
                 self.non_finite += 1;
@@ -62,6 +65,7 @@ impl Observed {
                 usec: v.usec,
                 p: [v.x as f64, v.y as f64, v.z as f64],
                 var: [0, 6, 11].map(|i| v.covariance[i] as f64),
+                cov_ne: v.covariance[1] as f64,
                 reset_counter: v.reset_counter,
             }),
             MavMessage::ODOMETRY(o) => push(Estimate {
@@ -70,6 +74,7 @@ impl Observed {
                 usec: o.time_usec,
                 p: [o.x as f64, o.y as f64, o.z as f64],
                 var: [0, 6, 11].map(|i| o.pose_covariance[i] as f64),
+                cov_ne: o.pose_covariance[1] as f64,
                 reset_counter: o.reset_counter,
             }),
             MavMessage::STATUSTEXT(s) => {

@@ -5,8 +5,8 @@
 //! reboots are undone, and compared with the reference interpolated at that time. Phases by the
 //! scenario: **aided** (GNSS honest), **outage**, **spoofed** (inside a GNSS jump). Figures per
 //! phase: 3-D RMSE, horizontal RMSE, maximum error (PROTOCOL.md's metrics, reusing
-//! [`mqnav::eval::metrics::ErrorStats`]), and the mean horizontal NEES of the reported covariance
-//! (about 2 for an honest one).
+//! [`mqnav::eval::metrics::ErrorStats`]), and the mean horizontal NEES of the reported 2×2
+//! horizontal covariance (VISION_POSITION_ESTIMATE's indices 0, 1, 6; about 2 for an honest one).
 //!
 //! Coverage: estimates produced (unique timestamps) against those expected at the daemon's output
 //! rate from the first fix (the earliest it can initialise) to the end, and the longest stretch of
@@ -35,8 +35,9 @@ use crate::autopilot::dataset_time;
 use crate::observe::Estimate;
 use crate::recording::Recording;
 use crate::scenario::Scenario;
-use mqnav::eval::metrics::ErrorStats;
+use mqnav::eval::metrics::{horizontal_nees, ErrorStats};
 use mqnav::frames::Vec3;
+use nalgebra::Matrix2;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -53,8 +54,12 @@ pub struct PhaseScore {
     pub rmse_m: f64,
     pub hrmse_m: f64,
     pub max_m: f64,
-    /// Mean of e_N²/σ_N² + e_E²/σ_E² (2 for a consistent horizontal covariance).
+    /// Mean of e_hᵀ Σ_h⁻¹ e_h with the reported 2×2 horizontal covariance, as `mqnav eval`
+    /// scores it ([`mqnav::eval::metrics::horizontal_nees`]; 2 for a consistent covariance).
     pub mean_h_nees: Option<f64>,
+    /// Mean reported horizontal variance σ_N² + σ_E², m²: with the RMSE, whether a NEES differs
+    /// by the error or by the covariance.
+    pub mean_h_var_m2: Option<f64>,
     /// The time shift that best explains the horizontal error along the reference velocity,
     /// −Σ e·v / Σ |v|² (least squares), s: positive when the estimates lag the truth.
     pub along_track_lag_s: Option<f64>,
@@ -63,26 +68,36 @@ pub struct PhaseScore {
     #[serde(skip)]
     nees_sum: f64,
     #[serde(skip)]
+    nees_n: u64,
+    #[serde(skip)]
+    var_sum: f64,
+    #[serde(skip)]
     ev_sum: f64,
     #[serde(skip)]
     vv_sum: f64,
 }
 
 impl PhaseScore {
-    fn add(&mut self, e: &Vec3, var: &[f64; 3], v: Option<Vec3>) {
+    fn add(&mut self, e: &Vec3, p_h: &Matrix2<f64>, v: Option<Vec3>) {
         self.stats.add(e);
         if let Some(v) = v {
             self.ev_sum += e.x * v.x + e.y * v.y;
             self.vv_sum += v.x * v.x + v.y * v.y;
         }
-        if var[0] > 0.0 && var[1] > 0.0 {
-            self.nees_sum += e.x * e.x / var[0] + e.y * e.y / var[1];
+        // A covariance that is not positive definite scores no NEES (it cannot pass as
+        // consistent), as in `mqnav eval`.
+        if let Some(q) = horizontal_nees(e, p_h) {
+            self.nees_sum += q;
+            self.nees_n += 1;
+            self.var_sum += p_h.trace();
         }
         self.finish();
     }
     pub fn merge(&mut self, o: &PhaseScore) {
         self.stats.merge(&o.stats);
         self.nees_sum += o.nees_sum;
+        self.nees_n += o.nees_n;
+        self.var_sum += o.var_sum;
         self.ev_sum += o.ev_sum;
         self.vv_sum += o.vv_sum;
         self.finish();
@@ -93,7 +108,8 @@ impl PhaseScore {
         self.rmse_m = s.rmse();
         self.hrmse_m = s.hrmse();
         self.max_m = s.max;
-        self.mean_h_nees = (s.n > 0).then(|| self.nees_sum / s.n as f64);
+        self.mean_h_nees = (self.nees_n > 0).then(|| self.nees_sum / self.nees_n as f64);
+        self.mean_h_var_m2 = (self.nees_n > 0).then(|| self.var_sum / self.nees_n as f64);
         self.along_track_lag_s = (self.vv_sum > 0.0).then(|| -self.ev_sum / self.vv_sum);
     }
 }
@@ -110,7 +126,16 @@ pub struct ScoredPoint {
     pub sigma_h: f64,
     /// The reported N, E, D variances, m².
     pub var: [f64; 3],
+    /// The reported north-east covariance, m².
+    pub cov_ne: f64,
     pub reset_counter: u8,
+}
+
+impl ScoredPoint {
+    /// The reported horizontal (N, E) covariance, m².
+    pub fn cov_h(&self) -> Matrix2<f64> {
+        Matrix2::new(self.var[0], self.cov_ne, self.cov_ne, self.var[1])
+    }
 }
 
 /// Number of standard deviations a step may reach without a reset_counter change.
@@ -308,8 +333,7 @@ pub fn outage_curve(
         .map(|p| {
             let e = p.estimate - p.reference;
             let h = e.xy().norm();
-            let nees = (p.var[0] > 0.0 && p.var[1] > 0.0)
-                .then(|| e.x * e.x / p.var[0] + e.y * e.y / p.var[1]);
+            let nees = horizontal_nees(&e, &p.cov_h());
             (p.t - a, h, nees.unwrap_or(f64::NAN))
         })
         .collect();
@@ -463,21 +487,24 @@ pub fn score(
             Phase::Aided
         };
         let v = rec.velocity(t);
-        match phase {
-            Phase::Aided => s.aided.add(&err, &e.var, v),
-            Phase::Outage => s.outage.add(&err, &e.var, v),
-            Phase::Spoofed => s.spoofed.add(&err, &e.var, v),
-        }
-        times.push(t);
-        s.points.push(ScoredPoint {
+        let point = ScoredPoint {
             t,
             estimate: p,
             reference: r,
             phase,
             sigma_h: (e.var[0] + e.var[1]).max(0.0).sqrt(),
             var: e.var,
+            cov_ne: e.cov_ne,
             reset_counter: e.reset_counter,
-        });
+        };
+        let p_h = point.cov_h();
+        match phase {
+            Phase::Aided => s.aided.add(&err, &p_h, v),
+            Phase::Outage => s.outage.add(&err, &p_h, v),
+            Phase::Spoofed => s.spoofed.add(&err, &p_h, v),
+        }
+        times.push(t);
+        s.points.push(point);
     }
     s.points.sort_by(|a, b| a.t.total_cmp(&b.t));
     s.safety = safety(rec, &s.points);
@@ -515,6 +542,7 @@ mod tests {
             usec,
             p: [p.x, p.y, p.z],
             var: [1.0, 1.0, 4.0],
+            cov_ne: 0.0,
             reset_counter: 0,
         }
     }

@@ -43,7 +43,8 @@ pub struct FlightOptions {
     pub work_dir: PathBuf,
     /// Record the harness's side of the link to a tlog (and ask the daemon for its own).
     pub tlogs: bool,
-    /// Compute the offline S6 figure for comparison (when the outage is S6's).
+    /// Compute the offline S6 figure for comparison (when the outage is S6's; S7 with the S7
+    /// sensors).
     pub offline: bool,
     /// The daemon's output rate, for the expected number of estimates.
     pub output_rate_hz: f64,
@@ -160,6 +161,8 @@ pub fn prepare_daemon(
 /// The offline evaluation on the same path, IMU, draw and configuration.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Offline {
+    /// The `mqnav eval` scenario: "S6", or "S7" with the S7 sensors.
+    pub scenario: &'static str,
     /// Over the whole outage (t0 + 10 s to the end), as `mqnav eval` reports it.
     pub outage_rmse_m: f64,
     pub outage_hrmse_m: f64,
@@ -170,8 +173,21 @@ pub struct Offline {
     /// largest, so only these samples compare like with like.
     pub matched_rmse_m: f64,
     pub matched_samples: u64,
+    /// Over the matched samples: the horizontal RMSE, the mean horizontal NEES and the mean
+    /// horizontal variance σ_N² + σ_E² (m²) of the offline filter, beside the daemon's outage
+    /// figures (`outage.hrmse_m`, `mean_h_nees`, `mean_h_var_m2`): whether the two differ by the
+    /// error or by the covariance.
+    pub matched_hrmse_m: f64,
+    pub matched_mean_h_nees: Option<f64>,
+    pub matched_mean_h_var_m2: Option<f64>,
+    /// The mean horizontal NEES over the whole outage, as `mqnav eval` reports it.
+    pub outage_mean_h_nees: Option<f64>,
     #[serde(skip)]
     pub matched: mqnav::eval::metrics::ErrorStats,
+    #[serde(skip)]
+    pub matched_var_sum: f64,
+    #[serde(skip)]
+    pub all: mqnav::eval::metrics::ErrorStats,
     #[serde(skip)]
     pub track: Vec<TrackPoint>,
 }
@@ -273,8 +289,24 @@ pub fn replay_flight(
             start: mqnav::eval::OUTAGE_AFTER_S,
             dur: None,
         }];
-    let offline = if o.offline && s6 {
-        let mut f = offline_s6(path, imu_index, o.draw, config_used.as_deref(), &o.target)?;
+    // The offline run with the same sensors: S6 (position-only GNSS), or S7 where the autopilot
+    // streams PROTOCOL.md's barometer and receiver velocity.
+    let s7 = o.scenario.barometer && o.scenario.receiver_velocity;
+    let partial_s7 = o.scenario.barometer != o.scenario.receiver_velocity;
+    let offline = if o.offline && s6 && !partial_s7 {
+        let scenario = if s7 {
+            mqnav::eval::Scenario::FieldOutage
+        } else {
+            mqnav::eval::Scenario::Outage
+        };
+        let mut f = offline_s6(
+            scenario,
+            path,
+            imu_index,
+            o.draw,
+            config_used.as_deref(),
+            &o.target,
+        )?;
         match_offline(&mut f, &score, rec.t0 + mqnav::eval::OUTAGE_AFTER_S);
         Some(f)
     } else {
@@ -323,16 +355,31 @@ fn match_offline(f: &mut Offline, score: &Score, from: f64) {
             .filter_map(|&k| outage_t.get(k))
             .any(|&t| (t - q.t).abs() <= 1.0 / 60.0);
         if near {
-            f.matched.add(&(q.estimate - q.reference));
+            let e = q.estimate - q.reference;
+            match &q.cov_h {
+                Some(c) => {
+                    f.matched.add_with_covariance(&e, c);
+                    if mqnav::eval::metrics::horizontal_nees(&e, c).is_some() {
+                        f.matched_var_sum += c.trace();
+                    }
+                }
+                None => f.matched.add(&e),
+            }
         }
     }
     f.matched_rmse_m = f.matched.rmse();
     f.matched_samples = f.matched.n;
+    f.matched_hrmse_m = f.matched.hrmse();
+    f.matched_mean_h_nees = f.matched.mean_nees();
+    f.matched_mean_h_var_m2 =
+        (f.matched.nees_n > 0).then(|| f.matched_var_sum / f.matched.nees_n as f64);
 }
 
-/// `mqnav eval`'s S6 ("ours") on the same path, IMU and draw, with the estimator, navigator and
-/// model of the daemon's configuration (its documented defaults when it has none).
+/// `mqnav eval`'s S6 ("ours") or S7 (INS + network, with the constraints the configuration has)
+/// on the same path, IMU and draw, with the estimator, navigator and model of the daemon's
+/// configuration (its documented defaults when it has none).
 fn offline_s6(
+    scenario: mqnav::eval::Scenario,
     path: &FlightPath,
     imu_index: usize,
     draw: u32,
@@ -359,24 +406,29 @@ fn offline_s6(
         model,
     };
     let imu = &path.imus[imu_index];
-    let out = mqnav::eval::run(
-        mqnav::eval::Scenario::Outage,
-        mqnav::eval::Variant::Ours,
-        path,
-        imu,
-        draw,
-        &ctx,
-        true,
-    )
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // S7's InsNetwork keeps the configuration's constraints (InsNetworkConstraints would switch
+    // them on whatever the daemon has).
+    let variant = match scenario {
+        mqnav::eval::Scenario::FieldOutage => mqnav::eval::Variant::InsNetwork,
+        _ => mqnav::eval::Variant::Ours,
+    };
+    let out = mqnav::eval::run(scenario, variant, path, imu, draw, &ctx, true)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(Offline {
+        scenario: scenario.id(),
         outage_rmse_m: out.errors.rmse(),
         outage_hrmse_m: out.errors.hrmse(),
         outage_max_m: out.errors.max,
         samples: out.errors.n,
         matched_rmse_m: 0.0,
         matched_samples: 0,
+        matched_hrmse_m: 0.0,
+        matched_mean_h_nees: None,
+        matched_mean_h_var_m2: None,
+        outage_mean_h_nees: out.errors.mean_nees(),
         matched: Default::default(),
+        matched_var_sum: 0.0,
+        all: out.errors,
         track: out.track,
     })
 }
@@ -396,6 +448,12 @@ pub struct Pooled {
     pub offline_outage_rmse_m: Option<f64>,
     pub offline_outage_rmse_all_m: Option<f64>,
     pub outage_vs_offline_pct: Option<f64>,
+    /// The offline filter over the matched samples (see [`Offline`]): horizontal RMSE, mean
+    /// horizontal NEES and variance; and its mean NEES over the whole outage.
+    pub offline_matched_hrmse_m: Option<f64>,
+    pub offline_matched_mean_h_nees: Option<f64>,
+    pub offline_matched_mean_h_var_m2: Option<f64>,
+    pub offline_outage_mean_h_nees_all: Option<f64>,
     /// The outage curve over every replay's outages.
     pub curve: score::CurveSummary,
 }
@@ -407,6 +465,7 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
     };
     let mut off = mqnav::eval::metrics::ErrorStats::default();
     let mut off_all = mqnav::eval::metrics::ErrorStats::default();
+    let mut off_var_sum = 0.0;
     let mut all_offline = !reports.is_empty();
     for r in reports {
         p.aided.merge(&r.score.aided);
@@ -419,13 +478,8 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
         match &r.offline_s6 {
             Some(o) => {
                 off.merge(&o.matched);
-                off_all.merge(&mqnav::eval::metrics::ErrorStats {
-                    n: o.samples,
-                    sse: o.outage_rmse_m.powi(2) * o.samples as f64,
-                    sse_h: o.outage_hrmse_m.powi(2) * o.samples as f64,
-                    max: o.outage_max_m,
-                    ..Default::default()
-                });
+                off_all.merge(&o.all);
+                off_var_sum += o.matched_var_sum;
             }
             None => all_offline = false,
         }
@@ -434,6 +488,10 @@ pub fn pool(reports: &[FlightReport]) -> Pooled {
     if all_offline && off.n > 0 {
         p.offline_outage_rmse_m = Some(off.rmse());
         p.offline_outage_rmse_all_m = Some(off_all.rmse());
+        p.offline_matched_hrmse_m = Some(off.hrmse());
+        p.offline_matched_mean_h_nees = off.mean_nees();
+        p.offline_matched_mean_h_var_m2 = (off.nees_n > 0).then(|| off_var_sum / off.nees_n as f64);
+        p.offline_outage_mean_h_nees_all = off_all.mean_nees();
         if p.outage.samples > 0 {
             p.outage_vs_offline_pct = Some(100.0 * (p.outage.rmse_m / off.rmse() - 1.0));
         }

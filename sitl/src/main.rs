@@ -291,6 +291,10 @@ struct FlyArgs {
     /// Skip the offline `mqnav eval` S6 comparison.
     #[arg(long)]
     no_offline: bool,
+    /// Write each replay's estimates beside the offline run's at the same times to
+    /// OUT/<path>-imu<N>-points.csv (errors, covariances and NEES of both).
+    #[arg(long)]
+    points: bool,
     /// Replays run at once (each with its own daemon). Default: the number of cores.
     #[arg(long)]
     jobs: Option<usize>,
@@ -558,6 +562,15 @@ fn fly(a: FlyArgs) -> Result<()> {
         reports.iter().map(|r| r.duration_s).sum::<f64>()
     );
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    if a.points {
+        for r in &reports {
+            let f = a
+                .out
+                .join(format!("{}-points.csv", harness::slug(&r.recording)));
+            std::fs::write(&f, report::points_csv(r))
+                .with_context(|| format!("writing {}", f.display()))?;
+        }
+    }
     let json = a.json.clone().unwrap_or_else(|| a.out.join("report.json"));
     report::write_json(&json, &a.data, &opts, &reports, &pooled, &failed, wall_s)?;
     println!("report: {}", json.display());

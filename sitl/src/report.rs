@@ -165,6 +165,19 @@ pub fn table(reports: &[FlightReport], pooled: &Pooled) -> String {
              Δ: mqnavd vs offline",
             p.offline_outage_rmse_all_m.unwrap_or(f64::NAN)
         );
+        let f = |x: Option<f64>| x.map_or("–".into(), |v| format!("{v:.2}"));
+        let _ = writeln!(
+            s,
+            "* outage, daemon vs offline at the same samples: horizontal RMSE {} / {} m, mean \
+             σ_N²+σ_E² {} / {} m², mean horizontal NEES {} / {} (offline over the whole outage: {})",
+            m(p.outage.hrmse_m, p.outage.samples),
+            f(p.offline_matched_hrmse_m),
+            f(p.outage.mean_h_var_m2),
+            f(p.offline_matched_mean_h_var_m2),
+            f(p.outage.mean_h_nees),
+            f(p.offline_matched_mean_h_nees),
+            f(p.offline_outage_mean_h_nees_all),
+        );
     }
     let texts = texts_in_time_order(reports);
     if !texts.is_empty() {
@@ -300,4 +313,69 @@ pub fn plot_row<'a>(r: &'a FlightReport, sc: &Scenario) -> PathPlot<'a> {
         spoofed: sc.jumps.iter().map(|j| win(&j.window)).collect(),
         offline: r.offline_s6.as_ref().map(|o| o.track.as_slice()),
     }
+}
+
+/// Every estimate of a replay beside the offline run at the same time (the nearest reference
+/// sample within 1/60 s, as the matched figures): CSV with the time since the replay's start,
+/// the phase, the daemon's horizontal error and covariance (N, E, NE), and the offline filter's.
+pub fn points_csv(r: &FlightReport) -> String {
+    let mut s = String::from(
+        "t_s,phase,e_n,e_e,var_n,var_e,cov_ne,nees,off_e_n,off_e_e,off_var_n,off_var_e,off_cov_ne,off_nees\n",
+    );
+    let track = r
+        .offline_s6
+        .as_ref()
+        .map_or(&[][..], |o| o.track.as_slice());
+    fn nees(e: &mqnav::frames::Vec3, c: &nalgebra::Matrix2<f64>) -> String {
+        mqnav::eval::metrics::horizontal_nees(e, c).map_or(String::new(), |q| format!("{q:.4}"))
+    }
+    for p in &r.score.points {
+        let e = p.estimate - p.reference;
+        let c = p.cov_h();
+        let _ = write!(
+            s,
+            "{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.4},{}",
+            p.t - r.t0,
+            serde_json::to_value(p.phase)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default(),
+            e.x,
+            e.y,
+            c[(0, 0)],
+            c[(1, 1)],
+            c[(0, 1)],
+            nees(&e, &c)
+        );
+        let i = track.partition_point(|q| q.t < p.t);
+        let near = [i.wrapping_sub(1), i]
+            .into_iter()
+            .filter_map(|k| track.get(k))
+            .filter(|q| (q.t - p.t).abs() <= 1.0 / 60.0)
+            .min_by(|a, b| (a.t - p.t).abs().total_cmp(&(b.t - p.t).abs()));
+        match near {
+            Some(q) => {
+                let e = q.estimate - q.reference;
+                match &q.cov_h {
+                    Some(c) => {
+                        let _ = writeln!(
+                            s,
+                            ",{:.4},{:.4},{:.4},{:.4},{:.4},{}",
+                            e.x,
+                            e.y,
+                            c[(0, 0)],
+                            c[(1, 1)],
+                            c[(0, 1)],
+                            nees(&e, c)
+                        );
+                    }
+                    None => {
+                        let _ = writeln!(s, ",{:.4},{:.4},,,,", e.x, e.y);
+                    }
+                }
+            }
+            None => s.push_str(",,,,,,\n"),
+        }
+    }
+    s
 }
