@@ -605,6 +605,58 @@ mod tests {
     }
 
     #[test]
+    fn the_nees_reads_the_north_east_covariance_the_daemon_sends() {
+        // A filter whose horizontal covariance is a thin ellipse along north-east (variance 7.6
+        // along (1, 1)/√2, 0.4 across it), 1 m north and 1 m west of the truth: across the
+        // ellipse, e_hᵀ Σ_h⁻¹ e_h = |e|² / 0.4 = 5. The variances alone (4 and 4) say 0.5, an
+        // over-covered estimate where it is 2.5× under-covered. Through the daemon's own pose
+        // builder and VISION_POSITION_ESTIMATE encoder, then what the harness hears.
+        use mqnav::mavlink::pose::{OutputBuilder, OutputConfig};
+        use mqnav::nav::navigator::PoseView;
+        let rec = Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap();
+        let origin = mqnav::earth::Origin::protocol_default();
+        let t = 5.0;
+        let err = Vec3::new(1.0, -1.0, 0.0);
+        let view = PoseView {
+            state: mqnav::nav::ins::NavState {
+                t,
+                pos: origin.to_geodetic(&(rec.position(t).unwrap() + err)),
+                v_n: Vec3::zeros(),
+                q: mqnav::frames::Quat::identity(),
+                b_a: Vec3::zeros(),
+                b_g: Vec3::zeros(),
+            },
+            p_pos: nalgebra::Matrix3::new(4.0, 3.6, 0.0, 3.6, 4.0, 0.0, 0.0, 0.0, 9.0),
+            p_pos_att: nalgebra::Matrix3::zeros(),
+            p_att: nalgebra::Matrix3::identity() * 1e-4,
+            p_vel: nalgebra::Matrix3::identity(),
+            covariance_finite: true,
+            position_resets: 0,
+        };
+        let pose = OutputBuilder::new(OutputConfig::default())
+            .build(&view, &origin)
+            .unwrap();
+        let usec = ((t + 20.0) * 1e6).round() as u64;
+        let mut heard = crate::observe::Observed::default();
+        heard.on_message(
+            t,
+            mavlink::MavHeader::default(),
+            &mqnav::mavlink::encode::vision_position_estimate(usec, &pose),
+        );
+        let [e] = heard.scored()[..] else {
+            panic!("{heard:?}")
+        };
+        assert!(
+            (e.cov_ne - 3.6).abs() < 1e-6 && e.var == [4.0, 4.0, 9.0],
+            "{e:?}"
+        );
+        let s = score(&rec, &Scenario::default(), &[-20.0], Some(1.0), &[e], 30.0);
+        let nees = s.aided.mean_h_nees.unwrap();
+        assert!((nees - 5.0).abs() < 1e-3, "{nees}");
+        assert!((s.aided.mean_h_var_m2.unwrap() - 8.0).abs() < 1e-6);
+    }
+
+    #[test]
     fn a_jump_beyond_the_uncertainty_is_flagged_unless_the_reset_counter_changes() {
         let rec = Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap();
         let sc = Scenario::default();

@@ -101,6 +101,37 @@ fn s6_outage_error_is_bounded_in_both_phases_and_lockstep_is_deterministic() {
     assert_eq!(again.score.aided.rmse_m, s.aided.rmse_m);
 }
 
+/// The covariance the daemon sends is its navigator's: from the protocol's initial state
+/// (`--initial-fix 0.5`) the replay's outage NEES and variance at the offline run's samples are
+/// the offline `mqnav eval` S6 filter's (0.63 against 0.64, 176 against 175 m²); a variance
+/// doubled or halved on the way (a unit, a 1-σ sent as a variance, an added latency term, the
+/// north-east term dropped) moves them by a factor of two.
+#[test]
+fn the_outage_nees_through_the_daemon_is_the_offline_filter_s_at_the_same_samples() {
+    let mut o = options(Scenario::default(), "nees");
+    o.offline = true;
+    o.initial_fix_m = Some(0.5);
+    let r = fly_with(o);
+    let off = r.offline_s6.as_ref().expect("S6 is compared offline");
+    assert_eq!(off.scenario, "S6");
+    assert!(off.matched_samples > 100, "{off:?}");
+    let o = &r.score.outage;
+    let (d, f) = (o.mean_h_nees.unwrap(), off.matched_mean_h_nees.unwrap());
+    assert!(
+        (d / f - 1.0).abs() < 0.15,
+        "NEES: daemon {d:.3}, offline {f:.3}"
+    );
+    let (vd, vf) = (o.mean_h_var_m2.unwrap(), off.matched_mean_h_var_m2.unwrap());
+    assert!(
+        (vd / vf - 1.0).abs() < 0.1,
+        "σ_h²: daemon {vd:.1}, offline {vf:.1} m²"
+    );
+    assert!(
+        (o.hrmse_m / off.matched_hrmse_m - 1.0).abs() < 0.1,
+        "{o:?} {off:?}"
+    );
+}
+
 #[test]
 fn loss_jitter_and_duplication_keep_the_poses_coming_and_are_counted() {
     let sc = Scenario {
@@ -418,7 +449,11 @@ fn a_bad_daemon_config_is_refused_at_once_with_its_error() {
 /// navigator, and the report carries the outage curve (issue 11 item 5).
 #[test]
 fn an_s7_replay_feeds_the_barometer_and_velocity_and_reports_the_outage_curve() {
-    let r = fly(Scenario::s7(), "s7");
+    let mut o = options(Scenario::s7(), "s7");
+    o.offline = true;
+    let r = fly_with(o);
+    // Compared offline with the same sensors.
+    assert_eq!(r.offline_s6.as_ref().map(|f| f.scenario), Some("S7"));
     let final_value = |k: &str| -> u64 {
         r.daemon_final
             .get(k)
