@@ -1,6 +1,7 @@
 //! One replay of one recorded flight, end to end: prepare the recording, start the daemon (or use
-//! one already running), run the shell, score, and compute the offline `mqnav eval` S6 figure on
-//! the same path, IMU, draw and configuration for comparison.
+//! one already running), run the shell, score, and compute the offline `mqnav eval` S6 figure (S7
+//! where the autopilot streams the S7 sensors) on the same path, IMU, draw and configuration for
+//! comparison.
 
 use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotStats};
 use crate::daemon::{self, Daemon, GeneratedConfig};
@@ -306,6 +307,7 @@ pub fn replay_flight(
             o.draw,
             config_used.as_deref(),
             &o.target,
+            rec.t0 - o.autopilot.boot_offset_s,
         )?;
         match_offline(&mut f, &score, rec.t0 + mqnav::eval::OUTAGE_AFTER_S);
         Some(f)
@@ -377,7 +379,8 @@ fn match_offline(f: &mut Offline, score: &Score, from: f64) {
 
 /// `mqnav eval`'s S6 ("ours") or S7 (INS + network, with the constraints the configuration has)
 /// on the same path, IMU and draw, with the estimator, navigator and model of the daemon's
-/// configuration (its documented defaults when it has none).
+/// configuration (its documented defaults when it has none). `boot_t`: the dataset time at which
+/// the autopilot's clock reads 0.
 fn offline_s6(
     scenario: mqnav::eval::Scenario,
     path: &FlightPath,
@@ -385,6 +388,7 @@ fn offline_s6(
     draw: u32,
     config: Option<&std::path::Path>,
     target: &Target,
+    boot_t: f64,
 ) -> Result<Offline> {
     let cfg = match config {
         Some(c) => mqnav::mavlink::config::load_daemon(c).map_err(|e| anyhow::anyhow!("{e}"))?,
@@ -400,9 +404,16 @@ fn offline_s6(
         )?)),
         None => None,
     };
+    // The navigator starts its 1-s network windows on whole seconds (plus `window_phase_s`) of its
+    // own clock: the autopilot's in the daemon, the dataset's offline. Offline they start where the
+    // daemon's do, else each replay compares another set of windows (on the held-out session the
+    // daemon's outage variance moved 0.85-1.29x the offline one's with the boot offset's fraction
+    // alone, Horizontal/path_17).
+    let mut navigator = cfg.navigator;
+    navigator.window_phase_s = (boot_t + navigator.window_phase_s).rem_euclid(1.0);
     let ctx = RunContext {
         estimator: cfg.estimator,
-        navigator: cfg.navigator,
+        navigator,
         model,
     };
     let imu = &path.imus[imu_index];

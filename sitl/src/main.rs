@@ -25,7 +25,8 @@ HEARTBEAT and GPS_GLOBAL_ORIGIN, honours the daemon's stream requests and comman
 injects faults on schedule, and scores the VISION_POSITION_ESTIMATEs (or ODOMETRY) it gets back \
 against the reference trajectory: RMSE, horizontal RMSE and maximum error per phase (GNSS-aided, \
 outage, spoofed), estimates produced against expected, the longest gap, and the offline `mqnav eval` \
-S6 figure on the same path, IMU and noise draw beside it. Writes a JSON report and an SVG plot.\n\n\
+S6 figure (S7 with --s7) on the same path, IMU and noise draw beside it, with both filters' outage \
+error, variance and NEES at the same samples. Writes a JSON report and an SVG plot.\n\n\
 Timing: accelerated lockstep by default (after each 1/30 s of IMU time the harness waits for the \
 daemon's answer to a TIMESYNC, so the daemon sees exactly what it would in real time, in seconds), \
 or --realtime.\n\nExample (the README's main job):\n  mqnav-sitl fly --data data/ansfl-quadrotor-sample\n\
@@ -288,7 +289,7 @@ struct FlyArgs {
     /// Record tlogs of both sides of every replay into OUT.
     #[arg(long)]
     tlog: bool,
-    /// Skip the offline `mqnav eval` S6 comparison.
+    /// Skip the offline `mqnav eval` comparison (S6; S7 with --s7).
     #[arg(long)]
     no_offline: bool,
     /// Write each replay's estimates beside the offline run's at the same times to
