@@ -5,8 +5,8 @@
 //! reboots are undone, and compared with the reference interpolated at that time. Phases by the
 //! scenario: **aided** (GNSS honest), **outage**, **spoofed** (inside a GNSS jump). Figures per
 //! phase: 3-D RMSE, horizontal RMSE, maximum error (PROTOCOL.md's metrics, reusing
-//! [`mqnav::eval::metrics::ErrorStats`]), and the mean horizontal NEES of the reported covariance
-//! (about 2 for an honest one).
+//! [`mqnav::eval::metrics::ErrorStats`]), and the mean horizontal NEES of the reported 2×2
+//! horizontal covariance (VISION_POSITION_ESTIMATE's indices 0, 1, 6; about 2 for an honest one).
 //!
 //! Coverage: estimates produced (unique timestamps) against those expected at the daemon's output
 //! rate from the first fix (the earliest it can initialise) to the end, and the longest stretch of
@@ -35,8 +35,9 @@ use crate::autopilot::dataset_time;
 use crate::observe::Estimate;
 use crate::recording::Recording;
 use crate::scenario::Scenario;
-use mqnav::eval::metrics::ErrorStats;
+use mqnav::eval::metrics::{horizontal_nees, ErrorStats};
 use mqnav::frames::Vec3;
+use nalgebra::Matrix2;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -53,8 +54,12 @@ pub struct PhaseScore {
     pub rmse_m: f64,
     pub hrmse_m: f64,
     pub max_m: f64,
-    /// Mean of e_N²/σ_N² + e_E²/σ_E² (2 for a consistent horizontal covariance).
+    /// Mean of e_hᵀ Σ_h⁻¹ e_h with the reported 2×2 horizontal covariance, as `mqnav eval`
+    /// scores it ([`mqnav::eval::metrics::horizontal_nees`]; 2 for a consistent covariance).
     pub mean_h_nees: Option<f64>,
+    /// Mean reported horizontal variance σ_N² + σ_E², m²: with the RMSE, whether a NEES differs
+    /// by the error or by the covariance.
+    pub mean_h_var_m2: Option<f64>,
     /// The time shift that best explains the horizontal error along the reference velocity,
     /// −Σ e·v / Σ |v|² (least squares), s: positive when the estimates lag the truth.
     pub along_track_lag_s: Option<f64>,
@@ -63,26 +68,36 @@ pub struct PhaseScore {
     #[serde(skip)]
     nees_sum: f64,
     #[serde(skip)]
+    nees_n: u64,
+    #[serde(skip)]
+    var_sum: f64,
+    #[serde(skip)]
     ev_sum: f64,
     #[serde(skip)]
     vv_sum: f64,
 }
 
 impl PhaseScore {
-    fn add(&mut self, e: &Vec3, var: &[f64; 3], v: Option<Vec3>) {
+    fn add(&mut self, e: &Vec3, p_h: &Matrix2<f64>, v: Option<Vec3>) {
         self.stats.add(e);
         if let Some(v) = v {
             self.ev_sum += e.x * v.x + e.y * v.y;
             self.vv_sum += v.x * v.x + v.y * v.y;
         }
-        if var[0] > 0.0 && var[1] > 0.0 {
-            self.nees_sum += e.x * e.x / var[0] + e.y * e.y / var[1];
+        // A covariance that is not positive definite scores no NEES (it cannot pass as
+        // consistent), as in `mqnav eval`.
+        if let Some(q) = horizontal_nees(e, p_h) {
+            self.nees_sum += q;
+            self.nees_n += 1;
+            self.var_sum += p_h.trace();
         }
         self.finish();
     }
     pub fn merge(&mut self, o: &PhaseScore) {
         self.stats.merge(&o.stats);
         self.nees_sum += o.nees_sum;
+        self.nees_n += o.nees_n;
+        self.var_sum += o.var_sum;
         self.ev_sum += o.ev_sum;
         self.vv_sum += o.vv_sum;
         self.finish();
@@ -93,7 +108,8 @@ impl PhaseScore {
         self.rmse_m = s.rmse();
         self.hrmse_m = s.hrmse();
         self.max_m = s.max;
-        self.mean_h_nees = (s.n > 0).then(|| self.nees_sum / s.n as f64);
+        self.mean_h_nees = (self.nees_n > 0).then(|| self.nees_sum / self.nees_n as f64);
+        self.mean_h_var_m2 = (self.nees_n > 0).then(|| self.var_sum / self.nees_n as f64);
         self.along_track_lag_s = (self.vv_sum > 0.0).then(|| -self.ev_sum / self.vv_sum);
     }
 }
@@ -110,7 +126,16 @@ pub struct ScoredPoint {
     pub sigma_h: f64,
     /// The reported N, E, D variances, m².
     pub var: [f64; 3],
+    /// The reported north-east covariance, m².
+    pub cov_ne: f64,
     pub reset_counter: u8,
+}
+
+impl ScoredPoint {
+    /// The reported horizontal (N, E) covariance, m².
+    pub fn cov_h(&self) -> Matrix2<f64> {
+        Matrix2::new(self.var[0], self.cov_ne, self.cov_ne, self.var[1])
+    }
 }
 
 /// Number of standard deviations a step may reach without a reset_counter change.
@@ -308,8 +333,7 @@ pub fn outage_curve(
         .map(|p| {
             let e = p.estimate - p.reference;
             let h = e.xy().norm();
-            let nees = (p.var[0] > 0.0 && p.var[1] > 0.0)
-                .then(|| e.x * e.x / p.var[0] + e.y * e.y / p.var[1]);
+            let nees = horizontal_nees(&e, &p.cov_h());
             (p.t - a, h, nees.unwrap_or(f64::NAN))
         })
         .collect();
@@ -463,21 +487,24 @@ pub fn score(
             Phase::Aided
         };
         let v = rec.velocity(t);
-        match phase {
-            Phase::Aided => s.aided.add(&err, &e.var, v),
-            Phase::Outage => s.outage.add(&err, &e.var, v),
-            Phase::Spoofed => s.spoofed.add(&err, &e.var, v),
-        }
-        times.push(t);
-        s.points.push(ScoredPoint {
+        let point = ScoredPoint {
             t,
             estimate: p,
             reference: r,
             phase,
             sigma_h: (e.var[0] + e.var[1]).max(0.0).sqrt(),
             var: e.var,
+            cov_ne: e.cov_ne,
             reset_counter: e.reset_counter,
-        });
+        };
+        let p_h = point.cov_h();
+        match phase {
+            Phase::Aided => s.aided.add(&err, &p_h, v),
+            Phase::Outage => s.outage.add(&err, &p_h, v),
+            Phase::Spoofed => s.spoofed.add(&err, &p_h, v),
+        }
+        times.push(t);
+        s.points.push(point);
     }
     s.points.sort_by(|a, b| a.t.total_cmp(&b.t));
     s.safety = safety(rec, &s.points);
@@ -515,6 +542,7 @@ mod tests {
             usec,
             p: [p.x, p.y, p.z],
             var: [1.0, 1.0, 4.0],
+            cov_ne: 0.0,
             reset_counter: 0,
         }
     }
@@ -574,6 +602,58 @@ mod tests {
         // √(1 + 9 + 16) = 5.1 m against 5·√12 = 17 m of uncertainty: justified.
         assert_eq!(s.safety.unjustified, 0, "{:?}", s.safety);
         assert!(s.safety.pairs > 500 && s.safety.worst_ratio < 1.0);
+    }
+
+    #[test]
+    fn the_nees_reads_the_north_east_covariance_the_daemon_sends() {
+        // A filter whose horizontal covariance is a thin ellipse along north-east (variance 7.6
+        // along (1, 1)/√2, 0.4 across it), 1 m north and 1 m west of the truth: across the
+        // ellipse, e_hᵀ Σ_h⁻¹ e_h = |e|² / 0.4 = 5. The variances alone (4 and 4) say 0.5, an
+        // over-covered estimate where it is 2.5× under-covered. Through the daemon's own pose
+        // builder and VISION_POSITION_ESTIMATE encoder, then what the harness hears.
+        use mqnav::mavlink::pose::{OutputBuilder, OutputConfig};
+        use mqnav::nav::navigator::PoseView;
+        let rec = Recording::new(&synthetic_path(true), 0, &GnssModel::default(), 0).unwrap();
+        let origin = mqnav::earth::Origin::protocol_default();
+        let t = 5.0;
+        let err = Vec3::new(1.0, -1.0, 0.0);
+        let view = PoseView {
+            state: mqnav::nav::ins::NavState {
+                t,
+                pos: origin.to_geodetic(&(rec.position(t).unwrap() + err)),
+                v_n: Vec3::zeros(),
+                q: mqnav::frames::Quat::identity(),
+                b_a: Vec3::zeros(),
+                b_g: Vec3::zeros(),
+            },
+            p_pos: nalgebra::Matrix3::new(4.0, 3.6, 0.0, 3.6, 4.0, 0.0, 0.0, 0.0, 9.0),
+            p_pos_att: nalgebra::Matrix3::zeros(),
+            p_att: nalgebra::Matrix3::identity() * 1e-4,
+            p_vel: nalgebra::Matrix3::identity(),
+            covariance_finite: true,
+            position_resets: 0,
+        };
+        let pose = OutputBuilder::new(OutputConfig::default())
+            .build(&view, &origin)
+            .unwrap();
+        let usec = ((t + 20.0) * 1e6).round() as u64;
+        let mut heard = crate::observe::Observed::default();
+        heard.on_message(
+            t,
+            mavlink::MavHeader::default(),
+            &mqnav::mavlink::encode::vision_position_estimate(usec, &pose),
+        );
+        let [e] = heard.scored()[..] else {
+            panic!("{heard:?}")
+        };
+        assert!(
+            (e.cov_ne - 3.6).abs() < 1e-6 && e.var == [4.0, 4.0, 9.0],
+            "{e:?}"
+        );
+        let s = score(&rec, &Scenario::default(), &[-20.0], Some(1.0), &[e], 30.0);
+        let nees = s.aided.mean_h_nees.unwrap();
+        assert!((nees - 5.0).abs() < 1e-3, "{nees}");
+        assert!((s.aided.mean_h_var_m2.unwrap() - 8.0).abs() < 1e-6);
     }
 
     #[test]
