@@ -11,11 +11,13 @@ import math
 import sys
 
 
-def main(files):
+def pool(reports):
+    """The pooled outage figures of fly reports (parsed JSON): for the daemon, the offline run at the
+    daemon's samples and the offline run over the whole outage, each {n, hrmse_m, nees, var_m2}."""
     keys = ("n", "se", "nees", "var")
     daemon, same, whole = (dict.fromkeys(keys, 0.0) for _ in range(3))
-    for f in files:
-        for fl in json.load(open(f))["flights"]:
+    for rep in reports:
+        for fl in rep["flights"]:
             o, off = fl["outage"], fl["offline_s6"]
             if o["samples"]:
                 n = o["samples"]
@@ -34,12 +36,19 @@ def main(files):
                 whole["n"] += n
                 whole["se"] += off["outage_hrmse_m"] ** 2 * n
                 whole["nees"] += (off["outage_mean_h_nees"] or 0.0) * n
-    mean = lambda d, k: d[k] / max(d["n"], 1)
-    for name, d, var in (("daemon", daemon, True), ("offline, same samples", same, True),
-                         ("offline, whole outage", whole, False)):
-        v = f", mean var_h {mean(d, 'var'):.1f} m2" if var else ""
-        print(f"{name}: hRMSE {math.sqrt(mean(d, 'se')):.2f} m{v}, NEES {mean(d, 'nees'):.2f} "
-              f"({int(d['n'])} samples)")
+    mean = lambda d, k: d[k] / max(d["n"], 1)  # noqa: E731
+    return {name: {"n": int(d["n"]), "hrmse_m": math.sqrt(mean(d, "se")), "nees": mean(d, "nees"),
+                   "var_m2": mean(d, "var") if name != "whole" else None}
+            for name, d in (("daemon", daemon), ("same", same), ("whole", whole))}
+
+
+def main(files):
+    p = pool(json.load(open(f)) for f in files)
+    for key, name in (("daemon", "daemon"), ("same", "offline, same samples"),
+                      ("whole", "offline, whole outage")):
+        d = p[key]
+        v = f", mean var_h {d['var_m2']:.1f} m2" if d["var_m2"] is not None else ""
+        print(f"{name}: hRMSE {d['hrmse_m']:.2f} m{v}, NEES {d['nees']:.2f} ({d['n']} samples)")
 
 
 if __name__ == "__main__":

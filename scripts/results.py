@@ -83,6 +83,14 @@ RUNS = {
     "fly-rccar": ("full", ["mqnav-sitl", "fly", "--data", RCCAR, "--daemon", "{bin}/mqnavd",
                            "--jobs", "1", "--plot", "none", "--out", f"{OUT}/fly-rccar"],
                   f"{OUT}/fly-rccar/report.json"),
+    "fly-quadrotor-s7": ("full", ["mqnav-sitl", "fly", "--data", QUAD, "--paths", HELD_OUT_QUAD,
+                                  "--imus", "1,2,3,4", "--s7", "--daemon", "{bin}/mqnavd", "--jobs",
+                                  "1", "--plot", "none", "--out", f"{OUT}/fly-quadrotor-s7"],
+                         f"{OUT}/fly-quadrotor-s7/report.json"),
+    "fly-rccar-s7": ("full", ["mqnav-sitl", "fly", "--data", RCCAR, "--paths", "i,o,b,c", "--imus",
+                              "1,2,3,4,5", "--s7", "--daemon", "{bin}/mqnavd", "--jobs", "1",
+                              "--plot", "none", "--out", f"{OUT}/fly-rccar-s7"],
+                     f"{OUT}/fly-rccar-s7/report.json"),
     "soak": ("full", ["mqnav-sitl", "soak", "--hours", "1", "--daemon", "{bin}/mqnavd", "--out",
                       f"{OUT}/soak"], f"{OUT}/soak/soak.json"),
     "soak-s7": ("full", ["mqnav-sitl", "soak", "--s7", "--hours", "1", "--daemon", "{bin}/mqnavd",
@@ -247,6 +255,33 @@ def replay():
     return table(REPLAY_HEADER, rows) + (
         f"\n\nOffline S6 of the 56 quadrotor paths over the whole outage, including the samples "
         f"where the daemon withheld its estimate: {whole:.1f} m.")
+
+
+def replay_s7():
+    """The product's outage (S7 receiver velocity and barometer) through the daemon on the held-out
+    runs: its outage curve, and its NEES beside the offline filter's on the same runs (at the
+    samples the daemon sent, and over the whole outage)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from replay_nees import pool
+    rows = []
+    for what, name in (("quadrotor 13.38 (Horizontal/path_16-20), IMUs 1-4", "fly-quadrotor-s7"),
+                       ("RC car i, o, b, c, IMUs 1-5", "fly-rccar-s7")):
+        rep = report(name)
+        c, p = rep["pooled"]["curve"], pool([rep])
+        marks = [f"{m(md)} / {m(p90)}" if k else "–" for md, p90, k in
+                 zip(c["h_error_median_m"], c["h_error_p90_m"], c["h_error_count"])]
+        rows.append([what, n(c["outages"]), *marks,
+                     f"{c['time_to_bound_median_s']:.1f} s ({n(c['never_reach_bound'])})",
+                     f"{100 * c['share_under_bound_first_30s']:.0f} %", m(c["h_rmse_m"]),
+                     f"{nees(p['daemon']['nees'])} / {nees(p['same']['nees'])} / "
+                     f"{nees(p['whole']['nees'])}",
+                     n(rep["pooled"]["safety"]["unjustified"])])
+    return table(["", "outages", "5 s", "10 s", "20 s", "30 s", "time to 10 m (never)",
+                  "under 10 m for 30 s", "HRMSE [m]",
+                  "NEES: daemon / offline, same samples / offline, whole outage",
+                  "unjustified jumps"], rows) + (
+        "\n\nGNSS noise draw 0; the daemon's samples stop where its horizontal 1-σ passes 50 m "
+        "(`output.max_horizontal_sigma_m`), so the offline filter over the whole outage is beside it.")
 
 
 def s1():
@@ -458,6 +493,7 @@ BLOCKS = {
     "sample-outage": ("sample", sample_outage),
     "held-out-outage": ("full", held_out_outage),
     "replay": ("full", replay),
+    "replay-s7": ("full", replay_s7),
     "soak": ("full", soak),
     "soak-s7": ("full", lambda: soak("soak-s7")),
     "soak-shipped": ("full", lambda: soak("soak-shipped")),
