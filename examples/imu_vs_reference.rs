@@ -28,7 +28,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let shift: f64 = args.get(2).map_or(Ok(0.0), |s| s.parse())?;
     let g = Vec3::new(0.0, 0.0, mqnav::earth::gravity(0.0, 0.0));
-    println!("path\timu\tdisagreement m/s per s (RMS)\treference change (RMS)\twindows");
+    println!(
+        "path\timu\tdisagreement m/s per s (RMS)\treference change (RMS)\twindows\t\
+         white part per axis m/s per s"
+    );
     for path in dataset::load_dir(std::path::Path::new(dir), &sel)? {
         let r = &path.reference;
         if r.iter().any(|x| x.att.is_none()) {
@@ -37,6 +40,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         for imu in &path.imus {
             let (mut e2, mut d2, mut n) = (0.0, 0.0, 0u32);
+            // Σ |e_k − e_{k−1}|² over consecutive windows, and their count: a constant (a bias,
+            // which the filter's bias states hold) cancels, white noise doubles its variance.
+            let (mut de2, mut nd, mut last) = (0.0, 0u32, None::<nalgebra::Vector2<f64>>);
             let mut t = r[0].t + 2.0;
             while t + 3.0 < r[r.len() - 1].t {
                 let (mut acc, mut k) = (Vec3::zeros(), 0u32);
@@ -49,17 +55,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let dv = reference_velocity(r, t + 1.0 + shift)
                     .zip(reference_velocity(r, t + shift))
                     .map(|(b, a)| b - a);
-                if let (true, Some(dv)) = (k > 100, dv) {
-                    e2 += (acc / f64::from(k) - dv).xy().norm_squared();
-                    d2 += dv.xy().norm_squared();
-                    n += 1;
+                match (k > 100, dv) {
+                    (true, Some(dv)) => {
+                        let e = (acc / f64::from(k) - dv).xy();
+                        e2 += e.norm_squared();
+                        d2 += dv.xy().norm_squared();
+                        n += 1;
+                        if let Some(l) = last {
+                            de2 += (e - l).norm_squared();
+                            nd += 1;
+                        }
+                        last = Some(e);
+                    }
+                    _ => last = None,
                 }
                 t += 1.0;
             }
             if n > 0 {
                 let rms = |x: f64| (x / f64::from(n)).sqrt();
+                // Per axis: half the horizontal squared difference is the two axes' white
+                // variance (2σ² per axis, two axes).
+                let white = (de2 / f64::from(nd.max(1)) / 4.0).sqrt();
                 println!(
-                    "{}\t{}\t{:.3}\t{:.3}\t{n}",
+                    "{}\t{}\t{:.3}\t{:.3}\t{n}\t{white:.3}",
                     path.name,
                     imu.id,
                     rms(e2),

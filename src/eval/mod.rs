@@ -14,7 +14,7 @@ pub mod report;
 use crate::dataset::windows::reference_label;
 use crate::dataset::{FlightPath, ImuStream};
 use crate::earth::Origin;
-use crate::frames::{Euler, Vec3};
+use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mqn::dr::{self, DrEquations};
 use crate::mqn::model::Model;
 use crate::mqn::window::WINDOW;
@@ -393,6 +393,32 @@ pub fn run(
     ctx: &RunContext,
     keep_track: bool,
 ) -> Result<RunOutput, EvalError> {
+    run_observed(
+        scenario,
+        variant,
+        path,
+        imu,
+        draw,
+        ctx,
+        keep_track,
+        &mut |_, _| {},
+    )
+}
+
+/// [`run`], showing the navigator to `observe` after each IMU sample it took (before the
+/// measurements of that moment): for diagnostics that need the filter's own state, such as
+/// `examples/window_displacement_diag.rs`.
+#[allow(clippy::too_many_arguments)]
+pub fn run_observed(
+    scenario: Scenario,
+    variant: Variant,
+    path: &FlightPath,
+    imu: &ImuStream,
+    draw: u32,
+    ctx: &RunContext,
+    keep_track: bool,
+    observe: &mut dyn FnMut(&Navigator, &ImuSample),
+) -> Result<RunOutput, EvalError> {
     let origin = Origin::protocol_default();
     let (k0, init, t_end) = run_span(path, imu, &origin)?;
     let samples = &imu.samples[k0..];
@@ -510,6 +536,7 @@ pub fn run(
             break;
         }
         nav.on_imu(s);
+        observe(&nav, s);
         if agreement_at_loss.is_none() && nav.mode() == Mode::DeadReckoning && s.t >= score_from {
             agreement_at_loss = nav.network_agreement();
         }
