@@ -1119,6 +1119,141 @@ pub(crate) mod tests {
         assert!(fix < 0.1, "the AHRS heading left {fix:.3} of the variance");
     }
 
+    /// The covariance the filter claims for the displacement since its position clone,
+    /// H P Hᵀ with H = [I at δp, −I at the clone], against an independent Kalman filter of one
+    /// horizontal axis (clone, position, velocity; white acceleration noise q, Φ = I + F·t_s and
+    /// Q = q²·t_s on the velocity as the filter discretises), through the updates an aided window
+    /// has: a position fix before the clone (it correlates position and velocity, which a clone
+    /// whose cross-covariance did not follow the state would get wrong) and a velocity fix half-way
+    /// through the window. Without the velocity fix it is the closed form of a constant velocity
+    /// with white acceleration noise, σ_v² T² + q² T³ / 3 (Groves §3.4.2) with σ_v the velocity's
+    /// 1-σ at the clone.
+    #[test]
+    fn the_clone_displacement_covariance_matches_an_independent_filter() {
+        use crate::nav::aiding::{fuse, gnss::Position};
+        let (rate, q, r_p, r_v) = (120.0, 0.3, 0.5f64, 0.1f64);
+        let st = NavState {
+            t: 0.0,
+            pos: Geodetic::from_degrees(32.77, 35.02, 100.0),
+            v_n: Vec3::new(4.0, 3.0, 0.0),
+            q: Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: 0.6,
+            }
+            .to_quat(),
+            b_a: Vec3::zeros(),
+            b_g: Vec3::zeros(),
+        };
+        let noise = ProcessNoise {
+            accel: Vec3::repeat(q),
+            gyro: Vec3::zeros(),
+            accel_bias: Vec3::zeros(),
+            gyro_bias: Vec3::zeros(),
+        };
+        let sigma = InitialSigma {
+            pos: Vec3::repeat(1.0),
+            vel: Vec3::repeat(0.5),
+            att: Vec3::zeros(),
+            accel_bias: Vec3::zeros(),
+            gyro_bias: Vec3::zeros(),
+        };
+        let g = earth::gravity(st.pos.lat, st.pos.h);
+        let sample = |k: usize| ImuSample {
+            t: k as f64 / rate,
+            f_b: st.q.inverse() * Vec3::new(0.0, 0.0, -g),
+            w_b: st.q.inverse() * earth::earth_rate_n(st.pos.lat),
+        };
+        // [clone, p, v] of the north axis.
+        type P3 = nalgebra::Matrix3<f64>;
+        let dt = 1.0 / rate;
+        let phi = P3::new(1.0, 0.0, 0.0, 0.0, 1.0, dt, 0.0, 0.0, 1.0);
+        let step = |p: &P3| {
+            phi * p * phi.transpose() + P3::from_diagonal(&Vec3::new(0.0, 0.0, q * q * dt))
+        };
+        let update = |p: &P3, h: Vec3, r: f64| {
+            let k = p * h / (h.dot(&(p * h)) + r * r);
+            let ikh = P3::identity() - k * h.transpose();
+            ikh * p * ikh.transpose() + k * k.transpose() * r * r
+        };
+        let disp = |p: &P3| {
+            let h = Vec3::new(-1.0, 1.0, 0.0);
+            h.dot(&(p * h))
+        };
+        for velocity_fix in [false, true] {
+            let mut ekf = Ekf::new(st, &sigma, noise);
+            let mut p = P3::from_diagonal(&Vec3::new(0.0, 1.0, 0.25));
+            ekf.propagate(&sample(0)).unwrap();
+            let mut k = 0;
+            let mut run = |ekf: &mut Ekf, p: &mut P3, n: usize| {
+                for _ in 0..n {
+                    k += 1;
+                    ekf.propagate(&sample(k)).unwrap();
+                    *p = step(p);
+                }
+            };
+            run(&mut ekf, &mut p, 36);
+            let fix = Position {
+                z: ekf.state().pos,
+                r: Matrix3::identity() * r_p * r_p,
+                gate: None,
+            };
+            assert!(matches!(
+                fuse(&mut ekf, &fix),
+                UpdateOutcome::Accepted { .. }
+            ));
+            p = update(&p, Vec3::new(0.0, 1.0, 0.0), r_p);
+            assert!(p[(1, 2)] > 0.01, "the fix correlates p and v: {p}");
+            ekf.clone_position();
+            p[(0, 0)] = p[(1, 1)];
+            p[(0, 1)] = p[(1, 1)];
+            p[(1, 0)] = p[(1, 1)];
+            p[(0, 2)] = p[(1, 2)];
+            p[(2, 0)] = p[(1, 2)];
+            let sigma_v2 = p[(2, 2)];
+            run(&mut ekf, &mut p, 60);
+            if velocity_fix {
+                let mut h = SMatrix::<f64, 3, N>::zeros();
+                h.fixed_view_mut::<3, 3>(0, IV)
+                    .copy_from(&Matrix3::identity());
+                let out = ekf.update(&Measurement {
+                    residual: SVector::<f64, 3>::zeros(),
+                    h,
+                    h_clone: None,
+                    r: Matrix3::identity() * r_v * r_v,
+                    gate: None,
+                    step: StepRule::Filter,
+                    only: None,
+                    absolute_heading: false,
+                    absolute_position: false,
+                });
+                assert!(matches!(out, UpdateOutcome::Accepted { .. }));
+                p = update(&p, Vec3::new(0.0, 0.0, 1.0), r_v);
+            }
+            run(&mut ekf, &mut p, 59);
+            let mut h = SMatrix::<f64, 3, N>::zeros();
+            h.fixed_view_mut::<3, 3>(0, IP)
+                .copy_from(&Matrix3::identity());
+            let claimed = ekf.predicted_covariance(&h, Some(&-Matrix3::identity()));
+            let want = disp(&p);
+            for axis in 0..2 {
+                let got = claimed[(axis, axis)];
+                assert!(
+                    (got / want - 1.0).abs() < 0.01,
+                    "velocity fix {velocity_fix}, axis {axis}: claimed {got:.5} m², independent {want:.5} m²"
+                );
+            }
+            if !velocity_fix {
+                let t = 119.0 / rate;
+                let closed = sigma_v2 * t * t + q * q * t.powi(3) / 3.0;
+                assert!(
+                    (want / closed - 1.0).abs() < 0.02,
+                    "{want} against {closed}"
+                );
+            }
+        }
+    }
+
     /// An ungated position measurement `d` metres north of the estimate, σ 1 m, through the
     /// generic update with the given step rule.
     fn north_fix(ekf: &mut Ekf, d: f64, step: StepRule) -> UpdateOutcome {
