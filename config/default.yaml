@@ -50,6 +50,7 @@ estimator:                   # see config/estimator.yaml for the sensor model's 
     reset_after_s: 3.0
     recovery_s: 10.0         # after an outage: fixes within its covariance are taken at once
     fuse_velocity: true      # GPS_RAW_INT vel/cog with its accuracy
+    velocity_sigma_added_m_s: 0.26  # added in quadrature to that accuracy (config/estimator.yaml)
     receiver_delay_ms: 0.0   # the receiver's lag before GPS_RAW_INT's time_usec (GPS_DELAY_MS)
   baro:
     enabled: true            # where the autopilot streams its barometer

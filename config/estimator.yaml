@@ -57,6 +57,15 @@ gnss:
   fuse_velocity: true  # the receiver's velocity, where it reports one
   velocity_gate_chi2: 16.27     # 3-dof chi-square gate on the velocity (0: none)
   velocity_gate_chi2_2d: 13.82  # 2-dof, for a receiver without vertical velocity
+  # Added in quadrature to the receiver's velocity accuracy (m/s, each axis): the velocity's error
+  # against the motion the IMU senses that the receiver's own accuracy leaves out (timing, lever
+  # arm, the receiver's filtering; on the datasets the reference's velocity the S7 receiver is
+  # drawn from). Measured on the quadrotor's training sessions (`cargo run --example
+  # imu_vs_reference`): the 1-s disagreement of the IMU with the reference is anticorrelated from
+  # one second to the next, an error on the velocity of 0.26 m/s, not an IMU random walk. Without
+  # it the aided INS's 1-s displacement error was 3x its sigma and 14 % of the S7 velocities were
+  # refused (`cargo run --example window_displacement_diag`); src/nav/aiding/gnss.rs has the figures.
+  velocity_sigma_added_m_s: 0.26
   simulation:          # PROTOCOL.md's receiver model, used by `mqnav eval`
     rate_hz: 1.0
     sigma_h_m: 3.0

@@ -30,7 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let g = Vec3::new(0.0, 0.0, mqnav::earth::gravity(0.0, 0.0));
     println!(
         "path\timu\tdisagreement m/s per s (RMS)\treference change (RMS)\twindows\t\
-         white part per axis m/s per s"
+         c0\tc1\tc2 (per-axis autocovariance at lags 0, 1, 2 windows, (m/s)²)"
     );
     for path in dataset::load_dir(std::path::Path::new(dir), &sel)? {
         let r = &path.reference;
@@ -40,9 +40,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         for imu in &path.imus {
             let (mut e2, mut d2, mut n) = (0.0, 0.0, 0u32);
-            // Σ |e_k − e_{k−1}|² over consecutive windows, and their count: a constant (a bias,
-            // which the filter's bias states hold) cancels, white noise doubles its variance.
-            let (mut de2, mut nd, mut last) = (0.0, 0u32, None::<nalgebra::Vector2<f64>>);
+            // The windows' disagreements in time order (None: a window not scored).
+            let mut seq: Vec<Option<nalgebra::Vector2<f64>>> = Vec::new();
             let mut t = r[0].t + 2.0;
             while t + 3.0 < r[r.len() - 1].t {
                 let (mut acc, mut k) = (Vec3::zeros(), 0u32);
@@ -61,23 +60,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         e2 += e.norm_squared();
                         d2 += dv.xy().norm_squared();
                         n += 1;
-                        if let Some(l) = last {
-                            de2 += (e - l).norm_squared();
-                            nd += 1;
-                        }
-                        last = Some(e);
+                        seq.push(Some(e));
                     }
-                    _ => last = None,
+                    _ => seq.push(None),
                 }
                 t += 1.0;
             }
             if n > 0 {
                 let rms = |x: f64| (x / f64::from(n)).sqrt();
-                // Per axis: half the horizontal squared difference is the two axes' white
-                // variance (2σ² per axis, two axes).
-                let white = (de2 / f64::from(nd.max(1)) / 4.0).sqrt();
+                let [c0, c1, c2] = [0, 1, 2].map(|lag| autocovariance(&seq, lag));
                 println!(
-                    "{}\t{}\t{:.3}\t{:.3}\t{n}\t{white:.3}",
+                    "{}\t{}\t{:.3}\t{:.3}\t{n}\t{c0:.4}\t{c1:.4}\t{c2:.4}",
                     path.name,
                     imu.id,
                     rms(e2),
@@ -87,4 +80,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     Ok(())
+}
+
+/// The mean over both horizontal axes of e_k·e_{k+lag} (no mean removed: a constant error is
+/// part of it), over the pairs of scored windows `lag` apart. With e_k = b + w_k + n_{k+1} − n_k
+/// (b a constant such as a bias, w a random walk's 1-s increment of variance σ_w², n a bounded
+/// error on the reference's velocity at each second of variance σ_n²): c0 = b² + σ_w² + 2σ_n²,
+/// c1 = b² − σ_n², c2 = b², so σ_n² = c2 − c1 and σ_w² = c0 − c2 − 2σ_n².
+fn autocovariance(seq: &[Option<nalgebra::Vector2<f64>>], lag: usize) -> f64 {
+    let (mut s, mut n) = (0.0, 0u32);
+    for (a, b) in seq.iter().zip(seq.iter().skip(lag)) {
+        if let (Some(a), Some(b)) = (a, b) {
+            s += a.dot(b) / 2.0;
+            n += 1;
+        }
+    }
+    s / f64::from(n.max(1))
 }

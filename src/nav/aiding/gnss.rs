@@ -162,6 +162,9 @@ pub struct GnssAiding {
     vel_gate_3d: Option<f64>,
     vel_gate_2d: Option<f64>,
     fuse_velocity: bool,
+    /// Added in quadrature to the receiver's velocity accuracy, m/s
+    /// ([`GnssFusion::velocity_sigma_added_m_s`]).
+    vel_sigma_added: f64,
     recovery_s: f64,
     /// Time of the first fix of the current run of rejections.
     rejecting_since: Option<f64>,
@@ -195,6 +198,7 @@ impl GnssAiding {
             vel_gate_3d: gate_of(d.velocity_gate_chi2),
             vel_gate_2d: gate_of(d.velocity_gate_chi2_2d),
             fuse_velocity: d.fuse_velocity,
+            vel_sigma_added: d.velocity_sigma_added_m_s,
             recovery_s: d.recovery_s,
             rejecting_since: None,
             rejected_p: None,
@@ -208,6 +212,7 @@ impl GnssAiding {
             vel_gate_3d: gate_of(c.velocity_gate_chi2),
             vel_gate_2d: gate_of(c.velocity_gate_chi2_2d),
             fuse_velocity: c.fuse_velocity,
+            vel_sigma_added: c.velocity_sigma_added_m_s,
             recovery_s: c.recovery_s,
             ..Self::new(gate_of(c.gate_chi2), c.reset_after_s)
         }
@@ -254,13 +259,15 @@ impl GnssAiding {
         if !vel.usable() {
             return Some(VelocityOutcome::Invalid);
         }
+        let added = |s: f64| s.hypot(self.vel_sigma_added);
+        let sigma_ne = added(vel.sigma_ne);
         let outcome = match vel.sigma_d {
             Some(sd) => fuse_at(
                 ekf,
                 past,
                 &Velocity::<3> {
                     v_n: vel.v_n,
-                    sigma: Vec3::new(vel.sigma_ne, vel.sigma_ne, sd),
+                    sigma: Vec3::new(sigma_ne, sigma_ne, added(sd)),
                     gate: self.vel_gate_3d,
                 },
             ),
@@ -269,7 +276,7 @@ impl GnssAiding {
                 past,
                 &Velocity::<2> {
                     v_n: vel.v_n.xy(),
-                    sigma: nalgebra::Vector2::repeat(vel.sigma_ne),
+                    sigma: nalgebra::Vector2::repeat(sigma_ne),
                     gate: self.vel_gate_2d,
                 },
             ),
@@ -366,6 +373,22 @@ impl GnssAiding {
         }
     }
 }
+/// The default of [`GnssFusion::velocity_sigma_added_m_s`], m/s: measured on the quadrotor's
+/// training sessions (`cargo run --example imu_vs_reference`, 3,088 1-s windows of Horizontal
+/// 12.25/12.49, Vertical and StraightLine). The IMU's velocity change over each second
+/// (C_b^n f_b + g, the reference attitude) less the reference's, e_k, has the autocovariances
+/// c0 0.137, c1 −0.022, c2 0.045 (m/s)² per axis at lags 0, 1, 2 windows: negative at lag 1, the
+/// signature of an error on the velocity at each second, e_k = b + w_k + n_{k+1} − n_k, not of
+/// an IMU random walk (which is uncorrelated from window to window): σ_n² = c2 − c1, σ_n = 0.26
+/// m/s (Horizontal 0.36, Vertical 0.10, StraightLine 0.09), against the receiver's own 0.10.
+/// Without it the filter took the receiver's 0.10 m/s as the error against its own motion: the
+/// aided INS's 1-s displacement was 3× its claimed σ (NEES 9.3 against 3), the velocity gate
+/// refused 14 % of the receiver's velocities (60 % on Horizontal 6 and 7) and the network's
+/// learning windows, whose S holds H P Hᵀ, had NIS up to 9 where the INS's share is large
+/// (`cargo run --example window_displacement_diag`, S7 first 10 s, training sessions, 2 draws).
+/// With it: NEES 2.4, 0.6 % refused.
+pub const VELOCITY_SIGMA_ADDED_M_S: f64 = 0.26;
+
 /// GNSS position fusion settings (`estimator.gnss`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -384,6 +407,12 @@ pub struct GnssFusion {
     /// without vertical velocity (13.82 = 99.9 %). 0 disables a gate.
     pub velocity_gate_chi2: f64,
     pub velocity_gate_chi2_2d: f64,
+    /// Added in quadrature to the receiver's velocity accuracy (each axis), m/s: the velocity's
+    /// error against the motion the IMU senses that the receiver's own accuracy does not
+    /// include (the receiver-IMU timing, the lever arm, the receiver's own filtering; on the
+    /// datasets the reference's velocity, from which PROTOCOL.md's receiver is drawn).
+    /// [`VELOCITY_SIGMA_ADDED_M_S`] by default.
+    pub velocity_sigma_added_m_s: f64,
     /// How long before its reported time a fix was measured (the receiver's own lag, ArduPilot's
     /// `GPS_DELAY_MS`, PX4's `EKF2_GPS_DELAY`), ms: the daemon fuses a fix at GPS_RAW_INT's
     /// `time_usec` minus this. `eval`'s simulated fixes carry their measurement time.
@@ -401,6 +430,7 @@ impl Default for GnssFusion {
             fuse_velocity: true,
             velocity_gate_chi2: 16.27,
             velocity_gate_chi2_2d: 13.82,
+            velocity_sigma_added_m_s: VELOCITY_SIGMA_ADDED_M_S,
             // The fix time is the measurement time unless configured (config/ardupilot.yaml,
             // config/px4.yaml): a daemon test or replay of an exact receiver needs no lag.
             receiver_delay_ms: 0.0,
@@ -416,6 +446,7 @@ impl Validate for GnssFusion {
         p.non_negative("recovery_s", self.recovery_s);
         p.non_negative("velocity_gate_chi2", self.velocity_gate_chi2);
         p.non_negative("velocity_gate_chi2_2d", self.velocity_gate_chi2_2d);
+        p.non_negative("velocity_sigma_added_m_s", self.velocity_sigma_added_m_s);
         p.non_negative("receiver_delay_ms", self.receiver_delay_ms);
         p.within("receiver_delay_ms", self.receiver_delay_ms, 0.0, 500.0);
         p.nested("simulation", &self.simulation);
@@ -499,13 +530,21 @@ mod tests {
         }
     }
 
+    /// The aiding with `added` m/s in quadrature on the receiver's velocity accuracy.
+    fn with_added(added: f64) -> GnssAiding {
+        GnssAiding::from_config(&GnssFusion {
+            velocity_sigma_added_m_s: added,
+            ..GnssFusion::default()
+        })
+    }
+
     #[test]
     fn velocity_update_pulls_the_velocity_and_its_vertical_row_needs_sigma_d() {
         let st = moving_state();
         let off = Vec3::new(0.1, -0.1, 0.1);
         for sigma_d in [Some(0.1), None] {
             let mut ekf = Ekf::new(st, &sigma(), noise());
-            let mut aiding = GnssAiding::new(Some(16.27), 3.0);
+            let mut aiding = with_added(0.0);
             let out =
                 aiding.update_velocity(&mut ekf, &with_velocity(st.v_n + off, 0.1, sigma_d), None);
             assert!(
@@ -524,15 +563,46 @@ mod tests {
         }
     }
 
+    /// The added σ enters R in quadrature on every axis: the scalar Kalman update of a prior
+    /// σ² = 0.01 m²/s² (sigma()) by R = 0.1² + 0.26² moves the velocity by P/(P + R) of the
+    /// residual and leaves P·R/(P + R); the default adds it.
+    #[test]
+    fn the_added_velocity_sigma_weighs_the_receiver_as_that_much_less_certain() {
+        assert_eq!(
+            GnssFusion::default().velocity_sigma_added_m_s,
+            VELOCITY_SIGMA_ADDED_M_S
+        );
+        let st = moving_state();
+        let off = Vec3::new(0.3, -0.3, 0.3);
+        let (p, r) = (0.01, 0.1f64.powi(2) + 0.26f64.powi(2));
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let out = with_added(0.26).update_velocity(
+            &mut ekf,
+            &with_velocity(st.v_n + off, 0.1, Some(0.1)),
+            None,
+        );
+        assert!(
+            matches!(out, Some(VelocityOutcome::Fused { .. })),
+            "{out:?}"
+        );
+        let dv = ekf.state().v_n - st.v_n;
+        for i in 0..3 {
+            assert!((dv[i] - off[i] * p / (p + r)).abs() < 1e-9, "{dv}");
+            let var = ekf.covariance()[(IV + i, IV + i)];
+            assert!((var - p * r / (p + r)).abs() < 1e-12, "axis {i}: {var}");
+        }
+    }
+
     #[test]
     fn velocity_outliers_and_unusable_accuracies_are_refused() {
         let st = moving_state();
         let mut ekf = Ekf::new(st, &sigma(), noise());
-        let mut aiding = GnssAiding::new(Some(16.27), 3.0);
+        // A receiver accuracy of 0 is refused before anything is added to it.
+        let mut aiding = with_added(0.26);
         let jump = with_velocity(st.v_n + Vec3::new(5.0, 0.0, 0.0), 0.1, Some(0.2));
         let out = aiding.update_velocity(&mut ekf, &jump, None);
         assert!(
-            matches!(out, Some(VelocityOutcome::Rejected { nis }) if nis > 1000.0),
+            matches!(out, Some(VelocityOutcome::Rejected { nis }) if nis > 200.0),
             "{out:?}"
         );
         for bad in [
