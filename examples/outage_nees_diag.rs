@@ -12,11 +12,8 @@
 mod common;
 
 use mqnav::dataset;
-use mqnav::eval::{self, RunContext, Scenario, TrackPoint, Variant, OUTAGE_AFTER_S};
-use mqnav::mqn::model::Model;
-use mqnav::nav::navigator::NavigatorConfig;
+use mqnav::eval::{self, Scenario, TrackPoint, Variant, OUTAGE_AFTER_S};
 use rayon::prelude::*;
-use std::sync::Arc;
 
 /// Bin edges, s since the loss (the last bin is open).
 const BINS: [f64; 8] = [0.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 240.0];
@@ -143,25 +140,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let draws: u32 = args.get(3).map_or(Ok(3), |s| s.parse())?;
     let sel = common::selection(args.get(4))?;
-    let estimator = common::estimator_config()?;
-    let navigator: NavigatorConfig = match std::env::var("OUTAGE_NAV_CONFIG") {
-        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
-        Err(_) => NavigatorConfig::default(),
-    };
-    let ctx = RunContext {
-        estimator,
-        navigator,
-        model: Some(Arc::new(Model::load(std::path::Path::new(&args[1]))?)),
-    };
+    let ctx = common::run_context(&args[1])?;
     let paths = dataset::load_dir(std::path::Path::new(&args[0]), &sel)?;
-    let mut jobs = Vec::new();
-    for p in &paths {
-        for imu in &p.imus {
-            for d in 0..draws {
-                jobs.push((p, imu, d));
-            }
-        }
-    }
+    let jobs = common::jobs(&paths, draws);
     let runs: Vec<_> = jobs
         .par_iter()
         .filter_map(|&(p, imu, d)| {

@@ -21,7 +21,6 @@ use mqnav::mqn::dr::{self, DrEquations};
 use mqnav::mqn::model::Model;
 use mqnav::mqn::window::{pack, WINDOW};
 use mqnav::nav::ins::{NavState, Strapdown};
-use mqnav::nav::navigator::NavigatorConfig;
 use std::sync::Arc;
 
 /// Times since the start the yaws are printed at, s.
@@ -116,14 +115,10 @@ fn main() -> Result<(), common::Error> {
         return Err("usage: s4_heading_diag DATA MODEL.onnx [paths,…]".into());
     }
     let sel = common::selection(args.get(2))?;
-    let navigator: NavigatorConfig = match std::env::var("OUTAGE_NAV_CONFIG") {
-        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
-        Err(_) => NavigatorConfig::default(),
-    };
     let model = Arc::new(Model::load(std::path::Path::new(&args[1]))?);
     let ctx = RunContext {
         estimator: common::estimator_config()?,
-        navigator,
+        navigator: common::navigator_config()?,
         model: Some(model.clone()),
     };
     let origin = mqnav::earth::Origin::protocol_default();

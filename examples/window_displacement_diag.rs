@@ -18,15 +18,13 @@
 mod common;
 
 use mqnav::dataset::{self, interpolate_reference, windows::reference_label, FlightPath};
-use mqnav::eval::{self, RunContext, Scenario, Variant};
+use mqnav::eval::{self, Scenario, Variant};
 use mqnav::frames::{ImuSample, Vec3};
-use mqnav::mqn::model::Model;
 use mqnav::nav::ekf::{IE, IP, IV, N};
-use mqnav::nav::navigator::{Mode, Navigator, NavigatorConfig};
+use mqnav::nav::navigator::{Mode, Navigator};
 use nalgebra::{Matrix3, SMatrix};
 use rayon::prelude::*;
 use std::io::Write;
-use std::sync::Arc;
 
 /// One window: its start since the filter's start, and per quantity (displacement, velocity,
 /// attitude) the error against the reference in NED and the claimed covariance.
@@ -38,6 +36,10 @@ struct Window {
     vel: Option<(Vec3, Matrix3<f64>)>,
     att: Option<(Vec3, Matrix3<f64>)>,
 }
+
+/// One run: path, IMU, draw, its windows, and the receiver velocities fused / rejected and the
+/// fixes fused / rejected.
+type Run = (String, u32, u32, Vec<Window>, [u64; 4]);
 
 /// Σ z² per axis N, E, D, x, y; Σ e², Σ σ² likewise; Σ NEES; count.
 #[derive(Default, Clone, Copy)]
@@ -168,26 +170,10 @@ fn main() -> Result<(), common::Error> {
     }
     let draws: u32 = args.get(2).map_or(Ok(2), |s| s.parse())?;
     let sel = common::selection(args.get(3))?;
-    let estimator = common::estimator_config()?;
-    let navigator: NavigatorConfig = match std::env::var("OUTAGE_NAV_CONFIG") {
-        Ok(f) => mqnav::config::load(std::path::Path::new(&f))?,
-        Err(_) => NavigatorConfig::default(),
-    };
-    let ctx = RunContext {
-        estimator,
-        navigator,
-        model: Some(Arc::new(Model::load(std::path::Path::new(&args[1]))?)),
-    };
+    let ctx = common::run_context(&args[1])?;
     let paths = dataset::load_dir(std::path::Path::new(&args[0]), &sel)?;
-    let mut jobs = Vec::new();
-    for p in &paths {
-        for imu in &p.imus {
-            for d in 0..draws {
-                jobs.push((p, imu, d));
-            }
-        }
-    }
-    let runs: Vec<(String, u32, u32, Vec<Window>, [u64; 4])> = jobs
+    let jobs = common::jobs(&paths, draws);
+    let runs: Vec<Run> = jobs
         .par_iter()
         .filter_map(|&(p, imu, d)| {
             let mut out = Vec::new();

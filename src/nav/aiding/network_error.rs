@@ -92,7 +92,15 @@ pub struct NetworkErrorConfig {
     /// validation 13.52 5.10 → 5.62 m (the 90th percentile at 5 s 3.7 → 4.6 m), 78 → 79 %,
     /// median at 20 s 5.5 → 4.8 m; NEES_h 1.5 / 1.3 (`mqnav eval --paths … --scenario S7
     /// --draws 20`). Position-only fixes (S6) never get the INS's share this low: no window
-    /// teaches there.
+    /// teaches there. The growth of the NIS with the share was the aided INS's own
+    /// overconfidence, an error on the receiver's velocity it did not model
+    /// ([`crate::nav::aiding::gnss::VELOCITY_SIGMA_ADDED_M_S`]); with that error in R, every
+    /// window learning (S7, training and validation sessions, 2 draws, 7,108 windows), the NIS
+    /// is 4.5 / 4.7 / 6.7 / 6.6 / 4.1 / 3.0 by share (without it 5.4 / 7.1 / 8.7 / 7.9 / 6.6 /
+    /// 5.9): consistent where the INS dominates S, the network's own excess (λ's part) where it
+    /// does not. Relaxed to 0.5 / 1 / 0 then (5 draws): training under 10 m for 30 s 68 → 68 /
+    /// 69 / 69 %, 90th percentile at 30 s 14.0 → 10.3 / 10.1 / 10.0 m; validation 95 → 87 / 81
+    /// / 81 %, median at 20 s 4.3 → 5.6 / 5.8 / 5.9 m: kept at 0.25.
     pub learn_ins_ratio: f64,
     /// The agreement is measured over the last this many learning windows.
     pub agreement_windows: usize,
