@@ -43,9 +43,12 @@ fn the_outage_covariance_covers_the_recorded_error() {
         ..EstimatorConfig::default()
     };
     old.imu.vibration_factor = 10.0;
+    old.gnss.velocity_sigma_added_m_s = 0.0;
     let (plain, plain_scale) = outage_nees(old, 3);
-    // Measured (3 draws): 14.8 with the old model, about 2.6 shipped (a consistent 2-D covariance
-    // gives 2; issue 11's target is 1–3).
+    println!("NEES_h shipped {shipped:.2} (scale {scale:.2}), old {plain:.2}");
+    // Measured (3 draws): 14.8 with the old model, 1.36 shipped (2.6 before the receiver
+    // velocity's added error, `gnss.velocity_sigma_added_m_s`; a consistent 2-D covariance gives
+    // 2; issue 11's target is 1–3).
     assert!(plain > 8.0, "with the old model NEES_h {plain:.2}");
     assert!(
         shipped < 0.35 * plain,
@@ -101,12 +104,16 @@ fn car_errors(
 }
 
 /// S7 with the network on the car's training missions: the mean horizontal NEES over the outage
-/// (about 235 s) pooled over its five IMUs, one draw.
+/// (about 235 s) pooled over its five IMUs, one draw. The receiver's velocity is weighed at its
+/// own accuracy (`gnss.velocity_sigma_added_m_s` 0), as when these rules were measured: the
+/// added error makes the aided filter less overconfident at the loss, which would hide the
+/// collapse the rules are tested against.
 fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
-    let estimator = EstimatorConfig {
+    let mut estimator = EstimatorConfig {
         outage,
         ..EstimatorConfig::default()
     };
+    estimator.gnss.velocity_sigma_added_m_s = 0.0;
     let navigator = NavigatorConfig::default();
     car_errors(
         Scenario::FieldOutage,
