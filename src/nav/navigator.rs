@@ -1305,13 +1305,17 @@ mod tests {
             require_periodic: false,
             ..Default::default()
         };
+        // The simulated receiver's velocity is exact to its σ: nothing to add to it
+        // (`gnss.velocity_sigma_added_m_s` is the recorded data's error beyond that).
+        let mut est = EstimatorConfig::default();
+        est.gnss.velocity_sigma_added_m_s = 0.0;
         let run = |velocity: bool| {
             let origin = Origin::protocol_default();
             let reg: Box<dyn Regressor> = Box::new(Truthful {
                 speed: SPEED,
                 var_h: 0.25,
             });
-            let mut nav = Navigator::new(cfg, EstimatorConfig::default(), origin, Some(reg), None);
+            let mut nav = Navigator::new(cfg, est, origin, Some(reg), None);
             nav.initialise(initial_state(&origin));
             fly_with(&mut nav, 10.0, 10.0, false, velocity);
             nav
