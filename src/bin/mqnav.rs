@@ -435,6 +435,7 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             per_path.push(serde_json::json!({
                 "dataset": p.dataset, "path": p.name, "imu": imu.id, "windows": ws.len(),
                 "label_disp_rms_m": l.errors.disp_rms(), "label_d_rms_m": l.errors.d_rms(),
+                "imu_shift_samples": l.imu_shift_samples,
                 "refused": l.refused, "splits": l.splits.iter().map(|s| serde_json::json!({"t": s.t, "reason": s.reason})).collect::<Vec<_>>(),
             }));
         }
@@ -462,13 +463,15 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             println!(
                 "{ds}: smoothed labels vs reference over {} windows: horizontal displacement RMS \
                  {:.3} m (forward filter alone {:.3} m), distance d {:.3} m, height change {:.3} m, \
-                 heading-frame vector {:.3} m",
+                 heading-frame vector {:.3} m; the smoother claims {:.3} m (NEES per axis {:.2})",
                 e.windows,
                 e.disp_rms(),
                 e.disp_filtered_rms(),
                 e.d_rms(),
                 e.dh_rms(),
-                e.heading_frame_rms()
+                e.heading_frame_rms(),
+                e.disp_claimed_rms(),
+                e.disp_nees_per_dof()
             );
             let total: u64 = refused.values().sum();
             if total > 0 {
@@ -478,7 +481,9 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             summary.push(serde_json::json!({
                 "dataset": ds, "windows": e.windows, "disp_rms_m": e.disp_rms(),
                 "disp_filtered_rms_m": e.disp_filtered_rms(), "d_rms_m": e.d_rms(),
-                "dh_rms_m": e.dh_rms(), "heading_frame_rms_m": e.heading_frame_rms(), "dropped": refused,
+                "dh_rms_m": e.dh_rms(), "heading_frame_rms_m": e.heading_frame_rms(),
+                "disp_claimed_rms_m": e.disp_claimed_rms(), "disp_nees_per_dof": e.disp_nees_per_dof(),
+                "dropped": refused,
             }));
         }
         let file = a.out.join("labels-report.json");

@@ -8,6 +8,7 @@ use super::{gnss_sim, run_span, EvalError};
 use crate::dataset::windows::{label_windows, reference_heading, Window};
 use crate::dataset::{interpolate_reference, FlightPath};
 use crate::earth::Origin;
+use crate::frames::ImuSample;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
 use crate::nav::smoother::{self, is_window_end, Flight, Refusal, Smoothed};
@@ -26,6 +27,10 @@ pub struct LabelErrors {
     pub d_sq: f64,
     pub dh_sq: f64,
     pub heading_frame_sq: f64,
+    /// The smoother's own claim for the horizontal displacement error: Σ tr C (its claimed
+    /// squared error) and Σ eᵀC⁻¹e (the NEES, 2 degrees of freedom), over the windows it has one.
+    pub disp_claimed_sq: f64,
+    pub disp_nees: f64,
 }
 
 impl LabelErrors {
@@ -36,6 +41,8 @@ impl LabelErrors {
         self.d_sq += o.d_sq;
         self.dh_sq += o.dh_sq;
         self.heading_frame_sq += o.heading_frame_sq;
+        self.disp_claimed_sq += o.disp_claimed_sq;
+        self.disp_nees += o.disp_nees;
     }
     fn rms(&self, sq: f64) -> f64 {
         (sq / self.windows.max(1) as f64).sqrt()
@@ -56,6 +63,14 @@ impl LabelErrors {
     pub fn heading_frame_rms(&self) -> f64 {
         self.rms(self.heading_frame_sq)
     }
+    /// RMS of the smoother's claimed horizontal displacement σ (√ of the mean trace).
+    pub fn disp_claimed_rms(&self) -> f64 {
+        self.rms(self.disp_claimed_sq)
+    }
+    /// Mean NEES of the horizontal displacement per degree of freedom (1 when honest).
+    pub fn disp_nees_per_dof(&self) -> f64 {
+        self.disp_nees / (2.0 * self.windows.max(1) as f64)
+    }
 }
 
 /// The smoothed windows of one IMU of a path.
@@ -68,9 +83,13 @@ pub struct PathLabels {
     pub splits: Vec<smoother::Split>,
     /// Against the reference (windows it covers).
     pub errors: LabelErrors,
+    /// The IMU's shift against the receiver the labels were smoothed with, samples
+    /// ([`estimate_imu_shift`]).
+    pub imu_shift_samples: i64,
 }
 
-/// Smoothed labels of one IMU of a path for GNSS draw `draw`.
+/// Smoothed labels of one IMU of a path for GNSS draw `draw`, the IMU shifted against the
+/// receiver by [`estimate_imu_shift`].
 pub fn smoothed_windows(
     path: &FlightPath,
     imu_index: usize,
@@ -79,10 +98,72 @@ pub fn smoothed_windows(
     navigator: &NavigatorConfig,
     draw: u32,
 ) -> Result<PathLabels, EvalError> {
+    let shift = estimate_imu_shift(path, imu_index, estimator, navigator, draw)?;
+    let sm = smooth_path(path, imu_index, stride, estimator, navigator, draw, shift)?;
+    let mut l = label_and_score(path, imu_index, stride, &sm);
+    l.imu_shift_samples = shift;
+    Ok(l)
+}
+
+/// The farthest [`estimate_imu_shift`] looks, samples (0.3 s at 120 Hz: the quadrotor's training
+/// paths want 0 to −0.15 s, `examples/label_error_diag.rs`).
+pub const MAX_IMU_SHIFT: i64 = 36;
+
+/// The IMU-to-receiver time shift, in whole samples, under which the GNSS-aided filter explains
+/// the receiver's velocity best: the smallest mean normalised innovation squared of those
+/// velocities over the flight (the position's 3 m and the barometer's noise hide a 0.1-s shift;
+/// their NIS, pooled in, picked shifts of +0.2 to +0.3 s on Horizontal/path_5 where the labels
+/// want −0.05 s). The IMU and the receiver need not share a clock:
+/// on the quadrotor the reference positions the receiver is simulated from lag or lead the
+/// attitude the loader aligned the IMU with by up to 0.15 s, path by path, and at 4 m/s² that is
+/// 0.4 m/s of velocity the INS contradicts the receiver with. Uses nothing but the filter's own
+/// innovations (no reference). A coarse grid of 6 samples over ±[`MAX_IMU_SHIFT`], then every
+/// sample about its best.
+pub fn estimate_imu_shift(
+    path: &FlightPath,
+    imu_index: usize,
+    estimator: &EstimatorConfig,
+    navigator: &NavigatorConfig,
+    draw: u32,
+) -> Result<i64, EvalError> {
+    let mut best = (f64::INFINITY, 0);
+    let score = |m: i64, best: &mut (f64, i64)| -> Result<(), EvalError> {
+        // A stride longer than any flight: nodes only where the filter fuses something.
+        let sm = smooth_path(path, imu_index, usize::MAX / 2, estimator, navigator, draw, m)?;
+        let n = sm.nav.gnss_vel_fused + sm.nav.gnss_vel_rejected;
+        let nis = sm.nav.gnss_vel_nis_sum / n.max(1) as f64;
+        if nis < best.0 {
+            *best = (nis, m);
+        }
+        Ok(())
+    };
+    for m in (-MAX_IMU_SHIFT..=MAX_IMU_SHIFT).step_by(6) {
+        score(m, &mut best)?;
+    }
+    let c = best.1;
+    for m in (c - 5..=c + 5).filter(|m| *m != c && m.abs() <= MAX_IMU_SHIFT) {
+        score(m, &mut best)?;
+    }
+    Ok(best.1)
+}
+
+/// The smoothed flight of one IMU of a path (S7 receiver of draw `draw`, barometer), with a node
+/// at every window end of `stride`. `imu_shift`: sample k's specific force and rate are taken as
+/// measured at the time of sample k + `imu_shift` (the stream's own grid, so the window ends stay
+/// nodes at their times: the labels are on the receiver's clock, the one the reference's
+/// positions and the protocol's labels are on).
+pub fn smooth_path(
+    path: &FlightPath,
+    imu_index: usize,
+    stride: usize,
+    estimator: &EstimatorConfig,
+    navigator: &NavigatorConfig,
+    draw: u32,
+    imu_shift: i64,
+) -> Result<Smoothed, EvalError> {
     let imu = &path.imus[imu_index];
     let origin = Origin::protocol_default();
     let (k0, init, t_end) = run_span(path, imu, &origin)?;
-    let samples = &imu.samples[k0..];
     let field = &gnss_sim::FieldSensors::PROTOCOL;
     let model = &estimator.gnss.simulation;
     let fixes = gnss_sim::simulate_receiver(model, Some(field), path, imu.id, draw, init.t, t_end);
@@ -91,21 +172,29 @@ pub fn smoothed_windows(
     ncfg.network_use = NetworkUse::Off;
     let mut nav = Navigator::new(ncfg, *estimator, origin, None, Some(imu.id));
     nav.initialise(init);
-    let n_use = samples.partition_point(|s| s.t <= t_end + 1e-9);
-    let sm = smoother::smooth_flight(
+    let all = &imu.samples;
+    let n_use = all.partition_point(|s| s.t <= t_end + 1e-9);
+    // Times j = k0.. of the stream, each with the data of sample j − shift.
+    let (idx, samples): (Vec<usize>, Vec<ImuSample>) = (k0..n_use)
+        .filter_map(|j| {
+            let k = usize::try_from(j as i64 - imu_shift).ok()?;
+            let s = all.get(k)?;
+            Some((j, ImuSample { t: all[j].t, ..*s }))
+        })
+        .unzip();
+    Ok(smoother::smooth_flight(
         nav,
         Flight {
-            samples: &samples[..n_use],
+            samples: &samples,
             fixes: &fixes,
             baro: &baro,
         },
-        |i| is_window_end(k0 + i, stride),
-    );
-    Ok(label_and_score(path, imu_index, stride, &sm))
+        |i| is_window_end(idx[i], stride),
+    ))
 }
 
 /// Windows of the stream labelled from `sm`, refusals counted, scored against the reference.
-fn label_and_score(
+pub fn label_and_score(
     path: &FlightPath,
     imu_index: usize,
     stride: usize,
@@ -129,11 +218,18 @@ fn label_and_score(
         let psi = reference_heading(path, w.t_a).unwrap_or(dp.y.atan2(dp.x));
         let hf = crate::mqn::window::ned_to_heading(&dp, psi);
         let dp_s = crate::mqn::window::heading_to_ned(&w.disp_h, w.psi_a);
-        let Ok((dp_f, _)) = sm.displacement(w.t_a, w.t_b, true) else {
+        let (Ok((dp_f, _)), Ok(c)) = (
+            sm.displacement(w.t_a, w.t_b, true),
+            sm.displacement_cov(w.t_a, w.t_b),
+        ) else {
             continue;
         };
+        let e = dp_s.xy() - dp.xy();
+        let c = c.fixed_view::<2, 2>(0, 0).into_owned();
         errors.windows += 1;
-        errors.disp_sq += (dp_s.xy() - dp.xy()).norm_squared();
+        errors.disp_sq += e.norm_squared();
+        errors.disp_claimed_sq += c.trace();
+        errors.disp_nees += c.try_inverse().map_or(f64::INFINITY, |ci| (e.transpose() * ci * e)[0]);
         errors.disp_filtered_sq += (dp_f.xy() - dp.xy()).norm_squared();
         errors.d_sq += (w.d - dp.xy().norm()).powi(2);
         errors.dh_sq += (w.dh + dp.z).powi(2);
@@ -144,6 +240,7 @@ fn label_and_score(
         refused,
         splits: sm.splits.clone(),
         errors,
+        imu_shift_samples: 0,
     }
 }
 

@@ -238,6 +238,9 @@ pub struct NavStats {
     pub gnss_vel_fused: u64,
     pub gnss_vel_rejected: u64,
     pub gnss_vel_invalid: u64,
+    /// Σ of the receiver velocities' normalised innovation squared, fused and rejected (how well
+    /// the INS agrees with the receiver: the smoothed labels' IMU-to-receiver time shift).
+    pub gnss_vel_nis_sum: f64,
     /// GNSS re-anchorings during the recovery after an outage (also in `gnss_resets`).
     pub gnss_recovery_resets: u64,
     /// Network updates whose weight the step rule reduced (also in `network_updates`).
@@ -991,9 +994,13 @@ impl Navigator {
         let past = self.history.at(ekf, fix.t).ok().flatten();
         match self.gnss.update_velocity(ekf, fix, past.as_ref()) {
             None => {}
-            Some(VelocityOutcome::Fused { .. }) => self.stats.gnss_vel_fused += 1,
+            Some(VelocityOutcome::Fused { nis }) => {
+                self.stats.gnss_vel_fused += 1;
+                self.stats.gnss_vel_nis_sum += nis;
+            }
             Some(VelocityOutcome::Rejected { nis }) => {
                 self.stats.gnss_vel_rejected += 1;
+                self.stats.gnss_vel_nis_sum += nis;
                 tracing::debug!(t = fix.t, nis, "GNSS velocity rejected by its gate");
             }
             Some(VelocityOutcome::Invalid) => {

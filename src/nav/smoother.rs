@@ -195,6 +195,11 @@ pub struct SmoothedNode {
     /// 1-σ of the error state, smoothed and filtered.
     pub sigma: Err16,
     pub sigma_filtered: Err16,
+    /// The smoothed covariance's position columns here, and the RTS gain to the next node (zero
+    /// at a segment's last): the cross-covariance of the smoothed errors of nodes i < j is
+    /// Gᵢ Gᵢ₊₁ ⋯ Gⱼ₋₁ Pˢⱼ (Särkkä 2013 §8.2), whose position block a displacement's σ needs.
+    p_cols: nalgebra::SMatrix<f64, N, 3>,
+    gain: Cov,
 }
 
 /// A smoothed segment.
@@ -219,21 +224,26 @@ pub struct Link<'a> {
 /// node's post-update estimate and its covariance. `Err(i)`: P⁻ of node i is not positive
 /// definite (nodes i.. are smoothed alone, 0..i need a new chain).
 pub fn rts(links: &[Link<'_>]) -> Result<Vec<(Err16, Cov)>, usize> {
+    rts_with_gains(links).map(|v| v.into_iter().map(|(x, p, _)| (x, p)).collect())
+}
+
+/// [`rts`] with each node's gain Gᵢ to the next (zero at the last).
+fn rts_with_gains(links: &[Link<'_>]) -> Result<Vec<(Err16, Cov, Cov)>, usize> {
     let n = links.len();
-    let mut out = vec![(Err16::zeros(), Cov::zeros()); n];
+    let mut out = vec![(Err16::zeros(), Cov::zeros(), Cov::zeros()); n];
     if n == 0 {
         return Ok(out);
     }
-    out[n - 1] = (Err16::zeros(), *links[n - 1].p_post);
+    out[n - 1] = (Err16::zeros(), *links[n - 1].p_post, Cov::zeros());
     for i in (0..n - 1).rev() {
         let (a, b) = (&links[i], &links[i + 1]);
         // G = P⁺ Φᵀ (P⁻)⁻¹, i.e. Gᵀ = (P⁻)⁻¹ Φ P⁺ with P⁻ symmetric.
         let chol = b.p_prior.cholesky().ok_or(i + 1)?;
         let g = chol.solve(&(b.phi * a.p_post)).transpose();
-        let (xs1, ps1) = out[i + 1];
+        let (xs1, ps1, _) = out[i + 1];
         let xs = g * (b.dx + xs1);
         let ps = a.p_post + g * (ps1 - b.p_prior) * g.transpose();
-        out[i] = (xs, (ps + ps.transpose()) * 0.5);
+        out[i] = (xs, (ps + ps.transpose()) * 0.5, g);
     }
     Ok(out)
 }
@@ -255,17 +265,17 @@ fn backward(seg: &OpenSegment, splits: &mut Vec<Split>) -> Vec<Segment> {
             })
             .collect();
         // On a refusal at node i, nodes i..end stand alone (re-run from i: its own chain).
-        let (from, sm) = match rts(&links) {
+        let (from, sm) = match rts_with_gains(&links) {
             Ok(sm) => (0, sm),
             Err(i) => {
                 splits.push(Split {
                     t: nodes[i].t,
                     reason: "predicted covariance not positive definite".into(),
                 });
-                let sm = rts(&links[i..]).unwrap_or_else(|_| {
+                let sm = rts_with_gains(&links[i..]).unwrap_or_else(|_| {
                     links[i..]
                         .iter()
-                        .map(|l| (Err16::zeros(), *l.p_post))
+                        .map(|l| (Err16::zeros(), *l.p_post, Cov::zeros()))
                         .collect()
                 });
                 (i, sm)
@@ -274,7 +284,7 @@ fn backward(seg: &OpenSegment, splits: &mut Vec<Split>) -> Vec<Segment> {
         let smoothed = nodes[from..]
             .iter()
             .zip(&sm)
-            .map(|(node, (xs, ps))| {
+            .map(|(node, (xs, ps, g))| {
                 let mut st = perturbed(&node.state, xs);
                 st.t = node.t;
                 SmoothedNode {
@@ -283,6 +293,8 @@ fn backward(seg: &OpenSegment, splits: &mut Vec<Split>) -> Vec<Segment> {
                     filtered: node.state,
                     sigma: sig(ps),
                     sigma_filtered: sig(&node.p_post),
+                    p_cols: ps.fixed_columns::<3>(IP).into_owned(),
+                    gain: *g,
                 }
             })
             .collect();
@@ -366,6 +378,34 @@ impl Smoothed {
         let (a, b) = (pick(&seg.nodes[ia]), pick(&seg.nodes[ib]));
         let yaw = crate::frames::Euler::from_quat(&a.q).yaw;
         Ok((earth::local_delta_ned(&b.pos, &a.pos), yaw))
+    }
+
+    /// The smoothed covariance of the NED displacement error between t_a < t_b (nodes of one
+    /// segment): Pₐ + P_b − Cₐ_b − Cₐ_bᵀ with Cₐ_b = [Gₐ ⋯ G_b₋₁ Pˢ_b] in position rows and
+    /// columns (the chain of gains keeps all 16 states: position at a is correlated with b's
+    /// through velocity, attitude and biases).
+    pub fn displacement_cov(&self, t_a: f64, t_b: f64) -> Result<nalgebra::Matrix3<f64>, Refusal> {
+        let ((sa, ia), (sb, ib)) = match (self.find(t_a), self.find(t_b)) {
+            (Some(a), Some(b)) => (a, b),
+            _ => return Err(Refusal::NotCovered),
+        };
+        if sa != sb || ib < ia {
+            return Err(Refusal::AcrossSplit);
+        }
+        let nodes = &self.segments[sa].nodes;
+        // The position rows of Gₐ ⋯ G_b₋₁ (the identity's when a = b).
+        let mut chain = nalgebra::SMatrix::<f64, 3, N>::zeros();
+        chain
+            .fixed_view_mut::<3, 3>(0, IP)
+            .copy_from(&nalgebra::Matrix3::identity());
+        for n in &nodes[ia..ib] {
+            chain *= n.gain;
+        }
+        let c = chain * nodes[ib].p_cols;
+        let pos = |n: &SmoothedNode| n.p_cols.fixed_rows::<3>(IP).into_owned();
+        let (pa, pb) = (pos(&nodes[ia]), pos(&nodes[ib]));
+        let v = pa + pb - c - c.transpose();
+        Ok((v + v.transpose()) * 0.5)
     }
 }
 
