@@ -6,7 +6,8 @@
 //! speed and turn rate. One TSV row per window on stdout, a summary on stderr.
 //!
 //! `cargo run --example label_error_diag -- DATA_DIR PATHS [VIBRATION_FACTOR] [IMU_SHIFT]
-//! [DRAW]`: VIBRATION_FACTOR replaces the labeller's (`LABEL_VIBRATION_FACTOR`); IMU_SHIFT
+//! [DRAW]
+//! [STRIDE]`: VIBRATION_FACTOR replaces the labeller's (`LABEL_VIBRATION_FACTOR`); IMU_SHIFT
 //! (samples, or `auto`: the labeller's own `estimate_imu_shift`, the default) shifts the IMU
 //! against the receiver (`labels::smooth_path`), the labels and scoring stay on the reference's
 //! clock: the IMU's residual lag is where the error is smallest.
@@ -19,11 +20,10 @@ use mqnav::frames::wrap_pi;
 use mqnav::nav::config::EstimatorConfig;
 use mqnav::nav::navigator::NavigatorConfig;
 
-const STRIDE: usize = 120;
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: label_error_diag DATA_DIR PATHS [VIBRATION_FACTOR] [IMU_SHIFT_S] [DRAW]";
+    let usage =
+        "usage: label_error_diag DATA_DIR PATHS [VIBRATION_FACTOR] [IMU_SHIFT] [DRAW] [STRIDE]";
     let (dir, paths) = (args.first().ok_or(usage)?, args.get(1).ok_or(usage)?);
     let mut est = labels::label_estimator(&EstimatorConfig::default());
     if let Some(v) = args.get(2) {
@@ -34,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(s) => Some(s.parse()?),
     };
     let draw: u32 = args.get(4).map_or(Ok(0), |s| s.parse())?;
+    let stride: usize = args.get(5).map_or(Ok(120), |s| s.parse())?;
     let sel = Selection {
         paths: paths.split(',').map(String::from).collect(),
         ..Default::default()
@@ -50,8 +51,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 Some(m) => m,
                 None => labels::estimate_imu_shift(&path, ii, &est, &nav, draw)?,
             };
-            let sm = labels::smooth_path(&path, ii, STRIDE, &est, &nav, draw, m)?;
-            let scored = labels::label_and_score(&path, ii, STRIDE, &sm);
+            let sm = labels::smooth_path(&path, ii, stride, &est, &nav, draw, m)?;
+            let scored = labels::label_and_score(&path, ii, stride, &sm);
             let (ns, fs) = (&sm.nav, &sm.filter);
             eprintln!(
                 "{} IMU{} shift {m}: GNSS fused {} rejected {}, velocity fused {} rejected {}, updates {} \
@@ -77,6 +78,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .zip(sm.segments.last().and_then(|s| s.nodes.last()))
                 .map_or((0.0, 0.0), |(a, b)| (a.t, b.t));
             let r = &path.reference;
+            // The smoothed and filtered velocity at the fix epochs (whole seconds) against the
+            // reference's: what the receiver measured, less its noise.
+            let (mut vs, mut vf, mut nv) = (0.0, 0.0, 0u32);
+            for n in sm.segments.iter().flat_map(|s| &s.nodes) {
+                let Some(v) = reference_velocity(r, n.t.floor()) else {
+                    continue;
+                };
+                if n.t - n.t.floor() < 1.0 / 120.0 {
+                    if std::env::var("DIAG_DEBUG").is_ok() {
+                        eprintln!(
+                            "    t {:.4} ref {:.3?} sm {:.3?} filt {:.3?}",
+                            n.t,
+                            v.xy(),
+                            n.state.v_n.xy(),
+                            n.filtered.v_n.xy()
+                        );
+                    }
+                    vs += (n.state.v_n - v).xy().norm_squared();
+                    vf += (n.filtered.v_n - v).xy().norm_squared();
+                    nv += 1;
+                }
+            }
+            eprintln!(
+                "  velocity at {nv} fix epochs: smoothed {:.3} m/s, filtered {:.3} m/s (RMS, horizontal)",
+                (vs / f64::from(nv.max(1))).sqrt(),
+                (vf / f64::from(nv.max(1))).sqrt()
+            );
             for w in &scored.windows {
                 let (Some(pa), Some(pb), Some(psi_a), Some(psi_b)) = (
                     interpolate_reference(r, w.t_a),

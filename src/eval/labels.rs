@@ -109,6 +109,9 @@ pub fn smoothed_windows(
 /// paths want 0 to −0.15 s, `examples/label_error_diag.rs`).
 pub const MAX_IMU_SHIFT: i64 = 36;
 
+/// The part of a flight [`estimate_imu_shift`] looks at, s.
+pub const SHIFT_SPAN_S: f64 = 240.0;
+
 /// The IMU-to-receiver time shift, in whole samples, under which the GNSS-aided filter explains
 /// the receiver's velocity best: the smallest mean normalised innovation squared of those
 /// velocities over the flight (the position's 3 m and the barometer's noise hide a 0.1-s shift;
@@ -118,7 +121,8 @@ pub const MAX_IMU_SHIFT: i64 = 36;
 /// attitude the loader aligned the IMU with by up to 0.15 s, path by path, and at 4 m/s² that is
 /// 0.4 m/s of velocity the INS contradicts the receiver with. Uses nothing but the filter's own
 /// innovations (no reference). A coarse grid of 6 samples over ±[`MAX_IMU_SHIFT`], then every
-/// sample about its best.
+/// sample within 3 of its best; over the first [`SHIFT_SPAN_S`] of the flight (a clock offset is
+/// a constant; the RC car's missions last up to 20 min).
 pub fn estimate_imu_shift(
     path: &FlightPath,
     imu_index: usize,
@@ -129,7 +133,8 @@ pub fn estimate_imu_shift(
     let mut best = (f64::INFINITY, 0);
     let score = |m: i64, best: &mut (f64, i64)| -> Result<(), EvalError> {
         // A stride longer than any flight: nodes only where the filter fuses something.
-        let sm = smooth_path(path, imu_index, usize::MAX / 2, estimator, navigator, draw, m)?;
+        let run = (usize::MAX / 2, estimator, navigator, draw);
+        let sm = smooth_span(path, imu_index, run, m, SHIFT_SPAN_S)?;
         let n = sm.nav.gnss_vel_fused + sm.nav.gnss_vel_rejected;
         let nis = sm.nav.gnss_vel_nis_sum / n.max(1) as f64;
         if nis < best.0 {
@@ -141,7 +146,7 @@ pub fn estimate_imu_shift(
         score(m, &mut best)?;
     }
     let c = best.1;
-    for m in (c - 5..=c + 5).filter(|m| *m != c && m.abs() <= MAX_IMU_SHIFT) {
+    for m in (c - 3..=c + 3).filter(|m| *m != c && m.abs() <= MAX_IMU_SHIFT) {
         score(m, &mut best)?;
     }
     Ok(best.1)
@@ -161,11 +166,24 @@ pub fn smooth_path(
     draw: u32,
     imu_shift: i64,
 ) -> Result<Smoothed, EvalError> {
+    let run = (stride, estimator, navigator, draw);
+    smooth_span(path, imu_index, run, imu_shift, f64::INFINITY)
+}
+
+/// [`smooth_path`] over the first `span_s` seconds of the run.
+fn smooth_span(
+    path: &FlightPath,
+    imu_index: usize,
+    (stride, estimator, navigator, draw): (usize, &EstimatorConfig, &NavigatorConfig, u32),
+    imu_shift: i64,
+    span_s: f64,
+) -> Result<Smoothed, EvalError> {
     let imu = &path.imus[imu_index];
     let origin = Origin::protocol_default();
     let (k0, init, t_end) = run_span(path, imu, &origin)?;
     let field = &gnss_sim::FieldSensors::PROTOCOL;
     let model = &estimator.gnss.simulation;
+    let t_end = t_end.min(init.t + span_s);
     let fixes = gnss_sim::simulate_receiver(model, Some(field), path, imu.id, draw, init.t, t_end);
     let baro = gnss_sim::simulate_baro(field, path, imu.id, draw, init.t, t_end);
     let mut ncfg = *navigator;
@@ -229,7 +247,9 @@ pub fn label_and_score(
         errors.windows += 1;
         errors.disp_sq += e.norm_squared();
         errors.disp_claimed_sq += c.trace();
-        errors.disp_nees += c.try_inverse().map_or(f64::INFINITY, |ci| (e.transpose() * ci * e)[0]);
+        errors.disp_nees += c
+            .try_inverse()
+            .map_or(f64::INFINITY, |ci| (e.transpose() * ci * e)[0]);
         errors.disp_filtered_sq += (dp_f.xy() - dp.xy()).norm_squared();
         errors.d_sq += (w.d - dp.xy().norm()).powi(2);
         errors.dh_sq += (w.dh + dp.z).powi(2);
@@ -250,9 +270,9 @@ mod tests {
     use crate::dataset::{load_dir, Selection};
 
     /// The sample paths (CC BY 4.0, in the repository) smoothed with draw 0: the label error
-    /// against the reference stays under 0.35 m per window (measured 0.30 m: the 0.15 m
-    /// is not reached), well below the forward filter's, and the distance label under 0.15 m
-    /// (measured 0.11 m).
+    /// against the reference stays under 0.26 m per window (measured 0.22 m with the IMU's shift
+    /// estimated, 0.30 m without: the 0.15 m is not reached), well below the forward
+    /// filter's, and the distance label under 0.15 m (measured 0.10 m).
     #[test]
     fn smoothed_labels_on_the_sample_are_within_the_target() {
         let dir =
@@ -275,9 +295,11 @@ mod tests {
                 p.name,
                 l.windows.len()
             );
-            // Uniform sample streams, a good receiver: no break, one window at the start refused.
+            // Uniform sample streams, a good receiver: no break, one window at the start refused
+            // and, where the IMU is shifted back, perhaps the last (no sample to shift in).
             assert!(l.splits.is_empty(), "{:?}", l.splits);
-            assert_eq!(l.refused.values().sum::<u64>(), 1, "{:?}", l.refused);
+            let refused = l.refused.values().sum::<u64>();
+            assert!((1..=2).contains(&refused), "{:?}", l.refused);
             total.add(&l.errors);
         }
         eprintln!(
@@ -287,9 +309,115 @@ mod tests {
             total.disp_filtered_rms(),
             total.d_rms()
         );
-        assert!(total.disp_rms() < 0.35, "{}", total.disp_rms());
+        assert!(total.disp_rms() < 0.26, "{}", total.disp_rms());
         assert!(total.d_rms() < 0.15, "{}", total.d_rms());
         assert!(total.disp_rms() < 0.6 * total.disp_filtered_rms());
+    }
+
+    /// A quadrotor-like snake (3.4 m/s forward, ±4 m sideways at 1.2 rad/s: 5.8 m/s² peak) for
+    /// 60 s, reference at 10 Hz, an exact IMU at 120 Hz (central differences of the kinematics,
+    /// h = 1 ms) whose every sample carries the motion of `lag_s` earlier.
+    fn lagged_flight(lag_s: f64) -> FlightPath {
+        use crate::dataset::{ImuStream, LoadReport, Platform, Trajectory};
+        use crate::frames::{Euler, ImuSample, RefSample, Vec3};
+        let position = |t: f64| {
+            Vec3::new(
+                3.4 * t,
+                4.0 * (1.2 * t).sin(),
+                -10.0 - 0.5 * (0.6 * t).sin(),
+            )
+        };
+        let attitude = |t: f64| {
+            Euler {
+                roll: 0.15 * (0.9 * t + 0.5).sin(),
+                pitch: -0.1 + 0.05 * (0.7 * t).cos(),
+                yaw: 0.2 + 0.3 * (0.4 * t).sin(),
+            }
+            .to_quat()
+        };
+        let geo = Origin::protocol_default().geo;
+        let g_n = Vec3::new(0.0, 0.0, crate::earth::gravity(geo.lat, geo.h));
+        let h = 1e-3;
+        let imu = |t: f64| {
+            let u = t - lag_s;
+            let acc = (position(u + h) - 2.0 * position(u) + position(u - h)) / (h * h);
+            let q = attitude(u);
+            let dq = attitude(u - h).inverse() * attitude(u + h);
+            ImuSample {
+                t,
+                f_b: q.inverse() * (acc - g_n),
+                w_b: dq.scaled_axis() / (2.0 * h),
+            }
+        };
+        let reference = (0..=600)
+            .map(|k| {
+                let t = f64::from(k) / 10.0;
+                RefSample {
+                    t,
+                    p_n: position(t),
+                    att: Some(Euler::from_quat(&attitude(t))),
+                }
+            })
+            .collect();
+        FlightPath {
+            dataset: "synthetic".into(),
+            platform: Platform::Quadrotor,
+            name: "lagged".into(),
+            session: None,
+            trajectory: Trajectory::Pts,
+            reference,
+            imus: vec![ImuStream {
+                id: 1,
+                file: "synthetic".into(),
+                samples: (0..60 * 120).map(|k| imu(f64::from(k) / 120.0)).collect(),
+                ahrs_yaw: None,
+                lag_s: 0.0,
+                lag_score: 1.0,
+                report: LoadReport::default(),
+            }],
+            lag_s: 0.0,
+        }
+    }
+
+    /// An IMU 0.1 s late against the receiver (12 samples): the shift is found from the
+    /// receiver velocity's innovations alone (a punctual IMU's is 0), and the labels smoothed
+    /// with it are closer to the true displacement than unshifted (the labeller before the
+    /// shift): measured 0.114 against 0.129 m. Small here: with an exact IMU the labeller's
+    /// vibration factor 300 lets the receiver's velocity (σ 0.1 m/s) set the labels, 0.11 m.
+    #[test]
+    fn a_late_imu_is_found_and_its_labels_match_the_truth() {
+        let path = lagged_flight(0.1);
+        let (est, nav) = (
+            label_estimator(&EstimatorConfig::default()),
+            NavigatorConfig::default(),
+        );
+        let shift = estimate_imu_shift(&path, 0, &est, &nav, 0).unwrap();
+        assert!((shift + 12).abs() <= 1, "shift {shift}");
+        // Stride 60: window ends at the fixes and between them (where the INS carries them).
+        let score = |m: i64| {
+            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, m).unwrap();
+            label_and_score(&path, 0, 60, &sm).errors
+        };
+        let (found, none) = (score(shift), score(0));
+        eprintln!(
+            "late IMU: shift {shift}: {:.3} m (NEES {:.2}); unshifted {:.3} m (NEES {:.2})",
+            found.disp_rms(),
+            found.disp_nees_per_dof(),
+            none.disp_rms(),
+            none.disp_nees_per_dof()
+        );
+        assert!(found.windows > 100, "{}", found.windows);
+        assert!(found.disp_rms() < 0.13, "{}", found.disp_rms());
+        assert!(
+            found.disp_rms() < 0.95 * none.disp_rms(),
+            "{} vs {}",
+            found.disp_rms(),
+            none.disp_rms()
+        );
+        // And a punctual IMU is left alone.
+        let punctual = lagged_flight(0.0);
+        let s0 = estimate_imu_shift(&punctual, 0, &est, &nav, 0).unwrap();
+        assert!(s0.abs() <= 1, "shift {s0}");
     }
 
     #[test]
