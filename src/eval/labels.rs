@@ -109,6 +109,13 @@ pub fn smoothed_windows(
 /// paths want 0 to −0.15 s, `examples/label_error_diag.rs`).
 pub const MAX_IMU_SHIFT: i64 = 36;
 
+/// How much lower than unshifted the best shift's mean velocity NIS must be for
+/// [`estimate_imu_shift`] to take it. The quadrotor's training paths: 0.55–0.85 for shifts of
+/// −3 to −12 samples (0.97–0.99 on Horizontal/path_8, whose best is +1); the RC car's missions h
+/// and k: 0.91–0.98 for shifts of +11 to +22 samples that disagree between a mission's IMUs and
+/// made its heading-frame labels worse (0.230 -> 0.262 m), so the car's stay unshifted.
+pub const MIN_NIS_RATIO: f64 = 0.9;
+
 /// The part of a flight [`estimate_imu_shift`] looks at, s.
 pub const SHIFT_SPAN_S: f64 = 240.0;
 
@@ -122,7 +129,8 @@ pub const SHIFT_SPAN_S: f64 = 240.0;
 /// 0.4 m/s of velocity the INS contradicts the receiver with. Uses nothing but the filter's own
 /// innovations (no reference). A coarse grid of 6 samples over ±[`MAX_IMU_SHIFT`], then every
 /// sample within 3 of its best; over the first [`SHIFT_SPAN_S`] of the flight (a clock offset is
-/// a constant; the RC car's missions last up to 20 min).
+/// a constant; the RC car's missions last up to 20 min). 0 unless the best beats it by
+/// [`MIN_NIS_RATIO`].
 pub fn estimate_imu_shift(
     path: &FlightPath,
     imu_index: usize,
@@ -145,11 +153,18 @@ pub fn estimate_imu_shift(
     for m in (-MAX_IMU_SHIFT..=MAX_IMU_SHIFT).step_by(6) {
         score(m, &mut best)?;
     }
+    let mut at0 = (f64::INFINITY, 0);
+    score(0, &mut at0)?;
     let c = best.1;
     for m in (c - 3..=c + 3).filter(|m| *m != c && m.abs() <= MAX_IMU_SHIFT) {
         score(m, &mut best)?;
     }
-    Ok(best.1)
+    // A shift must explain the receiver clearly better than none.
+    Ok(if best.0 < MIN_NIS_RATIO * at0.0 {
+        best.1
+    } else {
+        0
+    })
 }
 
 /// The smoothed flight of one IMU of a path (S7 receiver of draw `draw`, barometer), with a node
