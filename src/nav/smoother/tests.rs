@@ -129,6 +129,16 @@ fn rts_equals_the_batch_least_squares_solution_on_a_linear_gaussian_model() {
             assert!(sm[i].1[(j, j)] <= rec[i].0[(j, j)] + 1e-12);
         }
     }
+    // The cross-covariances a displacement's σ is made of (Smoothed::displacement_cov):
+    // Gᵢ ⋯ Gⱼ₋₁ Pˢⱼ against the joint posterior's off-diagonal blocks.
+    let gains = rts_with_gains(&links).unwrap();
+    for (i, j) in [(0, 1), (2, 5), (3, 13), (7, 8)] {
+        let chain = gains[i..j].iter().fold(Cov::identity(), |c, g| c * g.2);
+        let got = DMatrix::from_column_slice(N, N, (chain * gains[j].1).as_slice());
+        let want = cov.view((N * i, N * j), (N, N)).into_owned();
+        let err = (got - want).abs().max();
+        assert!(err < 1e-8, "cross-covariance {i},{j} differs by {err}");
+    }
 }
 
 #[test]
