@@ -86,15 +86,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     continue;
                 };
                 if n.t - n.t.floor() < 1.0 / 120.0 {
-                    if std::env::var("DIAG_DEBUG").is_ok() {
-                        eprintln!(
-                            "    t {:.4} ref {:.3?} sm {:.3?} filt {:.3?}",
-                            n.t,
-                            v.xy(),
-                            n.state.v_n.xy(),
-                            n.filtered.v_n.xy()
-                        );
-                    }
                     vs += (n.state.v_n - v).xy().norm_squared();
                     vf += (n.filtered.v_n - v).xy().norm_squared();
                     nv += 1;
