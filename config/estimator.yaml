@@ -81,6 +81,7 @@ constraints:           # motion constraints (src/nav/aiding/constraints.rs), off
     enabled: true
     sigma_lateral_m_s: 0.2
     sigma_vertical_m_s: 0.1
+    while_aided: true  # also while GNSS aids: the receiver's velocity then aligns the heading
   forward_speed:       # ground: the network's distance per window
     enabled: true
     extra_sigma_m_s: 0.1

@@ -1050,6 +1050,8 @@ pub(crate) mod tests {
         let g = crate::earth::gravity(state.pos.lat, state.pos.h);
         let nhc = NonHolonomic {
             mounting: Mounting::default(),
+            lever_arm: Vec3::zeros(),
+            w_b: Vec3::zeros(),
             sigma_lateral: 0.2,
             sigma_vertical: 0.1,
             gate: None,

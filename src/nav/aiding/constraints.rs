@@ -18,7 +18,9 @@ use crate::frames::{Euler, ImuSample, Vec3};
 use crate::mqn::model::Prediction;
 use crate::nav::aiding::drag::{DragConfig, DragOffset, RotorDrag};
 use crate::nav::aiding::fuse;
-use crate::nav::aiding::nhc::{ForwardSpeed, ForwardSpeedConfig, NhcConfig, NonHolonomic};
+use crate::nav::aiding::nhc::{
+    ForwardSpeed, ForwardSpeedConfig, LeverFit, NhcConfig, NonHolonomic,
+};
 use crate::nav::aiding::zupt::{
     GroundState, SaidGroundState, ZeroVelocity, ZuptConfig, ZuptDetector,
 };
@@ -224,6 +226,8 @@ pub struct ConstraintStats {
     pub drag_offset_refused: u64,
     /// Times the drag offset was found to have changed and was learnt anew.
     pub drag_offset_changes: u64,
+    /// The aided lateral velocity at the IMU against the yaw rate: the lever arm it shows.
+    pub lever_fit: LeverFit,
 }
 
 /// χ² gates at 99.9 % (1, 2, 3 dof): a constraint that disagrees this much with the state is a
@@ -353,7 +357,25 @@ impl ConstraintAiding {
         {
             self.learn_drag_offset(ekf, s.t, f_mean, stats);
         }
+        if vehicle == Vehicle::Ground
+            && self.cfg.nhc.enabled
+            && self.cfg.apply != ConstraintUse::Off
+            && aided
+            && !dead_reckoning
+        {
+            self.fit_lever_arm(ekf, s.w_b, stats);
+        }
         if !self.active(s.t, dead_reckoning) {
+            // A ground vehicle's non-holonomic constraint holds while GNSS aids too: with it
+            // the receiver's velocity aligns the heading before an outage (`network-weak`
+            // keeps the constraints to the gaps the network leaves).
+            if vehicle == Vehicle::Ground
+                && self.cfg.apply == ConstraintUse::Outages
+                && self.cfg.nhc.enabled
+                && self.cfg.nhc.while_aided
+            {
+                stats.nhc.add(fuse(ekf, &self.non_holonomic(s.w_b)));
+            }
             return;
         }
         let quiet = self.cfg.zupt.enabled && self.zupt.at_rest();
@@ -371,13 +393,7 @@ impl ConstraintAiding {
         }
         match vehicle {
             Vehicle::Ground if self.cfg.nhc.enabled => {
-                let m = NonHolonomic {
-                    mounting: self.mounting,
-                    sigma_lateral: self.cfg.nhc.sigma_lateral_m_s,
-                    sigma_vertical: self.cfg.nhc.sigma_vertical_m_s,
-                    gate: Some(GATE_2),
-                };
-                stats.nhc.add(fuse(ekf, &m));
+                stats.nhc.add(fuse(ekf, &self.non_holonomic(s.w_b)));
             }
             Vehicle::Multirotor
                 if self.cfg.drag.enabled
@@ -392,6 +408,29 @@ impl ConstraintAiding {
             }
             _ => {}
         }
+    }
+
+    fn non_holonomic(&self, w_b: Vec3) -> NonHolonomic {
+        NonHolonomic {
+            mounting: self.mounting,
+            lever_arm: Vec3::from(self.cfg.nhc.lever_arm_m),
+            w_b,
+            sigma_lateral: self.cfg.nhc.sigma_lateral_m_s,
+            sigma_vertical: self.cfg.nhc.sigma_vertical_m_s,
+            gate: Some(GATE_2),
+        }
+    }
+
+    /// While GNSS aids, the IMU's lateral velocity against the yaw rate ([`LeverFit`]), where
+    /// the car moves (at rest both are noise).
+    fn fit_lever_arm(&self, ekf: &Ekf, w_b: Vec3, stats: &mut ConstraintStats) {
+        let x = Nominal::of(ekf);
+        let (v_v, _) = self.mounting.velocity(&x);
+        if v_v.x.abs() < self.cfg.forward_speed.min_unsigned_speed_m_s {
+            return;
+        }
+        let w_v = self.mounting.c_vb * (w_b - x.state.b_g);
+        stats.lever_fit.add(w_v.z, v_v.y);
     }
 
     fn rotor_drag(&self, f_b: Vec3, offset: nalgebra::Vector2<f64>) -> RotorDrag {
@@ -483,7 +522,7 @@ mod tests {
     use crate::earth::{self, Origin};
     use crate::mqn::model::ModelError;
     use crate::mqn::window::{RATE_HZ, WINDOW};
-    use crate::nav::aiding::gnss::GnssFix;
+    use crate::nav::aiding::gnss::{GnssFix, GnssVelocity};
     use crate::nav::config::EstimatorConfig;
     use crate::nav::ins::NavState;
     use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse, Regressor};
@@ -620,7 +659,7 @@ mod tests {
     ) -> (f64, f64, Navigator) {
         let (att, imu) = truth(vehicle, imu_pitch_deg);
         let secs = 70.0;
-        let nav = fly_for(est, reg, network_use, att.to_quat(), imu, secs, 10.0);
+        let nav = fly_for(est, reg, network_use, att.to_quat(), imu, secs, 10.0, None);
         let e = nav.position_ned().unwrap() - v_true() * secs;
         let (along, across) = (
             Vec3::new(YAW.cos(), YAW.sin(), 0.0),
@@ -630,7 +669,8 @@ mod tests {
     }
 
     /// `secs` of flight at v_true from attitude `q0` with the IMU `imu`, 1-Hz GNSS until
-    /// `gnss_until` s.
+    /// `gnss_until` s, with the receiver's velocity at 1-σ `vel_sigma` where given.
+    #[allow(clippy::too_many_arguments)]
     fn fly_for(
         est: EstimatorConfig,
         reg: Option<Box<dyn Regressor>>,
@@ -639,6 +679,7 @@ mod tests {
         imu: impl Fn(f64) -> ImuSample,
         secs: f64,
         gnss_until: f64,
+        vel_sigma: Option<f64>,
     ) -> Navigator {
         let origin = Origin::protocol_default();
         let cfg = NavigatorConfig {
@@ -664,7 +705,11 @@ mod tests {
                     p_n: v_true() * t,
                     h_acc: 3.0,
                     v_acc: 5.0,
-                    vel: None,
+                    vel: vel_sigma.map(|sigma| GnssVelocity {
+                        v_n: v_true(),
+                        sigma_ne: sigma,
+                        sigma_d: Some(2.0 * sigma),
+                    }),
                 });
             }
         }
@@ -692,6 +737,48 @@ mod tests {
         assert_eq!(nhc.stats().constraints.forward_speed, Counts::default());
         assert_eq!(s.at_rest, 0, "{s:?}");
         assert_eq!(both.stats().network_updates, 0, "the network itself is off");
+    }
+
+    /// A car that does not slide moves along its nose, so while GNSS aids the non-holonomic
+    /// constraint lets the receiver's velocity observe the heading (Groves §15.4.1); at constant
+    /// velocity (no horizontal specific force) nothing else does, and the outage would start
+    /// from the initial heading error.
+    #[test]
+    fn while_gnss_aids_a_cars_nhc_lets_the_receivers_velocity_align_its_heading() {
+        let heading_error_deg = |while_aided: bool| {
+            let (att, imu) = truth(Vehicle::Ground, 0.0);
+            let est = EstimatorConfig {
+                vehicle: Some(Vehicle::Ground),
+                constraints: ConstraintConfig {
+                    apply: ConstraintUse::Outages,
+                    nhc: NhcConfig {
+                        while_aided,
+                        ..Default::default()
+                    },
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let q0 = Euler {
+                yaw: YAW + 10f64.to_radians(),
+                ..att
+            }
+            .to_quat();
+            let nav = fly_for(est, None, NetworkUse::Off, q0, imu, 10.0, 10.0, Some(0.1));
+            let yaw = Euler::from_quat(&nav.ekf().unwrap().state().q).yaw;
+            let nhc = nav.stats().constraints.nhc;
+            (crate::frames::wrap_pi(yaw - YAW).to_degrees(), nhc)
+        };
+        let (off, nhc_off) = heading_error_deg(false);
+        let (on, nhc_on) = heading_error_deg(true);
+        assert_eq!(nhc_off, Counts::default(), "no outage, no NHC");
+        assert!(
+            off.abs() > 8.0,
+            "without the NHC the heading stays off: {off:.2}°"
+        );
+        // 10 fixes of 0.1 m/s at 4 m/s: 1.4° each, 0.45° together.
+        assert!(on.abs() < 1.5, "with it: {on:.2}°");
+        assert!(nhc_on.fused > 90 && nhc_on.rejected < 5, "{nhc_on:?}");
     }
 
     #[test]
@@ -1010,7 +1097,7 @@ mod tests {
         };
         let est = multirotor_in_outages(drag);
         let secs = 126.0;
-        let nav = fly_for(est, None, NetworkUse::Off, att(0.0), imu, secs, 66.0);
+        let nav = fly_for(est, None, NetworkUse::Off, att(0.0), imu, secs, 66.0, None);
         let e = nav.position_ned().unwrap() - v_true() * secs;
         let p = nav.ekf().unwrap().covariance();
         let p_h = nalgebra::Matrix2::new(p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);

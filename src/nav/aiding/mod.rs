@@ -254,8 +254,11 @@ mod tests {
                 },
                 role: network_error::WindowRole::Aid,
             })),
+            // The IMU off the axle on every axis, turning on every axis.
             Box::new(Model::<2, _>(nhc::NonHolonomic {
                 mounting: mounting(),
+                lever_arm: Vec3::new(0.15, -0.04, -0.08),
+                w_b: Vec3::new(0.1, -0.2, 0.5),
                 sigma_lateral: 0.2,
                 sigma_vertical: 0.1,
                 gate: None,
