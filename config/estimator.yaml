@@ -82,6 +82,7 @@ constraints:           # motion constraints (src/nav/aiding/constraints.rs), off
     sigma_lateral_m_s: 0.2
     sigma_vertical_m_s: 0.1
     while_aided: true  # also while GNSS aids: the receiver's velocity then aligns the heading
+    lever_arm_m: [0.2, 0.0, 0.0]  # IMU from the rear axle (vehicle FRD): the car's, from examples/car_nhc_lever
   forward_speed:       # ground: the network's distance per window
     enabled: true
     extra_sigma_m_s: 0.1

@@ -2,7 +2,9 @@
 //! axle would (v_y = ω_z·l)? Per path and IMU, the least-squares line of the aided filter's
 //! lateral vehicle-frame velocity at the IMU on the bias-corrected yaw rate
 //! ([`mqnav::nav::aiding::nhc::LeverFit`]): its slope l (m, + ahead of the axle), its standard
-//! error and the correlation, from S1 (GNSS throughout) and from S7's aided start.
+//! error and the correlation, from S1 (GNSS throughout) and from S7's 10-s aided start (too short
+//! to tell: the heading still converges). The constraints run as in S7's outages (`use:
+//! outages`) but not while aided, so that no lever arm is assumed in what is fitted.
 //!
 //! `cargo run --example car_nhc_lever -- DATA MODEL.onnx PATHS` (configuration as
 //! `car_outage_heading`'s: `OUTAGE_CONFIG`, `OUTAGE_IMUS`). Training missions (h, j-n) only.
@@ -21,8 +23,11 @@ fn main() -> Result<(), common::Error> {
     }
     let sel = common::selection(args.get(2))?;
     let model = Arc::new(Model::load(std::path::Path::new(&args[1]))?);
+    let mut estimator = common::estimator_config()?;
+    eval::enable_constraints(&mut estimator);
+    estimator.constraints.nhc.while_aided = false;
     let ctx = RunContext {
-        estimator: common::estimator_config()?,
+        estimator,
         navigator: Default::default(),
         model: Some(model),
     };

@@ -33,20 +33,25 @@ pub struct NhcConfig {
     /// outage error (`cargo run --example car_outage_heading`).
     pub while_aided: bool,
     /// The IMU's position from the rear axle's centre in the vehicle frame (FRD), m: the point
-    /// the constraint holds at.
+    /// the constraint holds at. The RC car's: the aided lateral velocity's slope on the yaw rate
+    /// over S1's runs on the training missions h, j-n is +0.03 to +0.53 m per mission and DOT,
+    /// ≈ 0.2 m typical (`cargo run --example car_nhc_lever`; DATA.md gives no position).
     pub lever_arm_m: [f64; 3],
 }
 
 impl Default for NhcConfig {
     /// The RC car: 0.85 m/s snake drives at about ±0.5 rad/s of yaw rate, IMUs some 0.1–0.2 m
     /// from the axle and rolled or yawed by a few degrees (DATA.md): ≈ 0.1 m/s sideways, doubled.
+    /// With the lever arm modelled σ stays 0.2: the fitted lever differs per mission and DOT by
+    /// ±0.15 m about 0.2 (≈ 0.08 m/s left at 0.5 rad/s); on h, j-n (S7, 3 draws) 0.1 gave HRMSE
+    /// 60.3 m, NEES 1.10, 0.2 58.5 m, NEES 0.85.
     fn default() -> Self {
         Self {
             enabled: true,
             sigma_lateral_m_s: 0.2,
             sigma_vertical_m_s: 0.1,
             while_aided: true,
-            lever_arm_m: [0.0; 3],
+            lever_arm_m: [0.2, 0.0, 0.0],
         }
     }
 }
