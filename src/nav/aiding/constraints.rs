@@ -251,6 +251,8 @@ pub struct ConstraintAiding {
     /// Sum and count of the specific force since the last update (the drag measurement is
     /// their mean: the vibration averages out).
     f_sum: Vec3,
+    /// And of the angular rate (the lever arm's ω: a vibration averages out of it too).
+    w_sum: Vec3,
     f_n: u32,
     /// Time of the last confident network update.
     last_confident_t: f64,
@@ -267,6 +269,7 @@ impl ConstraintAiding {
             drag_offset: DragOffset::new(cfg.drag),
             next_t: f64::NEG_INFINITY,
             f_sum: Vec3::zeros(),
+            w_sum: Vec3::zeros(),
             f_n: 0,
             last_confident_t: f64::NEG_INFINITY,
         }
@@ -294,6 +297,7 @@ impl ConstraintAiding {
     pub fn reset(&mut self, t: f64) {
         self.next_t = t;
         self.f_sum = Vec3::zeros();
+        self.w_sum = Vec3::zeros();
         self.f_n = 0;
         self.zupt.clear();
         self.last_confident_t = t;
@@ -341,13 +345,16 @@ impl ConstraintAiding {
         let Some(vehicle) = self.vehicle else { return };
         self.zupt.push(s);
         self.f_sum += s.f_b;
+        self.w_sum += s.w_b;
         self.f_n += 1;
         if s.t < self.next_t - 0.5 / crate::mqn::window::RATE_HZ {
             return;
         }
         self.next_t = s.t + 1.0 / self.cfg.rate_hz;
         let f_mean = self.f_sum / f64::from(self.f_n.max(1));
+        let w_mean = self.w_sum / f64::from(self.f_n.max(1));
         self.f_sum = Vec3::zeros();
+        self.w_sum = Vec3::zeros();
         self.f_n = 0;
         if vehicle == Vehicle::Multirotor
             && self.cfg.drag.enabled
@@ -363,7 +370,7 @@ impl ConstraintAiding {
             && aided
             && !dead_reckoning
         {
-            self.fit_lever_arm(ekf, s.w_b, stats);
+            self.fit_lever_arm(ekf, w_mean, stats);
         }
         if !self.active(s.t, dead_reckoning) {
             // A ground vehicle's non-holonomic constraint holds while GNSS aids too: with it
@@ -374,7 +381,7 @@ impl ConstraintAiding {
                 && self.cfg.nhc.enabled
                 && self.cfg.nhc.while_aided
             {
-                stats.nhc.add(fuse(ekf, &self.non_holonomic(s.w_b)));
+                stats.nhc.add(fuse(ekf, &self.non_holonomic(w_mean)));
             }
             return;
         }
@@ -393,7 +400,7 @@ impl ConstraintAiding {
         }
         match vehicle {
             Vehicle::Ground if self.cfg.nhc.enabled => {
-                stats.nhc.add(fuse(ekf, &self.non_holonomic(s.w_b)));
+                stats.nhc.add(fuse(ekf, &self.non_holonomic(w_mean)));
             }
             Vehicle::Multirotor
                 if self.cfg.drag.enabled

@@ -44,7 +44,8 @@ impl Default for NhcConfig {
     /// from the axle and rolled or yawed by a few degrees (DATA.md): ≈ 0.1 m/s sideways, doubled.
     /// With the lever arm modelled σ stays 0.2: the fitted lever differs per mission and DOT by
     /// ±0.15 m about 0.2 (≈ 0.08 m/s left at 0.5 rad/s); on h, j-n (S7, 3 draws) 0.1 gave HRMSE
-    /// 60.3 m, NEES 1.10, 0.2 58.5 m, NEES 0.85.
+    /// 60.3 m, NEES 1.10, 0.2 58.5 m, NEES 0.85 (with the rate of the update's sample; with the
+    /// interval's mean rate, as now, 0.2 gives 58.4 m, NEES 0.83).
     fn default() -> Self {
         Self {
             enabled: true,
