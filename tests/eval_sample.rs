@@ -265,18 +265,19 @@ fn cli_eval_writes_the_documented_json_and_a_plot() {
         .as_f64()
         .is_some());
     assert_eq!(v["scenarios"][1]["id"], "S2");
-    // S3–S6, each as the paper's method and ours, S7 for the INS alone, with the network and
-    // with the network and the motion constraints, and the network tables.
+    // S3–S6, each as the paper's method and ours, S7 for the INS alone, with the motion
+    // constraints, with the network and with both, and the network tables.
     let ids: Vec<String> = v["scenarios"]
         .as_array()
         .unwrap()
         .iter()
         .map(|s| format!("{}/{}", s["id"], s["variant"]))
         .collect();
-    assert_eq!(ids.len(), 13, "{ids:?}");
+    assert_eq!(ids.len(), 14, "{ids:?}");
     for id in [
         "\"S6\"/\"ours\"",
         "\"S7\"/\"ins\"",
+        "\"S7\"/\"ins+constraints\"",
         "\"S7\"/\"ins+network\"",
     ] {
         assert!(ids.contains(&id.to_string()), "{id} in {ids:?}");
