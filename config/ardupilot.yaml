@@ -61,7 +61,7 @@ estimator:
     # shift or a turn: the offset's change check (drag.offset_check_s) learns it afresh, and a
     # change too young for the check widens its variance. The 1-h soak with these settings
     # (mqnav-sitl soak --daemon-config sitl/soak-shipped.yaml [--s7]): worst error within 10 s
-    # after an outage 8.1 m (S7 sensors: 8.4 m; 40.8 / 48.4 m before the two, from
+    # after an outage 8.1 m (S7 sensors: 8.1 m; 40.8 / 48.4 m before the two, from
     # Vertical/path_16 flown after path_15).
     drag:
       k_per_s: 0.25            # fitted on the bundled quadrotor's flights

@@ -113,7 +113,12 @@ fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str])
         outage,
         ..EstimatorConfig::default()
     };
+    // The model these rules were written against: the receiver's velocity at its own accuracy and
+    // the non-holonomic constraint in outages only, at the IMU (the added error and the constraint
+    // while aided, at the rear axle, each keep the heading honest and hide the collapse).
     estimator.gnss.velocity_sigma_added_m_s = 0.0;
+    estimator.constraints.nhc.while_aided = false;
+    estimator.constraints.nhc.lever_arm_m = [0.0; 3];
     let navigator = NavigatorConfig::default();
     car_errors(
         Scenario::FieldOutage,
