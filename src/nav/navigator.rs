@@ -238,6 +238,9 @@ pub struct NavStats {
     pub gnss_vel_fused: u64,
     pub gnss_vel_rejected: u64,
     pub gnss_vel_invalid: u64,
+    /// Runs of refused receiver velocities ended by a re-anchoring on the velocity (also in
+    /// `gnss_vel_fused`).
+    pub gnss_vel_reanchored: u64,
     /// Σ of the receiver velocities' normalised innovation squared, fused and rejected (how well
     /// the INS agrees with the receiver: the smoothed labels' IMU-to-receiver time shift).
     pub gnss_vel_nis_sum: f64,
@@ -1002,6 +1005,16 @@ impl Navigator {
                 self.stats.gnss_vel_rejected += 1;
                 self.stats.gnss_vel_nis_sum += nis;
                 tracing::debug!(t = fix.t, nis, "GNSS velocity rejected by its gate");
+            }
+            Some(VelocityOutcome::Reanchored { nis }) => {
+                self.stats.gnss_vel_fused += 1;
+                self.stats.gnss_vel_reanchored += 1;
+                self.stats.gnss_vel_nis_sum += nis;
+                tracing::info!(
+                    t = fix.t,
+                    nis,
+                    "GNSS velocity refused for reset_after_s: the filter's velocity and tilt widened, re-anchored on it"
+                );
             }
             Some(VelocityOutcome::Invalid) => {
                 self.stats.gnss_vel_invalid += 1;

@@ -147,6 +147,11 @@ pub enum VelocityOutcome {
     Rejected {
         nis: f64,
     },
+    /// Refused for `reset_after_s`, then taken as the filter's error: the velocity and the tilt
+    /// widened by what that error implies, and fused (`nis` of the refused innovation).
+    Reanchored {
+        nis: f64,
+    },
     /// Non-finite, or a zero, negative or non-finite accuracy; or the filter refused it.
     Invalid,
 }
@@ -173,6 +178,8 @@ pub struct GnssAiding {
     recovery: Option<Recovery>,
     /// Time of the last fix fused or re-anchored on.
     last_taken_t: Option<f64>,
+    /// Time of the first receiver velocity of the current run of refused ones.
+    vel_rejecting_since: Option<f64>,
 }
 
 /// The first seconds after an outage ([`GnssAiding::begin_recovery`]).
@@ -204,6 +211,7 @@ impl GnssAiding {
             rejected_p: None,
             recovery: None,
             last_taken_t: None,
+            vel_rejecting_since: None,
         }
     }
 
@@ -261,14 +269,14 @@ impl GnssAiding {
         }
         let added = |s: f64| s.hypot(self.vel_sigma_added);
         let sigma_ne = added(vel.sigma_ne);
-        let outcome = match vel.sigma_d {
+        let fuse = |ekf: &mut Ekf, gated: bool| match vel.sigma_d {
             Some(sd) => fuse_at(
                 ekf,
                 past,
                 &Velocity::<3> {
                     v_n: vel.v_n,
                     sigma: Vec3::new(sigma_ne, sigma_ne, added(sd)),
-                    gate: self.vel_gate_3d,
+                    gate: self.vel_gate_3d.filter(|_| gated),
                 },
             ),
             None => fuse_at(
@@ -277,13 +285,40 @@ impl GnssAiding {
                 &Velocity::<2> {
                     v_n: vel.v_n.xy(),
                     sigma: nalgebra::Vector2::repeat(sigma_ne),
-                    gate: self.vel_gate_2d,
+                    gate: self.vel_gate_2d.filter(|_| gated),
                 },
             ),
         };
-        Some(match outcome {
-            UpdateOutcome::Accepted { nis } => VelocityOutcome::Fused { nis },
-            UpdateOutcome::Rejected { nis } => VelocityOutcome::Rejected { nis },
+        Some(match fuse(ekf, true) {
+            UpdateOutcome::Accepted { nis } => {
+                self.vel_rejecting_since = None;
+                VelocityOutcome::Fused { nis }
+            }
+            UpdateOutcome::Rejected { nis } => {
+                let since = *self.vel_rejecting_since.get_or_insert(fix.t);
+                if fix.t - since < self.reset_after_s {
+                    return Some(VelocityOutcome::Rejected { nis });
+                }
+                // As for the position: a velocity refused for `reset_after_s` is the filter's
+                // error, not the receiver's (after a reboot an overconfident tilt let the INS's
+                // velocity run off while the gate refused every velocity that showed it, soak
+                // --s7: 79 m at +9 s). Widen the velocity by the innovation and the tilt by the
+                // one that grows such an error over the run (δv = g·δθ·T, Groves §14.2), fuse.
+                let at = past.map_or(ekf.state().v_n, |p| p.state.v_n);
+                let dv = match vel.sigma_d {
+                    Some(_) => (vel.v_n - at).norm(),
+                    None => (vel.v_n - at).xy().norm(),
+                };
+                let pos = ekf.state().pos;
+                let g = crate::earth::gravity(pos.lat, pos.h);
+                let tilt = dv / (g * self.reset_after_s.max(1.0));
+                ekf.widen(0.0, dv, tilt);
+                self.vel_rejecting_since = None;
+                match fuse(ekf, false) {
+                    UpdateOutcome::Invalid => VelocityOutcome::Invalid,
+                    _ => VelocityOutcome::Reanchored { nis },
+                }
+            }
             UpdateOutcome::Invalid => VelocityOutcome::Invalid,
         })
     }
@@ -617,6 +652,41 @@ mod tests {
         assert_eq!(ekf.state().v_n, st.v_n);
         let none = GnssFix { vel: None, ..jump };
         assert_eq!(aiding.update_velocity(&mut ekf, &none, None), None);
+    }
+
+    /// A velocity the overconfident filter refuses at every fix (5 m/s off, P_v 0.01) is its own
+    /// error once refused for `reset_after_s`: then the velocity is widened, the measurement fused
+    /// and the filter's velocity taken to the receiver's; before, it was refused for ever.
+    #[test]
+    fn a_velocity_refused_for_reset_after_s_is_re_anchored_on() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let mut aiding = with_added(0.0);
+        let off = Vec3::new(5.0, 0.0, 0.0);
+        let mut outs = Vec::new();
+        for k in 0..5 {
+            let fix = GnssFix {
+                t: k as f64,
+                ..with_velocity(st.v_n + off, 0.1, Some(0.2))
+            };
+            outs.push(aiding.update_velocity(&mut ekf, &fix, None).unwrap());
+        }
+        // Refused at 0, 1, 2 s; at 3 s (reset_after_s) re-anchored; then fused.
+        assert!(
+            outs[..3]
+                .iter()
+                .all(|o| matches!(o, VelocityOutcome::Rejected { .. })),
+            "{outs:?}"
+        );
+        assert!(
+            matches!(outs[3], VelocityOutcome::Reanchored { nis } if nis > 200.0),
+            "{outs:?}"
+        );
+        assert!(matches!(outs[4], VelocityOutcome::Fused { .. }), "{outs:?}");
+        let dv = ekf.state().v_n - st.v_n;
+        assert!((dv.x - 5.0).abs() < 0.1, "{dv}");
+        // The tilt widened by the one that grows 5 m/s over 3 s: 5/(g·3) = 0.17 rad.
+        assert!(ekf.covariance()[(crate::nav::ekf::IE, crate::nav::ekf::IE)] > 0.15f64.powi(2));
     }
 
     #[test]
