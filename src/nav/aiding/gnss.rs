@@ -234,6 +234,8 @@ impl GnssAiding {
     /// fixes, those are refused as a jump and the navigator falls back to dead reckoning
     /// (issue 13 defect 4). A fix outside the widened covariance is still refused as a jump.
     pub fn begin_recovery(&mut self, ekf: &Ekf, t: f64) {
+        // Velocities refused before the gap and after it are no one run of refusals.
+        self.vel_rejecting_since = None;
         if self.recovery.is_some_and(|r| t <= r.until) {
             return;
         }
@@ -687,6 +689,32 @@ mod tests {
         assert!((dv.x - 5.0).abs() < 0.1, "{dv}");
         // The tilt widened by the one that grows 5 m/s over 3 s: 5/(g·3) = 0.17 rad.
         assert!(ekf.covariance()[(crate::nav::ekf::IE, crate::nav::ekf::IE)] > 0.15f64.powi(2));
+    }
+
+    /// Refusals before an outage and after it are two runs: the first velocity refused after the
+    /// gap is not re-anchored on at once.
+    #[test]
+    fn refused_velocities_across_an_outage_are_no_one_run() {
+        let st = moving_state();
+        let mut ekf = Ekf::new(st, &sigma(), noise());
+        let mut aiding = with_added(0.0);
+        let at = |t: f64| GnssFix {
+            t,
+            ..with_velocity(st.v_n + Vec3::new(5.0, 0.0, 0.0), 0.1, Some(0.2))
+        };
+        for t in [0.0, 1.0] {
+            let out = aiding.update_velocity(&mut ekf, &at(t), None);
+            assert!(
+                matches!(out, Some(VelocityOutcome::Rejected { .. })),
+                "{out:?}"
+            );
+        }
+        aiding.begin_recovery(&ekf, 60.0);
+        let out = aiding.update_velocity(&mut ekf, &at(60.0), None);
+        assert!(
+            matches!(out, Some(VelocityOutcome::Rejected { .. })),
+            "{out:?}"
+        );
     }
 
     #[test]
