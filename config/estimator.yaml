@@ -47,7 +47,8 @@ outage:
                                #   the horizontal position (an AHRS heading still corrects it)
   heading_chord_floor: ground  # off | ground | always: the horizontal position covariance at least
                                #   the chord's second moment a heading error of the filter's sigma_psi
-                               #   turns the track since the loss through (src/nav/heading_chord.rs)
+                               #   turns the track since the loss through (src/nav/heading_chord.rs),
+                               #   with the network's displacement or a ground vehicle's no-slip constraint
   match_innovations_s: 10.0    # covariance matching on the fixes of this many s before the loss (0: off)
   begin_after_s: 1.5           # no usable fix this long: the outage begins (capped by navigator.gnss_timeout_s)
 gnss:

@@ -1,7 +1,7 @@
 //! How much of the RC car's S7 outage error its heading explains, and what the heading and
 //! z-gyro bias would have to be for issue 11's 2 % target.
 //!
-//! Per path, IMU and draw, S7 (`ins+network+constraints`, or `CAR_VARIANT=ins+network`). The
+//! Per path, IMU and draw, S7 (`ins+network+constraints`, or `CAR_VARIANT=ins+network` / `ins+constraints` / `ins`). The
 //! car's reference has no attitude; its IMUs are in body axes to within ~1–3° (DATA.md), so the
 //! true heading is the reference's course (yaw − course averaged over ±2.5 s against a snake's
 //! slip and lever arm, unwrapped over the outage; an unknown mounting yaw of 1–3° stays
@@ -218,6 +218,7 @@ fn main() -> Result<(), common::Error> {
     let variant = match std::env::var("CAR_VARIANT").as_deref() {
         Ok("ins+network") => Variant::InsNetwork,
         Ok("ins") => Variant::Ins,
+        Ok("ins+constraints") => Variant::InsConstraints,
         _ => Variant::InsNetworkConstraints,
     };
     let navigator: NavigatorConfig = match std::env::var("OUTAGE_NAV_CONFIG") {

@@ -91,6 +91,55 @@ fn bins(track: &[TrackPoint], t_loss: f64) -> [Bin; BINS.len()] {
     out
 }
 
+/// One run every 30 s after the loss (`OUTAGE_TRACE=1`): the error against the covariance's
+/// axes, the distance travelled (estimate − reference) and the z gyro bias with its σ.
+fn trace(name: &str, imu: u32, track: &[TrackPoint], t_loss: f64) {
+    let (mut l_est, mut l_ref, mut next) = (0.0, 0.0, 30.0);
+    for w in track.windows(2) {
+        let (a, x) = (&w[0], &w[1]);
+        if x.t < t_loss {
+            continue;
+        }
+        l_est += (x.estimate - a.estimate).xy().norm();
+        l_ref += (x.reference - a.reference).xy().norm();
+        let Some(c) = x.cov_h else { continue };
+        if x.t - t_loss < next {
+            continue;
+        }
+        next += 30.0;
+        let e = (x.estimate - x.reference).xy();
+        let eig = c.symmetric_eigen();
+        let (i_max, i_min) = if eig.eigenvalues[0] > eig.eigenvalues[1] {
+            (0, 1)
+        } else {
+            (1, 0)
+        };
+        let z = |i: usize| e.dot(&eig.eigenvectors.column(i)) / eig.eigenvalues[i].sqrt();
+        let nees = c
+            .try_inverse()
+            .map_or(f64::NAN, |ci| (e.transpose() * ci * e)[(0, 0)]);
+        let (psi, s_psi) = x.yaw_sigma.unwrap_or((f64::NAN, f64::NAN));
+        let bz = x.gyro_bias.map_or(f64::NAN, |b| b.z.to_degrees());
+        let s_bz = x.gyro_bias_sigma.map_or(f64::NAN, |b| b.z.to_degrees());
+        println!(
+            "trace {name} {imu} t+{:.0}\t|e| {:.1}\tsig_max {:.1} z {:+.2}\tsig_min {:.1} z {:+.2}\tNEES {:.2}\tdL {:+.1} of {:.0}\tpsi {:.0} sig {:.1}\tbz {:+.3} sig {:.3}",
+            x.t - t_loss,
+            e.norm(),
+            eig.eigenvalues[i_max].sqrt(),
+            z(i_max),
+            eig.eigenvalues[i_min].sqrt(),
+            z(i_min),
+            nees,
+            l_est - l_ref,
+            l_ref,
+            psi.to_degrees(),
+            s_psi.to_degrees(),
+            bz,
+            s_bz
+        );
+    }
+}
+
 fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
@@ -149,9 +198,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .filter_map(|&(p, imu, d)| {
             let out = eval::run(Scenario::FieldOutage, variant, p, imu, d, &ctx, true).ok()?;
             let t_loss = out.track.first()?.t + OUTAGE_AFTER_S;
-            Some((p.name.clone(), imu.id, bins(&out.track, t_loss), out.nav))
+            Some((
+                p.name.clone(),
+                imu.id,
+                bins(&out.track, t_loss),
+                out.nav,
+                out.track,
+                t_loss,
+            ))
         })
         .collect();
+    let (runs, traces): (Vec<_>, Vec<_>) = runs
+        .into_iter()
+        .map(|(n, i, b, nav, tr, t)| ((n.clone(), i, b, nav), (n, i, tr, t)))
+        .unzip();
+    if std::env::var("OUTAGE_TRACE").is_ok() {
+        for (name, imu, track, t_loss) in &traces {
+            trace(name, *imu, track, *t_loss);
+        }
+    }
     println!("path\timu\tmean NEES_h\tnet upd/rej\tnhc fused/rej\tfwd fused/rej\tscale k");
     let mut total = [Bin::default(); BINS.len()];
     for (name, imu, b, nav) in &runs {

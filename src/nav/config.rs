@@ -212,8 +212,9 @@ pub struct OutageInflation {
     /// uncertainty and the track since the loss ([`crate::nav::heading_chord`]): the second
     /// moment of the chord a heading error of the filter's own σ_ψ turns the track through, which
     /// the linearised P (distance × σ_ψ about one wrong heading) falls far below once σ_ψ is tens
-    /// of degrees. Inflation only, and only with the network's displacement update (which
-    /// makes the track right in the body's frame, the floor's premise; not the paper's update).
+    /// of degrees. Inflation only, and only where the track is right in the body's frame, the
+    /// floor's premise: with the network's displacement update, or a ground vehicle's
+    /// non-holonomic constraint in the outage (not with the paper's update).
     /// `ground` (the default): for a ground vehicle, whose heading nothing observes in an outage
     /// for minutes; `always`; `off`. Measured on the RC car's training missions h, j–n (S7,
     /// 1 draw, `cargo run --example outage_nees_diag`): INS + network NEES_h 25.1 → 3.75, with

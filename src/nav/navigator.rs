@@ -378,13 +378,20 @@ impl Navigator {
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);
         // The floor's premise is a track that is right in the body's frame, which the network's
-        // displacement measures; the INS alone drifts in every direction (its error is not a
-        // chord), and its covariance covers that without the floor (car S7 INS alone NEES_h
-        // 1.16 on the training missions, 0.66 with it). The paper's update (an absolute position
-        // of fixed σ) stays the paper's: a wider P_h moved its estimate (car S6 paper's method,
-        // 20 s median 8.9 -> 15.8 m).
+        // displacement measures, and so does a ground vehicle's non-holonomic constraint (its
+        // velocity along the nose: the INS's track turns with the heading error). The INS alone
+        // drifts in every direction (its error is not a chord), and its covariance covers that
+        // without the floor (car S7 INS alone NEES_h 1.16 on the training missions, 0.66 with
+        // it). With the constraint alone the linear P, built about one wrong heading, covers
+        // the chord across the track but not its (1 − cos δψ) along it: car S7 INS +
+        // constraints on h, j-n (3 draws) NEES_h 2.15, 3.65 from 120 s on and up to 54 in a
+        // run whose σ_ψ was 60° (`OUTAGE_TRACE=1 cargo run --example outage_nees_diag`), 0.40
+        // with it. The paper's update (an absolute position of fixed σ) stays the paper's: a
+        // wider P_h moved its estimate (car S6 paper's method, 20 s median 8.9 -> 15.8 m).
+        let body_frame_track = regressor.is_some()
+            || (vehicle == Some(Vehicle::Ground) && est.constraints.nhc_in_outages());
         let heading_chord_on = est.outage.heading_chord_floor.applies(vehicle)
-            && regressor.is_some()
+            && body_frame_track
             && cfg.update_model == UpdateModel::Displacement;
         Self {
             constraints: ConstraintAiding::new(est.constraints, vehicle),
@@ -1443,6 +1450,120 @@ mod tests {
         // The paper's S4 keeps the paper's model; fixes throughout (S5) never begin an outage.
         assert!(!s4(UpdateModel::Paper, 30.0, 0.0).1);
         assert!(!s4(UpdateModel::Displacement, 30.0, 30.0).1);
+    }
+
+    /// A level car snaking at 1 m/s along its nose (heading YAW + 0.35 sin(2πt/4 s), ±0.55 rad/s
+    /// of yaw rate, as the RC car's drives), its gyroscope reading the yaw rate plus `bias_z`
+    /// (rad/s): 10 s of the S7 receiver (position and velocity at 1 Hz), then `outage_s` with the
+    /// non-holonomic constraint alone (no network). Every 10 s of the outage: the horizontal
+    /// error and its NEES against the navigator's covariance. Also the filter's σ of the z gyro
+    /// bias at the loss (rad/s).
+    fn snaking_car_outage(
+        bias_z: f64,
+        outage_s: f64,
+        floor: crate::nav::config::HeadingChordFloor,
+    ) -> (Vec<(f64, f64)>, f64) {
+        use crate::nav::aiding::constraints::ConstraintUse;
+        use crate::nav::ekf::IBG;
+        let (v, amp, period) = (1.0, 0.35, 4.0);
+        let w = 2.0 * std::f64::consts::PI / period;
+        let psi = |t: f64| YAW + amp * (w * t).sin();
+        let mut est = EstimatorConfig {
+            vehicle: Some(Vehicle::Ground),
+            ..EstimatorConfig::default()
+        };
+        est.constraints.apply = ConstraintUse::Outages;
+        est.outage.heading_chord_floor = floor;
+        // The truth moves along the IMU's nose: no lever arm.
+        est.constraints.nhc.lever_arm_m = [0.0; 3];
+        let origin = Origin::protocol_default();
+        let mut nav = Navigator::new(NavigatorConfig::default(), est, origin, None, Some(1));
+        let q = |t: f64| {
+            Euler {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: psi(t),
+            }
+            .to_quat()
+        };
+        let vel = |t: f64| v * Vec3::new(psi(t).cos(), psi(t).sin(), 0.0);
+        nav.initialise(NavState {
+            v_n: vel(0.0),
+            q: q(0.0),
+            ..initial_state(&origin)
+        });
+        let lat = 32.77f64.to_radians();
+        let g = earth::gravity(lat, 0.0);
+        let (mut p, mut nees, mut sigma_bz) = (Vec3::zeros(), Vec::new(), f64::NAN);
+        let loss = 10.0;
+        for k in 0..=((loss + outage_s) * 120.0) as usize {
+            let t = k as f64 / 120.0;
+            if k > 0 {
+                p += vel(t - 1.0 / 240.0) / 120.0;
+            }
+            let rate = amp * w * (w * t).cos();
+            // Body axes: the turn's centripetal acceleration v·ψ̇ to the right (FRD).
+            let f_b = Vec3::new(0.0, v * rate, -g);
+            let w_b =
+                Vec3::new(0.0, 0.0, rate + bias_z) + q(t).inverse() * earth::earth_rate_n(lat);
+            nav.on_imu(&ImuSample { t, f_b, w_b });
+            if k % 120 == 0 && k > 0 && t <= loss {
+                nav.on_gnss(&GnssFix {
+                    t,
+                    p_n: p,
+                    h_acc: 3.0,
+                    v_acc: 5.0,
+                    vel: Some(GnssVelocity {
+                        v_n: vel(t),
+                        sigma_ne: 0.1,
+                        sigma_d: Some(0.2),
+                    }),
+                });
+                if (t - loss).abs() < 1e-9 {
+                    sigma_bz = nav.ekf().unwrap().covariance()[(IBG + 2, IBG + 2)].sqrt();
+                }
+            }
+            if t > loss && k % 1200 == 0 {
+                let c = nav.ekf().unwrap().covariance();
+                let c_h = c.fixed_view::<2, 2>(IP, IP).into_owned();
+                let e = (nav.position_ned().unwrap() - p).xy();
+                nees.push((
+                    e.norm(),
+                    (e.transpose() * c_h.try_inverse().unwrap() * e)[(0, 0)],
+                ));
+            }
+        }
+        (nees, sigma_bz)
+    }
+
+    #[test]
+    fn a_car_on_its_constraint_alone_covers_the_chord_of_its_heading_error() {
+        use crate::nav::config::HeadingChordFloor;
+        // A z gyro bias of 1.4 σ of the filter's own turns the INS's track through 90° in 90 s.
+        // The linear P, built about one wrong heading, covers the chord across the track, not
+        // its (1 − cos δψ) along it, which the snake's constraint (the velocity along a nose
+        // that swings ±20°) leaves no forward-speed uncertainty to hide in: without the floor
+        // the NEES climbs past 4 (overconfident). The floor (src/nav/heading_chord.rs) is exact
+        // for a constant heading error on a straight track; a bias of k σ then gives a NEES
+        // about k² ≤ 2, less where the track turns.
+        for b in [-1.0f64, -0.5, 0.5, 1.0] {
+            let b = b.to_radians();
+            let (with, sigma_bz) = snaking_car_outage(b, 90.0, HeadingChordFloor::Ground);
+            let (without, _) = snaking_car_outage(b, 90.0, HeadingChordFloor::Off);
+            assert!(
+                (0.69..0.75).contains(&sigma_bz.to_degrees()),
+                "σ_bz {sigma_bz}"
+            );
+            for ((e, nees), (e_off, _)) in with.iter().zip(&without) {
+                // Only the covariance grows: the estimate is the same (to the rounding).
+                assert!((e - e_off).abs() < 1e-6, "{e} vs {e_off}");
+                assert!(*nees < 2.0, "bias {b}: NEES {nees:.2} ({with:.2?})");
+            }
+            let (_, last) = without.last().unwrap();
+            if b.abs() > 0.9f64.to_radians() {
+                assert!(*last > 4.0, "without the floor: NEES {last:.2}");
+            }
+        }
     }
 
     #[test]

@@ -129,6 +129,13 @@ impl Default for ConstraintConfig {
     }
 }
 
+impl ConstraintConfig {
+    /// Whether a ground vehicle's non-holonomic constraint runs in dead reckoning.
+    pub fn nhc_in_outages(&self) -> bool {
+        self.apply != ConstraintUse::Off && self.nhc.enabled
+    }
+}
+
 impl Validate for ConstraintConfig {
     fn check(&self, p: &mut Problems) {
         p.positive("rate_hz", self.rate_hz);
