@@ -202,10 +202,12 @@ fn a_ground_vehicles_outage_covariance_covers_the_chord_of_its_heading_error() {
         ..OutageInflation::default()
     };
     // The network alone on mission j (on h it is already within 3 there), with the constraints
-    // on h.
+    // on h, and the constraints alone (no network: the no-slip track turns with the heading as
+    // the network's does) on l.
     for (variant, mission) in [
         (Variant::InsNetwork, "j"),
         (Variant::InsNetworkConstraints, "h"),
+        (Variant::InsConstraints, "l"),
     ] {
         let (Some(old), Some(new)) = (
             car_outage_nees(variant, without, &[mission]),
