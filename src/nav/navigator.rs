@@ -386,7 +386,7 @@ impl Navigator {
         // the chord across the track but not its (1 − cos δψ) along it: car S7 INS +
         // constraints on h, j-n (3 draws) NEES_h 2.15, 3.65 from 120 s on and up to 54 in a
         // run whose σ_ψ was 60° (`OUTAGE_TRACE=1 cargo run --example outage_nees_diag`), 0.40
-        // with it. The paper's update (an absolute position of fixed σ) stays the paper's: a
+        // with it (held out, i, o, b, c, 20 draws, run once after: 5.17 -> 0.99). The paper's update (an absolute position of fixed σ) stays the paper's: a
         // wider P_h moved its estimate (car S6 paper's method, 20 s median 8.9 -> 15.8 m).
         let body_frame_track = regressor.is_some()
             || (vehicle == Some(Vehicle::Ground) && est.constraints.nhc_in_outages());
