@@ -543,9 +543,25 @@ impl Navigator {
         let o = self.est.outage;
         let Some(ekf) = self.ekf.as_mut() else { return };
         self.outage_inflated = true;
-        let (_, suspect) = std::mem::take(&mut self.suspect);
+        // A run of refused fixes going on within JUMP_RETURN_S of the last re-anchoring may be
+        // a GNSS jump's return, which its own re-anchoring will mark (both runs dropped, as in
+        // `on_gnss`): until then neither run is counted, and the suspect one is kept for it.
+        // Counted here, a jump's return refused when a fix came late (soak --s7, segment 37:
+        // 1.8 s between two fixes) scaled the covariance by k = 166 and, the return then kept as
+        // suspect, by 55 at the outage 2 s later: the tilt and accelerometer bias came out of it
+        // ~15° and ~3 m/s² wrong against a claimed 2° and 0.3 m/s², which the reboot's attitude
+        // reset exposed (segment 38: 23.4 m). A refused run with no re-anchoring before it
+        // still counts (an overconfident filter's: inflate).
+        let returning = self
+            .refused_since
+            .filter(|t0| t0 - self.suspect.0 <= JUMP_RETURN_S);
+        let suspect = match returning {
+            Some(_) => Vec::new(),
+            None => std::mem::take(&mut self.suspect).1,
+        };
         let since = self.last_usable_fix_t - o.match_innovations_s;
         let ks: Vec<f64> = (self.innovations.iter())
+            .filter(|(t, _)| returning.is_none_or(|t0| *t < t0))
             .chain(suspect.iter().filter(|(t, _)| *t >= since))
             .map(|(_, k)| *k)
             .collect();
@@ -1878,11 +1894,19 @@ mod tests {
     /// 40 s of level flight with 1-Hz fixes at the truth until 26 s (then none: an outage),
     /// except those for which `off(t)` holds, 60 m north.
     fn fly_with_fixes_off_by_60_m(off: impl Fn(f64) -> bool) -> Navigator {
+        fly_with_fixes_off_by_60_m_but(off, |_| false)
+    }
+
+    /// The same, without the fixes for which `missing(t)` holds (a fix late or lost).
+    fn fly_with_fixes_off_by_60_m_but(
+        off: impl Fn(f64) -> bool,
+        missing: impl Fn(f64) -> bool,
+    ) -> Navigator {
         let (mut nav, _) = start(NavigatorConfig::default(), false);
         for k in 0..=(40.0 * 120.0) as usize {
             let t = k as f64 / 120.0;
             nav.on_imu(&imu(t, false));
-            if k % 120 == 0 && k > 0 && t <= 26.0 {
+            if k % 120 == 0 && k > 0 && t <= 26.0 && !missing(t) {
                 let mut f = fix(t, 3.0);
                 if off(t) {
                     f.p_n.x += 60.0;
@@ -1929,6 +1953,44 @@ mod tests {
             s.outage_covariance_scale < 3.0,
             "scaled by {}",
             s.outage_covariance_scale
+        );
+    }
+
+    #[test]
+    fn a_jump_s_return_refused_when_a_fix_is_missing_does_not_scale_the_covariance() {
+        // The long jump as above, but the fix at 21 s is missing: the gap (2 s > begin_after_s)
+        // begins the outage's inflation while the jump's return (refused since 20 s) is not yet
+        // re-anchored on (23 s). Counted then, the 60-m residuals of both ends of the jump
+        // scaled the covariance by k ≈ 100+, and the return, left as the suspect run, again at
+        // the outage after 26 s (soak --s7, segment 37: k = 166 then 55; tilt and accelerometer
+        // bias came out ~15° and ~3 m/s² wrong against a claimed 2° and 0.3 m/s², and the next
+        // reboot's attitude reset exposed it: 23.4 m within 10 s of the fixes' return).
+        let nav = fly_with_fixes_off_by_60_m_but(
+            |t| (10.0..20.0).contains(&t),
+            |t| (t - 21.0).abs() < 1e-6,
+        );
+        let s = nav.stats();
+        assert!(
+            s.gnss_resets >= 2,
+            "both ends of the jump re-anchored: {s:?}"
+        );
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        assert!(
+            s.outage_covariance_scale < 3.0,
+            "scaled by {}",
+            s.outage_covariance_scale
+        );
+        // The missing fix leaves the outage's tilt as certain as without it, not widened by the
+        // jump's residuals (√k ≈ 10× before).
+        let tilt = |nav: &Navigator| {
+            let p = nav.ekf().unwrap().covariance();
+            p[(IE, IE)].max(p[(IE + 1, IE + 1)]).sqrt().to_degrees()
+        };
+        let all = fly_with_fixes_off_by_60_m(|t| (10.0..20.0).contains(&t));
+        let (with, without) = (tilt(&nav), tilt(&all));
+        assert!(
+            with < 1.5 * without,
+            "tilt σ {with:.2}° with the fix missing, {without:.2}° without"
         );
     }
 
