@@ -548,10 +548,11 @@ impl Navigator {
         // `on_gnss`): until then neither run is counted, and the suspect one is kept for it.
         // Counted here, a jump's return refused when a fix came late (soak --s7, segment 37:
         // 1.8 s between two fixes) scaled the covariance by k = 166 and, the return then kept as
-        // suspect, by 55 at the outage 2 s later: the tilt and accelerometer bias came out of it
-        // ~15° and ~3 m/s² wrong against a claimed 2° and 0.3 m/s², which the reboot's attitude
-        // reset exposed (segment 38: 23.4 m). A refused run with no re-anchoring before it
-        // still counts (an overconfident filter's: inflate).
+        // suspect, by 55 at the outage 2 s later: the accelerometer bias came out of it at
+        // (2.8, 2.7) m/s² (0.1 elsewhere in the soak) with a claimed σ of 0.2–0.3, the tilt
+        // offsetting it; the reboot's attitude reset took the tilt from the autopilot and left
+        // that bias to drive the velocity off at ~3 m/s² (segment 38: 23.4 m). A refused run
+        // with no re-anchoring before it still counts (an overconfident filter's: inflate).
         let returning = self
             .refused_since
             .filter(|t0| t0 - self.suspect.0 <= JUMP_RETURN_S);
@@ -1961,10 +1962,10 @@ mod tests {
         // The long jump as above, but the fix at 21 s is missing: the gap (2 s > begin_after_s)
         // begins the outage's inflation while the jump's return (refused since 20 s) is not yet
         // re-anchored on (23 s). Counted then, the 60-m residuals of both ends of the jump
-        // scaled the covariance by k ≈ 100+, and the return, left as the suspect run, again at
-        // the outage after 26 s (soak --s7, segment 37: k = 166 then 55; tilt and accelerometer
-        // bias came out ~15° and ~3 m/s² wrong against a claimed 2° and 0.3 m/s², and the next
-        // reboot's attitude reset exposed it: 23.4 m within 10 s of the fixes' return).
+        // scaled the covariance, and the return, left as the suspect run, again at the outage
+        // after 26 s (here k = 25 the last time; soak --s7, segment 37: 166 then 55, and the
+        // accelerometer bias came out of it ~2.7 m/s² wrong with a claimed σ of 0.3, which the
+        // next reboot's attitude reset exposed: 23.4 m within 10 s of the fixes' return).
         let nav = fly_with_fixes_off_by_60_m_but(
             |t| (10.0..20.0).contains(&t),
             |t| (t - 21.0).abs() < 1e-6,
