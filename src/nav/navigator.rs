@@ -1943,13 +1943,18 @@ mod tests {
         // covariance matching they scaled its whole covariance by k ≈ 100+ (the soak with the
         // S7 sensors: the barometer's bias re-anchored 248 m off, minutes of divergence).
         let nav = fly_with_fixes_off_by_60_m(|t| (10.0..20.0).contains(&t));
+        assert_the_jump_was_not_counted(&nav);
+    }
+
+    /// Both ends of a long jump re-anchored on, then an outage: the fixes after the last
+    /// re-anchoring agree with the filter, so its covariance is scaled little or not at all.
+    fn assert_the_jump_was_not_counted(nav: &Navigator) {
         let s = nav.stats();
         assert!(
             s.gnss_resets >= 2,
             "both ends of the jump re-anchored: {s:?}"
         );
         assert_eq!(nav.mode(), Mode::DeadReckoning);
-        // The fixes after the last re-anchoring agree with the filter: no scaling, or little.
         assert!(
             s.outage_covariance_scale < 3.0,
             "scaled by {}",
@@ -1970,19 +1975,9 @@ mod tests {
             |t| (10.0..20.0).contains(&t),
             |t| (t - 21.0).abs() < 1e-6,
         );
-        let s = nav.stats();
-        assert!(
-            s.gnss_resets >= 2,
-            "both ends of the jump re-anchored: {s:?}"
-        );
-        assert_eq!(nav.mode(), Mode::DeadReckoning);
-        assert!(
-            s.outage_covariance_scale < 3.0,
-            "scaled by {}",
-            s.outage_covariance_scale
-        );
+        assert_the_jump_was_not_counted(&nav);
         // The missing fix leaves the outage's tilt as certain as without it, not widened by the
-        // jump's residuals (√k ≈ 10× before).
+        // jump's residuals (by √k).
         let tilt = |nav: &Navigator| {
             let p = nav.ekf().unwrap().covariance();
             p[(IE, IE)].max(p[(IE + 1, IE + 1)]).sqrt().to_degrees()
