@@ -60,27 +60,35 @@ enum Cmd {
     /// `training.train_sessions`; every other path selected is skipped, so a validation or test
     /// session never enters) every --stride samples, their per-channel mean and log standard
     /// deviation under the model's normalisation, and writes their mean and covariance
-    /// (`mqnav-ood/1`) to `<model>.ood.json`, keyed by the model's sha256.
+    /// (`mqnav-ood/1`) to `<model>.ood.json`, keyed by the model's sha256. A fitted model
+    /// (`python -m mqnav_training.fit`, which runs this) takes the windows it was fitted on:
+    /// `--windows DIR` (from `mqnav windows`, tlogs included) and its `training.flights`.
     ///
     /// Example: mqnav ood-stats --data ../shared/data/ansfl-quadrotor --paths Horizontal --model models/quadrotor-compact.onnx
+    /// or: mqnav ood-stats --windows out/windows/mine-s60 --model models/mine-compact.onnx
     OodStats(OodStatsArgs),
 }
 
 #[derive(clap::Args)]
 struct OodStatsArgs {
     /// Dataset folder(s) in a published layout.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',', required_unless_present = "windows")]
     data: Vec<PathBuf>,
+    /// Instead of datasets: folders written by `mqnav windows` (a fitted model's fitting
+    /// windows, a vehicle's tlog windows). Only the windows of the flights the model was fitted
+    /// on (its metadata's `training.flights`; without them, of its training sessions) are used.
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["data", "stride"])]
+    windows: Vec<PathBuf>,
     /// Paths to consider (the model's training set, e.g. Horizontal); only those of its
-    /// training sessions are used.
+    /// training sessions are used. With --windows: a path or its set (`Horizontal`).
     #[arg(long, value_delimiter = ',')]
     paths: Vec<String>,
     /// The model (.onnx with its .json metadata beside it).
     #[arg(long)]
     model: PathBuf,
-    /// Samples between window starts (the training windows' stride).
-    #[arg(long, default_value_t = mqnav::mqn::window::TRAIN_STRIDE)]
-    stride: usize,
+    /// Samples between window starts (the training windows' stride; --windows: as exported).
+    #[arg(long)]
+    stride: Option<usize>,
     /// Output file (default: beside the model, `<model>.ood.json`).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -197,21 +205,72 @@ fn main() -> Result<()> {
 }
 
 fn run_ood_stats(a: OodStatsArgs) -> Result<()> {
-    use mqnav::dataset::windows::windows;
     use mqnav::mqn::model::{ood_path, Model};
     use mqnav::mqn::ood::{self, OodFile, OodStats};
-    if a.stride == 0 {
+    let model = Model::load(&a.model)?;
+    let list = |key: &str| -> Vec<String> {
+        model.metadata_json["training"][key]
+            .as_array()
+            .map(|v| {
+                v.iter()
+                    .filter_map(|s| s.as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let sessions = list("train_sessions");
+    let (feats, source, used, skipped) = if a.windows.is_empty() {
+        ood_features_of_datasets(&a, &model, &sessions)?
+    } else {
+        let fitted = (list("flights"), list("sessions"));
+        ood_features_of_windows(&a, &model, &fitted, &sessions)?
+    };
+    let (mean, covariance) = OodStats::fit(&feats)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("the model's training windows ({source})"))?;
+    let file = OodFile {
+        format: ood::FORMAT.into(),
+        model: model.meta.name.clone(),
+        model_sha256: model.meta.sha256.clone(),
+        source,
+        windows: feats.len(),
+        features: ood::feature_names(),
+        mean,
+        covariance,
+    };
+    // The file must load as the model will load it.
+    OodStats::from_file(&file).map_err(anyhow::Error::msg)?;
+    let out = a.out.unwrap_or_else(|| ood_path(&a.model));
+    let text = serde_json::to_string_pretty(&file)? + "\n";
+    std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "{} windows of {used} paths ({skipped} skipped: not a training {} of the model) -> {}",
+        feats.len(),
+        if a.windows.is_empty() {
+            "session"
+        } else {
+            "flight"
+        },
+        out.display()
+    );
+    Ok(())
+}
+
+/// Statistics, description, paths used and skipped.
+type OodFeatures = (Vec<[f64; mqnav::mqn::ood::FEATURES]>, String, usize, usize);
+
+/// `mqnav ood-stats --data`: every window (every --stride samples) of the selected paths of the
+/// model's training sessions.
+fn ood_features_of_datasets(
+    a: &OodStatsArgs,
+    model: &mqnav::mqn::model::Model,
+    sessions: &[String],
+) -> Result<OodFeatures> {
+    use mqnav::dataset::windows::windows;
+    let stride = a.stride.unwrap_or(mqnav::mqn::window::TRAIN_STRIDE);
+    if stride == 0 {
         bail!("--stride must be at least 1");
     }
-    let model = Model::load(&a.model)?;
-    let sessions: Vec<String> = model.metadata_json["training"]["train_sessions"]
-        .as_array()
-        .map(|v| {
-            v.iter()
-                .filter_map(|s| s.as_str().map(String::from))
-                .collect()
-        })
-        .unwrap_or_default();
     if sessions.is_empty() {
         bail!(
             "{}: the metadata names no training.train_sessions, so the training windows are unknown",
@@ -227,47 +286,89 @@ fn run_ood_stats(a: OodStatsArgs) -> Result<()> {
         for (ii, imu) in p.imus.iter().enumerate() {
             let norm = model.normaliser(Some(imu.id));
             feats.extend(
-                windows(p, ii, a.stride)
+                windows(p, ii, stride)
                     .iter()
-                    .map(|w| ood::features(&w.input, norm)),
+                    .map(|w| mqnav::mqn::ood::features(&w.input, norm)),
             );
         }
     }
-    let (mean, covariance) = OodStats::fit(&feats).map_err(anyhow::Error::msg)?;
-    let file = OodFile {
-        format: ood::FORMAT.into(),
-        model: model.meta.name.clone(),
-        model_sha256: model.meta.sha256.clone(),
-        source: format!(
-            "{}: sessions {} ({} paths, all IMUs), stride {}",
-            used.iter()
-                .map(|p| p.dataset.as_str())
-                .collect::<std::collections::BTreeSet<_>>()
-                .into_iter()
-                .collect::<Vec<_>>()
-                .join(", "),
-            sessions.join(", "),
-            used.len(),
-            a.stride
-        ),
-        windows: feats.len(),
-        features: ood::feature_names(),
-        mean,
-        covariance,
-    };
-    // The file must load as the model will load it.
-    OodStats::from_file(&file).map_err(anyhow::Error::msg)?;
-    let out = a.out.unwrap_or_else(|| ood_path(&a.model));
-    let text = serde_json::to_string_pretty(&file)? + "\n";
-    std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
-    println!(
-        "{} windows of {} paths ({} skipped: not a training session of the model) -> {}",
-        feats.len(),
+    let datasets: std::collections::BTreeSet<&str> =
+        used.iter().map(|p| p.dataset.as_str()).collect();
+    let source = format!(
+        "{}: sessions {} ({} paths, all IMUs), stride {stride}",
+        datasets.into_iter().collect::<Vec<_>>().join(", "),
+        sessions.join(", "),
         used.len(),
-        skipped.len(),
-        out.display()
     );
-    Ok(())
+    Ok((feats, source, used.len(), skipped.len()))
+}
+
+/// `mqnav ood-stats --windows`: the exported windows of the flights the model was fitted on
+/// (`fitted`: its `training.flights`, `dataset/path`, and `training.sessions`, the sessions of
+/// those windows, where listed; where no flight is listed, the windows of its training sessions).
+fn ood_features_of_windows(
+    a: &OodStatsArgs,
+    model: &mqnav::mqn::model::Model,
+    fitted: &(Vec<String>, Vec<String>),
+    sessions: &[String],
+) -> Result<OodFeatures> {
+    let (flights, fit_sessions) = fitted;
+    use mqnav::dataset::exported;
+    use std::collections::BTreeSet;
+    if flights.is_empty() && sessions.is_empty() {
+        bail!(
+            "{}: the metadata names neither training.flights nor training.train_sessions, so the \
+             training windows are unknown",
+            a.model.display()
+        );
+    }
+    let in_paths = |path: &str| {
+        a.paths.is_empty()
+            || a.paths
+                .iter()
+                .any(|p| path == p || path.starts_with(&format!("{}/", p.trim_end_matches('/'))))
+    };
+    let (mut feats, mut used, mut skipped) = (Vec::new(), BTreeSet::new(), BTreeSet::new());
+    for dir in &a.windows {
+        for w in exported::read_dir(dir)? {
+            let flight = w.flight();
+            let fitted = if flights.is_empty() {
+                w.session.as_ref().is_some_and(|s| sessions.contains(s))
+            } else {
+                // A path name may recur in another session; a window without one cannot tell.
+                flights.contains(&flight)
+                    && (fit_sessions.is_empty()
+                        || w.session.as_ref().is_none_or(|s| fit_sessions.contains(s)))
+            };
+            if fitted && in_paths(&w.path) {
+                feats.push(mqnav::mqn::ood::features(
+                    &w.input,
+                    model.normaliser(Some(w.imu)),
+                ));
+                used.insert(flight);
+            } else {
+                skipped.insert(flight);
+            }
+        }
+    }
+    let dirs: Vec<String> = a.windows.iter().map(|d| d.display().to_string()).collect();
+    if feats.is_empty() {
+        bail!(
+            "no window of the model's {} in {}",
+            if flights.is_empty() {
+                format!("training sessions ({})", sessions.join(", "))
+            } else {
+                format!("fitting flights ({})", flights.join(", "))
+            },
+            dirs.join(", ")
+        );
+    }
+    let source = format!(
+        "windows {}: flights {} (all IMUs)",
+        dirs.join(", "),
+        used.iter().cloned().collect::<Vec<_>>().join(", ")
+    );
+    Ok((feats, source, used.len(), skipped.len()))
 }
 
 /// Load the selected paths and IMUs of every dataset folder.

@@ -13,7 +13,7 @@ use mqnav::mavlink::config::{self as daemon_config, DaemonConfig};
 use mqnav::mavlink::streams::StreamRequests;
 use mqnav::mavlink::tlog::TlogWriter;
 use mqnav::mavlink::transmit::Signing;
-use mqnav::mqn::model::{Model, ModelError};
+use mqnav::mqn::model::{ood_path, Model, ModelError, OodState};
 use mqnav::nav::navigator::{NetworkUse, Regressor};
 use std::future::Future;
 use std::path::PathBuf;
@@ -62,6 +62,9 @@ struct Args {
 struct Setup {
     cfg: DaemonConfig,
     regressor: Option<Arc<dyn Regressor>>,
+    /// The network's out-of-distribution statistics (loaded, absent, for another export) and
+    /// the warning where a fitted model lacks the ones it should have.
+    ood: Option<(OodState, Option<String>)>,
     key: Option<[u8; 32]>,
     tlog: Option<PathBuf>,
 }
@@ -106,6 +109,7 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
         cfg.validate().map_err(SetupError::Connection)?;
     }
     // The network, checked against the input it will see before the link is opened.
+    let mut ood = None;
     let regressor = match &cfg.model.path {
         Some(path) => {
             // The .onnx named first: a missing one is not reported as its metadata's .json.
@@ -138,6 +142,7 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
                     file: path.clone(),
                     source,
                 })?;
+            ood = Some((model.ood_state.clone(), model.ood_warning()));
             Some(Arc::new(model) as Arc<dyn Regressor>)
         }
         None => None,
@@ -176,6 +181,7 @@ fn setup(args: &Args) -> Result<Setup, SetupError> {
     Ok(Setup {
         cfg,
         regressor,
+        ood,
         key,
         tlog,
     })
@@ -195,6 +201,13 @@ fn main() {
         // Written at once; a closed stdout (`| head`) is no panic.
         let _ = std::io::Write::write_all(&mut std::io::stdout(), summary(&args, &s).as_bytes());
         return;
+    }
+    match &s.ood {
+        Some((_, Some(w))) => tracing::warn!("{w}"),
+        Some((state, None)) => {
+            tracing::info!(ood_statistics = state.name(), "network loaded")
+        }
+        None => {}
     }
     let tlog = match &s.tlog {
         Some(p) => match std::fs::File::create(p) {
@@ -398,6 +411,8 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         start: Instant::now(),
     };
     let cfg = s.cfg.clone();
+    let ood_statistics = s.ood.as_ref().map_or("no-network", |(st, _)| st.name());
+    let ood_warnings = s.ood.as_ref().map_or(0, |(_, w)| u64::from(w.is_some()));
     let mut core = Companion::new(s.cfg, s.regressor);
     if let Some(key) = s.key {
         core = core.with_signing(Signing {
@@ -463,6 +478,10 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         gnss_rejected = nav.gnss_rejected,
         gnss_resets = nav.gnss_resets,
         network_updates = nav.network_updates,
+        // Whether the OOD gate had the network's statistics, and the start-up warning that a
+        // fitted model lacked its own (it is then gated by the periodicity detector alone).
+        network_ood_statistics = ood_statistics,
+        network_ood_warnings = ood_warnings,
         // What became of the network's windows wanted in outages (`navigator.network_use`):
         // scored by the out-of-distribution gate (admitted, handed to the periodicity detector,
         // refused, fused inflated), checked and passed by the periodicity gate, kept out by the
@@ -585,6 +604,24 @@ fn summary(args: &Args, s: &Setup) -> String {
             false => "as trained",
         };
         let _ = writeln!(out, "              frame {frame}, variance {variance}");
+        let gate = match s.ood.as_ref().map(|(st, _)| st) {
+            _ if !c.navigator.ood_gate.enabled => {
+                "the periodicity detector (navigator.ood_gate off)".to_string()
+            }
+            Some(OodState::Loaded { windows }) => format!(
+                "out-of-distribution score against {windows} training windows ({}; far windows \
+                 only where the periodicity detector fires)",
+                c.model
+                    .path
+                    .as_deref()
+                    .map_or_else(String::new, |p| ood_path(p).display().to_string())
+            ),
+            _ => "the periodicity detector alone (no out-of-distribution statistics)".into(),
+        };
+        let _ = writeln!(out, "              gate {gate}");
+        if let Some((_, Some(w))) = &s.ood {
+            let _ = writeln!(out, "  warning     {w}");
+        }
     }
     let _ = writeln!(
         out,

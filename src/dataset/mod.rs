@@ -27,6 +27,7 @@ use crate::frames::{ImuSample, RefSample, Vec3};
 use std::path::{Path, PathBuf};
 
 mod align;
+pub mod exported;
 mod quadrotor;
 mod rccar;
 mod resample;

@@ -31,6 +31,9 @@ impl LoadedModel {
             file: file.to_path_buf(),
             source,
         })?;
+        if let Some(w) = model.ood_warning() {
+            tracing::warn!("{w}");
+        }
         Ok(Self {
             label: file.display().to_string(),
             model: Arc::new(model),

@@ -158,6 +158,8 @@ pub struct Model {
     /// The training windows' statistics for the out-of-distribution score, from
     /// `<model>.ood.json` where it was written for this export ([`super::ood`]).
     pub ood: Option<OodStats>,
+    /// What became of that file at load.
+    pub ood_state: OodState,
     plan: std::sync::Arc<Plan>,
     onnx: PathBuf,
 }
@@ -181,13 +183,38 @@ pub fn ood_path(onnx: &Path) -> PathBuf {
     onnx.with_extension("ood.json")
 }
 
+/// What became of a model's out-of-distribution statistics at load.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum OodState {
+    /// Loaded from the file beside the model, fitted to this many windows.
+    Loaded { windows: usize },
+    /// No file beside the model.
+    Absent,
+    /// A file written for another export (its sha256): ignored.
+    OtherExport(String),
+}
+
+impl OodState {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Loaded { .. } => "loaded",
+            Self::Absent => "absent",
+            Self::OtherExport(_) => "other-export",
+        }
+    }
+}
+
+/// The metadata's `ood.why` of a fitted model exported without statistics because its base had
+/// none (`training/src/mqnav_training/oodstats.py`): it is gated as its base is, by choice.
+pub const OOD_AS_BASE: &str = "base-has-none";
+
 /// The OOD statistics beside a model: None where there is no file, or (with a warning) where it
 /// was written for another export of the model; an unreadable or malformed file is an error.
-fn load_ood(onnx: &Path, sha256: &str) -> Result<Option<OodStats>, ModelError> {
+fn load_ood(onnx: &Path, sha256: &str) -> Result<(Option<OodStats>, OodState), ModelError> {
     let file = ood_path(onnx);
     let text = match std::fs::read_to_string(&file) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((None, OodState::Absent)),
         Err(e) => return Err(ModelError::Io { file, source: e }),
     };
     let invalid = |msg: String| ModelError::Invalid {
@@ -203,9 +230,9 @@ fn load_ood(onnx: &Path, sha256: &str) -> Result<Option<OodStats>, ModelError> {
              ignored, the network is gated as without them",
             f.model_sha256
         );
-        return Ok(None);
+        return Ok((None, OodState::OtherExport(f.model_sha256)));
     }
-    Ok(Some(stats))
+    Ok((Some(stats), OodState::Loaded { windows: f.windows }))
 }
 
 impl Model {
@@ -261,12 +288,13 @@ impl Model {
             )));
         }
         let plan = typed.into_runnable().map_err(onnx_err)?;
-        let ood = load_ood(file, &meta.sha256)?;
+        let (ood, ood_state) = load_ood(file, &meta.sha256)?;
         Ok(Self {
             meta,
             kind,
             metadata_json: json,
             ood,
+            ood_state,
             plan,
             onnx: file.to_path_buf(),
         })
@@ -285,6 +313,37 @@ impl Model {
     pub fn normaliser(&self, imu: Option<u32>) -> &Normaliser {
         imu.and_then(|k| self.meta.normalisation.per_imu.get(&k.to_string()))
             .unwrap_or(&self.meta.normalisation.default)
+    }
+
+    /// Why the network will be gated without the statistics it should have (a warning for
+    /// start-up): a fitted model (its metadata names a base model, or records an `ood` entry, as
+    /// the training's fit does) whose statistics did not load. None where they loaded, where the
+    /// model never had any (the shipped RC-car model: its periodicity detector alone, by choice),
+    /// or where the fit recorded that it is gated as its base, which has none ([`OOD_AS_BASE`]).
+    pub fn ood_warning(&self) -> Option<String> {
+        if matches!(self.ood_state, OodState::Loaded { .. }) {
+            return None;
+        }
+        let rec = self.metadata_json.get("ood").filter(|r| !r.is_null());
+        let fitted = self.metadata_json["training"]["base_model"].is_object() || rec.is_some();
+        if !fitted || rec.is_some_and(|r| r["why"] == OOD_AS_BASE) {
+            return None;
+        }
+        let file = ood_path(&self.onnx);
+        let what = match &self.ood_state {
+            OodState::OtherExport(sha) => format!("written for another export (sha256 {sha})"),
+            _ => "not there".to_string(),
+        };
+        let why = rec
+            .and_then(|r| r["why"].as_str())
+            .map_or(String::new(), |w| format!(" (the fit: {w})"));
+        Some(format!(
+            "{}: this fitted model's out-of-distribution statistics {} are {what}{why}: its network \
+             is gated by the periodicity detector alone; `mqnav ood-stats --windows DIR --model {}` over its fitting windows writes them",
+            self.onnx.display(),
+            file.display(),
+            self.onnx.display()
+        ))
     }
 
     /// The out-of-distribution score of one window from IMU `imu` (None without statistics).

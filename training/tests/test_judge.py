@@ -20,11 +20,12 @@ def _smoothed_copy(src, dst):
 
 
 def _run(tiny_windows, tmp_path, *extra):
+    """The judgement without eval; without OOD statistics unless ``extra`` says otherwise (24 windows)."""
     sm = _smoothed_copy(tiny_windows, tmp_path / "smoothed")
     out = tmp_path / "judge"
     judge.main(["--platform", "quadrotor", "--smoothed", str(sm), "--reference", str(tiny_windows), "--test",
                 str(tiny_windows), "--data", "unused", "--base", str(BASE), "--out", str(out), "--models-dir",
-                str(tmp_path / "models"), "--no-eval", "--epochs", "1", *extra])
+                str(tmp_path / "models"), "--no-eval", "--epochs", "1", *(extra or ["--no-ood-stats"])])
     return json.loads(out.with_suffix(".json").read_text())
 
 
@@ -49,8 +50,24 @@ def test_each_fitted_model_records_its_base_flights_and_label_source(tiny_window
             assert meta["sha256"] == sha256_file(tmp_path / "models" / meta["onnx"])
 
 
+def test_each_fitted_model_carries_ood_statistics_for_its_export(ood_windows, tmp_path, mqnav_binary):
+    rep = _run(ood_windows, tmp_path, "--method", "finetune", "--mqnav", mqnav_binary)
+    base_ood = json.loads(BASE.with_suffix(".ood.json").read_text())
+    for r in rep["sessions"]:
+        assert r["generic"]["ood"]["windows"] == base_ood["windows"]
+        for row in ("self_fitted", "oracle"):
+            onnx = tmp_path / "models" / f"quadrotor-{r['session']}-{row.replace('_', '-')}.onnx"
+            meta = json.loads(onnx.with_suffix(".json").read_text())
+            st = json.loads(onnx.with_suffix(".ood.json").read_text())
+            assert st["model_sha256"] == meta["sha256"] == sha256_file(onnx) == r[row]["sha256"]
+            assert meta["ood"] == r[row]["ood"] and meta["ood"]["file"] == onnx.with_suffix(".ood.json").name
+            # the session's fitting paths (p0, p1), all IMUs: 480 / 2 sessions * 2 of 3 paths
+            assert st["windows"] == r[row]["windows"] == 160
+            assert "synthetic/p2" not in st["source"]
+
+
 def test_never_fit_paths_are_only_ever_held_out(tiny_windows, tmp_path):
-    rep = _run(tiny_windows, tmp_path, "--never-fit", "p0")
+    rep = _run(tiny_windows, tmp_path, "--never-fit", "p0", "--no-ood-stats")
     for r in rep["sessions"]:
         assert r["test_paths"] == ["p0"]
         for row in ("self_fitted", "oracle"):

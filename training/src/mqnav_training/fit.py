@@ -12,7 +12,9 @@ the base itself, a scale + offset and the head shrunk toward the base, refused (
 its variance recalibrated) unless the flights' own held-out paths say it helps; ``--method
 finetune`` is the plain fine-tuning of every layer (``--epochs``, ``--lr``). ``--val``: windows to score on (e.g. the held-out paths, any label source); without it, a
 held-out 20 % of the flights. Too few windows: refused, with the count needed. The ONNX metadata
-records the base model, the flights, the label source and the validation figures.
+records the base model, the flights, the label source and the validation figures. Beside the model,
+its out-of-distribution statistics over its fitting windows (``oodstats.py``: ``mqnav ood-stats``,
+found as ``--mqnav`` or ``$MQNAV_BIN/mqnav``), so that mqnavd gates it as it gates the shipped model.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import cvfit, engine
+from . import cvfit, engine, oodstats
 from .data import CITATIONS, Windows, compute_normalisation, label_frame, load_windows, normalise
 from .engine import TrainConfig, beta_nll, metrics, predict, targets_for, trivial_metrics
 from .export import sha256_file, write_model
@@ -194,8 +196,12 @@ def main(argv=None):
     p.add_argument("--lr", type=float, default=None, help="default 3e-4 fine-tuning, 2e-3 from no model")
     p.add_argument("--min-windows", type=int, default=MIN_WINDOWS)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mqnav", help="mqnav binary for the OOD statistics (default: $MQNAV_BIN/mqnav, else on PATH)")
+    p.add_argument("--no-ood-stats", dest="ood", action="store_false",
+                   help="export without out-of-distribution statistics (mqnavd warns: the detector alone gates it)")
     a = p.parse_args(argv)
     t0 = time.perf_counter()
+    binary = oodstats.mqnav_bin(a.mqnav)
     w = load_windows(a.windows)
     if a.val:
         val = load_windows(a.val)
@@ -210,6 +216,8 @@ def main(argv=None):
         sys.exit(f"{a.windows}: {len(train_w)} training windows, at least {a.min_windows} needed "
                  f"({a.min_windows - len(train_w)} more: about {math.ceil((a.min_windows - len(train_w)) / 2 / 60)} "
                  "more minutes of flight at stride 60)")
+    if a.ood and not (a.base and not oodstats.ood_path(a.base).exists()):
+        oodstats.check_binary(binary, len(train_w))
     y = targets_for("compact", train_w.labels)
     if a.base:
         model, base_meta = load_compact_from_onnx(a.base)
@@ -243,7 +251,8 @@ def main(argv=None):
                          wall_s=time.perf_counter() - t0, recipe=recipe, extra={"cv": cv} if cv else None,
                          frame=frame, variance_calibrated=cv and cvfit.calibration(cv))
     out, validation = Path(a.out), meta["validation"]
-    print(json.dumps({"onnx": str(out), "training_windows": len(train_w), "validation": validation,
+    ood = oodstats.complete(out, base=a.base, windows=[a.windows], binary=binary, enabled=a.ood)
+    print(json.dumps({"onnx": str(out), "training_windows": len(train_w), "validation": validation, "ood": ood,
                       "cv_choice": cv and {"chosen": cv["chosen"], "refused": cv["refused"],
                                            "variance_factor": cv["variance"]["factor"]},
                       "wall_s": round(time.perf_counter() - t0, 1), "sha256": meta["sha256"]}, indent=2))

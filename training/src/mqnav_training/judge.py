@@ -38,9 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
-import shutil
 import subprocess
 import sys
 import time
@@ -51,7 +49,7 @@ import torch
 
 from .data import Windows, load_windows, normalise
 from .engine import metrics, predict, targets_for
-from . import cvfit
+from . import cvfit, oodstats
 from .fit import base_record, export_fitted, fine_tune, fitted_frame, load_compact_from_onnx
 
 PLATFORM_DEFAULTS = {
@@ -161,13 +159,21 @@ def eval_figures(ev: dict) -> dict:
         # at_loss: the median error when GNSS goes; above 10 m the time to 10 m is 0 by definition
         net = d.get("network") or {}
         h = {"at_loss": curve[0].get("median_m"), **{k: marks.get(k) for k in ("10s", "20s", "30s")}}
+        # the outage's network windows (issue 12 item 5): the share used (inflated ones count as used)
+        # and the RMS displacement error per window of those used and of those left out
+        nw = o.get("network_windows") or {}
+        share = lambda x: {"share_pct": x.get("share_pct"), "rms_error_m": x.get("rms_error_m")}  # noqa: E731
+        windows = nw and {"windows": nw.get("windows"), "used": share(nw.get("used") or {}),
+                          "left_out": share(nw.get("left_out") or {}),
+                          "inflated_pct": next((f.get("share_pct") for f in nw.get("by_fate", [])
+                                                if f.get("fate") == "inflated" and f.get("windows")), 0.0)}
         return {"h_err_median_m": h,
                 # how much the network could matter: the periodicity gate decides which windows are fused
                 "network_updates": net.get("updates"), "periodic_checks": net.get("periodic_checks"),
                 "periodic_fired": net.get("periodic_fired"),
                 "time_to_10m_median_s": o["time_to_10m_median_s"], "never_reach_10m": o["never_reach_10m"],
                 "runs": o["runs"], "under_10m_30s_pct": o["under_10m_30s_pct"], "hrmse_m": o["hrmse_m"],
-                "mean_nees_h": o["mean_nees"]}
+                "mean_nees_h": o["mean_nees"], "network_windows": windows or None}
 
     s4 = scen("S4", "ours")
     tab = (ev.get("tables", {}).get("mqn_ins_gnss") or [None])[0]
@@ -184,14 +190,6 @@ def eval_figures(ev: dict) -> dict:
         "s7_ins": outage("ins"),
         "s7_ins_constraints": outage("ins+constraints"),
     }
-
-
-def mqnav_bin(explicit: str | None) -> str:
-    if explicit:
-        return explicit
-    if os.environ.get("MQNAV_BIN"):
-        return str(Path(os.environ["MQNAV_BIN"]) / "mqnav")
-    return shutil.which("mqnav") or "mqnav"
 
 
 def run_eval(binary: str, data: str, model: Path, paths: list[str], draws: int, out: Path,
@@ -224,11 +222,17 @@ def md_report(rep: dict) -> str:
         "error 0 (at the loss), 10, 20, 30 s after the loss; t→10 m = median time to 10 m (a run that never "
         "reaches it counts its outage length). CV choice: the candidate the inner validation chose (base = the "
         "fit refused). z RMS x/y: the held-out residual over the predicted sigma per axis (1 = honest, > 1 = "
-        "overconfident).", "",
+        "overconfident). OOD stats: the fitted model's out-of-distribution statistics (windows of its fitting "
+        "flights, `mqnav ood-stats --windows`; the generic model's file beside it), which gate its windows as the "
+        "shipped model's are; `–`: none, the periodicity detector alone. S7 windows used / left out: of the "
+        "outage's network windows in S7 INS + network, the share fused (those at an inflated variance included, "
+        "in brackets their share) and left out, each with the RMS error of the network's displacement per "
+        "1-s window against the reference.", "",
         "| session | test paths | row | fit windows | CV choice | epochs | DRMSE [m] | z RMS x/y | S4 RMSE [m] | S5 vs S1 [%] (± sd over "
         "draws) | S7 ins+net h-err 0/10/20/30 s [m] | S7 ins+net t→10 m [s] | S7 INS alone t→10 m [s] | S7 INS + constraints t→10 m [s] | ratio | "
-        "S7 net updates / gate checks | fit wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        "S7 net updates / gate checks | OOD stats [windows] | S7 windows used [%] (inflated) (RMS [m]) | "
+        "S7 windows left out [%] (RMS [m]) | fit wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["sessions"]:
         for row in ROWS:
             x = r[row]
@@ -239,6 +243,11 @@ def md_report(rep: dict) -> str:
             t, t0 = s7.get("time_to_10m_median_s"), ins.get("time_to_10m_median_s")
             tc = insc.get("time_to_10m_median_s")
             mark = " (in-sample)" if row == "generic" and r["generic_in_sample"] else ""
+            nw = s7.get("network_windows") or {}
+            used, out = nw.get("used") or {}, nw.get("left_out") or {}
+            windows = (f"{f(used.get('share_pct'), 0)} ({f(nw.get('inflated_pct'), 0)}) ({f(used.get('rms_error_m'))})",
+                       f"{f(out.get('share_pct'), 0)} ({f(out.get('rms_error_m'))})")
+            ood = (x.get("ood") or {}).get("windows") or "–"
             curve = " / ".join(f(h.get(k), 1) for k in ("at_loss", "10s", "20s", "30s"))
             s5 = f"{f(e.get('s5_improvement_pct'), 1)} ± {f(e.get('s5_improvement_sd_pct'), 1)}"
             lines.append(
@@ -247,7 +256,7 @@ def md_report(rep: dict) -> str:
                 f"{' / '.join(f(v) for v in (x.get('z_rms') or [None, None])[:2])} | "
                 f"{f(e.get('s4_rmse_m'))} | {s5} | {curve} | {f(t, 1)} | {f(t0, 1)} | {f(tc, 1)} | "
                 f"{f(t / tc if t and tc else None)} | {s7.get('network_updates', '–')} / "
-                f"{s7.get('periodic_checks', '–')} | {f(x.get('wall_s'), 0)} |")
+                f"{s7.get('periodic_checks', '–')} | {ood} | {windows[0]} | {windows[1]} | {f(x.get('wall_s'), 0)} |")
     models = sorted({r[row]["onnx"] for r in rep["sessions"] for row in ROWS[1:]})
     lines += ["", "ratio: S7 INS + network time to 10 m over the INS + constraints' (issue 12's target: >= 1.5 for "
               "the self-fitted row). S7 net updates / gate checks: network updates fused in S7 INS + network over the "
@@ -281,6 +290,9 @@ def main(argv=None):
     p.add_argument("--no-eval", dest="eval", action="store_false", help="DRMSE only")
     p.add_argument("--config", help="estimator configuration for mqnav eval (default: the documented one)")
     p.add_argument("--mqnav", help="mqnav binary (default: $MQNAV_BIN/mqnav, else on PATH)")
+    p.add_argument("--no-ood-stats", dest="ood", action="store_false",
+                   help="export the fitted models without out-of-distribution statistics (as before issue 12's "
+                   "fix: the periodicity detector alone gates them)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (the fitting budget is one thread)")
     a = p.parse_args(argv)
@@ -295,7 +307,13 @@ def main(argv=None):
     norm = base_meta["normalisation"]
     models_dir = Path(a.models_dir)
     models_dir.mkdir(parents=True, exist_ok=True)
-    binary = mqnav_bin(a.mqnav)
+    binary = oodstats.mqnav_bin(a.mqnav)
+    base_ood = None
+    if oodstats.ood_path(base).exists():
+        st = json.loads(oodstats.ood_path(base).read_text())
+        base_ood = {"file": oodstats.ood_path(base).name, "windows": st["windows"], "source": st["source"]}
+    if a.ood and oodstats.ood_path(base).exists():
+        oodstats.check_binary(binary)
     wanted = set(a.sessions.split(",")) if a.sessions else None
     rows = []
     test_sessions = sessions_of(test, groups)
@@ -313,7 +331,7 @@ def main(argv=None):
                "generic_in_sample": bool(seen & {str(m.get("session")) for m in te.meta})}
         model, _ = load_compact_from_onnx(base)
         m = metrics("compact", predict(model, xt), te.labels)
-        row["generic"] = {"onnx": base, "drmse_m": m["drmse_m"], "z_rms": m.get("z_rms")}
+        row["generic"] = {"onnx": base, "drmse_m": m["drmse_m"], "z_rms": m.get("z_rms"), "ood": base_ood}
         models = {"generic": Path(base)}
         for label, src in (("self_fitted", sm), ("oracle", ref)):
             t0 = time.perf_counter()
@@ -333,12 +351,16 @@ def main(argv=None):
                                  frame=fitted_frame(base_meta, fit["train"],
                                                     refused=bool(fit["cv"] and fit["cv"]["refused"])),
                                  variance_calibrated=fit["cv"] and cvfit.calibration(fit["cv"]))
+            # its OOD statistics over the windows it was fitted on (the base's gate, oodstats.py)
+            ood = oodstats.complete(out, base=base, windows=[a.smoothed if label == "self_fitted" else a.reference],
+                                    binary=binary, enabled=a.ood)
             row[label] = {"onnx": str(out), "sha256": meta["sha256"], "drmse_m": meta["validation"]["drmse_m"],
                           "windows": len(fit["train"]), "epochs": fit["epochs"],
                           "label_source": meta["training"]["label_source"], "wall_s": round(wall, 1),
                           "early_stop": fit["early_stop"], "z_rms": meta["validation"].get("z_rms"),
                           "chosen": (fit["cv"] or {}).get("chosen"),
-                          "var_factor": ((fit["cv"] or {}).get("variance") or {}).get("factor")}
+                          "var_factor": ((fit["cv"] or {}).get("variance") or {}).get("factor"),
+                          "ood": ood}
             models[label] = out
         if a.eval:
             for label in ROWS:
