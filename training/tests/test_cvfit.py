@@ -84,7 +84,7 @@ def test_the_judge_records_the_cross_validated_choice(tiny_windows, tmp_path):
     out = tmp_path / "judge"
     judge.main(["--platform", "quadrotor", "--smoothed", str(sm), "--reference", str(tiny_windows), "--test",
                 str(tiny_windows), "--data", "unused", "--base", str(BASE), "--out", str(out), "--models-dir",
-                str(tmp_path / "models"), "--no-eval"])
+                str(tmp_path / "models"), "--no-eval", "--no-ood-stats"])  # 24 windows: too few for them
     rep = json.loads(out.with_suffix(".json").read_text())
     assert rep["method"] == "cv"
     for r in rep["sessions"]:
