@@ -38,6 +38,8 @@ struct Defects {
     reboot_at: Option<f64>,
     /// No IMU messages in this stretch of dataset time.
     imu_gap: Option<(f64, f64)>,
+    /// The IMU's messages stamped this much after the time of their data, s.
+    imu_late_s: f64,
 }
 
 const CLEAN: Defects = Defects {
@@ -45,6 +47,7 @@ const CLEAN: Defects = Defects {
     imu_every: 1,
     reboot_at: None,
     imu_gap: None,
+    imu_late_s: 0.0,
 };
 
 /// The path as an ArduPilot tlog: RAW_IMU at 120 Hz, GPS_RAW_INT with velocity (the S7
@@ -65,7 +68,7 @@ fn tlog(path: &FlightPath, d: Defects) -> Vec<u8> {
         if s.t >= t0 && s.t <= t1 && !in_gap {
             msgs.push((
                 s.t,
-                encode::raw_imu((boot(s.t) * 1e6) as u64, &s.f_b, &s.w_b),
+                encode::raw_imu((boot(s.t + d.imu_late_s) * 1e6) as u64, &s.f_b, &s.w_b),
             ));
         }
     }
@@ -115,12 +118,14 @@ fn tlog(path: &FlightPath, d: Defects) -> Vec<u8> {
     w.into_inner()
 }
 
-/// What `mqnav windows --tlog` makes of a log: windows with their part, drops by reason, notes.
+/// What `mqnav windows --tlog` makes of a log: windows with their part, drops by reason, notes,
+/// the IMU shift of each part.
 struct LogWindows {
     windows: Vec<Window>,
     part: Vec<usize>,
     dropped: BTreeMap<String, u64>,
     notes: Vec<String>,
+    shifts: Vec<i64>,
 }
 
 fn labels(bytes: &[u8]) -> LogWindows {
@@ -132,6 +137,7 @@ fn labels(bytes: &[u8]) -> LogWindows {
         part: Vec::new(),
         dropped: sl.dropped,
         notes: sl.notes,
+        shifts: sl.parts.iter().map(|p| p.imu_shift_samples).collect(),
     };
     for sp in &sl.parts {
         let mut refused = BTreeMap::new();
@@ -145,6 +151,64 @@ fn labels(bytes: &[u8]) -> LogWindows {
         }
     }
     out
+}
+
+/// RMS of the labels' horizontal displacement against the reference over the same times.
+fn label_rms(path: &FlightPath, w: &LogWindows) -> f64 {
+    let sq: f64 = w
+        .windows
+        .iter()
+        .map(|win| {
+            let (ta, tb) = (win.t_a - BOOT_OFFSET_S, win.t_b - BOOT_OFFSET_S);
+            let dp = interpolate_reference(&path.reference, tb).unwrap()
+                - interpolate_reference(&path.reference, ta).unwrap();
+            (heading_to_ned(&win.disp_h, win.psi_a).xy() - dp.xy()).norm_squared()
+        })
+        .sum();
+    (sq / w.windows.len() as f64).sqrt()
+}
+
+/// The tlog labeller finds the IMU's shift against the receiver as the dataset labeller does
+/// (`nav::imu_shift`): on the sample path the same shift (its simulated receiver is offset from
+/// the attitude the IMU was aligned with), 12 samples more with the IMU stamped 0.1 s late, which
+/// it says, and labels that flight as well as the one whose clocks agree.
+#[test]
+fn the_imu_shift_against_the_receiver_is_found_as_on_the_dataset() {
+    use mqnav::eval::labels::{estimate_imu_shift, label_estimator};
+    let path = sample_path();
+    let est = label_estimator(&EstimatorConfig::default());
+    let want = estimate_imu_shift(&path, 0, &est, &NavigatorConfig::default(), 0).unwrap();
+    let clean = labels(&tlog(&path, CLEAN));
+    let late = labels(&tlog(
+        &path,
+        Defects {
+            imu_late_s: 0.1,
+            ..CLEAN
+        },
+    ));
+    assert!(
+        clean.shifts.len() == 1 && (clean.shifts[0] - want).abs() <= 1,
+        "{:?} (dataset labeller: {want})",
+        clean.shifts
+    );
+    assert!(
+        late.shifts.len() == 1 && (late.shifts[0] - (clean.shifts[0] - 12)).abs() <= 2,
+        "{:?} vs {:?}",
+        late.shifts,
+        clean.shifts
+    );
+    assert!(
+        late.notes.iter().any(|n| n.contains("IMU shifted by")),
+        "{:?}",
+        late.notes
+    );
+    let (a, b) = (label_rms(&path, &clean), label_rms(&path, &late));
+    eprintln!(
+        "tlog labels: shift {:?} (dataset {want}) RMS {a:.3} m; IMU 0.1 s late: shift {:?} RMS {b:.3} m",
+        clean.shifts, late.shifts
+    );
+    assert!(late.windows.len() + 2 >= clean.windows.len());
+    assert!(b < 0.5 && b < a + 0.05, "{a} {b}");
 }
 
 #[test]

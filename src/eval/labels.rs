@@ -8,8 +8,8 @@ use super::{gnss_sim, run_span, EvalError};
 use crate::dataset::windows::{label_windows, reference_heading, Window};
 use crate::dataset::{interpolate_reference, FlightPath};
 use crate::earth::Origin;
-use crate::frames::ImuSample;
 use crate::nav::config::EstimatorConfig;
+use crate::nav::imu_shift;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
 use crate::nav::smoother::{self, is_window_end, Flight, Refusal, Smoothed};
 pub use crate::nav::smoother::{label_estimator, LABEL_VIBRATION_FACTOR};
@@ -105,32 +105,14 @@ pub fn smoothed_windows(
     Ok(l)
 }
 
-/// The farthest [`estimate_imu_shift`] looks, samples (0.3 s at 120 Hz: the quadrotor's training
-/// paths want 0 to −0.15 s, `examples/label_error_diag.rs`).
-pub const MAX_IMU_SHIFT: i64 = 36;
+/// The search's bounds and rule, shared with the tlog labeller ([`crate::nav::imu_shift`]).
+pub use crate::nav::imu_shift::{MAX_IMU_SHIFT, MIN_NIS_RATIO, SHIFT_SPAN_S};
 
-/// How much lower than unshifted the best shift's mean velocity NIS must be for
-/// [`estimate_imu_shift`] to take it. The quadrotor's training paths: 0.55–0.85 for shifts of
-/// −3 to −12 samples (0.97–0.99 on Horizontal/path_8, whose best is +1); the RC car's missions h
-/// and k: 0.91–0.98 for shifts of +11 to +22 samples that disagree between a mission's IMUs and
-/// made its heading-frame labels worse (0.230 -> 0.262 m), so the car's stay unshifted.
-pub const MIN_NIS_RATIO: f64 = 0.9;
-
-/// The part of a flight [`estimate_imu_shift`] looks at, s.
-pub const SHIFT_SPAN_S: f64 = 240.0;
-
-/// The IMU-to-receiver time shift, in whole samples, under which the GNSS-aided filter explains
-/// the receiver's velocity best: the smallest mean normalised innovation squared of those
-/// velocities over the flight (the position's 3 m and the barometer's noise hide a 0.1-s shift;
-/// their NIS, pooled in, picked shifts of +0.2 to +0.3 s on Horizontal/path_5 where the labels
-/// want −0.05 s). The IMU and the receiver need not share a clock:
-/// on the quadrotor the reference positions the receiver is simulated from lag or lead the
-/// attitude the loader aligned the IMU with by up to 0.15 s, path by path, and at 4 m/s² that is
-/// 0.4 m/s of velocity the INS contradicts the receiver with. Uses nothing but the filter's own
-/// innovations (no reference). A coarse grid of 6 samples over ±[`MAX_IMU_SHIFT`], then every
-/// sample within 3 of its best; over the first [`SHIFT_SPAN_S`] of the flight (a clock offset is
-/// a constant; the RC car's missions last up to 20 min). 0 unless the best beats it by
-/// [`MIN_NIS_RATIO`].
+/// The IMU-to-receiver time shift of one IMU of a path under the simulated receiver of draw
+/// `draw`, in whole samples ([`imu_shift::search`] on the receiver velocities' NIS). The IMU and
+/// the receiver need not share a clock: on the quadrotor the reference positions the receiver is
+/// simulated from lag or lead the attitude the loader aligned the IMU with by up to 0.15 s, path
+/// by path, and at 4 m/s² that is 0.4 m/s of velocity the INS contradicts the receiver with.
 pub fn estimate_imu_shift(
     path: &FlightPath,
     imu_index: usize,
@@ -138,32 +120,11 @@ pub fn estimate_imu_shift(
     navigator: &NavigatorConfig,
     draw: u32,
 ) -> Result<i64, EvalError> {
-    let mut best = (f64::INFINITY, 0);
-    let score = |m: i64, best: &mut (f64, i64)| -> Result<(), EvalError> {
+    imu_shift::search(|m| {
         // A stride longer than any flight: nodes only where the filter fuses something.
         let run = (usize::MAX / 2, estimator, navigator, draw);
         let sm = smooth_span(path, imu_index, run, m, SHIFT_SPAN_S)?;
-        let n = sm.nav.gnss_vel_fused + sm.nav.gnss_vel_rejected;
-        let nis = sm.nav.gnss_vel_nis_sum / n.max(1) as f64;
-        if nis < best.0 {
-            *best = (nis, m);
-        }
-        Ok(())
-    };
-    for m in (-MAX_IMU_SHIFT..=MAX_IMU_SHIFT).step_by(6) {
-        score(m, &mut best)?;
-    }
-    let mut at0 = (f64::INFINITY, 0);
-    score(0, &mut at0)?;
-    let c = best.1;
-    for m in (c - 3..=c + 3).filter(|m| *m != c && m.abs() <= MAX_IMU_SHIFT) {
-        score(m, &mut best)?;
-    }
-    // A shift must explain the receiver clearly better than none.
-    Ok(if best.0 < MIN_NIS_RATIO * at0.0 {
-        best.1
-    } else {
-        0
+        Ok(imu_shift::mean_velocity_nis(&sm.nav))
     })
 }
 
@@ -208,13 +169,7 @@ fn smooth_span(
     let all = &imu.samples;
     let n_use = all.partition_point(|s| s.t <= t_end + 1e-9);
     // Times j = k0.. of the stream, each with the data of sample j − shift.
-    let (idx, samples): (Vec<usize>, Vec<ImuSample>) = (k0..n_use)
-        .filter_map(|j| {
-            let k = usize::try_from(j as i64 - imu_shift).ok()?;
-            let s = all.get(k)?;
-            Some((j, ImuSample { t: all[j].t, ..*s }))
-        })
-        .unzip();
+    let (idx, samples) = imu_shift::shifted(all, k0, n_use, imu_shift);
     Ok(smoother::smooth_flight(
         nav,
         Flight {

@@ -13,6 +13,7 @@ use crate::frames::{Euler, ImuSample, Vec3};
 use crate::nav::aiding::baro::BaroSample;
 use crate::nav::aiding::gnss::{GnssFix, GnssVelocity};
 use crate::nav::config::EstimatorConfig;
+use crate::nav::imu_shift;
 use crate::nav::ins::NavState;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
 use crate::nav::smoother::{self, is_window_end, Flight, Smoothed};
@@ -145,6 +146,9 @@ pub struct SmoothedPart {
     /// Index into [`LoggedFlight::parts`].
     pub part: usize,
     pub smoothed: Smoothed,
+    /// The IMU's shift against the receiver the part was smoothed with, samples
+    /// ([`imu_shift::search`]).
+    pub imu_shift_samples: i64,
 }
 
 /// The smoothed parts of a logged flight, the windows refused before smoothing (a whole part's
@@ -155,6 +159,43 @@ pub struct SmoothedLog {
     pub parts: Vec<SmoothedPart>,
     pub dropped: BTreeMap<String, u64>,
     pub notes: Vec<String>,
+}
+
+/// What one part is smoothed from: its IMU from sample `k0`, the initial state, the fixes and
+/// barometer after it, and the configuration.
+struct PartRun<'a> {
+    samples: &'a [ImuSample],
+    k0: usize,
+    init: NavState,
+    fixes: &'a [GnssFix],
+    baro: &'a [BaroSample],
+    est: &'a EstimatorConfig,
+    ncfg: NavigatorConfig,
+    origin: Origin,
+}
+
+impl PartRun<'_> {
+    /// Smoothed with the IMU shifted by `shift` samples ([`imu_shift::shifted`]) over the first
+    /// `span_s` seconds, nodes at the window ends of `stride`.
+    fn smooth(&self, shift: i64, span_s: f64, stride: usize) -> Smoothed {
+        let t_end = self.init.t + span_s;
+        let n = self.samples.partition_point(|s| s.t <= t_end + 1e-9);
+        let (idx, samples) = imu_shift::shifted(self.samples, self.k0, n, shift);
+        let until = |t: f64| t <= t_end + 1e-9;
+        let fixes = &self.fixes[..self.fixes.partition_point(|f| until(f.t))];
+        let baro = &self.baro[..self.baro.partition_point(|b| until(b.t))];
+        let mut nav = Navigator::new(self.ncfg, *self.est, self.origin, None, None);
+        nav.initialise(self.init);
+        smoother::smooth_flight(
+            nav,
+            Flight {
+                samples: &samples,
+                fixes,
+                baro,
+            },
+            |i| is_window_end(idx[i], stride),
+        )
+    }
 }
 
 /// Smooth every part of the log, with nodes at the ends of the windows of this stride.
@@ -223,19 +264,34 @@ pub fn smooth_log(
             b_a: Vec3::zeros(),
             b_g: Vec3::zeros(),
         };
-        let mut nav = Navigator::new(ncfg, est, origin, None, None);
-        nav.initialise(init);
         let fixes: Vec<GnssFix> = p.fixes.iter().filter(|f| f.t > init.t).copied().collect();
         let baro: Vec<BaroSample> = p.baro.iter().filter(|b| b.t > init.t).copied().collect();
-        let sm = smoother::smooth_flight(
-            nav,
-            Flight {
-                samples: &p.samples[k0..],
-                fixes: &fixes,
-                baro: &baro,
-            },
-            |i| is_window_end(k0 + i, stride),
-        );
+        let run = PartRun {
+            samples: &p.samples,
+            k0,
+            init,
+            fixes: &fixes,
+            baro: &baro,
+            est: &est,
+            ncfg,
+            origin,
+        };
+        // The IMU's shift against the receiver, found as the dataset labeller finds it: both are
+        // on the autopilot's clock, but a receiver's solution is of a time before its stamp (the
+        // autopilot's own EKF allows a lag for it).
+        let shift = imu_shift::search(|m| {
+            // A stride longer than any flight: nodes only where the filter fuses something.
+            let sm = run.smooth(m, imu_shift::SHIFT_SPAN_S, usize::MAX / 2);
+            Ok::<_, std::convert::Infallible>(imu_shift::mean_velocity_nis(&sm.nav))
+        })
+        .unwrap_or_else(|e| match e {});
+        if shift != 0 {
+            out.notes.push(format!(
+                "part {k}: IMU shifted by {shift} samples ({:+.3} s) against the receiver",
+                shift as f64 / rate_hz
+            ));
+        }
+        let sm = run.smooth(shift, f64::INFINITY, stride);
         for s in &sm.splits {
             out.notes
                 .push(format!("part {k}: break at {:.2} s: {}", s.t, s.reason));
@@ -243,6 +299,7 @@ pub fn smooth_log(
         out.parts.push(SmoothedPart {
             part: k,
             smoothed: sm,
+            imu_shift_samples: shift,
         });
     }
     out

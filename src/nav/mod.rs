@@ -10,6 +10,7 @@ pub mod config;
 pub mod ekf;
 pub mod heading_chord;
 pub mod history;
+pub mod imu_shift;
 pub mod ins;
 pub mod navigator;
 pub mod smoother;
