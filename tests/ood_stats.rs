@@ -172,6 +172,34 @@ fn a_broken_windows_folder_is_a_clear_error() {
     assert!(e.contains("inputs.npy"), "{e}");
 }
 
+/// mqnavd with `config` until its link is open, then SIGTERM: its log.
+fn run_daemon(config: &Path) -> String {
+    use std::io::{BufRead, Read};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mqnavd"))
+        .arg("--config")
+        .arg(config)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut log = String::new();
+    // The signal handler is in place once the link is open.
+    while !log.contains("link open") {
+        if err.read_line(&mut log).unwrap() == 0 {
+            break;
+        }
+    }
+    let pid = child.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    err.read_to_string(&mut log).unwrap();
+    let st = child.wait().unwrap();
+    assert_eq!(st.code(), Some(0), "{log}");
+    log
+}
+
 #[test]
 fn a_fitted_model_without_its_statistics_is_warned_about() {
     let dir = tempfile::tempdir().unwrap();
@@ -218,13 +246,27 @@ fn a_fitted_model_without_its_statistics_is_warned_about() {
     assert!(car.ood_state == OodState::Absent && car.ood_warning().is_none());
     let quad = Model::load(&root().join("models/quadrotor-compact.onnx")).unwrap();
     assert!(matches!(quad.ood_state, OodState::Loaded { windows } if windows > 1000));
-    // The daemon says so before it starts.
+    // The daemon says so before it starts, and counts it in its last line.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let cfg = a.join("mqnavd.yaml");
     std::fs::write(
         &cfg,
-        "link: {connection: 'udpin:127.0.0.1:14550'}\nmodel: {path: m.onnx}\n",
+        format!("link: {{connection: 'udpin:127.0.0.1:{port}'}}\nmodel: {{path: m.onnx}}\n"),
     )
     .unwrap();
+    let log = run_daemon(&cfg);
+    assert!(
+        log.contains("WARN") && log.contains("periodicity detector alone"),
+        "{log}"
+    );
+    assert!(
+        log.contains("network_ood_statistics=\"absent\"") && log.contains("network_ood_warnings=1"),
+        "{log}"
+    );
     let out = Command::new(env!("CARGO_BIN_EXE_mqnavd"))
         .args(["--check-config", "--config", s(&cfg)])
         .output()
