@@ -26,7 +26,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "usage: label_error_diag DATA_DIR PATHS [VIBRATION_FACTOR] [IMU_SHIFT] [DRAW] [STRIDE]";
     let (dir, paths) = (args.first().ok_or(usage)?, args.get(1).ok_or(usage)?);
     let mut est = labels::label_estimator(&EstimatorConfig::default());
-    if let Some(v) = args.get(2) {
+    if let Ok(v) = std::env::var("MQNAV_LABEL_VELOCITY_SIGMA_ADDED") {
+        est.gnss.velocity_sigma_added_m_s = v.parse()?;
+    }
+    if let Some(v) = args.get(2).filter(|v| *v != "-") {
         est.imu.vibration_factor = v.parse()?;
     }
     let shift: Option<i64> = match args.get(3).map(String::as_str) {
@@ -35,6 +38,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let draw: u32 = args.get(4).map_or(Ok(0), |s| s.parse())?;
     let stride: usize = args.get(5).map_or(Ok(120), |s| s.parse())?;
+    let lever: Option<f64> = match args.get(6).map(String::as_str) {
+        None | Some("auto") => None,
+        Some(s) => Some(s.parse()?),
+    };
     let sel = Selection {
         paths: paths.split(',').map(String::from).collect(),
         ..Default::default()
@@ -45,20 +52,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
          e_filtered\tclaimed_sigma\tdpsi\tev_a_n\tev_a_e\tev_b_n\tev_b_e"
     );
     let mut total = LabelErrors::default();
+    // Per-axis squared displacement errors, N and E.
+    let (mut axes, mut n_axes) = (nalgebra::Vector2::<f64>::zeros(), 0u64);
     for path in dataset::load_dir(std::path::Path::new(dir), &sel)? {
         for ii in 0..path.imus.len() {
             let m = match shift {
                 Some(m) => m,
                 None => labels::estimate_imu_shift(&path, ii, &est, &nav, draw)?,
             };
-            let sm = labels::smooth_path(&path, ii, stride, &est, &nav, draw, m)?;
+            let lever_arm = match lever {
+                Some(z) => nalgebra::Vector3::new(0.0, 0.0, z),
+                None => labels::estimate_lever_arm(&path, ii, &est, &nav, draw, m)?,
+            };
+            let align = labels::Alignment {
+                imu_shift: m,
+                lever_arm,
+            };
+            let sm = labels::smooth_path(&path, ii, stride, &est, &nav, draw, align)?;
             let scored = labels::label_and_score(&path, ii, stride, &sm);
             let (ns, fs) = (&sm.nav, &sm.filter);
             eprintln!(
-                "{} IMU{} shift {m}: GNSS fused {} rejected {}, velocity fused {} rejected {}, updates {} \
+                "{} IMU{} shift {m}, lever down {:.2} m: GNSS fused {} rejected {}, velocity fused {} rejected {}, updates {} \
                  rejected {} (mean NIS {:.2}), step refused {} deweighted {}, velocity NIS {:.2}",
                 path.name,
                 path.imus[ii].id,
+                lever_arm.z,
                 ns.gnss_fused,
                 ns.gnss_rejected,
                 ns.gnss_vel_fused,
@@ -114,6 +132,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 };
                 let dp = (pb - pa).xy();
                 let e = dp_s.xy() - dp;
+                axes += e.component_mul(&e);
+                n_axes += 1;
                 let along = if dp.norm() > 1e-3 {
                     dp / dp.norm()
                 } else {
@@ -150,9 +170,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
+    let na = n_axes.max(1) as f64;
+    eprintln!(
+        "per axis: N {:.4} m, E {:.4} m, D (height change) {:.4} m",
+        (axes.x / na).sqrt(),
+        (axes.y / na).sqrt(),
+        total.dh_rms()
+    );
     eprintln!(
         "{} windows: displacement RMS {:.4} m (filtered {:.4} m), heading frame {:.4} m, d {:.4} m, \
-         dh {:.4} m, claimed {:.4} m, NEES per axis {:.2} (vibration {}, IMU shift {shift:?}, draw {draw})",
+         dh {:.4} m, claimed {:.4} m, NEES per axis {:.2} (vibration {}, velocity σ added {}, IMU shift {shift:?}, lever {lever:?}, draw {draw})",
         total.windows,
         total.disp_rms(),
         total.disp_filtered_rms(),
@@ -161,7 +188,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         total.dh_rms(),
         total.disp_claimed_rms(),
         total.disp_nees_per_dof(),
-        est.imu.vibration_factor
+        est.imu.vibration_factor,
+        est.gnss.velocity_sigma_added_m_s
     );
     Ok(())
 }

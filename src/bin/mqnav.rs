@@ -435,7 +435,8 @@ fn run_windows(a: WindowsArgs) -> Result<()> {
             per_path.push(serde_json::json!({
                 "dataset": p.dataset, "path": p.name, "imu": imu.id, "windows": ws.len(),
                 "label_disp_rms_m": l.errors.disp_rms(), "label_d_rms_m": l.errors.d_rms(),
-                "imu_shift_samples": l.imu_shift_samples,
+                "imu_shift_samples": l.alignment.imu_shift,
+                "lever_arm_down_m": l.alignment.lever_arm.z,
                 "refused": l.refused, "splits": l.splits.iter().map(|s| serde_json::json!({"t": s.t, "reason": s.reason})).collect::<Vec<_>>(),
             }));
         }

@@ -8,7 +8,7 @@ use super::{gnss_sim, run_span, EvalError};
 use crate::dataset::windows::{label_windows, reference_heading, Window};
 use crate::dataset::{interpolate_reference, FlightPath};
 use crate::earth::Origin;
-use crate::frames::ImuSample;
+use crate::frames::{ImuSample, Vec3};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
 use crate::nav::smoother::{self, is_window_end, Flight, Refusal, Smoothed};
@@ -83,13 +83,23 @@ pub struct PathLabels {
     pub splits: Vec<smoother::Split>,
     /// Against the reference (windows it covers).
     pub errors: LabelErrors,
-    /// The IMU's shift against the receiver the labels were smoothed with, samples
-    /// ([`estimate_imu_shift`]).
-    pub imu_shift_samples: i64,
+    /// How the IMU was aligned with the receiver for these labels ([`estimate_alignment`]).
+    pub alignment: Alignment,
 }
 
-/// Smoothed labels of one IMU of a path for GNSS draw `draw`, the IMU shifted against the
-/// receiver by [`estimate_imu_shift`].
+/// How one IMU sits against the receiver: a time shift ([`estimate_imu_shift`]) and a lever arm
+/// ([`estimate_lever_arm`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Alignment {
+    /// Samples: sample k's specific force and rate are taken as measured at the time of sample
+    /// k + `imu_shift`.
+    pub imu_shift: i64,
+    /// From the IMU to the point the receiver measures, body FRD, m.
+    pub lever_arm: Vec3,
+}
+
+/// Smoothed labels of one IMU of a path for GNSS draw `draw`, the IMU aligned with the receiver
+/// by [`estimate_alignment`].
 pub fn smoothed_windows(
     path: &FlightPath,
     imu_index: usize,
@@ -98,11 +108,42 @@ pub fn smoothed_windows(
     navigator: &NavigatorConfig,
     draw: u32,
 ) -> Result<PathLabels, EvalError> {
-    let shift = estimate_imu_shift(path, imu_index, estimator, navigator, draw)?;
-    let sm = smooth_path(path, imu_index, stride, estimator, navigator, draw, shift)?;
+    let align = estimate_alignment(path, imu_index, estimator, navigator, draw)?;
+    let sm = smooth_path(path, imu_index, stride, estimator, navigator, draw, align)?;
     let mut l = label_and_score(path, imu_index, stride, &sm);
-    l.imu_shift_samples = shift;
+    l.alignment = align;
     Ok(l)
+}
+
+/// [`estimate_imu_shift`], then [`estimate_lever_arm`] at that shift. Uses no reference.
+pub fn estimate_alignment(
+    path: &FlightPath,
+    imu_index: usize,
+    estimator: &EstimatorConfig,
+    navigator: &NavigatorConfig,
+    draw: u32,
+) -> Result<Alignment, EvalError> {
+    let imu_shift = estimate_imu_shift(path, imu_index, estimator, navigator, draw)?;
+    let lever_arm = estimate_lever_arm(path, imu_index, estimator, navigator, draw, imu_shift)?;
+    Ok(Alignment {
+        imu_shift,
+        lever_arm,
+    })
+}
+
+/// The mean normalised innovation squared of the receiver's velocity over the first
+/// [`SHIFT_SPAN_S`] of the flight, aligned by `align`: how well the GNSS-aided filter explains it.
+fn velocity_nis(
+    path: &FlightPath,
+    imu_index: usize,
+    (estimator, navigator, draw): (&EstimatorConfig, &NavigatorConfig, u32),
+    align: Alignment,
+) -> Result<f64, EvalError> {
+    // A stride longer than any flight: nodes only where the filter fuses something.
+    let run = (usize::MAX / 2, estimator, navigator, draw);
+    let sm = smooth_span(path, imu_index, run, align, SHIFT_SPAN_S)?;
+    let n = sm.nav.gnss_vel_fused + sm.nav.gnss_vel_rejected;
+    Ok(sm.nav.gnss_vel_nis_sum / n.max(1) as f64)
 }
 
 /// The farthest [`estimate_imu_shift`] looks, samples (0.3 s at 120 Hz: the quadrotor's training
@@ -140,11 +181,11 @@ pub fn estimate_imu_shift(
 ) -> Result<i64, EvalError> {
     let mut best = (f64::INFINITY, 0);
     let score = |m: i64, best: &mut (f64, i64)| -> Result<(), EvalError> {
-        // A stride longer than any flight: nodes only where the filter fuses something.
-        let run = (usize::MAX / 2, estimator, navigator, draw);
-        let sm = smooth_span(path, imu_index, run, m, SHIFT_SPAN_S)?;
-        let n = sm.nav.gnss_vel_fused + sm.nav.gnss_vel_rejected;
-        let nis = sm.nav.gnss_vel_nis_sum / n.max(1) as f64;
+        let align = Alignment {
+            imu_shift: m,
+            ..Default::default()
+        };
+        let nis = velocity_nis(path, imu_index, (estimator, navigator, draw), align)?;
         if nis < best.0 {
             *best = (nis, m);
         }
@@ -167,11 +208,66 @@ pub fn estimate_imu_shift(
     })
 }
 
+/// The farthest [`estimate_lever_arm`] looks along the body's down axis, decimetres.
+pub const MAX_LEVER_DM: i32 = 6;
+
+/// The receiver's lever arm along the body's down axis, in whole centimetres, under which the
+/// GNSS-aided filter (IMU shifted by `imu_shift`) explains the receiver's velocity best: the
+/// smallest mean velocity NIS, as [`estimate_imu_shift`] (a grid of 0.1 m over
+/// ±[`MAX_LEVER_DM`], then ±5 cm about its best; 0 unless the best beats it by
+/// [`MIN_NIS_RATIO`]). A multirotor tilts to accelerate: over its swings at a rate ω the point
+/// the receiver measures moves at C (ω × r) against the IMU, the bounded velocity error of
+/// [`crate::nav::aiding::gnss::VELOCITY_SIGMA_ADDED_M_S`]; on the quadrotor's training sessions
+/// the reference's velocity less the IMU's regresses on it with r_z −0.23 to −0.32 m on session
+/// 12.25's paths, −0.05 to −0.31 m per IMU on 12.49's (`examples/imu_reference_structure.rs`,
+/// the reference attitude). The forward and right parts are left at 0: the horizontal velocity
+/// sees them only through the yaw rate, which these flights hardly have.
+pub fn estimate_lever_arm(
+    path: &FlightPath,
+    imu_index: usize,
+    estimator: &EstimatorConfig,
+    navigator: &NavigatorConfig,
+    draw: u32,
+    imu_shift: i64,
+) -> Result<Vec3, EvalError> {
+    let lever = |cm: i32| Vec3::new(0.0, 0.0, f64::from(cm) / 100.0);
+    let score = |cm: i32| {
+        let align = Alignment {
+            imu_shift,
+            lever_arm: lever(cm),
+        };
+        velocity_nis(path, imu_index, (estimator, navigator, draw), align)
+    };
+    let mut best = (f64::INFINITY, 0);
+    let mut at0 = f64::INFINITY;
+    for cm in (-MAX_LEVER_DM..=MAX_LEVER_DM).map(|dm| dm * 10) {
+        let nis = score(cm)?;
+        if cm == 0 {
+            at0 = nis;
+        }
+        if nis < best.0 {
+            best = (nis, cm);
+        }
+    }
+    let c = best.1;
+    for cm in [c - 5, c + 5] {
+        let nis = score(cm)?;
+        if nis < best.0 {
+            best = (nis, cm);
+        }
+    }
+    Ok(lever(if best.0 < MIN_NIS_RATIO * at0 {
+        best.1
+    } else {
+        0
+    }))
+}
+
 /// The smoothed flight of one IMU of a path (S7 receiver of draw `draw`, barometer), with a node
-/// at every window end of `stride`. `imu_shift`: sample k's specific force and rate are taken as
-/// measured at the time of sample k + `imu_shift` (the stream's own grid, so the window ends stay
-/// nodes at their times: the labels are on the receiver's clock, the one the reference's
-/// positions and the protocol's labels are on).
+/// at every window end of `stride`, aligned by `align`: the IMU shifted on the stream's own grid
+/// (so the window ends stay nodes at their times: the labels are on the receiver's clock, the one
+/// the reference's positions and the protocol's labels are on), the fixes moved to the IMU by the
+/// lever arm and the labels back to the receiver's point ([`smoother::Flight::lever_arm`]).
 pub fn smooth_path(
     path: &FlightPath,
     imu_index: usize,
@@ -179,10 +275,10 @@ pub fn smooth_path(
     estimator: &EstimatorConfig,
     navigator: &NavigatorConfig,
     draw: u32,
-    imu_shift: i64,
+    align: Alignment,
 ) -> Result<Smoothed, EvalError> {
     let run = (stride, estimator, navigator, draw);
-    smooth_span(path, imu_index, run, imu_shift, f64::INFINITY)
+    smooth_span(path, imu_index, run, align, f64::INFINITY)
 }
 
 /// [`smooth_path`] over the first `span_s` seconds of the run.
@@ -190,7 +286,7 @@ fn smooth_span(
     path: &FlightPath,
     imu_index: usize,
     (stride, estimator, navigator, draw): (usize, &EstimatorConfig, &NavigatorConfig, u32),
-    imu_shift: i64,
+    align: Alignment,
     span_s: f64,
 ) -> Result<Smoothed, EvalError> {
     let imu = &path.imus[imu_index];
@@ -210,7 +306,7 @@ fn smooth_span(
     // Times j = k0.. of the stream, each with the data of sample j − shift.
     let (idx, samples): (Vec<usize>, Vec<ImuSample>) = (k0..n_use)
         .filter_map(|j| {
-            let k = usize::try_from(j as i64 - imu_shift).ok()?;
+            let k = usize::try_from(j as i64 - align.imu_shift).ok()?;
             let s = all.get(k)?;
             Some((j, ImuSample { t: all[j].t, ..*s }))
         })
@@ -221,6 +317,7 @@ fn smooth_span(
             samples: &samples,
             fixes: &fixes,
             baro: &baro,
+            lever_arm: align.lever_arm,
         },
         |i| is_window_end(idx[i], stride),
     ))
@@ -275,7 +372,7 @@ pub fn label_and_score(
         refused,
         splits: sm.splits.clone(),
         errors,
-        imu_shift_samples: 0,
+        alignment: Alignment::default(),
     }
 }
 
@@ -333,8 +430,14 @@ mod tests {
     /// 60 s, reference at 10 Hz, an exact IMU at 120 Hz (central differences of the kinematics,
     /// h = 1 ms) whose every sample carries the motion of `lag_s` earlier.
     fn lagged_flight(lag_s: f64) -> FlightPath {
+        synthetic_flight(lag_s, (0.15, 0.9), Vec3::zeros())
+    }
+
+    /// [`lagged_flight`] rolling ±`roll.0` rad at `roll.1` rad/s, with the reference (and the
+    /// receiver drawn from it) at the point `lever` (body FRD) from the IMU: p_ref = p_imu + C r.
+    fn synthetic_flight(lag_s: f64, roll: (f64, f64), lever: Vec3) -> FlightPath {
         use crate::dataset::{ImuStream, LoadReport, Platform, Trajectory};
-        use crate::frames::{Euler, ImuSample, RefSample, Vec3};
+        use crate::frames::{Euler, ImuSample, RefSample};
         let position = |t: f64| {
             Vec3::new(
                 3.4 * t,
@@ -344,7 +447,7 @@ mod tests {
         };
         let attitude = |t: f64| {
             Euler {
-                roll: 0.15 * (0.9 * t + 0.5).sin(),
+                roll: roll.0 * (roll.1 * t + 0.5).sin(),
                 pitch: -0.1 + 0.05 * (0.7 * t).cos(),
                 yaw: 0.2 + 0.3 * (0.4 * t).sin(),
             }
@@ -369,7 +472,7 @@ mod tests {
                 let t = f64::from(k) / 10.0;
                 RefSample {
                     t,
-                    p_n: position(t),
+                    p_n: position(t) + attitude(t) * lever,
                     att: Some(Euler::from_quat(&attitude(t))),
                 }
             })
@@ -410,7 +513,11 @@ mod tests {
         assert!((shift + 12).abs() <= 1, "shift {shift}");
         // Stride 60: window ends at the fixes and between them (where the INS carries them).
         let score = |m: i64| {
-            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, m).unwrap();
+            let align = Alignment {
+                imu_shift: m,
+                ..Default::default()
+            };
+            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, align).unwrap();
             label_and_score(&path, 0, 60, &sm).errors
         };
         let (found, none) = (score(shift), score(0));
@@ -433,6 +540,52 @@ mod tests {
         let punctual = lagged_flight(0.0);
         let s0 = estimate_imu_shift(&punctual, 0, &est, &nav, 0).unwrap();
         assert!(s0.abs() <= 1, "shift {s0}");
+    }
+
+    /// The receiver 0.3 m above the IMU of a quadrotor that rolls ±0.4 rad at 3 rad/s (its
+    /// point moves up to 0.36 m/s and 0.12 m against the IMU's): the lever arm is found from the
+    /// receiver velocity's innovations alone (an IMU at the receiver's point gets none), and the
+    /// labels smoothed with it are the receiver point's displacement (the reference's here, exact
+    /// kinematics) within their claimed σ, closer than without it (the labeller before the lever
+    /// arm): measured MEASURED.
+    #[test]
+    fn a_receiver_above_the_imu_is_found_and_its_labels_match_the_truth() {
+        let lever = Vec3::new(0.0, 0.0, -0.3);
+        let path = synthetic_flight(0.0, (0.4, 3.0), lever);
+        let (est, nav) = (
+            label_estimator(&EstimatorConfig::default()),
+            NavigatorConfig::default(),
+        );
+        let found = estimate_lever_arm(&path, 0, &est, &nav, 0, 0).unwrap();
+        assert!((found - lever).norm() <= 0.051, "lever {found:?}");
+        let score = |lever_arm: Vec3| {
+            let align = Alignment {
+                imu_shift: 0,
+                lever_arm,
+            };
+            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, align).unwrap();
+            label_and_score(&path, 0, 60, &sm).errors
+        };
+        let (with, without) = (score(found), score(Vec3::zeros()));
+        eprintln!(
+            "receiver above the IMU: lever {:.2} m: {:.3} m (NEES {:.2}); none {:.3} m (NEES {:.2})",
+            found.z,
+            with.disp_rms(),
+            with.disp_nees_per_dof(),
+            without.disp_rms(),
+            without.disp_nees_per_dof()
+        );
+        assert!(with.windows > 100, "{}", with.windows);
+        assert!(with.disp_rms() < 0.8 * without.disp_rms());
+        assert!(
+            with.disp_nees_per_dof() < 1.5,
+            "{}",
+            with.disp_nees_per_dof()
+        );
+        // And a receiver at the IMU is left there.
+        let at_imu = synthetic_flight(0.0, (0.4, 3.0), Vec3::zeros());
+        let z = estimate_lever_arm(&at_imu, 0, &est, &nav, 0, 0).unwrap();
+        assert!(z.norm() <= 0.051, "lever {z:?}");
     }
 
     #[test]

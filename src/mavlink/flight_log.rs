@@ -233,6 +233,8 @@ pub fn smooth_log(
                 samples: &p.samples[k0..],
                 fixes: &fixes,
                 baro: &baro,
+                // A tlog says nothing of where the receiver's antenna is.
+                lever_arm: crate::frames::Vec3::zeros(),
             },
             |i| is_window_end(k0 + i, stride),
         );

@@ -181,6 +181,7 @@ impl Recorder {
             splits,
             nav: NavStats::default(),
             filter: FilterStats::default(),
+            lever_arm: Vec3::zeros(),
         }
     }
 }
@@ -338,6 +339,8 @@ pub struct Smoothed {
     /// The forward pass's counters ([`smooth_flight`]; default when recorded by hand).
     pub nav: NavStats,
     pub filter: FilterStats,
+    /// The flight's lever arm ([`Flight::lever_arm`]): displacements are the receiver point's.
+    pub lever_arm: Vec3,
 }
 
 /// Node times match to within this, s (samples are ≥ 1 ms apart).
@@ -377,7 +380,9 @@ impl Smoothed {
         let pick = |n: &SmoothedNode| if filtered { n.filtered } else { n.state };
         let (a, b) = (pick(&seg.nodes[ia]), pick(&seg.nodes[ib]));
         let yaw = crate::frames::Euler::from_quat(&a.q).yaw;
-        Ok((earth::local_delta_ned(&b.pos, &a.pos), yaw))
+        let r = &self.lever_arm;
+        let lever = b.q * r - a.q * r;
+        Ok((earth::local_delta_ned(&b.pos, &a.pos) + lever, yaw))
     }
 
     /// The smoothed covariance of the NED displacement error between t_a < t_b (nodes of one
@@ -453,10 +458,29 @@ pub struct Flight<'a> {
     pub samples: &'a [ImuSample],
     pub fixes: &'a [GnssFix],
     pub baro: &'a [BaroSample],
+    /// From the IMU to the point the receiver measures, body FRD, m ([`smooth_flight`]).
+    pub lever_arm: Vec3,
 }
 
 /// IMU intervals longer than this are a gap: the navigator coasts across it and the chain splits.
 pub const MAX_IMU_GAP_S: f64 = 0.05;
+
+/// A fix moved from the receiver's point to the IMU's, `lever` (body FRD) away: p − C r and
+/// v − C (ω × r) (Groves 2013 §14.3.1, eqs. 14.109–14.110, the lever arm on the measurement side), with
+/// the filter's current attitude and the latest sample's bias-corrected rate. The attitude's error
+/// enters as |r|·δθ: millimetres for a lever of decimetres, left out of the fix's accuracy.
+fn at_imu(fix: &GnssFix, nav: &Navigator, s: &ImuSample, lever: &Vec3) -> GnssFix {
+    let Some(ekf) = nav.ekf().filter(|_| lever.norm() > 0.0) else {
+        return *fix;
+    };
+    let st = ekf.state();
+    let mut out = *fix;
+    out.p_n -= st.q * lever;
+    if let Some(v) = &mut out.vel {
+        v.v_n -= st.q * (s.w_b - st.b_g).cross(lever);
+    }
+    out
+}
 
 /// Run the navigator (initialised, network off) over the flight and smooth it. `keep(i)`: sample
 /// `i` must be a node (window ends). Splits at every event of the module doc.
@@ -488,7 +512,7 @@ pub fn smooth_flight(
         prev_t = Some(s.t);
         nav.on_imu(s);
         while nf < flight.fixes.len() && flight.fixes[nf].t <= s.t + 1e-9 {
-            nav.on_gnss(&flight.fixes[nf]);
+            nav.on_gnss(&at_imu(&flight.fixes[nf], &nav, s, &flight.lever_arm));
             nf += 1;
         }
         while nb < flight.baro.len() && flight.baro[nb].t <= s.t + 1e-9 {
@@ -511,6 +535,7 @@ pub fn smooth_flight(
         rec.step(ekf, keep(i), why.as_deref(), nav.mode() == Mode::GnssAided);
     }
     let mut out = rec.smooth();
+    out.lever_arm = flight.lever_arm;
     out.nav = *nav.stats();
     out.filter = nav.ekf().map(|e| *e.stats()).unwrap_or_default();
     out
