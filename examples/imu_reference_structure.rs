@@ -7,8 +7,8 @@
 //!   of density q gives D = q²τ (a line through 0), a bounded error of σ_n on the velocity gives a
 //!   plateau at σ_n², a slowly varying acceleration error of σ_b a parabola σ_b²τ²/2;
 //! - the lever arm r (body FRD, from the IMU to the reference's point) of the least-squares fit
-//!   u ≈ (C [ω×] r)_NE + c (the reference point's velocity against the IMU's, Groves 2013
-//!   eq. 14.110), and u's variance per axis before and after it.
+//!   u ≈ (C [ω×] r)_NE + c (the reference point's velocity against the IMU's, the lever arm
+//!   of Groves 2013 ch. 14), and u's variance per axis before and after it.
 //!
 //! `cargo run --example imu_reference_structure -- DATA_DIR PATHS`
 

@@ -382,9 +382,10 @@ mod tests {
     use crate::dataset::{load_dir, Selection};
 
     /// The sample paths (CC BY 4.0, in the repository) smoothed with draw 0: the label error
-    /// against the reference stays under 0.26 m per window (measured 0.22 m with the IMU's shift
-    /// estimated, 0.30 m without: the 0.15 m is not reached), well below the forward
-    /// filter's, and the distance label under 0.15 m (measured 0.10 m).
+    /// against the reference is within the 0.15 m per window (measured 0.114 m with the
+    /// IMU's shift and the receiver's lever arm estimated and the labeller's vibration factor 30;
+    /// 0.22 m with the shift alone at 300, 0.30 m with neither), well below the forward filter's,
+    /// and the distance label under 0.12 m (measured 0.089 m).
     #[test]
     fn smoothed_labels_on_the_sample_are_within_the_target() {
         let dir =
@@ -421,8 +422,8 @@ mod tests {
             total.disp_filtered_rms(),
             total.d_rms()
         );
-        assert!(total.disp_rms() < 0.26, "{}", total.disp_rms());
-        assert!(total.d_rms() < 0.15, "{}", total.d_rms());
+        assert!(total.disp_rms() < 0.15, "{}", total.disp_rms());
+        assert!(total.d_rms() < 0.12, "{}", total.d_rms());
         assert!(total.disp_rms() < 0.6 * total.disp_filtered_rms());
     }
 
@@ -500,8 +501,8 @@ mod tests {
     /// An IMU 0.1 s late against the receiver (12 samples): the shift is found from the
     /// receiver velocity's innovations alone (a punctual IMU's is 0), and the labels smoothed
     /// with it are closer to the true displacement than unshifted (the labeller before the
-    /// shift): measured 0.114 against 0.129 m. Small here: with an exact IMU the labeller's
-    /// vibration factor 300 lets the receiver's velocity (σ 0.1 m/s) set the labels, 0.11 m.
+    /// shift): measured 0.076 against 0.378 m (0.114 against 0.129 m at the labeller's former
+    /// vibration factor 300, which let the receiver's velocity set the labels).
     #[test]
     fn a_late_imu_is_found_and_its_labels_match_the_truth() {
         let path = lagged_flight(0.1);
@@ -529,7 +530,7 @@ mod tests {
             none.disp_nees_per_dof()
         );
         assert!(found.windows > 100, "{}", found.windows);
-        assert!(found.disp_rms() < 0.13, "{}", found.disp_rms());
+        assert!(found.disp_rms() < 0.1, "{}", found.disp_rms());
         assert!(
             found.disp_rms() < 0.95 * none.disp_rms(),
             "{} vs {}",
@@ -547,7 +548,8 @@ mod tests {
     /// receiver velocity's innovations alone (an IMU at the receiver's point gets none), and the
     /// labels smoothed with it are the receiver point's displacement (the reference's here, exact
     /// kinematics) within their claimed σ, closer than without it (the labeller before the lever
-    /// arm): measured MEASURED.
+    /// arm), which is overconfident besides: measured 0.070 m (NEES 0.23) against 0.179 m (NEES
+    /// 1.81).
     #[test]
     fn a_receiver_above_the_imu_is_found_and_its_labels_match_the_truth() {
         let lever = Vec3::new(0.0, 0.0, -0.3);
@@ -576,7 +578,8 @@ mod tests {
             without.disp_nees_per_dof()
         );
         assert!(with.windows > 100, "{}", with.windows);
-        assert!(with.disp_rms() < 0.8 * without.disp_rms());
+        assert!(with.disp_rms() < 0.1, "{}", with.disp_rms());
+        assert!(with.disp_rms() < 0.6 * without.disp_rms());
         assert!(
             with.disp_nees_per_dof() < 1.5,
             "{}",

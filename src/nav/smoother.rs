@@ -23,6 +23,10 @@
 //! measurement update (a position re-anchoring, a barometer bias (re)set, an IMU gap, a change of
 //! the navigator's mode: outage widening) breaks the linear chain: the flight is split there into
 //! independently smoothed segments, and a label across a split is refused with its reason.
+//!
+//! A receiver away from the IMU ([`Flight::lever_arm`]): its fixes are moved to the IMU before
+//! they are fused and the displacements are the receiver point's again, what a label from the
+//! receiver's track (the dataset's reference) measures.
 
 use crate::earth;
 use crate::frames::{ImuSample, Vec3};
@@ -388,7 +392,8 @@ impl Smoothed {
     /// The smoothed covariance of the NED displacement error between t_a < t_b (nodes of one
     /// segment): Pₐ + P_b − Cₐ_b − Cₐ_bᵀ with Cₐ_b = [Gₐ ⋯ G_b₋₁ Pˢ_b] in position rows and
     /// columns (the chain of gains keeps all 16 states: position at a is correlated with b's
-    /// through velocity, attitude and biases).
+    /// through velocity, attitude and biases). The lever arm's part, (C_b − C_a) r, errs by
+    /// |r|·δθ with the attitude: millimetres for decimetres and a fraction of a degree, left out.
     pub fn displacement_cov(&self, t_a: f64, t_b: f64) -> Result<nalgebra::Matrix3<f64>, Refusal> {
         let ((sa, ia), (sb, ib)) = match (self.find(t_a), self.find(t_b)) {
             (Some(a), Some(b)) => (a, b),
@@ -415,11 +420,15 @@ impl Smoothed {
 }
 
 /// The vibration factor of the labelling filter (it multiplies the IMU's white-noise densities,
-/// [`crate::nav::config::ImuSpec`]). The shipped 10 suits a filter that must not be overconfident
-/// in an outage but makes this INS drift metres between 1-Hz fixes on the quadrotor paths while
-/// its velocity gate refuses the receiver's velocity (measured on the sample, draw 0: window
-/// displacement RMS 2.45 m at 10, 0.49 m at 100, 0.30 m at 300, 0.29 m at 500).
-pub const LABEL_VIBRATION_FACTOR: f64 = 300.0;
+/// [`crate::nav::config::ImuSpec`]; the shipped 50 is the aided/outage filter's). It was 300
+/// while the labeller took the receiver to be at the IMU: on a multirotor the receiver's point
+/// swings against the IMU (C (ω × r), [`Flight::lever_arm`]), and only a large white noise let
+/// the INS follow it. With the lever arm the IMU is good between the fixes: on the quadrotor's
+/// training sessions (12.25, 12.49; lever arm 0.25 m up, draw 0, stride 120,
+/// `examples/label_error_diag.rs`) the window displacement RMS and the smoother's NEES per axis
+/// are 0.132 m / 0.46 at 100, 0.126 / 0.64 at 50, 0.123 / 0.83 at 30, 0.122 / 1.02 at 20 and
+/// 0.120 / 1.45 at 10 (overconfident); 30 keeps the claim on the safe side.
+pub const LABEL_VIBRATION_FACTOR: f64 = 30.0;
 
 /// The estimator configuration the labels are smoothed with: `base` with
 /// [`LABEL_VIBRATION_FACTOR`] (a user's `--config` is the base).
@@ -466,8 +475,8 @@ pub struct Flight<'a> {
 pub const MAX_IMU_GAP_S: f64 = 0.05;
 
 /// A fix moved from the receiver's point to the IMU's, `lever` (body FRD) away: p − C r and
-/// v − C (ω × r) (Groves 2013 §14.3.1, eqs. 14.109–14.110, the lever arm on the measurement side), with
-/// the filter's current attitude and the latest sample's bias-corrected rate. The attitude's error
+/// v − C (ω × r) (the lever arm of Groves 2013 ch. 14's loosely coupled measurement model,
+/// applied to the measurement), with the filter's current attitude and the latest sample's bias-corrected rate. The attitude's error
 /// enters as |r|·δθ: millimetres for a lever of decimetres, left out of the fix's accuracy.
 fn at_imu(fix: &GnssFix, nav: &Navigator, s: &ImuSample, lever: &Vec3) -> GnssFix {
     let Some(ekf) = nav.ekf().filter(|_| lever.norm() > 0.0) else {
