@@ -498,6 +498,29 @@ mod tests {
         }
     }
 
+    /// The labels of IMU 0 of `path` (draw 0) aligned by `align`, scored. Stride 60: window
+    /// ends at the fixes and between them (where the INS carries them).
+    fn aligned_errors(path: &FlightPath, align: Alignment) -> LabelErrors {
+        let (est, nav) = (
+            label_estimator(&EstimatorConfig::default()),
+            NavigatorConfig::default(),
+        );
+        let sm = smooth_path(path, 0, 60, &est, &nav, 0, align).unwrap();
+        label_and_score(path, 0, 60, &sm).errors
+    }
+
+    /// Print the labels found against those without the alignment, and check they are scored.
+    fn report(what: &str, found: &LabelErrors, none: &LabelErrors) {
+        eprintln!(
+            "{what}: {:.3} m (NEES {:.2}); without {:.3} m (NEES {:.2})",
+            found.disp_rms(),
+            found.disp_nees_per_dof(),
+            none.disp_rms(),
+            none.disp_nees_per_dof()
+        );
+        assert!(found.windows > 100, "{}", found.windows);
+    }
+
     /// An IMU 0.1 s late against the receiver (12 samples): the shift is found from the
     /// receiver velocity's innovations alone (a punctual IMU's is 0), and the labels smoothed
     /// with it are closer to the true displacement than unshifted (the labeller before the
@@ -512,24 +535,15 @@ mod tests {
         );
         let shift = estimate_imu_shift(&path, 0, &est, &nav, 0).unwrap();
         assert!((shift + 12).abs() <= 1, "shift {shift}");
-        // Stride 60: window ends at the fixes and between them (where the INS carries them).
-        let score = |m: i64| {
+        let score = |imu_shift: i64| {
             let align = Alignment {
-                imu_shift: m,
+                imu_shift,
                 ..Default::default()
             };
-            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, align).unwrap();
-            label_and_score(&path, 0, 60, &sm).errors
+            aligned_errors(&path, align)
         };
         let (found, none) = (score(shift), score(0));
-        eprintln!(
-            "late IMU: shift {shift}: {:.3} m (NEES {:.2}); unshifted {:.3} m (NEES {:.2})",
-            found.disp_rms(),
-            found.disp_nees_per_dof(),
-            none.disp_rms(),
-            none.disp_nees_per_dof()
-        );
-        assert!(found.windows > 100, "{}", found.windows);
+        report(&format!("late IMU: shift {shift}"), &found, &none);
         assert!(found.disp_rms() < 0.1, "{}", found.disp_rms());
         assert!(
             found.disp_rms() < 0.95 * none.disp_rms(),
@@ -565,19 +579,14 @@ mod tests {
                 imu_shift: 0,
                 lever_arm,
             };
-            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, align).unwrap();
-            label_and_score(&path, 0, 60, &sm).errors
+            aligned_errors(&path, align)
         };
         let (with, without) = (score(found), score(Vec3::zeros()));
-        eprintln!(
-            "receiver above the IMU: lever {:.2} m: {:.3} m (NEES {:.2}); none {:.3} m (NEES {:.2})",
-            found.z,
-            with.disp_rms(),
-            with.disp_nees_per_dof(),
-            without.disp_rms(),
-            without.disp_nees_per_dof()
+        report(
+            &format!("receiver above the IMU: lever {:.2} m", found.z),
+            &with,
+            &without,
         );
-        assert!(with.windows > 100, "{}", with.windows);
         assert!(with.disp_rms() < 0.1, "{}", with.disp_rms());
         assert!(with.disp_rms() < 0.6 * without.disp_rms());
         assert!(
