@@ -151,13 +151,14 @@ fn velocity_nis(
 pub const MAX_IMU_SHIFT: i64 = 36;
 
 /// How much lower than unshifted the best shift's mean velocity NIS must be for
-/// [`estimate_imu_shift`] to take it. The quadrotor's training paths: 0.55–0.85 for shifts of
+/// [`estimate_imu_shift`] to take it (and the best lever arm's than none's for
+/// [`estimate_lever_arm`]). The quadrotor's training paths: 0.55–0.85 for shifts of
 /// −3 to −12 samples (0.97–0.99 on Horizontal/path_8, whose best is +1); the RC car's missions h
 /// and k: 0.91–0.98 for shifts of +11 to +22 samples that disagree between a mission's IMUs and
 /// made its heading-frame labels worse (0.230 -> 0.262 m), so the car's stay unshifted.
 pub const MIN_NIS_RATIO: f64 = 0.9;
 
-/// The part of a flight [`estimate_imu_shift`] looks at, s.
+/// The part of a flight [`estimate_imu_shift`] and [`estimate_lever_arm`] look at, s.
 pub const SHIFT_SPAN_S: f64 = 240.0;
 
 /// The IMU-to-receiver time shift, in whole samples, under which the GNSS-aided filter explains
