@@ -8,7 +8,10 @@
 //!   plateau at σ_n², a slowly varying acceleration error of σ_b a parabola σ_b²τ²/2;
 //! - the lever arm r (body FRD, from the IMU to the reference's point) of the least-squares fit
 //!   u ≈ (C [ω×] r)_NE + c (the reference point's velocity against the IMU's, the lever arm
-//!   of Groves 2013 ch. 14), and u's variance per axis before and after it.
+//!   of Groves 2013 ch. 14), and u's variance per axis before and after it;
+//! - the reference's own white position noise per horizontal axis, from its 4th differences
+//!   (var Δ⁴p = 70 σ² for white noise on a trajectory smooth at 10 Hz): the floor it puts under a
+//!   label error.
 //!
 //! `cargo run --example imu_reference_structure -- DATA_DIR PATHS`
 
@@ -102,6 +105,18 @@ fn lever_fit(w: &[Vector2<f64>], lv: &[Matrix3<f64>]) -> Option<(Vec3, Vec<Vecto
     Some((x.fixed_rows::<3>(0).into_owned(), res))
 }
 
+/// The reference's white position noise, per horizontal axis (RMS of N and E), from its 4th
+/// differences.
+fn reference_noise(path: &FlightPath) -> f64 {
+    let p: Vec<Vector2<f64>> = path.reference.iter().map(|r| r.p_n.xy()).collect();
+    let d4: Vec<Vector2<f64>> = p
+        .windows(5)
+        .map(|w| w[4] - 4.0 * w[3] + 6.0 * w[2] - 4.0 * w[1] + w[0])
+        .collect();
+    let ms = d4.iter().map(|d| d.norm_squared()).sum::<f64>() / (2.0 * d4.len().max(1) as f64);
+    (ms / 70.0).sqrt()
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let usage = "usage: imu_reference_structure DATA_DIR PATHS";
@@ -120,7 +135,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for l in LAGS {
         print!("\tD({:.1}s)", l as f64 / 10.0);
     }
-    println!("\tlever r_F\tr_R\tr_D (m)\tvar\tvar after the lever (m/s)² per axis");
+    println!(
+        "\tlever r_F\tr_R\tr_D (m)\tvar\tvar after the lever (m/s)² per axis\treference noise σ (m)"
+    );
     for path in dataset::load_dir(std::path::Path::new(dir), &sel)? {
         if path.reference.iter().any(|x| x.att.is_none()) {
             continue;
@@ -147,7 +164,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 z.iter().map(|x| x.norm_squared()).sum::<f64>() / (2.0 * z.len() as f64)
             };
             match lever_fit(&w, &lv) {
-                Some((r, res)) => println!(
+                Some((r, res)) => print!(
                     "\t{:.3}\t{:.3}\t{:.3}\t{:.4}\t{:.4}",
                     r.x,
                     r.y,
@@ -155,8 +172,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     var(&w),
                     var(&res)
                 ),
-                None => println!("\t-\t-\t-\t{:.4}\t-", var(&w)),
+                None => print!("\t-\t-\t-\t{:.4}\t-", var(&w)),
             }
+            println!("\t{:.4}", reference_noise(&path));
         }
     }
     print!("all\t-");
