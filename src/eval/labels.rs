@@ -8,6 +8,7 @@ use super::{gnss_sim, run_span, EvalError};
 use crate::dataset::windows::{label_windows, reference_heading, Window};
 use crate::dataset::{interpolate_reference, FlightPath};
 use crate::earth::Origin;
+use crate::frames::Vec3;
 use crate::nav::config::EstimatorConfig;
 use crate::nav::imu_shift;
 use crate::nav::navigator::{Navigator, NavigatorConfig, NetworkUse};
@@ -83,13 +84,23 @@ pub struct PathLabels {
     pub splits: Vec<smoother::Split>,
     /// Against the reference (windows it covers).
     pub errors: LabelErrors,
-    /// The IMU's shift against the receiver the labels were smoothed with, samples
-    /// ([`estimate_imu_shift`]).
-    pub imu_shift_samples: i64,
+    /// How the IMU was aligned with the receiver for these labels ([`estimate_alignment`]).
+    pub alignment: Alignment,
 }
 
-/// Smoothed labels of one IMU of a path for GNSS draw `draw`, the IMU shifted against the
-/// receiver by [`estimate_imu_shift`].
+/// How one IMU sits against the receiver: a time shift ([`estimate_imu_shift`]) and a lever arm
+/// ([`estimate_lever_arm`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Alignment {
+    /// Samples: sample k's specific force and rate are taken as measured at the time of sample
+    /// k + `imu_shift`.
+    pub imu_shift: i64,
+    /// From the IMU to the point the receiver measures, body FRD, m.
+    pub lever_arm: Vec3,
+}
+
+/// Smoothed labels of one IMU of a path for GNSS draw `draw`, the IMU aligned with the receiver
+/// by [`estimate_alignment`].
 pub fn smoothed_windows(
     path: &FlightPath,
     imu_index: usize,
@@ -98,15 +109,45 @@ pub fn smoothed_windows(
     navigator: &NavigatorConfig,
     draw: u32,
 ) -> Result<PathLabels, EvalError> {
-    let shift = estimate_imu_shift(path, imu_index, estimator, navigator, draw)?;
-    let sm = smooth_path(path, imu_index, stride, estimator, navigator, draw, shift)?;
+    let align = estimate_alignment(path, imu_index, estimator, navigator, draw)?;
+    let sm = smooth_path(path, imu_index, stride, estimator, navigator, draw, align)?;
     let mut l = label_and_score(path, imu_index, stride, &sm);
-    l.imu_shift_samples = shift;
+    l.alignment = align;
     Ok(l)
 }
 
 /// The search's bounds and rule, shared with the tlog labeller ([`crate::nav::imu_shift`]).
 pub use crate::nav::imu_shift::{MAX_IMU_SHIFT, MIN_NIS_RATIO, SHIFT_SPAN_S};
+
+/// [`estimate_imu_shift`], then [`estimate_lever_arm`] at that shift. Uses no reference.
+pub fn estimate_alignment(
+    path: &FlightPath,
+    imu_index: usize,
+    estimator: &EstimatorConfig,
+    navigator: &NavigatorConfig,
+    draw: u32,
+) -> Result<Alignment, EvalError> {
+    let imu_shift = estimate_imu_shift(path, imu_index, estimator, navigator, draw)?;
+    let lever_arm = estimate_lever_arm(path, imu_index, estimator, navigator, draw, imu_shift)?;
+    Ok(Alignment {
+        imu_shift,
+        lever_arm,
+    })
+}
+
+/// The mean normalised innovation squared of the receiver's velocity over the first
+/// [`SHIFT_SPAN_S`] of the flight, aligned by `align`: how well the GNSS-aided filter explains it.
+fn velocity_nis(
+    path: &FlightPath,
+    imu_index: usize,
+    (estimator, navigator, draw): (&EstimatorConfig, &NavigatorConfig, u32),
+    align: Alignment,
+) -> Result<f64, EvalError> {
+    // A stride longer than any flight: nodes only where the filter fuses something.
+    let run = (usize::MAX / 2, estimator, navigator, draw);
+    let sm = smooth_span(path, imu_index, run, align, SHIFT_SPAN_S)?;
+    Ok(imu_shift::mean_velocity_nis(&sm.nav))
+}
 
 /// The IMU-to-receiver time shift of one IMU of a path under the simulated receiver of draw
 /// `draw`, in whole samples ([`imu_shift::search`] on the receiver velocities' NIS). The IMU and
@@ -121,18 +162,74 @@ pub fn estimate_imu_shift(
     draw: u32,
 ) -> Result<i64, EvalError> {
     imu_shift::search(|m| {
-        // A stride longer than any flight: nodes only where the filter fuses something.
-        let run = (usize::MAX / 2, estimator, navigator, draw);
-        let sm = smooth_span(path, imu_index, run, m, SHIFT_SPAN_S)?;
-        Ok(imu_shift::mean_velocity_nis(&sm.nav))
+        let align = Alignment {
+            imu_shift: m,
+            ..Default::default()
+        };
+        velocity_nis(path, imu_index, (estimator, navigator, draw), align)
     })
 }
 
+/// The farthest [`estimate_lever_arm`] looks along the body's down axis, decimetres.
+pub const MAX_LEVER_DM: i32 = 6;
+
+/// The receiver's lever arm along the body's down axis, in whole centimetres, under which the
+/// GNSS-aided filter (IMU shifted by `imu_shift`) explains the receiver's velocity best: the
+/// smallest mean velocity NIS, as [`estimate_imu_shift`] (a grid of 0.1 m over
+/// ±[`MAX_LEVER_DM`], then ±5 cm about its best; 0 unless the best beats it by
+/// [`MIN_NIS_RATIO`]). A multirotor tilts to accelerate: over its swings at a rate ω the point
+/// the receiver measures moves at C (ω × r) against the IMU, the bounded velocity error of
+/// [`crate::nav::aiding::gnss::VELOCITY_SIGMA_ADDED_M_S`]; on the quadrotor's training sessions
+/// the reference's velocity less the IMU's regresses on it with r_z −0.23 to −0.32 m on session
+/// 12.25's paths, −0.05 to −0.31 m per IMU on 12.49's (`examples/imu_reference_structure.rs`,
+/// the reference attitude). The forward and right parts are left at 0: the horizontal velocity
+/// sees them only through the yaw rate, which these flights hardly have.
+pub fn estimate_lever_arm(
+    path: &FlightPath,
+    imu_index: usize,
+    estimator: &EstimatorConfig,
+    navigator: &NavigatorConfig,
+    draw: u32,
+    imu_shift: i64,
+) -> Result<Vec3, EvalError> {
+    let lever = |cm: i32| Vec3::new(0.0, 0.0, f64::from(cm) / 100.0);
+    let score = |cm: i32| {
+        let align = Alignment {
+            imu_shift,
+            lever_arm: lever(cm),
+        };
+        velocity_nis(path, imu_index, (estimator, navigator, draw), align)
+    };
+    let mut best = (f64::INFINITY, 0);
+    let mut at0 = f64::INFINITY;
+    for cm in (-MAX_LEVER_DM..=MAX_LEVER_DM).map(|dm| dm * 10) {
+        let nis = score(cm)?;
+        if cm == 0 {
+            at0 = nis;
+        }
+        if nis < best.0 {
+            best = (nis, cm);
+        }
+    }
+    let c = best.1;
+    for cm in [c - 5, c + 5] {
+        let nis = score(cm)?;
+        if nis < best.0 {
+            best = (nis, cm);
+        }
+    }
+    Ok(lever(if best.0 < MIN_NIS_RATIO * at0 {
+        best.1
+    } else {
+        0
+    }))
+}
+
 /// The smoothed flight of one IMU of a path (S7 receiver of draw `draw`, barometer), with a node
-/// at every window end of `stride`. `imu_shift`: sample k's specific force and rate are taken as
-/// measured at the time of sample k + `imu_shift` (the stream's own grid, so the window ends stay
-/// nodes at their times: the labels are on the receiver's clock, the one the reference's
-/// positions and the protocol's labels are on).
+/// at every window end of `stride`, aligned by `align`: the IMU shifted on the stream's own grid
+/// (so the window ends stay nodes at their times: the labels are on the receiver's clock, the one
+/// the reference's positions and the protocol's labels are on), the fixes moved to the IMU by the
+/// lever arm and the labels back to the receiver's point ([`smoother::Flight::lever_arm`]).
 pub fn smooth_path(
     path: &FlightPath,
     imu_index: usize,
@@ -140,10 +237,10 @@ pub fn smooth_path(
     estimator: &EstimatorConfig,
     navigator: &NavigatorConfig,
     draw: u32,
-    imu_shift: i64,
+    align: Alignment,
 ) -> Result<Smoothed, EvalError> {
     let run = (stride, estimator, navigator, draw);
-    smooth_span(path, imu_index, run, imu_shift, f64::INFINITY)
+    smooth_span(path, imu_index, run, align, f64::INFINITY)
 }
 
 /// [`smooth_path`] over the first `span_s` seconds of the run.
@@ -151,7 +248,7 @@ fn smooth_span(
     path: &FlightPath,
     imu_index: usize,
     (stride, estimator, navigator, draw): (usize, &EstimatorConfig, &NavigatorConfig, u32),
-    imu_shift: i64,
+    align: Alignment,
     span_s: f64,
 ) -> Result<Smoothed, EvalError> {
     let imu = &path.imus[imu_index];
@@ -169,13 +266,14 @@ fn smooth_span(
     let all = &imu.samples;
     let n_use = all.partition_point(|s| s.t <= t_end + 1e-9);
     // Times j = k0.. of the stream, each with the data of sample j − shift.
-    let (idx, samples) = imu_shift::shifted(all, k0, n_use, imu_shift);
+    let (idx, samples) = imu_shift::shifted(all, k0, n_use, align.imu_shift);
     Ok(smoother::smooth_flight(
         nav,
         Flight {
             samples: &samples,
             fixes: &fixes,
             baro: &baro,
+            lever_arm: align.lever_arm,
         },
         |i| is_window_end(idx[i], stride),
     ))
@@ -230,7 +328,7 @@ pub fn label_and_score(
         refused,
         splits: sm.splits.clone(),
         errors,
-        imu_shift_samples: 0,
+        alignment: Alignment::default(),
     }
 }
 
@@ -240,9 +338,10 @@ mod tests {
     use crate::dataset::{load_dir, Selection};
 
     /// The sample paths (CC BY 4.0, in the repository) smoothed with draw 0: the label error
-    /// against the reference stays under 0.26 m per window (measured 0.22 m with the IMU's shift
-    /// estimated, 0.30 m without: the 0.15 m is not reached), well below the forward
-    /// filter's, and the distance label under 0.15 m (measured 0.10 m).
+    /// against the reference is within the 0.15 m per window (measured 0.114 m with the
+    /// IMU's shift and the receiver's lever arm estimated and the labeller's vibration factor 30;
+    /// 0.22 m with the shift alone at 300, 0.30 m with neither), well below the forward filter's,
+    /// and the distance label under 0.12 m (measured 0.089 m).
     #[test]
     fn smoothed_labels_on_the_sample_are_within_the_target() {
         let dir =
@@ -279,8 +378,8 @@ mod tests {
             total.disp_filtered_rms(),
             total.d_rms()
         );
-        assert!(total.disp_rms() < 0.26, "{}", total.disp_rms());
-        assert!(total.d_rms() < 0.15, "{}", total.d_rms());
+        assert!(total.disp_rms() < 0.15, "{}", total.disp_rms());
+        assert!(total.d_rms() < 0.12, "{}", total.d_rms());
         assert!(total.disp_rms() < 0.6 * total.disp_filtered_rms());
     }
 
@@ -288,8 +387,14 @@ mod tests {
     /// 60 s, reference at 10 Hz, an exact IMU at 120 Hz (central differences of the kinematics,
     /// h = 1 ms) whose every sample carries the motion of `lag_s` earlier.
     fn lagged_flight(lag_s: f64) -> FlightPath {
+        synthetic_flight(lag_s, (0.15, 0.9), Vec3::zeros())
+    }
+
+    /// [`lagged_flight`] rolling ±`roll.0` rad at `roll.1` rad/s, with the reference (and the
+    /// receiver drawn from it) at the point `lever` (body FRD) from the IMU: p_ref = p_imu + C r.
+    fn synthetic_flight(lag_s: f64, roll: (f64, f64), lever: Vec3) -> FlightPath {
         use crate::dataset::{ImuStream, LoadReport, Platform, Trajectory};
-        use crate::frames::{Euler, ImuSample, RefSample, Vec3};
+        use crate::frames::{Euler, ImuSample, RefSample};
         let position = |t: f64| {
             Vec3::new(
                 3.4 * t,
@@ -299,7 +404,7 @@ mod tests {
         };
         let attitude = |t: f64| {
             Euler {
-                roll: 0.15 * (0.9 * t + 0.5).sin(),
+                roll: roll.0 * (roll.1 * t + 0.5).sin(),
                 pitch: -0.1 + 0.05 * (0.7 * t).cos(),
                 yaw: 0.2 + 0.3 * (0.4 * t).sin(),
             }
@@ -324,7 +429,7 @@ mod tests {
                 let t = f64::from(k) / 10.0;
                 RefSample {
                     t,
-                    p_n: position(t),
+                    p_n: position(t) + attitude(t) * lever,
                     att: Some(Euler::from_quat(&attitude(t))),
                 }
             })
@@ -349,11 +454,34 @@ mod tests {
         }
     }
 
+    /// The labels of IMU 0 of `path` (draw 0) aligned by `align`, scored. Stride 60: window
+    /// ends at the fixes and between them (where the INS carries them).
+    fn aligned_errors(path: &FlightPath, align: Alignment) -> LabelErrors {
+        let (est, nav) = (
+            label_estimator(&EstimatorConfig::default()),
+            NavigatorConfig::default(),
+        );
+        let sm = smooth_path(path, 0, 60, &est, &nav, 0, align).unwrap();
+        label_and_score(path, 0, 60, &sm).errors
+    }
+
+    /// Print the labels found against those without the alignment, and check they are scored.
+    fn report(what: &str, found: &LabelErrors, none: &LabelErrors) {
+        eprintln!(
+            "{what}: {:.3} m (NEES {:.2}); without {:.3} m (NEES {:.2})",
+            found.disp_rms(),
+            found.disp_nees_per_dof(),
+            none.disp_rms(),
+            none.disp_nees_per_dof()
+        );
+        assert!(found.windows > 100, "{}", found.windows);
+    }
+
     /// An IMU 0.1 s late against the receiver (12 samples): the shift is found from the
     /// receiver velocity's innovations alone (a punctual IMU's is 0), and the labels smoothed
     /// with it are closer to the true displacement than unshifted (the labeller before the
-    /// shift): measured 0.114 against 0.129 m. Small here: with an exact IMU the labeller's
-    /// vibration factor 300 lets the receiver's velocity (σ 0.1 m/s) set the labels, 0.11 m.
+    /// shift): measured 0.076 against 0.378 m (0.114 against 0.129 m at the labeller's former
+    /// vibration factor 300, which let the receiver's velocity set the labels).
     #[test]
     fn a_late_imu_is_found_and_its_labels_match_the_truth() {
         let path = lagged_flight(0.1);
@@ -363,21 +491,16 @@ mod tests {
         );
         let shift = estimate_imu_shift(&path, 0, &est, &nav, 0).unwrap();
         assert!((shift + 12).abs() <= 1, "shift {shift}");
-        // Stride 60: window ends at the fixes and between them (where the INS carries them).
-        let score = |m: i64| {
-            let sm = smooth_path(&path, 0, 60, &est, &nav, 0, m).unwrap();
-            label_and_score(&path, 0, 60, &sm).errors
+        let score = |imu_shift: i64| {
+            let align = Alignment {
+                imu_shift,
+                ..Default::default()
+            };
+            aligned_errors(&path, align)
         };
         let (found, none) = (score(shift), score(0));
-        eprintln!(
-            "late IMU: shift {shift}: {:.3} m (NEES {:.2}); unshifted {:.3} m (NEES {:.2})",
-            found.disp_rms(),
-            found.disp_nees_per_dof(),
-            none.disp_rms(),
-            none.disp_nees_per_dof()
-        );
-        assert!(found.windows > 100, "{}", found.windows);
-        assert!(found.disp_rms() < 0.13, "{}", found.disp_rms());
+        report(&format!("late IMU: shift {shift}"), &found, &none);
+        assert!(found.disp_rms() < 0.1, "{}", found.disp_rms());
         assert!(
             found.disp_rms() < 0.95 * none.disp_rms(),
             "{} vs {}",
@@ -388,6 +511,49 @@ mod tests {
         let punctual = lagged_flight(0.0);
         let s0 = estimate_imu_shift(&punctual, 0, &est, &nav, 0).unwrap();
         assert!(s0.abs() <= 1, "shift {s0}");
+    }
+
+    /// The receiver 0.3 m above the IMU of a quadrotor that rolls ±0.4 rad at 3 rad/s (its
+    /// point moves up to 0.36 m/s and 0.12 m against the IMU's): the lever arm is found from the
+    /// receiver velocity's innovations alone (an IMU at the receiver's point gets none), and the
+    /// labels smoothed with it are the receiver point's displacement (the reference's here, exact
+    /// kinematics) within their claimed σ, closer than without it (the labeller before the lever
+    /// arm), which is overconfident besides: measured 0.070 m (NEES 0.23) against 0.179 m (NEES
+    /// 1.81).
+    #[test]
+    fn a_receiver_above_the_imu_is_found_and_its_labels_match_the_truth() {
+        let lever = Vec3::new(0.0, 0.0, -0.3);
+        let path = synthetic_flight(0.0, (0.4, 3.0), lever);
+        let (est, nav) = (
+            label_estimator(&EstimatorConfig::default()),
+            NavigatorConfig::default(),
+        );
+        let found = estimate_lever_arm(&path, 0, &est, &nav, 0, 0).unwrap();
+        assert!((found - lever).norm() <= 0.051, "lever {found:?}");
+        let score = |lever_arm: Vec3| {
+            let align = Alignment {
+                imu_shift: 0,
+                lever_arm,
+            };
+            aligned_errors(&path, align)
+        };
+        let (with, without) = (score(found), score(Vec3::zeros()));
+        report(
+            &format!("receiver above the IMU: lever {:.2} m", found.z),
+            &with,
+            &without,
+        );
+        assert!(with.disp_rms() < 0.1, "{}", with.disp_rms());
+        assert!(with.disp_rms() < 0.6 * without.disp_rms());
+        assert!(
+            with.disp_nees_per_dof() < 1.5,
+            "{}",
+            with.disp_nees_per_dof()
+        );
+        // And a receiver at the IMU is left there.
+        let at_imu = synthetic_flight(0.0, (0.4, 3.0), Vec3::zeros());
+        let z = estimate_lever_arm(&at_imu, 0, &est, &nav, 0, 0).unwrap();
+        assert!(z.norm() <= 0.051, "lever {z:?}");
     }
 
     #[test]

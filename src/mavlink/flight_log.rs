@@ -192,6 +192,8 @@ impl PartRun<'_> {
                 samples: &samples,
                 fixes,
                 baro,
+                // A tlog says nothing of where the receiver's antenna is.
+                lever_arm: crate::frames::Vec3::zeros(),
             },
             |i| is_window_end(idx[i], stride),
         )
