@@ -294,6 +294,10 @@ struct Pending {
 /// the soak's longest is 10 s).
 const JUMP_RETURN_S: f64 = 30.0;
 
+/// A refused fix whose horizontal residual differs from that of the fused fix ending its run by
+/// more than this (χ², 2 dof, 99.9 %, against the two fixes' noise) was the receiver's jump.
+const RETURN_CHI2_2D: f64 = 13.82;
+
 pub struct Navigator {
     cfg: NavigatorConfig,
     est: EstimatorConfig,
@@ -341,6 +345,9 @@ pub struct Navigator {
     suspect: (f64, Vec<(f64, f64)>),
     /// Time of the first fix of the current run of refused fixes (None: the last was taken).
     refused_since: Option<f64>,
+    /// The current refused run's fixes: (time, horizontal residual, h_acc²), for the fused fix
+    /// that may end it ([`Navigator::drop_returned_jump`]).
+    refused_run: Vec<(f64, nalgebra::Vector2<f64>, f64)>,
     stats: NavStats,
     /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
     /// drains keeps the latest [`MAX_QUEUED_TRANSITIONS`]).
@@ -429,6 +436,7 @@ impl Navigator {
             innovations: std::collections::VecDeque::new(),
             suspect: (f64::NEG_INFINITY, Vec::new()),
             refused_since: None,
+            refused_run: Vec::new(),
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
         }
@@ -484,6 +492,7 @@ impl Navigator {
         self.innovations.clear();
         self.suspect = (f64::NEG_INFINITY, Vec::new());
         self.refused_since = None;
+        self.refused_run.clear();
         self.heading.reset(state.t);
         self.constraints.reset(state.t);
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
@@ -578,6 +587,7 @@ impl Navigator {
             let k = ks.iter().sum::<f64>() / n;
             if k > 1.0 {
                 tracing::info!(
+                    t = ekf.state().t,
                     k,
                     fixes = n,
                     "outage: covariance scaled by the fixes' innovations"
@@ -957,7 +967,7 @@ impl Navigator {
         let Some(past) = self.history_at(fix.t) else {
             return;
         };
-        self.record_innovation(fix);
+        let residual = self.record_innovation(fix);
         let Some(ekf) = self.ekf.as_mut() else { return };
         // An outage is a gap in the usable fixes (not a run of refused ones: that is the jump
         // rule's case, and must not open the recovery's wider acceptance).
@@ -977,6 +987,7 @@ impl Navigator {
             GnssOutcome::Fused { .. } => {
                 self.stats.gnss_fused += 1;
                 self.refused_since = None;
+                self.drop_returned_jump(fix, residual);
                 self.last_good_fix_t = fix.t;
                 self.set_mode(fix.t, Mode::GnssAided, "good GNSS fixes");
             }
@@ -992,6 +1003,7 @@ impl Navigator {
                 // not followed by one is an overconfident filter's, and counts again when an
                 // outage begins (dropped, the sample's S7 INS-alone NEES rose 2.9 -> 3.6).
                 let since = self.refused_since.take().unwrap_or(fix.t);
+                self.refused_run.clear();
                 let run: Vec<(f64, f64)> = (self.innovations.iter())
                     .filter(|(t, _)| *t >= since)
                     .copied()
@@ -1013,6 +1025,9 @@ impl Navigator {
             GnssOutcome::Rejected { .. } => {
                 self.stats.gnss_rejected += 1;
                 self.refused_since.get_or_insert(fix.t);
+                if let Some(y) = residual {
+                    self.refused_run.push((fix.t, y, fix.h_acc * fix.h_acc));
+                }
             }
             GnssOutcome::Invalid => self.stats.gnss_poor += 1,
         }
@@ -1051,11 +1066,12 @@ impl Navigator {
     /// k = (|y_h|² − R_h)/σ_h² (E k = 1 for a consistent filter), kept for
     /// [`crate::nav::config::OutageInflation::match_innovations_s`] s. The prior is the current estimate taken back
     /// to the fix time at its velocity (the fix is at most `max_delay_s` old).
-    fn record_innovation(&mut self, fix: &GnssFix) {
+    /// Returns the horizontal residual (None: no matching).
+    fn record_innovation(&mut self, fix: &GnssFix) -> Option<nalgebra::Vector2<f64>> {
         let window = self.est.outage.match_innovations_s;
-        let Some(ekf) = self.ekf.as_ref() else { return };
+        let ekf = self.ekf.as_ref()?;
         if window <= 0.0 {
-            return;
+            return None;
         }
         let st = ekf.state();
         let p = ekf.covariance();
@@ -1063,7 +1079,8 @@ impl Navigator {
         let y = (fix.p_n - prior).xy();
         let var_h = p[(IP, IP)] + p[(IP + 1, IP + 1)];
         let k = (y.norm_squared() - 2.0 * fix.h_acc * fix.h_acc) / var_h;
-        if k.is_finite() && var_h > 0.0 {
+        let usable = k.is_finite() && var_h > 0.0;
+        if usable {
             self.innovations.push_back((fix.t, k));
         }
         while self
@@ -1072,6 +1089,32 @@ impl Navigator {
             .is_some_and(|(t, _)| *t < fix.t - window)
         {
             self.innovations.pop_front();
+        }
+        usable.then_some(y)
+    }
+
+    /// A fused fix ends a run of refused ones: each refused fix whose residual differs from
+    /// this fix's by more than the two fixes' noise ([`RETURN_CHI2_2D`]) was the receiver's
+    /// jump, not the filter's error (over a run of seconds the filter's error is common to both
+    /// residuals and cancels in their difference), and leaves the covariance matching. A refused
+    /// fix that agrees with the fix after it showed the filter's own error: it still counts (an
+    /// overconfident filter must be inflated). Counted, a 2.5-s jump of 30 m refused then followed
+    /// by fused fixes scaled the next outage's covariance by k = 33 (soak --s7, t ≈ 2808 s).
+    fn drop_returned_jump(&mut self, fix: &GnssFix, residual: Option<nalgebra::Vector2<f64>>) {
+        let run = std::mem::take(&mut self.refused_run);
+        let Some(y) = residual else { return };
+        let r = fix.h_acc * fix.h_acc;
+        let jumped: Vec<f64> = (run.iter())
+            .filter(|(_, y_r, r_r)| (y_r - y).norm_squared() / (r_r + r) > RETURN_CHI2_2D)
+            .map(|(t, _, _)| *t)
+            .collect();
+        if !jumped.is_empty() {
+            tracing::debug!(
+                t = fix.t,
+                fixes = jumped.len(),
+                "refused fixes the fix after them showed to be a GNSS jump: not matched"
+            );
+            self.innovations.retain(|(t, _)| !jumped.contains(t));
         }
     }
 
