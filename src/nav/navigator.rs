@@ -2155,6 +2155,43 @@ mod tests {
     }
 
     #[test]
+    fn a_short_jump_refused_then_followed_by_a_fused_fix_does_not_scale_the_covariance() {
+        // 1-Hz fixes at the truth, except 60 m north at 20 and 21 s (a short jump: refused, not
+        // re-anchored on, the fix at 22 s fused), none after 26 s: the refused fixes are inside
+        // the outage's 10-s matching window. Counted, their 60-m residuals scaled the outage's
+        // covariance by k = 28 here (soak --s7, a 2.5-s jump 10 s before a missing fix: 33).
+        let nav = fly_with_fixes_off_by_60_m(|t| (20.0..22.0).contains(&t));
+        let s = nav.stats();
+        assert_eq!(s.gnss_rejected, 2, "{s:?}");
+        assert_eq!(s.gnss_resets, 0, "{s:?}");
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        assert!(
+            s.outage_covariance_scale < 3.0,
+            "scaled by {}",
+            s.outage_covariance_scale
+        );
+    }
+
+    #[test]
+    fn a_refused_fix_that_agrees_with_the_fused_fix_after_it_still_counts() {
+        // The rule itself: of two refused fixes, the one 2 m from the fused fix after it (the
+        // filter's own 20-m error, seen by both) is evidence of an overconfident filter and stays
+        // in the matching; the one 58 m from it (a receiver's jump) leaves.
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        nav.innovations = [(1.0, 50.0), (2.0, 400.0), (3.0, 45.0)].into();
+        nav.refused_run = vec![
+            (1.0, nalgebra::Vector2::new(20.0, 0.0), 9.0),
+            (2.0, nalgebra::Vector2::new(-40.0, 0.0), 9.0),
+        ];
+        nav.drop_returned_jump(&fix(3.0, 3.0), Some(nalgebra::Vector2::new(18.0, 0.0)));
+        assert_eq!(
+            nav.innovations.iter().copied().collect::<Vec<_>>(),
+            vec![(1.0, 50.0), (3.0, 45.0)]
+        );
+        assert!(nav.refused_run.is_empty());
+    }
+
+    #[test]
     fn after_an_outage_a_fix_far_outside_the_widened_covariance_is_still_a_jump() {
         let (nav, after) = recovery(0.3, 5000.0, 0.0);
         // Refused for the re-anchoring time (3 s at 5 Hz = 15 fixes), then taken as the truth.
