@@ -1026,6 +1026,9 @@ impl Navigator {
                 self.stats.gnss_rejected += 1;
                 self.refused_since.get_or_insert(fix.t);
                 if let Some(y) = residual {
+                    // Bounded as `innovations` is (a long `reset_after_s` must not grow it).
+                    let oldest = fix.t - self.est.outage.match_innovations_s;
+                    self.refused_run.retain(|(t, ..)| *t >= oldest);
                     self.refused_run.push((fix.t, y, fix.h_acc * fix.h_acc));
                 }
             }
@@ -1098,8 +1101,9 @@ impl Navigator {
     /// jump, not the filter's error (over a run of seconds the filter's error is common to both
     /// residuals and cancels in their difference), and leaves the covariance matching. A refused
     /// fix that agrees with the fix after it showed the filter's own error: it still counts (an
-    /// overconfident filter must be inflated). Counted, a 2.5-s jump of 30 m refused then followed
-    /// by fused fixes scaled the next outage's covariance by k = 33 (soak --s7, t ≈ 2808 s).
+    /// overconfident filter must be inflated). Counted, a 2.5-s jump of 30 m (soak --s7: two fixes
+    /// refused at t = 2806–2807 s, 31 m off, the next 3.5 m) scaled the covariance by k = 33 at a
+    /// fix missing 11 s later, attitude and biases with it: a receiver fault read as the filter's.
     fn drop_returned_jump(&mut self, fix: &GnssFix, residual: Option<nalgebra::Vector2<f64>>) {
         let run = std::mem::take(&mut self.refused_run);
         let Some(y) = residual else { return };
