@@ -294,6 +294,10 @@ struct Pending {
 /// the soak's longest is 10 s).
 const JUMP_RETURN_S: f64 = 30.0;
 
+/// A refused fix whose horizontal residual differs from that of the fused fix ending its run by
+/// more than this (χ², 2 dof, 99.9 %, against the two fixes' noise) was the receiver's jump.
+const RETURN_CHI2_2D: f64 = 13.82;
+
 pub struct Navigator {
     cfg: NavigatorConfig,
     est: EstimatorConfig,
@@ -341,6 +345,9 @@ pub struct Navigator {
     suspect: (f64, Vec<(f64, f64)>),
     /// Time of the first fix of the current run of refused fixes (None: the last was taken).
     refused_since: Option<f64>,
+    /// The current refused run's fixes: (time, horizontal residual, h_acc²), for the fused fix
+    /// that may end it ([`Navigator::drop_returned_jump`]).
+    refused_run: Vec<(f64, nalgebra::Vector2<f64>, f64)>,
     stats: NavStats,
     /// Transitions not yet drained by [`Navigator::poll_transition`] (bounded: a caller that never
     /// drains keeps the latest [`MAX_QUEUED_TRANSITIONS`]).
@@ -429,6 +436,7 @@ impl Navigator {
             innovations: std::collections::VecDeque::new(),
             suspect: (f64::NEG_INFINITY, Vec::new()),
             refused_since: None,
+            refused_run: Vec::new(),
             stats: NavStats::default(),
             transitions: std::collections::VecDeque::new(),
         }
@@ -484,6 +492,7 @@ impl Navigator {
         self.innovations.clear();
         self.suspect = (f64::NEG_INFINITY, Vec::new());
         self.refused_since = None;
+        self.refused_run.clear();
         self.heading.reset(state.t);
         self.constraints.reset(state.t);
         self.set_mode(state.t, Mode::GnssAided, "initialised from a known state");
@@ -578,6 +587,7 @@ impl Navigator {
             let k = ks.iter().sum::<f64>() / n;
             if k > 1.0 {
                 tracing::info!(
+                    t = ekf.state().t,
                     k,
                     fixes = n,
                     "outage: covariance scaled by the fixes' innovations"
@@ -957,7 +967,7 @@ impl Navigator {
         let Some(past) = self.history_at(fix.t) else {
             return;
         };
-        self.record_innovation(fix);
+        let residual = self.record_innovation(fix);
         let Some(ekf) = self.ekf.as_mut() else { return };
         // An outage is a gap in the usable fixes (not a run of refused ones: that is the jump
         // rule's case, and must not open the recovery's wider acceptance).
@@ -977,6 +987,7 @@ impl Navigator {
             GnssOutcome::Fused { .. } => {
                 self.stats.gnss_fused += 1;
                 self.refused_since = None;
+                self.drop_returned_jump(fix, residual);
                 self.last_good_fix_t = fix.t;
                 self.set_mode(fix.t, Mode::GnssAided, "good GNSS fixes");
             }
@@ -992,6 +1003,7 @@ impl Navigator {
                 // not followed by one is an overconfident filter's, and counts again when an
                 // outage begins (dropped, the sample's S7 INS-alone NEES rose 2.9 -> 3.6).
                 let since = self.refused_since.take().unwrap_or(fix.t);
+                self.refused_run.clear();
                 let run: Vec<(f64, f64)> = (self.innovations.iter())
                     .filter(|(t, _)| *t >= since)
                     .copied()
@@ -1013,6 +1025,12 @@ impl Navigator {
             GnssOutcome::Rejected { .. } => {
                 self.stats.gnss_rejected += 1;
                 self.refused_since.get_or_insert(fix.t);
+                if let Some(y) = residual {
+                    // Bounded as `innovations` is (a long `reset_after_s` must not grow it).
+                    let oldest = fix.t - self.est.outage.match_innovations_s;
+                    self.refused_run.retain(|(t, ..)| *t >= oldest);
+                    self.refused_run.push((fix.t, y, fix.h_acc * fix.h_acc));
+                }
             }
             GnssOutcome::Invalid => self.stats.gnss_poor += 1,
         }
@@ -1051,11 +1069,12 @@ impl Navigator {
     /// k = (|y_h|² − R_h)/σ_h² (E k = 1 for a consistent filter), kept for
     /// [`crate::nav::config::OutageInflation::match_innovations_s`] s. The prior is the current estimate taken back
     /// to the fix time at its velocity (the fix is at most `max_delay_s` old).
-    fn record_innovation(&mut self, fix: &GnssFix) {
+    /// Returns the horizontal residual (None: no matching).
+    fn record_innovation(&mut self, fix: &GnssFix) -> Option<nalgebra::Vector2<f64>> {
         let window = self.est.outage.match_innovations_s;
-        let Some(ekf) = self.ekf.as_ref() else { return };
+        let ekf = self.ekf.as_ref()?;
         if window <= 0.0 {
-            return;
+            return None;
         }
         let st = ekf.state();
         let p = ekf.covariance();
@@ -1063,7 +1082,8 @@ impl Navigator {
         let y = (fix.p_n - prior).xy();
         let var_h = p[(IP, IP)] + p[(IP + 1, IP + 1)];
         let k = (y.norm_squared() - 2.0 * fix.h_acc * fix.h_acc) / var_h;
-        if k.is_finite() && var_h > 0.0 {
+        let usable = k.is_finite() && var_h > 0.0;
+        if usable {
             self.innovations.push_back((fix.t, k));
         }
         while self
@@ -1072,6 +1092,33 @@ impl Navigator {
             .is_some_and(|(t, _)| *t < fix.t - window)
         {
             self.innovations.pop_front();
+        }
+        usable.then_some(y)
+    }
+
+    /// A fused fix ends a run of refused ones: each refused fix whose residual differs from
+    /// this fix's by more than the two fixes' noise ([`RETURN_CHI2_2D`]) was the receiver's
+    /// jump, not the filter's error (over a run of seconds the filter's error is common to both
+    /// residuals and cancels in their difference), and leaves the covariance matching. A refused
+    /// fix that agrees with the fix after it showed the filter's own error: it still counts (an
+    /// overconfident filter must be inflated). Counted, a 2.5-s jump of 30 m (soak --s7: two fixes
+    /// refused at t = 2806–2807 s, 31 m off, the next 3.5 m) scaled the covariance by k = 33 at a
+    /// fix missing 11 s later, attitude and biases with it: a receiver fault read as the filter's.
+    fn drop_returned_jump(&mut self, fix: &GnssFix, residual: Option<nalgebra::Vector2<f64>>) {
+        let run = std::mem::take(&mut self.refused_run);
+        let Some(y) = residual else { return };
+        let r = fix.h_acc * fix.h_acc;
+        let jumped: Vec<f64> = (run.iter())
+            .filter(|(_, y_r, r_r)| (y_r - y).norm_squared() / (r_r + r) > RETURN_CHI2_2D)
+            .map(|(t, _, _)| *t)
+            .collect();
+        if !jumped.is_empty() {
+            tracing::debug!(
+                t = fix.t,
+                fixes = jumped.len(),
+                "refused fixes the fix after them showed to be a GNSS jump: not matched"
+            );
+            self.innovations.retain(|(t, _)| !jumped.contains(t));
         }
     }
 
@@ -2109,6 +2156,43 @@ mod tests {
             with < 1.5 * without,
             "tilt σ {with:.2}° with the fix missing, {without:.2}° without"
         );
+    }
+
+    #[test]
+    fn a_short_jump_refused_then_followed_by_a_fused_fix_does_not_scale_the_covariance() {
+        // 1-Hz fixes at the truth, except 60 m north at 20 and 21 s (a short jump: refused, not
+        // re-anchored on, the fix at 22 s fused), none after 26 s: the refused fixes are inside
+        // the outage's 10-s matching window. Counted, their 60-m residuals scaled the outage's
+        // covariance by k = 28 here (soak --s7, a 2.5-s jump 10 s before a missing fix: 33).
+        let nav = fly_with_fixes_off_by_60_m(|t| (20.0..22.0).contains(&t));
+        let s = nav.stats();
+        assert_eq!(s.gnss_rejected, 2, "{s:?}");
+        assert_eq!(s.gnss_resets, 0, "{s:?}");
+        assert_eq!(nav.mode(), Mode::DeadReckoning);
+        assert!(
+            s.outage_covariance_scale < 3.0,
+            "scaled by {}",
+            s.outage_covariance_scale
+        );
+    }
+
+    #[test]
+    fn a_refused_fix_that_agrees_with_the_fused_fix_after_it_still_counts() {
+        // The rule itself: of two refused fixes, the one 2 m from the fused fix after it (the
+        // filter's own 20-m error, seen by both) is evidence of an overconfident filter and stays
+        // in the matching; the one 58 m from it (a receiver's jump) leaves.
+        let (mut nav, _) = start(NavigatorConfig::default(), false);
+        nav.innovations = [(1.0, 50.0), (2.0, 400.0), (3.0, 45.0)].into();
+        nav.refused_run = vec![
+            (1.0, nalgebra::Vector2::new(20.0, 0.0), 9.0),
+            (2.0, nalgebra::Vector2::new(-40.0, 0.0), 9.0),
+        ];
+        nav.drop_returned_jump(&fix(3.0, 3.0), Some(nalgebra::Vector2::new(18.0, 0.0)));
+        assert_eq!(
+            nav.innovations.iter().copied().collect::<Vec<_>>(),
+            vec![(1.0, 50.0), (3.0, 45.0)]
+        );
+        assert!(nav.refused_run.is_empty());
     }
 
     #[test]
