@@ -65,7 +65,11 @@ estimator:                   # see config/estimator.yaml for the sensor model's 
 navigator:
   network_use: outages       # off | outages | always (also between fixes: the paper's MQN/INS/GNSS)
   update_model: displacement # displacement (ours) | paper
-  require_periodic: true     # network updates only while the motion is periodic
+  require_periodic: null     # network updates only while the motion is periodic (null: the
+                             #   platform's: on, off on a ground vehicle, whose chord-frame network
+                             #   was no worse on the windows the detector kept out; the learnt
+                             #   agreement with GNSS still gates them. NavigatorConfig::
+                             #   platform_requires_periodic has the car's figures)
   gnss_timeout_s: 2.5        # no good fix this long: dead reckoning
   max_h_acc_m: 15.0          # fixes worse than this are not fused
   heading_sigma_deg: 3.0     # ATTITUDE yaw as a heading measurement (0: unused)

@@ -497,19 +497,20 @@ pub fn run_observed(
         _ => UpdateModel::Displacement,
     };
     // The paper's method stays the paper's: its network is gated by periodic motion alone, not
-    // by our out-of-distribution score.
+    // by our out-of-distribution score, on every platform (ours leaves a car's detector out).
     if variant == Variant::Paper {
         ncfg.ood_gate.enabled = false;
+        ncfg.require_periodic.get_or_insert(true);
     }
     match scenario {
         Scenario::InsGnss | Scenario::Ins => ncfg.network_use = NetworkUse::Off,
         Scenario::MqnEkf => {
             ncfg.network_use = NetworkUse::Always;
-            ncfg.require_periodic = false;
+            ncfg.require_periodic = Some(false);
         }
         Scenario::MqnInsGnss => {
             ncfg.network_use = NetworkUse::Always;
-            ncfg.require_periodic = false;
+            ncfg.require_periodic = Some(false);
             // Windows end half-way between fixes: they start 119 samples before k + 0.5 s.
             ncfg.window_phase_s = 0.5 + 1.0 / crate::mqn::window::RATE_HZ;
         }

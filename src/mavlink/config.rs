@@ -492,7 +492,15 @@ mod tests {
             assert!(z.enabled && z.multirotor_needs_ground_state, "{f}");
             // The shipped network, in outages, behind the periodicity gate and the learnt bound.
             assert_eq!(c.navigator.network_use, NetworkUse::Outages, "{f}");
-            assert!(c.navigator.require_periodic, "{f}");
+            let periodic = c.navigator.require_periodic;
+            assert!(
+                periodic.unwrap_or(
+                    crate::nav::navigator::NavigatorConfig::platform_requires_periodic(
+                        c.estimator.vehicle
+                    )
+                ),
+                "{f}"
+            );
             assert!(c.navigator.network_error.enabled, "{f}");
             assert!(c.navigator.network_error.max_error_sigmas > 0.0, "{f}");
             let path = c

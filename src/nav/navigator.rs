@@ -132,8 +132,9 @@ pub enum NetworkUse {
 pub struct NavigatorConfig {
     pub network_use: NetworkUse,
     pub update_model: UpdateModel,
-    /// Use network updates only while the motion is periodic.
-    pub require_periodic: bool,
+    /// Use network updates only while the motion is periodic; None: the platform's
+    /// ([`NavigatorConfig::platform_requires_periodic`]), filled in by [`Navigator::new`].
+    pub require_periodic: Option<bool>,
     /// A fix older than this means GNSS is lost, s.
     pub gnss_timeout_s: f64,
     /// Fixes with a worse horizontal accuracy are not fused, m.
@@ -164,7 +165,7 @@ impl Default for NavigatorConfig {
         Self {
             network_use: NetworkUse::Outages,
             update_model: UpdateModel::Displacement,
-            require_periodic: true,
+            require_periodic: None,
             gnss_timeout_s: 2.5,
             max_h_acc_m: 15.0,
             heading_sigma_deg: 3.0,
@@ -177,6 +178,21 @@ impl Default for NavigatorConfig {
             periodicity: PeriodicityConfig::default(),
             ood_gate: OodGateConfig::default(),
         }
+    }
+}
+
+impl NavigatorConfig {
+    /// Whether the periodicity detector gates the network on this platform, where the
+    /// configuration leaves it unset. On: the detector was designed for the quadrotor's periodic
+    /// paths, its network's training set. Off on a ground vehicle: the car's network measures
+    /// the chord-frame distance, which a straight or irregular drive does not take it off, and
+    /// the windows the detector kept out of its outages were no worse than those it let in
+    /// (car S7 INS + network on the training missions h, j-n, 3 draws: 23 % kept out at an RMS
+    /// displacement error of 0.026 m, 0.029 m for those used); the learnt agreement with GNSS
+    /// still gates them. Without the detector, on those missions: S6 ours HRMSE 69.5 -> 57.9 m,
+    /// S7 INS + network 56.4 -> 50.0 m (under 10 m for 30 s 83 -> 100 %), NEES_h 0.34 both.
+    pub fn platform_requires_periodic(vehicle: Option<Vehicle>) -> bool {
+        vehicle != Some(Vehicle::Ground)
     }
 }
 
@@ -374,6 +390,8 @@ impl Navigator {
             tracing::error!(error = %e, "the configured frame stands");
         }
         cfg.network = cfg.network.for_model(vehicle, output);
+        cfg.require_periodic
+            .get_or_insert(NavigatorConfig::platform_requires_periodic(vehicle));
         // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);
@@ -779,7 +797,7 @@ impl Navigator {
             }
             Some(OodDecision::Inflate(k)) => {
                 if self.cfg.ood_gate.far_needs_detector
-                    && self.cfg.require_periodic
+                    && self.requires_periodic()
                     && !self.periodic_gate()
                 {
                     return Err(WindowFate::Periodicity);
@@ -794,7 +812,7 @@ impl Navigator {
             Some(OodDecision::AskDetector) => self.stats.ood_asked_detector += 1,
             None => {}
         }
-        if self.cfg.require_periodic && !self.periodic_gate() {
+        if self.requires_periodic() && !self.periodic_gate() {
             return Err(WindowFate::Periodicity);
         }
         Ok(1.0)
@@ -814,6 +832,12 @@ impl Navigator {
             Some(d) => self.recent_ood.push(d, self.cfg.ood_gate.windows),
             None => self.recent_ood.clear(),
         }
+    }
+
+    /// Whether the periodicity detector gates the network (the platform's where unset; set by
+    /// [`Navigator::new`]).
+    fn requires_periodic(&self) -> bool {
+        self.cfg.require_periodic.unwrap_or(true)
     }
 
     /// The periodicity gate, counted.
@@ -1346,7 +1370,7 @@ mod tests {
         // windows teach the error states (a fixed 20 s of aiding never came in S7). Position
         // fixes of 3 m alone (S6) leave the displacement to the network: nothing is learnt.
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         // The simulated receiver's velocity is exact to its σ: nothing to add to it
@@ -1447,7 +1471,7 @@ mod tests {
         let s4 = |update_model, secs, gnss_until| {
             let cfg = NavigatorConfig {
                 network_use: NetworkUse::Always,
-                require_periodic: false,
+                require_periodic: Some(false),
                 update_model,
                 ..Default::default()
             };
@@ -1586,7 +1610,7 @@ mod tests {
     #[test]
     fn network_updates_bound_the_outage_drift() {
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         let (mut with, _) = start(cfg, true);
@@ -1772,7 +1796,7 @@ mod tests {
         // (learn_after_s 10, every window): its NIS calls for λ far above max_inflation, and the
         // outage's windows are kept out by the agreement, not by periodicity (off here).
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             network_error: NetworkErrorConfig {
                 learn_after_s: 10.0,
                 learn_ins_ratio: 0.0,
@@ -1805,7 +1829,7 @@ mod tests {
     fn network_is_not_used_while_gnss_is_good_unless_asked() {
         let (mut nav, _) = start(
             NavigatorConfig {
-                require_periodic: false,
+                require_periodic: Some(false),
                 ..Default::default()
             },
             true,
@@ -1814,7 +1838,7 @@ mod tests {
         assert_eq!(nav.stats().network_updates, 0);
         let (mut always, _) = start(
             NavigatorConfig {
-                require_periodic: false,
+                require_periodic: Some(false),
                 network_use: NetworkUse::Always,
                 ..Default::default()
             },
@@ -1858,7 +1882,7 @@ mod tests {
     /// Per network update of a 40-s outage under [`Wrong`]: (step / prior σ_h, σ_h after / before).
     fn wrong_network_steps(max_step_sigmas: f64) -> (Vec<(f64, f64)>, NavStats) {
         let mut cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         cfg.network.max_step_sigmas = max_step_sigmas;
@@ -1926,7 +1950,7 @@ mod tests {
         // while GNSS aids disagree with it by far more than its variance, so in the outage the
         // INS carries on alone; the truthful network of the same flight is trusted.
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             network_error: NetworkErrorConfig {
                 learn_after_s: 20.0,
                 learn_ins_ratio: 0.0,

@@ -294,7 +294,7 @@ pub(super) fn run(data: &[u8]) -> Result<(), String> {
         } else {
             UpdateModel::Displacement
         },
-        require_periodic: cfg_byte & 8 != 0,
+        require_periodic: Some(cfg_byte & 8 != 0),
         ..Default::default()
     };
     let pred = Arc::new(Mutex::new(Prediction {

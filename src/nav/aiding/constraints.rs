@@ -698,7 +698,7 @@ mod tests {
         let origin = Origin::protocol_default();
         let cfg = NavigatorConfig {
             network_use,
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         let mut nav = Navigator::new(cfg, est, origin, reg, None);
@@ -969,7 +969,7 @@ mod tests {
         };
         let cfg = NavigatorConfig {
             network_use: NetworkUse::Off,
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         let mut nav = Navigator::new(cfg, est, origin, None, None);
