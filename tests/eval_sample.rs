@@ -425,7 +425,11 @@ fn cli_eval_takes_a_navigator_file_and_reports_the_fate_of_outage_windows() {
             .unwrap()
     };
     let gated = run(Some("ood_gate: {enabled: false}\n"), "detector");
-    assert_eq!(gated["navigator"]["require_periodic"], true);
+    // Unset: the platform's, on for the quadrotor (the fates below).
+    assert_eq!(
+        gated["navigator"]["require_periodic"],
+        serde_json::Value::Null
+    );
     let w = windows(&gated);
     let n = w["windows"].as_u64().unwrap();
     assert!(n >= 2, "{w}");

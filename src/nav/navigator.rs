@@ -1645,6 +1645,45 @@ mod tests {
         assert!(s.network_updates > 20, "{s:?}");
     }
 
+    #[test]
+    fn a_ground_vehicle_uses_its_network_off_the_weave_unless_configured_to_gate_it() {
+        // The car's chord-frame network was no worse on the windows the detector kept out of
+        // its outages: a ground vehicle's default leaves the detector out, so a straight
+        // drive's outage windows go in without asking it; a multirotor's default (and a
+        // configured gate on a car) keeps them out.
+        let run = |vehicle, require_periodic| {
+            let origin = Origin::protocol_default();
+            let est = EstimatorConfig {
+                vehicle,
+                ..EstimatorConfig::default()
+            };
+            let cfg = NavigatorConfig {
+                require_periodic,
+                ..NavigatorConfig::default()
+            };
+            let reg: Box<dyn Regressor> = Box::new(Truthful {
+                speed: SPEED,
+                var_h: 0.04,
+            });
+            let mut nav = Navigator::new(cfg, est, origin, Some(reg), Some(1));
+            nav.initialise(initial_state(&origin));
+            fly(&mut nav, 40.0, 10.0, false);
+            *nav.stats()
+        };
+        let car = run(Some(Vehicle::Ground), None);
+        assert!(car.network_updates > 20, "{car:?}");
+        assert_eq!(car.periodic_checks, 0, "{car:?}");
+        for (vehicle, gate) in [
+            (Some(Vehicle::Multirotor), None),
+            (None, None),
+            (Some(Vehicle::Ground), Some(true)),
+        ] {
+            let s = run(vehicle, gate);
+            assert!(s.periodic_checks > 20, "{vehicle:?} {gate:?}: {s:?}");
+            assert_eq!(s.network_updates, 0, "{vehicle:?} {gate:?}: {s:?}");
+        }
+    }
+
     /// The truthful stand-in whose windows all lie at one out-of-distribution distance.
     struct Scored(f64);
     impl Regressor for Scored {
