@@ -411,6 +411,21 @@ fn refuses_bad_setups_before_opening_the_link() {
     let (code, out) = check(&with_frame("heading"));
     assert_eq!(code, Some(0), "{out}");
     assert!(out.contains("frame heading"), "{out}");
+    // The car's network, which has no out-of-distribution statistics: no periodicity detector
+    // on a ground vehicle unless configured (navigator.require_periodic), and the summary says
+    // which gate it gets.
+    let car = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/rccar-compact.onnx");
+    let car_with = |nav: &str| format!("{nav}model: {{path: '{}'}}", car.display());
+    let (code, out) = check(&car_with(""));
+    assert_eq!(code, Some(0), "{out}");
+    assert!(
+        out.contains("gate none but the learnt agreement")
+            && !out.contains("periodicity detector alone"),
+        "{out}"
+    );
+    let (code, out) = check(&car_with("navigator: {require_periodic: true}\n"));
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("gate the periodicity detector alone"), "{out}");
     // An address that can never open (no port): refused at validation.
     let no_port = dir.path().join("no-port.yaml");
     std::fs::write(&no_port, "link: {connection: 'udpin:127.0.0.1'}\n").unwrap();

@@ -604,18 +604,34 @@ fn summary(args: &Args, s: &Setup) -> String {
             false => "as trained",
         };
         let _ = writeln!(out, "              frame {frame}, variance {variance}");
+        // The detector as the navigator resolves it: configured, else the platform's.
+        let vehicle =
+            mqnav::nav::aiding::constraints::Vehicle::resolve(c.estimator.vehicle, r.platform())
+                .ok()
+                .flatten();
+        let periodic = c
+            .navigator
+            .require_periodic
+            .unwrap_or(mqnav::nav::navigator::NavigatorConfig::platform_requires_periodic(vehicle));
+        let far = match periodic {
+            true => "far windows only where the periodicity detector fires",
+            false => "far windows at the inflated variance: no periodicity detector",
+        };
         let gate = match s.ood.as_ref().map(|(st, _)| st) {
-            _ if !c.navigator.ood_gate.enabled => {
-                "the periodicity detector (navigator.ood_gate off)".to_string()
-            }
-            Some(OodState::Loaded { windows }) => format!(
-                "out-of-distribution score against {windows} training windows ({}; far windows \
-                 only where the periodicity detector fires)",
+            Some(OodState::Loaded { windows }) if c.navigator.ood_gate.enabled => format!(
+                "out-of-distribution score against {windows} training windows ({}; {far})",
                 c.model
                     .path
                     .as_deref()
                     .map_or_else(String::new, |p| ood_path(p).display().to_string())
             ),
+            _ if !periodic => "none but the learnt agreement with GNSS (no out-of-distribution \
+                               score, no periodicity detector: navigator.require_periodic, or \
+                               the platform's)"
+                .to_string(),
+            _ if !c.navigator.ood_gate.enabled => {
+                "the periodicity detector (navigator.ood_gate off)".to_string()
+            }
             _ => "the periodicity detector alone (no out-of-distribution statistics)".into(),
         };
         let _ = writeln!(out, "              gate {gate}");
