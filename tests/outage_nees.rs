@@ -109,6 +109,16 @@ fn car_errors(
 /// added error makes the aided filter less overconfident at the loss, which would hide the
 /// collapse the rules are tested against.
 fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str]) -> Option<f64> {
+    car_outage_nees_with(variant, outage, NavigatorConfig::default(), missions)
+}
+
+/// [`car_outage_nees`] with this navigator configuration.
+fn car_outage_nees_with(
+    variant: Variant,
+    outage: OutageInflation,
+    navigator: NavigatorConfig,
+    missions: &[&str],
+) -> Option<f64> {
     let mut estimator = EstimatorConfig {
         outage,
         ..EstimatorConfig::default()
@@ -119,7 +129,6 @@ fn car_outage_nees(variant: Variant, outage: OutageInflation, missions: &[&str])
     estimator.gnss.velocity_sigma_added_m_s = 0.0;
     estimator.constraints.nhc.while_aided = false;
     estimator.constraints.nhc.lever_arm_m = [0.0; 3];
-    let navigator = NavigatorConfig::default();
     car_errors(
         Scenario::FieldOutage,
         variant,
@@ -176,10 +185,16 @@ fn a_ground_vehicles_outage_covariance_does_not_collapse_on_its_own_motion() {
         heading_chord_floor: HeadingChordFloor::Off,
         ..OutageInflation::default()
     };
+    // Behind the periodicity detector, as when the collapse was measured (a car's default
+    // since leaves it out: its windows run through the outage, NEES_h 4.0 -> 2.2 on h).
+    let gated = NavigatorConfig {
+        require_periodic: Some(true),
+        ..NavigatorConfig::default()
+    };
     for variant in [Variant::InsNetwork, Variant::InsNetworkConstraints] {
         let (Some(old), Some(new)) = (
-            car_outage_nees(variant, with(false), &["h"]),
-            car_outage_nees(variant, with(true), &["h"]),
+            car_outage_nees_with(variant, with(false), gated, &["h"]),
+            car_outage_nees_with(variant, with(true), gated, &["h"]),
         ) else {
             return;
         };
