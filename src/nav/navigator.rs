@@ -184,13 +184,16 @@ impl Default for NavigatorConfig {
 impl NavigatorConfig {
     /// Whether the periodicity detector gates the network on this platform, where the
     /// configuration leaves it unset. On: the detector was designed for the quadrotor's periodic
-    /// paths, its network's training set. Off on a ground vehicle: the car's network measures
-    /// the chord-frame distance, which a straight or irregular drive does not take it off, and
-    /// the windows the detector kept out of its outages were no worse than those it let in
-    /// (car S7 INS + network on the training missions h, j-n, 3 draws: 23 % kept out at an RMS
-    /// displacement error of 0.026 m, 0.029 m for those used); the learnt agreement with GNSS
-    /// still gates them. Without the detector, on those missions: S6 ours HRMSE 69.5 -> 57.9 m,
-    /// S7 INS + network 56.4 -> 50.0 m (under 10 m for 30 s 83 -> 100 %), NEES_h 0.34 both.
+    /// paths, its network's training set. Off on a ground vehicle: it cost the car's network
+    /// windows without choosing better ones (S7 INS + network on the car's training missions
+    /// h, j-n, 3 draws: 23 % of the outage windows kept out at an RMS displacement error of
+    /// 0.026 m, 0.029 m for those let in); the learnt agreement with GNSS still gates them.
+    /// Without the detector, on those missions: S6 ours HRMSE 69.5 -> 57.9 m,
+    /// S7 INS + network 56.4 -> 50.0 m (under 10 m for 30 s 83 -> 100 %), NEES_h 0.34 both;
+    /// with the constraints too 51.2 -> 52.6 m, NEES_h 0.40 -> 0.46. Held out (i, o, b, c, 20
+    /// draws, measured once after): S6 ours HRMSE 141.6 -> 79.6 m, under 10 m 15 -> 52 %, NEES_h
+    /// 1.45 -> 1.35; S7 INS + network under 10 m 71 -> 100 %, NEES_h 0.76 both; with the
+    /// constraints 99 -> 95 %, HRMSE 84.5 -> 82.6 m, NEES_h 0.86 -> 0.88.
     pub fn platform_requires_periodic(vehicle: Option<Vehicle>) -> bool {
         vehicle != Some(Vehicle::Ground)
     }
