@@ -132,8 +132,9 @@ pub enum NetworkUse {
 pub struct NavigatorConfig {
     pub network_use: NetworkUse,
     pub update_model: UpdateModel,
-    /// Use network updates only while the motion is periodic.
-    pub require_periodic: bool,
+    /// Use network updates only while the motion is periodic; None: the platform's
+    /// ([`NavigatorConfig::platform_requires_periodic`]), filled in by [`Navigator::new`].
+    pub require_periodic: Option<bool>,
     /// A fix older than this means GNSS is lost, s.
     pub gnss_timeout_s: f64,
     /// Fixes with a worse horizontal accuracy are not fused, m.
@@ -164,7 +165,7 @@ impl Default for NavigatorConfig {
         Self {
             network_use: NetworkUse::Outages,
             update_model: UpdateModel::Displacement,
-            require_periodic: true,
+            require_periodic: None,
             gnss_timeout_s: 2.5,
             max_h_acc_m: 15.0,
             heading_sigma_deg: 3.0,
@@ -177,6 +178,24 @@ impl Default for NavigatorConfig {
             periodicity: PeriodicityConfig::default(),
             ood_gate: OodGateConfig::default(),
         }
+    }
+}
+
+impl NavigatorConfig {
+    /// Whether the periodicity detector gates the network on this platform, where the
+    /// configuration leaves it unset. On: the detector was designed for the quadrotor's periodic
+    /// paths, its network's training set. Off on a ground vehicle: it cost the car's network
+    /// windows without choosing better ones (S7 INS + network on the car's training missions
+    /// h, j-n, 3 draws: 23 % of the outage windows kept out at an RMS displacement error of
+    /// 0.026 m, 0.029 m for those let in); the learnt agreement with GNSS still gates them.
+    /// Without the detector, on those missions: S6 ours HRMSE 69.5 -> 57.9 m,
+    /// S7 INS + network 56.4 -> 50.0 m (under 10 m for 30 s 83 -> 100 %), NEES_h 0.34 both;
+    /// with the constraints too 51.2 -> 52.6 m, NEES_h 0.40 -> 0.46. Held out (i, o, b, c, 20
+    /// draws, measured once after): S6 ours HRMSE 141.6 -> 79.6 m, under 10 m 15 -> 52 %, NEES_h
+    /// 1.45 -> 1.35; S7 INS + network under 10 m 71 -> 100 %, NEES_h 0.76 both; with the
+    /// constraints 99 -> 95 %, HRMSE 84.5 -> 82.6 m, NEES_h 0.86 -> 0.88.
+    pub fn platform_requires_periodic(vehicle: Option<Vehicle>) -> bool {
+        vehicle != Some(Vehicle::Ground)
     }
 }
 
@@ -381,6 +400,8 @@ impl Navigator {
             tracing::error!(error = %e, "the configured frame stands");
         }
         cfg.network = cfg.network.for_model(vehicle, output);
+        cfg.require_periodic
+            .get_or_insert(NavigatorConfig::platform_requires_periodic(vehicle));
         // The IMU's noise profile is the platform's (a car's DOT vibrates less than a quadrotor's).
         let mut est = est;
         est.imu = est.imu.for_vehicle(vehicle);
@@ -789,7 +810,7 @@ impl Navigator {
             }
             Some(OodDecision::Inflate(k)) => {
                 if self.cfg.ood_gate.far_needs_detector
-                    && self.cfg.require_periodic
+                    && self.requires_periodic()
                     && !self.periodic_gate()
                 {
                     return Err(WindowFate::Periodicity);
@@ -804,7 +825,7 @@ impl Navigator {
             Some(OodDecision::AskDetector) => self.stats.ood_asked_detector += 1,
             None => {}
         }
-        if self.cfg.require_periodic && !self.periodic_gate() {
+        if self.requires_periodic() && !self.periodic_gate() {
             return Err(WindowFate::Periodicity);
         }
         Ok(1.0)
@@ -824,6 +845,12 @@ impl Navigator {
             Some(d) => self.recent_ood.push(d, self.cfg.ood_gate.windows),
             None => self.recent_ood.clear(),
         }
+    }
+
+    /// Whether the periodicity detector gates the network (the platform's where unset; set by
+    /// [`Navigator::new`]).
+    fn requires_periodic(&self) -> bool {
+        self.cfg.require_periodic.unwrap_or(true)
     }
 
     /// The periodicity gate, counted.
@@ -1393,7 +1420,7 @@ mod tests {
         // windows teach the error states (a fixed 20 s of aiding never came in S7). Position
         // fixes of 3 m alone (S6) leave the displacement to the network: nothing is learnt.
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         // The simulated receiver's velocity is exact to its σ: nothing to add to it
@@ -1494,7 +1521,7 @@ mod tests {
         let s4 = |update_model, secs, gnss_until| {
             let cfg = NavigatorConfig {
                 network_use: NetworkUse::Always,
-                require_periodic: false,
+                require_periodic: Some(false),
                 update_model,
                 ..Default::default()
             };
@@ -1633,7 +1660,7 @@ mod tests {
     #[test]
     fn network_updates_bound_the_outage_drift() {
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         let (mut with, _) = start(cfg, true);
@@ -1666,6 +1693,45 @@ mod tests {
             "{s:?}"
         );
         assert!(s.network_updates > 20, "{s:?}");
+    }
+
+    #[test]
+    fn a_ground_vehicle_uses_its_network_off_the_weave_unless_configured_to_gate_it() {
+        // The car's chord-frame network was no worse on the windows the detector kept out of
+        // its outages: a ground vehicle's default leaves the detector out, so a straight
+        // drive's outage windows go in without asking it; a multirotor's default (and a
+        // configured gate on a car) keeps them out.
+        let run = |vehicle, require_periodic| {
+            let origin = Origin::protocol_default();
+            let est = EstimatorConfig {
+                vehicle,
+                ..EstimatorConfig::default()
+            };
+            let cfg = NavigatorConfig {
+                require_periodic,
+                ..NavigatorConfig::default()
+            };
+            let reg: Box<dyn Regressor> = Box::new(Truthful {
+                speed: SPEED,
+                var_h: 0.04,
+            });
+            let mut nav = Navigator::new(cfg, est, origin, Some(reg), Some(1));
+            nav.initialise(initial_state(&origin));
+            fly(&mut nav, 40.0, 10.0, false);
+            *nav.stats()
+        };
+        let car = run(Some(Vehicle::Ground), None);
+        assert!(car.network_updates > 20, "{car:?}");
+        assert_eq!(car.periodic_checks, 0, "{car:?}");
+        for (vehicle, gate) in [
+            (Some(Vehicle::Multirotor), None),
+            (None, None),
+            (Some(Vehicle::Ground), Some(true)),
+        ] {
+            let s = run(vehicle, gate);
+            assert!(s.periodic_checks > 20, "{vehicle:?} {gate:?}: {s:?}");
+            assert_eq!(s.network_updates, 0, "{vehicle:?} {gate:?}: {s:?}");
+        }
     }
 
     /// The truthful stand-in whose windows all lie at one out-of-distribution distance.
@@ -1819,7 +1885,7 @@ mod tests {
         // (learn_after_s 10, every window): its NIS calls for λ far above max_inflation, and the
         // outage's windows are kept out by the agreement, not by periodicity (off here).
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             network_error: NetworkErrorConfig {
                 learn_after_s: 10.0,
                 learn_ins_ratio: 0.0,
@@ -1852,7 +1918,7 @@ mod tests {
     fn network_is_not_used_while_gnss_is_good_unless_asked() {
         let (mut nav, _) = start(
             NavigatorConfig {
-                require_periodic: false,
+                require_periodic: Some(false),
                 ..Default::default()
             },
             true,
@@ -1861,7 +1927,7 @@ mod tests {
         assert_eq!(nav.stats().network_updates, 0);
         let (mut always, _) = start(
             NavigatorConfig {
-                require_periodic: false,
+                require_periodic: Some(false),
                 network_use: NetworkUse::Always,
                 ..Default::default()
             },
@@ -1905,7 +1971,7 @@ mod tests {
     /// Per network update of a 40-s outage under [`Wrong`]: (step / prior σ_h, σ_h after / before).
     fn wrong_network_steps(max_step_sigmas: f64) -> (Vec<(f64, f64)>, NavStats) {
         let mut cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             ..Default::default()
         };
         cfg.network.max_step_sigmas = max_step_sigmas;
@@ -1973,7 +2039,7 @@ mod tests {
         // while GNSS aids disagree with it by far more than its variance, so in the outage the
         // INS carries on alone; the truthful network of the same flight is trusted.
         let cfg = NavigatorConfig {
-            require_periodic: false,
+            require_periodic: Some(false),
             network_error: NetworkErrorConfig {
                 learn_after_s: 20.0,
                 learn_ins_ratio: 0.0,
