@@ -218,7 +218,7 @@ fn a_fitted_model_without_its_statistics_is_warned_about() {
     assert_eq!(m.ood_state, OodState::Absent);
     let w = m.ood_warning().expect("a warning");
     assert!(
-        w.contains("m.ood.json") && w.contains("periodicity detector alone"),
+        w.contains("m.ood.json") && w.contains("without an out-of-distribution score"),
         "{w}"
     );
     // The fit wrote them, but they belong to another export.
@@ -260,7 +260,7 @@ fn a_fitted_model_without_its_statistics_is_warned_about() {
     .unwrap();
     let log = run_daemon(&cfg);
     assert!(
-        log.contains("WARN") && log.contains("periodicity detector alone"),
+        log.contains("WARN") && log.contains("without an out-of-distribution score"),
         "{log}"
     );
     assert!(

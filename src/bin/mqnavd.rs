@@ -479,7 +479,7 @@ async fn run(s: Setup, tlog: Option<TlogWriter<std::io::BufWriter<std::fs::File>
         gnss_resets = nav.gnss_resets,
         network_updates = nav.network_updates,
         // Whether the OOD gate had the network's statistics, and the start-up warning that a
-        // fitted model lacked its own (it is then gated by the periodicity detector alone).
+        // fitted model lacked its own (it is then gated without an out-of-distribution score).
         network_ood_statistics = ood_statistics,
         network_ood_warnings = ood_warnings,
         // What became of the network's windows wanted in outages (`navigator.network_use`):

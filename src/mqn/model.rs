@@ -339,7 +339,8 @@ impl Model {
             .map_or(String::new(), |w| format!(" (the fit: {w})"));
         Some(format!(
             "{}: this fitted model's out-of-distribution statistics {} are {what}{why}: its network \
-             is gated by the periodicity detector alone; `mqnav ood-stats --windows DIR --model {}` over its fitting windows writes them",
+             is gated without an out-of-distribution score (by the periodicity detector where the \
+             platform requires it, and the learnt agreement with GNSS); `mqnav ood-stats --windows DIR --model {}` over its fitting windows writes them",
             self.onnx.display(),
             file.display(),
             self.onnx.display()
