@@ -74,6 +74,7 @@ estimator:
   gnss:
     receiver_delay_ms: 100.0   # fixes are fused at GPS_RAW_INT's time_usec minus this: your
                                # GPS_DELAY_MS or receiver's lag (ArduPilot SITL: SIM_GPS1_LAG_MS 100)
+    lever_arm_m: [0.0, 0.0, 0.0]   # the antenna from the IMU, body FRD, m: your GPS_POS1_X/Y/Z
 navigator:
   # The shipped network (model.path) is used in GNSS outages only, and only behind its gates:
   # how far the window's IMU statistics lie from the network's training windows (ood_gate, with

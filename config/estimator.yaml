@@ -67,6 +67,12 @@ gnss:
   # it the aided INS's 1-s displacement error was 3x its sigma and 14 % of the S7 velocities were
   # refused (`cargo run --example window_displacement_diag`); src/nav/aiding/gnss.rs has the figures.
   velocity_sigma_added_m_s: 0.26
+  # The GNSS antenna from the IMU, body FRD (forward, right, down), m: ArduPilot's GPS_POS1_X/Y/Z,
+  # PX4's EKF2_GPS_POS_X/Y/Z. The fixes are the antenna's: p + C r and v + C (w x r) (Groves
+  # 14.3). 0 (the receiver at the IMU) by default. The quadrotor's S7 receiver (the reference
+  # point) sits ~0.25 m above the DOTs, [0, 0, -0.25] (the labeller's lever arm); measured on the
+  # training paths in the gnss lever-arm commit, not yet the default.
+  lever_arm_m: [0.0, 0.0, 0.0]
   simulation:          # PROTOCOL.md's receiver model, used by `mqnav eval`
     rate_hz: 1.0
     sigma_h_m: 3.0

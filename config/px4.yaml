@@ -64,6 +64,7 @@ estimator:
   gnss:
     receiver_delay_ms: 110.0   # fixes are fused at GPS_RAW_INT's time_usec minus this
                                # (EKF2_GPS_DELAY's default); a UNIX time_usec: at arrival, counted
+    lever_arm_m: [0.0, 0.0, 0.0]   # the antenna from the IMU, body FRD, m: your EKF2_GPS_POS_X/Y/Z
 navigator:
   # The shipped network (model.path) is used in GNSS outages only, and only behind its gates:
   # how far the window's IMU statistics lie from the network's training windows (ood_gate, with

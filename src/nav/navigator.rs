@@ -348,6 +348,9 @@ pub struct Navigator {
     aided_since: f64,
     /// Time of the last fix good enough to be tried (fused or not).
     last_usable_fix_t: f64,
+    /// The latest propagated sample's measured rate: what swings the GNSS antenna about the IMU
+    /// ([`GnssAiding::update_velocity`]).
+    last_w_b: Vec3,
     /// Whether this outage's inflation was applied ([`Navigator::begin_outage`]).
     outage_inflated: bool,
     /// This outage's heading-chord floor, from its loss on (None: off for the platform, or no
@@ -451,6 +454,7 @@ impl Navigator {
             last_good_fix_t: f64::NEG_INFINITY,
             aided_since: f64::INFINITY,
             last_usable_fix_t: f64::NEG_INFINITY,
+            last_w_b: Vec3::zeros(),
             outage_inflated: false,
             heading_chord: None,
             heading_chord_on,
@@ -691,6 +695,7 @@ impl Navigator {
             ekf.floor_horizontal_position(&hc.bound());
         }
         self.history.record(ekf, Some(s));
+        self.last_w_b = s.w_b;
         self.periodic.push(s);
         if self.mode == Mode::GnssAided && s.t - self.last_good_fix_t > self.cfg.gnss_timeout_s {
             let why = format!("no good GNSS fix for {:.1} s", s.t - self.last_good_fix_t);
@@ -1064,7 +1069,10 @@ impl Navigator {
         // The velocity at the fix time too, against the past state as the position update left it.
         let Some(ekf) = self.ekf.as_mut() else { return };
         let past = self.history.at(ekf, fix.t).ok().flatten();
-        match self.gnss.update_velocity(ekf, fix, past.as_ref()) {
+        match self
+            .gnss
+            .update_velocity(ekf, fix, past.as_ref(), &self.last_w_b)
+        {
             None => {}
             Some(VelocityOutcome::Fused { nis }) => {
                 self.stats.gnss_vel_fused += 1;

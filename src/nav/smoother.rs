@@ -32,7 +32,7 @@ use crate::earth;
 use crate::frames::{ImuSample, Vec3};
 use crate::mqn::window::WINDOW;
 use crate::nav::aiding::baro::BaroSample;
-use crate::nav::aiding::gnss::GnssFix;
+use crate::nav::aiding::gnss::{antenna_offset, antenna_swing, GnssFix};
 use crate::nav::config::EstimatorConfig;
 use crate::nav::ekf::{perturbed, Cov, Ekf, FilterStats, IBB, IE, IP, N};
 use crate::nav::ins::NavState;
@@ -484,9 +484,9 @@ fn at_imu(fix: &GnssFix, nav: &Navigator, s: &ImuSample, lever: &Vec3) -> GnssFi
     };
     let st = ekf.state();
     let mut out = *fix;
-    out.p_n -= st.q * lever;
+    out.p_n -= antenna_offset(st, lever).0;
     if let Some(v) = &mut out.vel {
-        v.v_n -= st.q * (s.w_b - st.b_g).cross(lever);
+        v.v_n -= antenna_swing(st, &s.w_b, lever).0;
     }
     out
 }

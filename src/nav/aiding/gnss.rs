@@ -6,9 +6,28 @@ use crate::config::{Problems, Validate};
 use crate::earth::{self, Geodetic, Origin};
 use crate::frames::Vec3;
 use crate::nav::aiding::{MeasurementModel, Nominal};
-use crate::nav::ekf::{Ekf, UpdateOutcome, IP, IV, N};
+use crate::nav::ekf::{Ekf, UpdateOutcome, IBG, IE, IP, IV, N};
 use crate::nav::history::{fuse_at, Past};
+use crate::nav::ins::NavState;
 use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// Where the antenna sits against the IMU at the state `x`, `lever` (body FRD, IMU → antenna, m)
+/// away: C_b^n r, and its Jacobian in the attitude error, −[(C r)×] (C_true = (I + [ε×]) C, so
+/// C_true r = C r − [(C r)×] ε; Groves 2013 §14.3.2, eq. 14.111's lever-arm term).
+pub fn antenna_offset(x: &NavState, lever: &Vec3) -> (Vec3, Matrix3<f64>) {
+    let off = x.q * lever;
+    (off, -off.cross_matrix())
+}
+
+/// The antenna's velocity against the IMU's, C_b^n (ω × r) with ω = ω̃ − b_g (the measured rate
+/// less the estimated bias; the earth's rate, 7e-5 rad/s, left in: µm/s at a lever of
+/// decimetres), and its Jacobians in the attitude error, −[(C (ω × r))×], and in the gyro bias,
+/// C [r×] (ω_true = ω − δb_g; Groves 2013 eq. 14.112's lever-arm term).
+pub fn antenna_swing(x: &NavState, w_b: &Vec3, lever: &Vec3) -> (Vec3, Matrix3<f64>, Matrix3<f64>) {
+    let c = *x.q.to_rotation_matrix().matrix();
+    let swing = c * (w_b - x.b_g).cross(lever);
+    (swing, -swing.cross_matrix(), c * lever.cross_matrix())
+}
 
 /// An absolute position measurement z (geodetic): h(x) = the position, H = [I 0 0 0 0].
 #[derive(Debug, Clone, Copy)]
@@ -45,27 +64,75 @@ impl MeasurementModel<3> for Position {
     }
 }
 
+/// A receiver's position fix, its antenna `lever_arm` (body FRD, from the IMU, m) away from the
+/// IMU whose position the filter carries: h(x) = p + C_b^n r, H = [I 0 −[(C r)×] 0 0]
+/// ([`antenna_offset`]). With r = 0 it is [`Position`].
+#[derive(Debug, Clone, Copy)]
+pub struct AntennaPosition {
+    pub fix: Position,
+    pub lever_arm: Vec3,
+}
+
+impl MeasurementModel<3> for AntennaPosition {
+    fn predict(&self, x: &Nominal) -> Option<SVector<f64, 3>> {
+        let (off, _) = antenna_offset(&x.state, &self.lever_arm);
+        let p = earth::displace(&x.state.pos, &off);
+        Some(SVector::<f64, 3>::new(p.lat, p.lon, p.h))
+    }
+    /// z ⊖ p − C r in NED metres at the estimate (exactly [`Position`]'s for r = 0).
+    fn residual(&self, x: &Nominal) -> Option<SVector<f64, 3>> {
+        let (off, _) = antenna_offset(&x.state, &self.lever_arm);
+        self.fix.residual(x).map(|y| y - off)
+    }
+    fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, 3, N>, Option<SMatrix<f64, 3, 3>>) {
+        let (mut h, hc) = self.fix.jacobian(x);
+        let (_, h_att) = antenna_offset(&x.state, &self.lever_arm);
+        h.fixed_view_mut::<3, 3>(0, IE).copy_from(&h_att);
+        (h, hc)
+    }
+    fn noise(&self) -> Matrix3<f64> {
+        self.fix.noise()
+    }
+    fn gate(&self) -> Option<f64> {
+        self.fix.gate()
+    }
+    fn absolute_position(&self) -> bool {
+        true
+    }
+}
+
 /// A velocity measurement of the first M NED components (M = 3, or 2 for a receiver without a
-/// vertical velocity): h(x) = v_n, H = [0 I 0 …] on those rows.
+/// vertical velocity) at an antenna `lever_arm` from the IMU: h(x) = v_n + C_b^n (ω × r),
+/// H = [0 I −[(C (ω × r))×] 0 C [r×]] on those rows ([`antenna_swing`]).
 #[derive(Debug, Clone, Copy)]
 pub struct Velocity<const M: usize> {
     pub v_n: SVector<f64, M>,
     /// 1-σ per component, m/s.
     pub sigma: SVector<f64, M>,
     pub gate: Option<f64>,
+    /// IMU → antenna, body FRD, m (zero: the receiver at the IMU).
+    pub lever_arm: Vec3,
+    /// The measured angular rate (bias not removed), body, rad/s: the rate of the swing.
+    pub w_b: Vec3,
 }
 
 impl<const M: usize> MeasurementModel<M> for Velocity<M> {
     fn predict(&self, x: &Nominal) -> Option<SVector<f64, M>> {
-        Some(SVector::<f64, M>::from_fn(|i, _| x.state.v_n[i]))
+        let (swing, ..) = antenna_swing(&x.state, &self.w_b, &self.lever_arm);
+        Some(SVector::<f64, M>::from_fn(|i, _| x.state.v_n[i] + swing[i]))
     }
     fn residual(&self, x: &Nominal) -> Option<SVector<f64, M>> {
         self.predict(x).map(|h| self.v_n - h)
     }
-    fn jacobian(&self, _: &Nominal) -> (SMatrix<f64, M, N>, Option<SMatrix<f64, M, 3>>) {
+    fn jacobian(&self, x: &Nominal) -> (SMatrix<f64, M, N>, Option<SMatrix<f64, M, 3>>) {
+        let (_, h_att, h_bg) = antenna_swing(&x.state, &self.w_b, &self.lever_arm);
         let mut h = SMatrix::<f64, M, N>::zeros();
         for i in 0..M {
             h[(i, IV + i)] = 1.0;
+            for j in 0..3 {
+                h[(i, IE + j)] = h_att[(i, j)];
+                h[(i, IBG + j)] = h_bg[(i, j)];
+            }
         }
         (h, None)
     }
@@ -170,6 +237,8 @@ pub struct GnssAiding {
     /// Added in quadrature to the receiver's velocity accuracy, m/s
     /// ([`GnssFusion::velocity_sigma_added_m_s`]).
     vel_sigma_added: f64,
+    /// IMU → antenna, body FRD, m ([`GnssFusion::lever_arm_m`]).
+    lever_arm: Vec3,
     recovery_s: f64,
     /// Time of the first fix of the current run of rejections.
     rejecting_since: Option<f64>,
@@ -206,6 +275,7 @@ impl GnssAiding {
             vel_gate_2d: gate_of(d.velocity_gate_chi2_2d),
             fuse_velocity: d.fuse_velocity,
             vel_sigma_added: d.velocity_sigma_added_m_s,
+            lever_arm: Vec3::from(d.lever_arm_m),
             recovery_s: d.recovery_s,
             rejecting_since: None,
             rejected_p: None,
@@ -221,6 +291,7 @@ impl GnssAiding {
             vel_gate_2d: gate_of(c.velocity_gate_chi2_2d),
             fuse_velocity: c.fuse_velocity,
             vel_sigma_added: c.velocity_sigma_added_m_s,
+            lever_arm: Vec3::from(c.lever_arm_m),
             recovery_s: c.recovery_s,
             ..Self::new(gate_of(c.gate_chi2), c.reset_after_s)
         }
@@ -258,12 +329,15 @@ impl GnssAiding {
     }
 
     /// Fuse the velocity of a fix (after its position), gated; None where the fix has none or
-    /// velocity fusion is off.
+    /// velocity fusion is off. `w_b`: the measured angular rate (bias not removed) that swings the
+    /// antenna about the IMU, the latest sample's (a fix delayed by Δt sees the rate of Δt ago:
+    /// at a lever of decimetres, millimetres per second of the rate's change).
     pub fn update_velocity(
         &mut self,
         ekf: &mut Ekf,
         fix: &GnssFix,
         past: Option<&Past>,
+        w_b: &Vec3,
     ) -> Option<VelocityOutcome> {
         let vel = fix.vel.filter(|_| self.fuse_velocity)?;
         if !vel.usable() {
@@ -279,6 +353,8 @@ impl GnssAiding {
                     v_n: vel.v_n,
                     sigma: Vec3::new(sigma_ne, sigma_ne, added(sd)),
                     gate: self.vel_gate_3d.filter(|_| gated),
+                    lever_arm: self.lever_arm,
+                    w_b: *w_b,
                 },
             ),
             None => fuse_at(
@@ -288,6 +364,8 @@ impl GnssAiding {
                     v_n: vel.v_n.xy(),
                     sigma: nalgebra::Vector2::repeat(sigma_ne),
                     gate: self.vel_gate_2d.filter(|_| gated),
+                    lever_arm: self.lever_arm,
+                    w_b: *w_b,
                 },
             ),
         };
@@ -306,7 +384,8 @@ impl GnssAiding {
                 // velocity run off while the gate refused every velocity that showed it, soak
                 // --s7: 79 m at +9 s). Widen the velocity by the innovation and the tilt by the
                 // one that grows such an error over the run (δv = g·δθ·T, Groves §14.2), fuse.
-                let at = past.map_or(ekf.state().v_n, |p| p.state.v_n);
+                let st = past.map_or(*ekf.state(), |p| p.state);
+                let at = st.v_n + antenna_swing(&st, w_b, &self.lever_arm).0;
                 let dv = match vel.sigma_d {
                     Some(_) => (vel.v_n - at).norm(),
                     None => (vel.v_n - at).xy().norm(),
@@ -350,8 +429,10 @@ impl GnssAiding {
         past: Option<&Past>,
     ) -> GnssOutcome {
         let z = origin.to_geodetic(&fix.p_n);
-        let at = past.map_or(ekf.state().pos, |p| p.state.pos);
-        let residual = earth::local_delta_ned(&z, &at);
+        let st = past.map_or(*ekf.state(), |p| p.state);
+        // The antenna's offset from the IMU at the fix's epoch: the residual is the antenna's.
+        let (off, _) = antenna_offset(&st, &self.lever_arm);
+        let residual = earth::local_delta_ned(&z, &st.pos) - off;
         let p_now = ekf.covariance().fixed_view::<3, 3>(IP, IP).into_owned();
         let held = match (self.rejected_p, self.gate) {
             (Some(p), Some(g)) => (p + fix.covariance())
@@ -361,10 +442,13 @@ impl GnssAiding {
         };
         // A gate of 0 rejects any innovation and still reports its NIS.
         let gate = if held { Some(0.0) } else { self.gate };
-        let position = Position {
-            z,
-            r: fix.covariance(),
-            gate,
+        let position = AntennaPosition {
+            fix: Position {
+                z,
+                r: fix.covariance(),
+                gate,
+            },
+            lever_arm: self.lever_arm,
         };
         match fuse_at(ekf, past, &position) {
             UpdateOutcome::Accepted { nis } => {
@@ -376,7 +460,7 @@ impl GnssAiding {
             UpdateOutcome::Rejected { nis } => {
                 let since = *self.rejecting_since.get_or_insert(fix.t);
                 self.rejected_p.get_or_insert(p_now);
-                let recovering = self.consistent_with_outage(fix.t, &residual, &position.r);
+                let recovering = self.consistent_with_outage(fix.t, &residual, &position.fix.r);
                 if recovering || fix.t - since >= self.reset_after_s {
                     // Re-anchor on the fix with its own accuracy; the velocity is widened to what
                     // a position error growing over the rejection time implies — in a recovery,
@@ -388,6 +472,8 @@ impl GnssAiding {
                     };
                     let dv = residual.norm() / grown_over;
                     self.last_taken_t = Some(fix.t);
+                    // The IMU's position under the antenna's fix, moved to now.
+                    let z = earth::displace(&z, &-off);
                     let z = past.map_or(z, |p| earth::displace(&z, &p.moved_since(ekf)));
                     ekf.reset_position(z, &Vec3::new(fix.h_acc, fix.h_acc, fix.v_acc), dv.max(1.0));
                     self.rejecting_since = None;
@@ -450,6 +536,11 @@ pub struct GnssFusion {
     /// datasets the reference's velocity, from which PROTOCOL.md's receiver is drawn).
     /// [`VELOCITY_SIGMA_ADDED_M_S`] by default.
     pub velocity_sigma_added_m_s: f64,
+    /// The receiver's antenna from the IMU, body FRD (forward, right, down), m: ArduPilot's
+    /// `GPS_POS1_X/Y/Z`, PX4's `EKF2_GPS_POS_X/Y/Z`. The fixes' position and velocity are the
+    /// antenna's, p + C_b^n r and v + C_b^n (ω × r) ([`AntennaPosition`], [`Velocity`]).
+    /// [0, 0, 0] (the receiver at the IMU) by default.
+    pub lever_arm_m: [f64; 3],
     /// How long before its reported time a fix was measured (the receiver's own lag, ArduPilot's
     /// `GPS_DELAY_MS`, PX4's `EKF2_GPS_DELAY`), ms: the daemon fuses a fix at GPS_RAW_INT's
     /// `time_usec` minus this. `eval`'s simulated fixes carry their measurement time.
@@ -468,6 +559,7 @@ impl Default for GnssFusion {
             velocity_gate_chi2: 16.27,
             velocity_gate_chi2_2d: 13.82,
             velocity_sigma_added_m_s: VELOCITY_SIGMA_ADDED_M_S,
+            lever_arm_m: [0.0; 3],
             // The fix time is the measurement time unless configured (config/ardupilot.yaml,
             // config/px4.yaml): a daemon test or replay of an exact receiver needs no lag.
             receiver_delay_ms: 0.0,
@@ -484,6 +576,9 @@ impl Validate for GnssFusion {
         p.non_negative("velocity_gate_chi2", self.velocity_gate_chi2);
         p.non_negative("velocity_gate_chi2_2d", self.velocity_gate_chi2_2d);
         p.non_negative("velocity_sigma_added_m_s", self.velocity_sigma_added_m_s);
+        for (i, l) in self.lever_arm_m.iter().enumerate() {
+            p.within(&format!("lever_arm_m[{i}]"), *l, -10.0, 10.0);
+        }
         p.non_negative("receiver_delay_ms", self.receiver_delay_ms);
         p.within("receiver_delay_ms", self.receiver_delay_ms, 0.0, 500.0);
         p.nested("simulation", &self.simulation);
@@ -582,8 +677,12 @@ mod tests {
         for sigma_d in [Some(0.1), None] {
             let mut ekf = Ekf::new(st, &sigma(), noise());
             let mut aiding = with_added(0.0);
-            let out =
-                aiding.update_velocity(&mut ekf, &with_velocity(st.v_n + off, 0.1, sigma_d), None);
+            let out = aiding.update_velocity(
+                &mut ekf,
+                &with_velocity(st.v_n + off, 0.1, sigma_d),
+                None,
+                &Vec3::zeros(),
+            );
             assert!(
                 matches!(out, Some(VelocityOutcome::Fused { .. })),
                 "{out:?}"
@@ -617,6 +716,7 @@ mod tests {
             &mut ekf,
             &with_velocity(st.v_n + off, 0.1, Some(0.1)),
             None,
+            &Vec3::zeros(),
         );
         assert!(
             matches!(out, Some(VelocityOutcome::Fused { .. })),
@@ -630,6 +730,70 @@ mod tests {
         }
     }
 
+    /// An antenna 0.25 m above an IMU rolled 0.3 rad, pitched −0.2 rad and turning at
+    /// (0.8, −0.5, 0.3) rad/s (a gyro bias in the measured rate): its fix, from the rigid body's
+    /// motion (the antenna's position at t ± 1 ms under the attitude rotated by the body rate), is
+    /// the filter's state with the lever arm (NIS ≈ 0, the state not moved) and not without
+    /// (C r = 0.25 m, C (ω × r) ≈ 0.24 m/s off).
+    #[test]
+    fn an_antenna_above_a_tilting_turning_imu_is_explained_by_the_lever_arm() {
+        use crate::frames::{Euler, Quat};
+        let mut st = moving_state();
+        st.q = Euler {
+            roll: 0.3,
+            pitch: -0.2,
+            yaw: 1.0,
+        }
+        .to_quat();
+        st.b_g = Vec3::new(0.01, -0.02, 0.005);
+        let lever = [0.0, 0.0, -0.25];
+        let r = Vec3::from(lever);
+        let w_b = Vec3::new(0.8, -0.5, 0.3);
+        let antenna = |dt: f64| (st.q * Quat::from_scaled_axis((w_b - st.b_g) * dt)) * r;
+        let h = 1e-3;
+        let origin = Origin::new(st.pos);
+        let fix = GnssFix {
+            t: 0.0,
+            p_n: origin.to_ned(&st.pos) + antenna(0.0),
+            h_acc: 0.1,
+            v_acc: 0.1,
+            vel: Some(GnssVelocity {
+                v_n: st.v_n + (antenna(h) - antenna(-h)) / (2.0 * h),
+                sigma_ne: 0.05,
+                sigma_d: Some(0.05),
+            }),
+        };
+        let run = |lever_arm_m: [f64; 3]| {
+            let mut aiding = GnssAiding::from_config(&GnssFusion {
+                lever_arm_m,
+                velocity_sigma_added_m_s: 0.0,
+                gate_chi2: 0.0,
+                velocity_gate_chi2: 0.0,
+                ..GnssFusion::default()
+            });
+            let mut ekf = Ekf::new(st, &sigma(), noise());
+            let pos = aiding.update(&mut ekf, &origin, &fix);
+            let moved = earth::local_delta_ned(&ekf.state().pos, &st.pos).norm();
+            let vel = aiding.update_velocity(&mut ekf, &fix, None, &w_b);
+            let nis = |o: GnssOutcome| match o {
+                GnssOutcome::Fused { nis } => nis,
+                o => panic!("{o:?}"),
+            };
+            let vel_nis = match vel {
+                Some(VelocityOutcome::Fused { nis }) => nis,
+                o => panic!("{o:?}"),
+            };
+            (nis(pos), moved, vel_nis)
+        };
+        let (pos_nis, moved, vel_nis) = run(lever);
+        assert!(pos_nis < 1e-8 && moved < 1e-5, "{pos_nis} {moved}");
+        assert!(vel_nis < 1e-6, "{vel_nis}");
+        // Without: 0.25 m against σ 0.1 m and a prior of ~1 m; 0.24 m/s against σ ≈ 0.11 m/s.
+        let (pos_nis, moved, vel_nis) = run([0.0; 3]);
+        assert!(pos_nis > 0.04 && moved > 0.1, "{pos_nis} {moved}");
+        assert!(vel_nis > 2.0, "{vel_nis}");
+    }
+
     #[test]
     fn velocity_outliers_and_unusable_accuracies_are_refused() {
         let st = moving_state();
@@ -637,7 +801,7 @@ mod tests {
         // A receiver accuracy of 0 is refused before anything is added to it.
         let mut aiding = with_added(0.26);
         let jump = with_velocity(st.v_n + Vec3::new(5.0, 0.0, 0.0), 0.1, Some(0.2));
-        let out = aiding.update_velocity(&mut ekf, &jump, None);
+        let out = aiding.update_velocity(&mut ekf, &jump, None, &Vec3::zeros());
         assert!(
             matches!(out, Some(VelocityOutcome::Rejected { nis }) if nis > 200.0),
             "{out:?}"
@@ -648,12 +812,15 @@ mod tests {
             with_velocity(st.v_n, 0.1, Some(-1.0)),
             with_velocity(Vec3::new(f64::INFINITY, 0.0, 0.0), 0.1, None),
         ] {
-            let out = aiding.update_velocity(&mut ekf, &bad, None);
+            let out = aiding.update_velocity(&mut ekf, &bad, None, &Vec3::zeros());
             assert_eq!(out, Some(VelocityOutcome::Invalid), "{bad:?}");
         }
         assert_eq!(ekf.state().v_n, st.v_n);
         let none = GnssFix { vel: None, ..jump };
-        assert_eq!(aiding.update_velocity(&mut ekf, &none, None), None);
+        assert_eq!(
+            aiding.update_velocity(&mut ekf, &none, None, &Vec3::zeros()),
+            None
+        );
     }
 
     /// A velocity the overconfident filter refuses at every fix (5 m/s off, P_v 0.01) is its own
@@ -671,7 +838,11 @@ mod tests {
                 t: k as f64,
                 ..with_velocity(st.v_n + off, 0.1, Some(0.2))
             };
-            outs.push(aiding.update_velocity(&mut ekf, &fix, None).unwrap());
+            outs.push(
+                aiding
+                    .update_velocity(&mut ekf, &fix, None, &Vec3::zeros())
+                    .unwrap(),
+            );
         }
         // Refused at 0, 1, 2 s; at 3 s (reset_after_s) re-anchored; then fused.
         assert!(
@@ -703,14 +874,14 @@ mod tests {
             ..with_velocity(st.v_n + Vec3::new(5.0, 0.0, 0.0), 0.1, Some(0.2))
         };
         for t in [0.0, 1.0] {
-            let out = aiding.update_velocity(&mut ekf, &at(t), None);
+            let out = aiding.update_velocity(&mut ekf, &at(t), None, &Vec3::zeros());
             assert!(
                 matches!(out, Some(VelocityOutcome::Rejected { .. })),
                 "{out:?}"
             );
         }
         aiding.begin_recovery(&ekf, 60.0);
-        let out = aiding.update_velocity(&mut ekf, &at(60.0), None);
+        let out = aiding.update_velocity(&mut ekf, &at(60.0), None, &Vec3::zeros());
         assert!(
             matches!(out, Some(VelocityOutcome::Rejected { .. })),
             "{out:?}"

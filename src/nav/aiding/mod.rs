@@ -208,15 +208,24 @@ mod tests {
         let r = Matrix3::from_diagonal(&Vec3::new(4.0, 4.0, 9.0));
         vec![
             Box::new(Model::<3, _>(gnss::Position { z, r, gate: None })),
+            // The antenna off the IMU on every axis, turning on every axis.
+            Box::new(Model::<3, _>(gnss::AntennaPosition {
+                fix: gnss::Position { z, r, gate: None },
+                lever_arm: Vec3::new(0.12, -0.07, -0.25),
+            })),
             Box::new(Model::<3, _>(gnss::Velocity {
                 v_n: Vec3::new(1.0, 2.0, -0.5),
                 sigma: Vec3::new(0.1, 0.1, 0.2),
                 gate: None,
+                lever_arm: Vec3::new(0.12, -0.07, -0.25),
+                w_b: Vec3::new(0.4, -0.6, 0.3),
             })),
             Box::new(Model::<2, _>(gnss::Velocity {
                 v_n: nalgebra::Vector2::new(1.0, 2.0),
                 sigma: nalgebra::Vector2::new(0.1, 0.1),
                 gate: None,
+                lever_arm: Vec3::new(0.12, -0.07, -0.25),
+                w_b: Vec3::new(0.4, -0.6, 0.3),
             })),
             Box::new(Model::<1, _>(baro::Altitude {
                 alt_m: 140.0,

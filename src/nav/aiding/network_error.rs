@@ -435,6 +435,8 @@ mod tests {
                 v_n,
                 sigma,
                 gate: None,
+                lever_arm: Vec3::zeros(),
+                w_b: Vec3::zeros(),
             },
         );
     }
