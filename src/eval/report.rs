@@ -120,6 +120,9 @@ pub struct DatasetEntry {
     pub network: NetworkUseStats,
     /// Barometer samples fed to the navigator (S7).
     pub baro_samples: u64,
+    /// The receiver's velocities fused and refused by the gate (S7).
+    pub gnss_vel_fused: u64,
+    pub gnss_vel_rejected: u64,
     /// The outage figures and curve over every path × IMU × draw (S6, S7).
     pub outage: Option<OutageFigures>,
 }
@@ -332,6 +335,7 @@ impl Aggregator<'_> {
             })
             .collect();
         let (mut upd, mut rej, mut bad, mut resets, mut nis, mut baro) = (0, 0, 0, 0, 0.0, 0);
+        let (mut vel_fused, mut vel_rej) = (0, 0);
         let mut net = NetworkUseStats::default();
         for r in &runs {
             upd += r.nav.gnss_fused;
@@ -347,6 +351,8 @@ impl Aggregator<'_> {
             net.periodic_fired += r.nav.periodic_fired;
             net.heading_updates += r.nav.heading_updates;
             baro += r.nav.baro_samples;
+            vel_fused += r.nav.gnss_vel_fused;
+            vel_rej += r.nav.gnss_vel_rejected;
         }
         let series: Vec<&OutageSeries> = runs.iter().filter_map(|r| r.outage.as_ref()).collect();
         let figure = self.figure(case, |p, _| in_ds(p));
@@ -375,6 +381,8 @@ impl Aggregator<'_> {
             rejected_imu_samples: bad,
             network: net,
             baro_samples: baro,
+            gnss_vel_fused: vel_fused,
+            gnss_vel_rejected: vel_rej,
         })
     }
 
@@ -696,6 +704,16 @@ pub fn render_text(r: &Report) -> String {
                     s,
                     "GNSS fixes {} fused, {} rejected by the gate, {} position resets; mean NIS of all updates {:.2}",
                     d.gnss_updates, d.rejected_updates, d.position_resets, d.mean_nis
+                );
+            }
+            let vels = d.gnss_vel_fused + d.gnss_vel_rejected;
+            if vels > 0 {
+                let _ = writeln!(
+                    s,
+                    "receiver velocities {} fused, {} refused by the gate ({:.1} %)",
+                    d.gnss_vel_fused,
+                    d.gnss_vel_rejected,
+                    100.0 * d.gnss_vel_rejected as f64 / vels as f64
                 );
             }
             let n = &d.network;

@@ -431,10 +431,13 @@ impl Smoothed {
 pub const LABEL_VIBRATION_FACTOR: f64 = 30.0;
 
 /// The estimator configuration the labels are smoothed with: `base` with
-/// [`LABEL_VIBRATION_FACTOR`] (a user's `--config` is the base).
+/// [`LABEL_VIBRATION_FACTOR`] (a user's `--config` is the base) and no GNSS antenna lever arm:
+/// the labeller moves the fixes to the IMU itself, with the flight's own ([`at_imu`],
+/// [`Flight::lever_arm`]); a `gnss.lever_arm_m` as well would take the swing out twice.
 pub fn label_estimator(base: &EstimatorConfig) -> EstimatorConfig {
     let mut e = *base;
     e.imu.vibration_factor = LABEL_VIBRATION_FACTOR;
+    e.gnss.lever_arm_m = [0.0; 3];
     e
 }
 

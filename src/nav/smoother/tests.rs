@@ -154,3 +154,14 @@ fn a_non_positive_prior_is_refused_at_its_node() {
     assert_eq!(rts(&links).unwrap_err(), 2);
     assert!(rts(&links[2..]).is_ok());
 }
+
+/// The labeller moves the fixes to the IMU with the flight's lever arm: a user's antenna lever arm
+/// in the base configuration must not be applied by its filter a second time.
+#[test]
+fn the_labelling_filter_takes_no_antenna_lever_arm_of_its_own() {
+    let mut base = EstimatorConfig::default();
+    base.gnss.lever_arm_m = [0.1, 0.0, -0.25];
+    let e = label_estimator(&base);
+    assert_eq!(e.gnss.lever_arm_m, [0.0; 3]);
+    assert_eq!(e.imu.vibration_factor, LABEL_VIBRATION_FACTOR);
+}
