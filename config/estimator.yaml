@@ -70,8 +70,9 @@ gnss:
   # The GNSS antenna from the IMU, body FRD (forward, right, down), m: ArduPilot's GPS_POS1_X/Y/Z,
   # PX4's EKF2_GPS_POS_X/Y/Z. The fixes are the antenna's: p + C r and v + C (w x r) (Groves
   # 14.3). 0 (the receiver at the IMU) by default. The quadrotor's S7 receiver (the reference
-  # point) sits ~0.25 m above the DOTs, [0, 0, -0.25] (the labeller's lever arm); measured on the
-  # training paths in the gnss lever-arm commit, not yet the default.
+  # point) sits ~0.25 m above the DOTs, [0, 0, -0.25] (the labeller's lever arm): on the training
+  # Horizontal paths it takes the refused S7 velocities 2.1 -> 0 % and INS + network 87 -> 93 %
+  # under 10 m for 30 s (src/nav/aiding/gnss.rs, `lever_arm_m`); not yet the default.
   lever_arm_m: [0.0, 0.0, 0.0]
   simulation:          # PROTOCOL.md's receiver model, used by `mqnav eval`
     rate_hz: 1.0

@@ -539,7 +539,12 @@ pub struct GnssFusion {
     /// The receiver's antenna from the IMU, body FRD (forward, right, down), m: ArduPilot's
     /// `GPS_POS1_X/Y/Z`, PX4's `EKF2_GPS_POS_X/Y/Z`. The fixes' position and velocity are the
     /// antenna's, p + C_b^n r and v + C_b^n (ω × r) ([`AntennaPosition`], [`Velocity`]).
-    /// [0, 0, 0] (the receiver at the IMU) by default.
+    /// [0, 0, 0] (the receiver at the IMU) by default. The quadrotor's [0, 0, −0.25] on S7,
+    /// training paths (`mqnav eval --data ../shared/data/ansfl-quadrotor --paths
+    /// Horizontal/path_3,_5,_6,_7,_8,_9,_10,_12,_13,_14,_15 --scenario S7 --draws 3`, full names):
+    /// velocities refused 2.1 → 0 %, INS + network under 10 m for 30 s 87 → 93 %, outage HRMSE
+    /// 4.55 → 4.07 m, NEES 0.44 → 0.41; the INS alone 8 → 12 %, 43.6 → 45.8 m. With the added
+    /// velocity σ lowered to 0.15 (0.10) as well: 90 (89) %, 4.22 (4.59) m, 1.6 (5.6) % refused.
     pub lever_arm_m: [f64; 3],
     /// How long before its reported time a fix was measured (the receiver's own lag, ArduPilot's
     /// `GPS_DELAY_MS`, PX4's `EKF2_GPS_DELAY`), ms: the daemon fuses a fix at GPS_RAW_INT's
