@@ -2196,12 +2196,14 @@ mod tests {
             s.gnss_resets >= 2,
             "both ends of the jump re-anchored: {s:?}"
         );
+        assert_the_outage_was_scaled_little(nav);
+    }
+
+    /// In the outage, its covariance scaled little or not at all.
+    fn assert_the_outage_was_scaled_little(nav: &Navigator) {
         assert_eq!(nav.mode(), Mode::DeadReckoning);
-        assert!(
-            s.outage_covariance_scale < 3.0,
-            "scaled by {}",
-            s.outage_covariance_scale
-        );
+        let k = nav.stats().outage_covariance_scale;
+        assert!(k < 3.0, "scaled by {k}");
     }
 
     #[test]
@@ -2242,12 +2244,7 @@ mod tests {
         let s = nav.stats();
         assert_eq!(s.gnss_rejected, 2, "{s:?}");
         assert_eq!(s.gnss_resets, 0, "{s:?}");
-        assert_eq!(nav.mode(), Mode::DeadReckoning);
-        assert!(
-            s.outage_covariance_scale < 3.0,
-            "scaled by {}",
-            s.outage_covariance_scale
-        );
+        assert_the_outage_was_scaled_little(&nav);
     }
 
     #[test]
